@@ -1,0 +1,13 @@
+//! # policy: Bayesian policy imitation
+//!
+//! Pure mathematics on `nalgebra` (no I/O runtime, no middleware), after Pignat & Calinon,
+//! "Bayesian Gaussian Mixture Model for Robotic Policy Imitation", RA-L 2019.
+//!
+//! All randomness is seeded; every fallible call returns [`PolicyError`]; every model type is
+//! `Send + Sync` so a service thread can own it.
+
+pub mod error;
+pub mod kmeans;
+
+pub use error::{PolicyError, Result};
+pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
