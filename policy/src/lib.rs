@@ -7,7 +7,9 @@
 //! `Send + Sync` so a service thread can own it.
 
 pub mod error;
+pub mod gaussian;
 pub mod kmeans;
 
 pub use error::{PolicyError, Result};
+pub use gaussian::{Gaussian, product_of_gaussians};
 pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
