@@ -1,0 +1,23 @@
+//! # robot_sim: the simulated robot and its cameras
+//!
+//! A MuJoCo simulation (through `mujoco-rs`, MuJoCo 3.17.0) of the paper's experiments, with no
+//! middleware: services wrap it. This crate provides
+//!
+//! - [`scenes`]: MJCF scenes, loaded into an `Arc<MjModel>` ([`scenes::load`]);
+//! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
+//!   points to pixels for ground truth;
+//! - [`render`]: headless offscreen rendering (EGL on the CPU) on a dedicated thread
+//!   ([`render::RenderThread`]), because MuJoCo's renderer is not `Send`.
+//!
+//! Pixel convention everywhere: `u` right, `v` down, `(0, 0)` at the centre of the top-left
+//! pixel (OpenCV's convention for centroids).
+
+pub mod camera;
+pub mod error;
+pub mod render;
+pub mod scenes;
+
+pub use error::SimError;
+
+/// Re-export of the MuJoCo bindings this crate is built on.
+pub use mujoco_rs;

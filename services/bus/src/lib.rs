@@ -1,0 +1,220 @@
+//! # lfd_bus: how every lfd process joins the zenoh network
+//!
+//! One [`BusArgs`] (flattened into each binary's clap arguments) and one [`open`] so that every
+//! service starts with the same safe defaults:
+//!
+//! - peer mode, **multicast scouting off**, and explicit endpoints only: a process listens only
+//!   where it is told (default `tcp/127.0.0.1:0`, loopback, an ephemeral port), never on all
+//!   interfaces;
+//! - `--connect` lists the peers or the router to reach; `--mode client` for a router set-up;
+//! - a short transport lease so a frozen peer is noticed in about a second.
+//!
+//! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only ([`put`], [`decode_sample`]).
+
+use lfd_msg::codec::Validate;
+use serde::{Serialize, de::DeserializeOwned};
+use zenoh::Wait;
+
+/// The default listening endpoint: loopback, a port chosen by the OS.
+pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:0";
+
+/// zenoh session mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Mode {
+    /// Talk to other peers directly (the default; no router needed).
+    Peer,
+    /// Talk only through a router given with `--connect`.
+    Client,
+    /// Be a router for clients.
+    Router,
+}
+
+impl Mode {
+    fn as_str(self) -> &'static str {
+        match self {
+            Mode::Peer => "peer",
+            Mode::Client => "client",
+            Mode::Router => "router",
+        }
+    }
+}
+
+/// The zenoh flags every lfd binary accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct BusArgs {
+    /// zenoh mode.
+    #[arg(long = "zenoh-mode", value_enum, default_value_t = Mode::Peer)]
+    pub mode: Mode,
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable). Default: loopback with
+    /// an ephemeral port. Give an address other than loopback only on purpose.
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Endpoints of peers or of a router to connect to (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Prefix of every key expression (several systems can share one network).
+    #[arg(long = "key-prefix", default_value = lfd_msg::keys::DEFAULT_PREFIX)]
+    pub prefix: String,
+}
+
+impl Default for BusArgs {
+    fn default() -> Self {
+        BusArgs {
+            mode: Mode::Peer,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            prefix: lfd_msg::keys::DEFAULT_PREFIX.to_owned(),
+        }
+    }
+}
+
+/// Errors opening the session or exchanging messages.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// A flag is not a valid endpoint or the configuration was rejected.
+    #[error("invalid zenoh configuration ({what}): {reason}")]
+    Config {
+        /// Which setting.
+        what: String,
+        /// zenoh's message.
+        reason: String,
+    },
+    /// The session could not be opened (e.g. client mode and no router reachable).
+    #[error("cannot open the zenoh session (mode {mode}, listen {listen:?}, connect {connect:?}): {reason}")]
+    Open {
+        /// Mode.
+        mode: &'static str,
+        /// Listen endpoints.
+        listen: Vec<String>,
+        /// Connect endpoints.
+        connect: Vec<String>,
+        /// zenoh's message.
+        reason: String,
+    },
+    /// A zenoh operation failed.
+    #[error("zenoh {op} on `{key}` failed: {reason}")]
+    Zenoh {
+        /// The operation.
+        op: &'static str,
+        /// The key expression.
+        key: String,
+        /// zenoh's message.
+        reason: String,
+    },
+    /// A payload could not be encoded or decoded.
+    #[error(transparent)]
+    Codec(#[from] lfd_msg::CodecError),
+}
+
+impl BusArgs {
+    /// Arguments for tests and embedded use: peer mode, listening on `listen` (if any) and
+    /// connecting to `connect`.
+    pub fn loopback(listen: &[&str], connect: &[&str]) -> Self {
+        BusArgs {
+            listen: listen.iter().map(|s| (*s).to_owned()).collect(),
+            connect: connect.iter().map(|s| (*s).to_owned()).collect(),
+            ..BusArgs::default()
+        }
+    }
+
+    /// The zenoh configuration these arguments describe.
+    pub fn config(&self) -> Result<zenoh::Config, BusError> {
+        let mut config = zenoh::Config::default();
+        let mut set = |key: &str, value: String| {
+            config.insert_json5(key, &value).map_err(|e| BusError::Config {
+                what: format!("{key} = {value}"),
+                reason: e.to_string(),
+            })
+        };
+        let json_list = |v: &[String]| {
+            format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","))
+        };
+        set("mode", format!("{:?}", self.mode.as_str()))?;
+        set("scouting/multicast/enabled", "false".into())?;
+        let listen =
+            if self.listen.is_empty() { vec![DEFAULT_LISTEN.to_owned()] } else { self.listen.clone() };
+        // A client does not listen; peers and routers listen where told (loopback by default).
+        if self.mode != Mode::Client {
+            set("listen/endpoints", json_list(&listen))?;
+        }
+        set("connect/endpoints", json_list(&self.connect))?;
+        set("transport/link/tx/lease", "1000".into())?;
+        set("transport/link/tx/keep_alive", "4".into())?;
+        Ok(config)
+    }
+}
+
+/// Opens a session with these arguments.
+pub fn open(args: &BusArgs) -> Result<zenoh::Session, BusError> {
+    let config = args.config()?;
+    zenoh::open(config).wait().map_err(|e| BusError::Open {
+        mode: args.mode.as_str(),
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// Encodes `value` and publishes it on `key`.
+pub fn put<T: Serialize>(session: &zenoh::Session, key: &str, value: &T) -> Result<(), BusError> {
+    let bytes = lfd_msg::encode(value)?;
+    session.put(key, bytes).wait().map_err(|e| BusError::Zenoh {
+        op: "put",
+        key: key.to_owned(),
+        reason: e.to_string(),
+    })
+}
+
+/// Decodes a received sample's payload.
+pub fn decode_sample<T: DeserializeOwned + Validate>(
+    sample: &zenoh::sample::Sample,
+) -> Result<T, BusError> {
+    Ok(lfd_msg::decode(&sample.payload().to_bytes())?)
+}
+
+/// The endpoints this session actually listens on (with the ports the OS chose), e.g. to tell
+/// child processes where to connect.
+pub fn listening_endpoints(session: &zenoh::Session) -> Vec<String> {
+    session.info().locators().wait().into_iter().map(|l| l.to_string()).collect()
+}
+
+/// Waits until at least one subscriber matches a publisher on `key`, up to `timeout`; returns
+/// whether one did. Puts made before a subscriber is known are lost without error, so a
+/// publisher that must not lose its first messages waits here first.
+pub fn wait_for_subscriber(
+    publisher: &zenoh::pubsub::Publisher<'_>,
+    timeout: std::time::Duration,
+) -> bool {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        if publisher.matching_status().wait().map(|s| s.matching()).unwrap_or(false) {
+            return true;
+        }
+        if std::time::Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_listen_on_loopback_only_and_scout_without_multicast() {
+        let c = BusArgs::default().config().unwrap();
+        let json = format!("{c}");
+        assert!(json.contains("tcp/127.0.0.1:0"), "{json}");
+        assert!(!json.contains("[::]"), "{json}");
+        let multicast = c.get_json("scouting/multicast/enabled").unwrap();
+        assert_eq!(multicast, "false");
+    }
+
+    #[test]
+    fn bad_endpoint_is_a_config_error_naming_it() {
+        let args = BusArgs::loopback(&["not-an-endpoint"], &[]);
+        let err = args.config().unwrap_err().to_string();
+        assert!(err.contains("listen/endpoints"), "{err}");
+    }
+}
