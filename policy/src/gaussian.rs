@@ -33,7 +33,6 @@
 //! # Ok::<(), policy::PolicyError>(())
 //! ```
 
-use std::f64::consts::PI;
 use std::sync::OnceLock;
 
 use nalgebra::{DMatrix, DVector};
@@ -417,6 +416,7 @@ where
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+    use std::f64::consts::PI;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

@@ -6,10 +6,17 @@
 //! All randomness is seeded; every fallible call returns [`PolicyError`]; every model type is
 //! `Send + Sync` so a service thread can own it.
 
+pub mod bgmm;
 pub mod error;
 pub mod gaussian;
+pub mod io;
 pub mod kmeans;
+pub mod mixture;
+pub mod student_t;
 
+pub use bgmm::{BayesianGmm, BgmmParams, Conditional, Conditioner, ValidBgmmParams, WeightPrior};
 pub use error::{PolicyError, Result};
 pub use gaussian::{Gaussian, product_of_gaussians};
 pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
+pub use mixture::GaussianMixture;
+pub use student_t::{StudentT, StudentTMixture};
