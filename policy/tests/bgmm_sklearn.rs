@@ -1,0 +1,156 @@
+//! The variational BGMM against scikit-learn's `BayesianGaussianMixture` (version 1.9.1,
+//! `covariance_type='full'`, reg_covar 1e-6), both weight priors, on the committed datasets of
+//! `fixtures/bgmm_sklearn.json` (made by `fixtures/make_fixtures.py`).
+//!
+//! Both sides start from the same one-hot responsibilities and run exactly `max_iter`
+//! iterations (`tol = 0`). Tolerance: 1e-6 relative (plus 1e-9 absolute) on weights, means,
+//! covariances, degrees of freedom, mean precisions, weight concentrations and the lower bound.
+
+use nalgebra::{DMatrix, DVector};
+use policy::bgmm::{BgmmParams, CovPrior, WeightPrior};
+use serde_json::Value;
+
+const REL: f64 = 1e-6;
+const ABS: f64 = 1e-9;
+
+fn fixtures() -> Value {
+    let text = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/bgmm_sklearn.json"
+    ))
+    .unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn vec_f(v: &Value) -> Vec<f64> {
+    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
+fn mat(v: &Value) -> DMatrix<f64> {
+    let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vec_f).collect();
+    DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+}
+
+fn close(what: &str, got: f64, want: f64) {
+    assert!(
+        (got - want).abs() <= ABS + REL * want.abs(),
+        "{what}: got {got}, scikit-learn {want} (diff {:e})",
+        (got - want).abs()
+    );
+}
+
+#[test]
+fn fixtures_record_the_sklearn_version() {
+    assert_eq!(fixtures()["sklearn_version"].as_str().unwrap(), "1.9.1");
+}
+
+#[test]
+fn matches_sklearn_on_all_cases() {
+    let fx = fixtures();
+    let cases = fx["cases"].as_array().unwrap();
+    assert_eq!(cases.len(), 4);
+    let mut seen_dp = false;
+    let mut seen_dd = false;
+    for c in cases {
+        let name = c["name"].as_str().unwrap();
+        let data = mat(&c["data"]);
+        let k = c["k"].as_u64().unwrap() as usize;
+        let labels: Vec<usize> =
+            c["init_labels"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        let mut resp = DMatrix::zeros(data.nrows(), k);
+        for (i, &l) in labels.iter().enumerate() {
+            resp[(i, l)] = 1.0;
+        }
+        let prior = match c["prior_type"].as_str().unwrap() {
+            "dirichlet_process" => {
+                seen_dp = true;
+                WeightPrior::DirichletProcess
+            }
+            _ => {
+                seen_dd = true;
+                WeightPrior::DirichletDistribution
+            }
+        };
+        let mut p = BgmmParams::new(k)
+            .weight_prior(prior)
+            .alpha0(c["alpha0"].as_f64().unwrap())
+            .kappa0(c["kappa0"].as_f64().unwrap())
+            .nu0(c["nu0"].as_f64().unwrap())
+            .tol(0.0)
+            .max_iter(c["max_iter"].as_u64().unwrap() as usize);
+        // Defaults (data mean, empirical covariance) are used where scikit-learn used its own.
+        if c["covariance_prior_given"].as_bool().unwrap() {
+            p = p.cov_prior(CovPrior::Matrix(mat(&c["covariance_prior"])));
+        }
+        if c["mean_prior_given"].as_bool().unwrap() {
+            p = p.mean_prior(DVector::from_vec(vec_f(&c["mean_prior"])));
+        }
+        let m = p.check().unwrap().fit_from_responsibilities(&data, &resp).unwrap();
+        assert_eq!(m.n_iter(), c["max_iter"].as_u64().unwrap() as usize);
+        // The resolved priors agree (checks the defaults too).
+        for (j, w) in vec_f(&c["mean_prior"]).iter().enumerate() {
+            close(&format!("{name} mean_prior[{j}]"), m.mean_prior()[j], *w);
+        }
+        let t0 = mat(&c["covariance_prior"]);
+        for (g, w) in m.cov_prior().iter().zip(t0.iter()) {
+            close(&format!("{name} covariance_prior"), *g, *w);
+        }
+        for (k_, (g, w)) in m.weights().iter().zip(vec_f(&c["weights"])).enumerate() {
+            close(&format!("{name} weights[{k_}]"), *g, w);
+        }
+        for (k_, (g, w)) in m.degrees_of_freedom().iter().zip(vec_f(&c["degrees_of_freedom"])).enumerate() {
+            close(&format!("{name} dof[{k_}]"), *g, w);
+        }
+        for (k_, (g, w)) in m.mean_precision().iter().zip(vec_f(&c["mean_precision"])).enumerate() {
+            close(&format!("{name} mean_precision[{k_}]"), *g, w);
+        }
+        let (a, b) = m.weight_concentration();
+        for (g, w) in a.iter().zip(vec_f(&c["weight_concentration_a"])) {
+            close(&format!("{name} weight_concentration a"), *g, w);
+        }
+        assert_eq!(b.len(), vec_f(&c["weight_concentration_b"]).len());
+        for (g, w) in b.iter().zip(vec_f(&c["weight_concentration_b"])) {
+            close(&format!("{name} weight_concentration b"), *g, w);
+        }
+        let means = mat(&c["means"]);
+        for (k_, mk) in m.means().iter().enumerate() {
+            for j in 0..data.ncols() {
+                close(&format!("{name} means[{k_}][{j}]"), mk[j], means[(k_, j)]);
+            }
+        }
+        let covs: Vec<DMatrix<f64>> = c["covariances"].as_array().unwrap().iter().map(mat).collect();
+        for (k_, (g, w)) in m.covariances().iter().zip(&covs).enumerate() {
+            for (x, y) in g.iter().zip(w.iter()) {
+                close(&format!("{name} covariances[{k_}]"), *x, *y);
+            }
+        }
+        close(&format!("{name} lower_bound"), m.lower_bound(), c["lower_bound"].as_f64().unwrap());
+    }
+    assert!(seen_dp && seen_dd);
+}
+
+#[test]
+fn kmeans_init_fit_finds_the_three_clusters() {
+    let fx = fixtures();
+    let data = mat(&fx["cases"][0]["data"]);
+    let m = BgmmParams::new(6).n_init(3).seed(7).check().unwrap().fit(&data).unwrap();
+    let big: Vec<f64> = m.weights().into_iter().filter(|w| *w > 0.05).collect();
+    assert_eq!(big.len(), 3, "weights {:?}", m.weights());
+    for w in big {
+        assert!((w - 1.0 / 3.0).abs() < 0.03);
+    }
+    // Same seed, same model.
+    let m2 = BgmmParams::new(6).n_init(3).seed(7).check().unwrap().fit(&data).unwrap();
+    assert_eq!(m.lower_bound(), m2.lower_bound());
+    assert!(m.converged());
+}
+
+#[test]
+fn more_restarts_never_lower_the_bound() {
+    let fx = fixtures();
+    let data = mat(&fx["cases"][2]["data"]);
+    let one = BgmmParams::new(6).seed(3).check().unwrap().fit(&data).unwrap();
+    let five = BgmmParams::new(6).seed(3).n_init(5).check().unwrap().fit(&data).unwrap();
+    // The first restart of both uses the same generator state.
+    assert!(five.lower_bound() >= one.lower_bound() - 1e-9);
+}
