@@ -230,6 +230,21 @@ impl Gaussian {
         }
     }
 
+    /// As [`Gaussian::from_precision_cholesky`] with `log|Sigma|` already known.
+    pub(crate) fn from_precision_cholesky_log_det(
+        mean: DVector<f64>,
+        lp: DMatrix<f64>,
+        log_det_cov: f64,
+    ) -> Self {
+        Self {
+            mean,
+            factor: Factor::Precision(lp),
+            log_det_cov,
+            cov: OnceLock::new(),
+            precision: OnceLock::new(),
+        }
+    }
+
     /// The dimension `d`.
     pub fn dim(&self) -> usize {
         self.mean.len()
@@ -416,9 +431,9 @@ where
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
-    use std::f64::consts::PI;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+    use std::f64::consts::PI;
 
     fn spd(d: usize, seed: u64) -> DMatrix<f64> {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -336,7 +336,8 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
 }
 
 /// The pairwise product kernel on row-major buffers. `a` receives `Lambda_i + Lambda_j` and is
-/// overwritten by its lower Cholesky factor; `w` receives `L^{-1} eta` and then `mu_ij`.
+/// overwritten by its lower Cholesky factor; `w` receives `L^{-1} eta` and then `mu_ij`; `inv`
+/// receives `1 / L_rr`.
 /// Returns `(log|Lambda_ij|, eta^T Lambda_ij^{-1} eta)`, or `None` if `Lambda_ij` is not
 /// numerically positive definite. `#[inline(always)]` so that a call with a constant `d`
 /// compiles to fully unrolled loops.
@@ -350,32 +351,41 @@ fn pair_kernel(
     eta_j: &[f64],
     a: &mut [f64],
     w: &mut [f64],
+    inv: &mut [f64],
 ) -> Option<(f64, f64)> {
     let (lam_i, lam_j, eta_i, eta_j) = (&lam_i[..d * d], &lam_j[..d * d], &eta_i[..d], &eta_j[..d]);
-    let (a, w) = (&mut a[..d * d], &mut w[..d]);
-    // Cholesky-Crout on the lower triangle of Lambda_i + Lambda_j.
-    let mut log_det = 0.0;
+    let (a, w, inv) = (&mut a[..d * d], &mut w[..d], &mut inv[..d]);
+    // Cholesky-Crout on the lower triangle of Lambda_i + Lambda_j; `inv` holds 1 / L_cc.
+    let mut det = 1.0;
     for r in 0..d {
-        for c in 0..=r {
+        for c in 0..r {
             let mut s = lam_i[r * d + c] + lam_j[r * d + c];
             for k in 0..c {
                 s -= a[r * d + k] * a[c * d + k];
             }
-            if r == c {
-                if !(s > 0.0) || !s.is_finite() {
-                    return None;
-                }
-                let l = s.sqrt();
-                a[r * d + r] = l;
-                log_det += l.ln();
-            } else {
-                a[r * d + c] = s / a[c * d + c];
-            }
+            a[r * d + c] = s * inv[c];
         }
+        let mut s = lam_i[r * d + r] + lam_j[r * d + r];
+        for k in 0..r {
+            s -= a[r * d + k] * a[r * d + k];
+        }
+        if !(s > 0.0) || !s.is_finite() {
+            return None;
+        }
+        let l = s.sqrt();
+        a[r * d + r] = l;
+        inv[r] = 1.0 / l;
+        det *= s;
         for c in r + 1..d {
             a[r * d + c] = 0.0;
         }
     }
+    // |Lambda| = prod L_rr^2; one logarithm unless the product leaves the normal range.
+    let log_det = if det.is_normal() {
+        det.ln()
+    } else {
+        (0..d).map(|r| 2.0 * a[r * d + r].ln()).sum()
+    };
     // Forward solve L y = eta.
     let mut quad = 0.0;
     for r in 0..d {
@@ -383,7 +393,7 @@ fn pair_kernel(
         for k in 0..r {
             s -= a[r * d + k] * w[k];
         }
-        let y = s / a[r * d + r];
+        let y = s * inv[r];
         w[r] = y;
         quad += y * y;
     }
@@ -393,9 +403,9 @@ fn pair_kernel(
         for k in r + 1..d {
             s -= a[k * d + r] * w[k];
         }
-        w[r] = s / a[r * d + r];
+        w[r] = s * inv[r];
     }
-    Some((2.0 * log_det, quad))
+    Some((log_det, quad))
 }
 
 /// Runs the kernel for all pairs; `d` is a parameter so that calls with a literal dimension get
@@ -411,25 +421,29 @@ fn all_pairs(
     let (k1, k2) = (left.offset.len(), right.offset.len());
     let mut a = vec![0.0; d * d];
     let mut w = vec![0.0; d];
+    let mut inv = vec![0.0; d];
     let norm = -0.5 * d as f64 * LN_2PI;
     for i in 0..k1 {
         let (lam_i, eta_i) = (&left.precision[i * d * d..], &left.eta[i * d..]);
         for j in 0..k2 {
             let (lam_j, eta_j) = (&right.precision[j * d * d..], &right.eta[j * d..]);
-            let (log_det_lam, quad) = pair_kernel(d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w)
-                .ok_or_else(|| PolicyError::NotPositiveDefinite {
-                    context: format!(
-                        "sum of precisions of components {i} and {j} in a mixture product"
-                    ),
-                    advice: "the components' covariances are too ill-conditioned; \
+            let (log_det_lam, quad) = pair_kernel(
+                d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w, &mut inv,
+            )
+            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                context: format!(
+                    "sum of precisions of components {i} and {j} in a mixture product"
+                ),
+                advice: "the components' covariances are too ill-conditioned; \
                                  regularise them"
-                        .into(),
-                })?;
+                    .into(),
+            })?;
             log_w.push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad);
             let lp = DMatrix::from_fn(d, d, |r, c| a[r * d + c]);
-            comps.push(Gaussian::from_precision_cholesky(
+            comps.push(Gaussian::from_precision_cholesky_log_det(
                 DVector::from_column_slice(&w),
                 lp,
+                -log_det_lam,
             ));
         }
     }
