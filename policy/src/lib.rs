@@ -9,6 +9,7 @@
 pub mod bgmm;
 pub mod error;
 pub mod gaussian;
+pub mod gmm;
 pub mod io;
 pub mod kmeans;
 pub mod mixture;
@@ -17,6 +18,7 @@ pub mod student_t;
 pub use bgmm::{BayesianGmm, BgmmParams, Conditional, Conditioner, ValidBgmmParams, WeightPrior};
 pub use error::{PolicyError, Result};
 pub use gaussian::{Gaussian, product_of_gaussians};
+pub use gmm::{Gmm, GmmParams, Gmr, ValidGmmParams};
 pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
 pub use mixture::GaussianMixture;
 pub use student_t::{StudentT, StudentTMixture};
