@@ -268,12 +268,8 @@ mod tests {
         assert_eq!(km.centers.shape(), (3, 2));
         // Every blob maps to one label, and the three labels differ.
         let blob_labels: Vec<usize> = (0..3).map(|b| km.labels[b * 30]).collect();
-        for b in 0..3 {
-            assert!(
-                km.labels[b * 30..(b + 1) * 30]
-                    .iter()
-                    .all(|&l| l == blob_labels[b])
-            );
+        for (b, &label) in blob_labels.iter().enumerate() {
+            assert!(km.labels[b * 30..(b + 1) * 30].iter().all(|&l| l == label));
         }
         let mut sorted = blob_labels.clone();
         sorted.sort_unstable();

@@ -144,15 +144,19 @@ impl GaussianMixture {
                 reason: format!("log weight {k} is {w}; log weights must be finite or -inf"),
             });
         }
-        let lse = log_sum_exp(&log_w);
-        if !lse.is_finite() {
+        let max = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if max == f64::NEG_INFINITY {
             return Err(PolicyError::InvalidParameter {
                 name: "log_w",
                 reason: "all log weights are -inf; give at least one finite log weight".into(),
             });
         }
-        let log_weights: Vec<f64> = log_w.iter().map(|v| v - lse).collect();
-        let weights = log_weights.iter().map(|v| v.exp()).collect();
+        // One exponential per entry: w_k = exp(l_k - max) / sum_j exp(l_j - max).
+        let mut weights: Vec<f64> = log_w.iter().map(|v| (v - max).exp()).collect();
+        let total: f64 = weights.iter().sum();
+        let lse = max + total.ln();
+        weights.iter_mut().for_each(|w| *w /= total);
+        let log_weights = log_w.iter().map(|v| v - lse).collect();
         Ok(Self {
             weights,
             log_weights,
@@ -336,7 +340,8 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
 }
 
 /// The pairwise product kernel on row-major buffers. `a` receives `Lambda_i + Lambda_j` and is
-/// overwritten by its lower Cholesky factor; `w` receives `L^{-1} eta` and then `mu_ij`; `inv`
+/// overwritten by its lower Cholesky factor (its strict upper triangle must be zero and is
+/// left untouched); `w` receives `L^{-1} eta` and then `mu_ij`; `inv`
 /// receives `1 / L_rr`.
 /// Returns `(log|Lambda_ij|, eta^T Lambda_ij^{-1} eta)`, or `None` if `Lambda_ij` is not
 /// numerically positive definite. `#[inline(always)]` so that a call with a constant `d`
@@ -369,16 +374,14 @@ fn pair_kernel(
         for k in 0..r {
             s -= a[r * d + k] * a[r * d + k];
         }
-        if !(s > 0.0) || !s.is_finite() {
+        // Also rejects NaN: `s > 0` is false for it.
+        if !s.is_finite() || s.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let l = s.sqrt();
         a[r * d + r] = l;
         inv[r] = 1.0 / l;
         det *= s;
-        for c in r + 1..d {
-            a[r * d + c] = 0.0;
-        }
     }
     // |Lambda| = prod L_rr^2; one logarithm unless the product leaves the normal range.
     let log_det = if det.is_normal() {
