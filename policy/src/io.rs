@@ -19,15 +19,24 @@ pub const MODEL_FORMAT: &str = "lfd-policy-bgmm";
 pub const MODEL_FORMAT_VERSION: u32 = 1;
 
 fn fmt_err(path: &str, reason: impl Into<String>) -> PolicyError {
-    PolicyError::Format { path: path.to_string(), reason: reason.into() }
+    PolicyError::Format {
+        path: path.to_string(),
+        reason: reason.into(),
+    }
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> PolicyError {
-    PolicyError::Io { path: path.display().to_string(), source }
+    PolicyError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
 fn extension(path: &Path) -> String {
-    path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase()
+    path.extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase()
 }
 
 /// Reads an `N x d` data matrix (one point per row): `.npy` by extension, CSV otherwise.
@@ -125,26 +134,38 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<DMatrix<f64>> {
             if bytes.len() < 12 {
                 return Err(fmt_err(name, "truncated .npy header"));
             }
-            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+            (
+                u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+                12,
+            )
         }
-        v => return Err(fmt_err(name, format!(".npy format version {v} is not supported"))),
+        v => {
+            return Err(fmt_err(
+                name,
+                format!(".npy format version {v} is not supported"),
+            ));
+        }
     };
     let header = bytes
         .get(start..start + hlen)
         .ok_or_else(|| fmt_err(name, "truncated .npy header"))?;
     let header = std::str::from_utf8(header).map_err(|_| fmt_err(name, "bad .npy header"))?;
-    let descr = header_value(header, "descr").ok_or_else(|| fmt_err(name, "no 'descr' in header"))?;
+    let descr =
+        header_value(header, "descr").ok_or_else(|| fmt_err(name, "no 'descr' in header"))?;
     let descr = descr.split(['\'', '"']).nth(1).unwrap_or("");
     if descr != "<f8" {
         return Err(fmt_err(
             name,
-            format!("dtype {descr:?} is not supported: save the array as little-endian float64 '<f8'"),
+            format!(
+                "dtype {descr:?} is not supported: save the array as little-endian float64 '<f8'"
+            ),
         ));
     }
     let fortran = header_value(header, "fortran_order")
         .ok_or_else(|| fmt_err(name, "no 'fortran_order' in header"))?
         .starts_with("True");
-    let shape = header_value(header, "shape").ok_or_else(|| fmt_err(name, "no 'shape' in header"))?;
+    let shape =
+        header_value(header, "shape").ok_or_else(|| fmt_err(name, "no 'shape' in header"))?;
     let inner = shape
         .strip_prefix('(')
         .and_then(|s| s.split(')').next())
@@ -159,7 +180,10 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<DMatrix<f64>> {
     if dims.len() != 2 {
         return Err(fmt_err(
             name,
-            format!("the array has {} dimensions: give a 2-D array (points x columns)", dims.len()),
+            format!(
+                "the array has {} dimensions: give a 2-D array (points x columns)",
+                dims.len()
+            ),
         ));
     }
     let (n, d) = (dims[0], dims[1]);
@@ -188,7 +212,10 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<DMatrix<f64>> {
         for j in 0..d {
             if !m[(i, j)].is_finite() {
                 return Err(PolicyError::NonFinite {
-                    context: format!("{name}: row {i}, column {j} is {}; remove or fix that row", m[(i, j)]),
+                    context: format!(
+                        "{name}: row {i}, column {j} is {}; remove or fix that row",
+                        m[(i, j)]
+                    ),
                 });
             }
         }
@@ -272,7 +299,11 @@ fn codec(path: &Path) -> Result<Codec> {
 
 /// Encodes a model for `path`'s extension (`.cbor` or `.json`).
 pub fn encode_model(model: &BayesianGmm, path: &Path) -> Result<Vec<u8>> {
-    let file = ModelFileRef { format: MODEL_FORMAT, format_version: MODEL_FORMAT_VERSION, model };
+    let file = ModelFileRef {
+        format: MODEL_FORMAT,
+        format_version: MODEL_FORMAT_VERSION,
+        model,
+    };
     let name = path.display().to_string();
     match codec(path)? {
         Codec::Json => serde_json::to_vec_pretty(&file).map_err(|e| fmt_err(&name, e.to_string())),
@@ -291,7 +322,10 @@ pub fn decode_model(bytes: &[u8], path: &Path) -> Result<BayesianGmm> {
             .map_err(|e| fmt_err(&name, format!("corrupt or truncated CBOR model: {e}")))?,
     };
     if file.format != MODEL_FORMAT {
-        return Err(fmt_err(&name, format!("not a BGMM model file (format {:?})", file.format)));
+        return Err(fmt_err(
+            &name,
+            format!("not a BGMM model file (format {:?})", file.format),
+        ));
     }
     if file.format_version != MODEL_FORMAT_VERSION {
         return Err(fmt_err(
@@ -302,7 +336,9 @@ pub fn decode_model(bytes: &[u8], path: &Path) -> Result<BayesianGmm> {
             ),
         ));
     }
-    file.model.validate().map_err(|e| fmt_err(&name, e.to_string()))?;
+    file.model
+        .validate()
+        .map_err(|e| fmt_err(&name, e.to_string()))?;
     Ok(file.model)
 }
 
@@ -339,7 +375,10 @@ mod tests {
         let e = parse_csv("1,2\n3\n", "t").unwrap_err().to_string();
         assert!(e.contains("line 2") && e.contains("ragged"), "{e}");
         let e = parse_csv("1,2\n3,abc\n", "t").unwrap_err().to_string();
-        assert!(e.contains("line 2 (data row 1), column 1") && e.contains("abc"), "{e}");
+        assert!(
+            e.contains("line 2 (data row 1), column 1") && e.contains("abc"),
+            "{e}"
+        );
         assert!(parse_csv("a,b\n", "t").is_err());
     }
 
@@ -375,8 +414,18 @@ mod tests {
     fn npy_rejects_other_dtypes_and_shapes() {
         let b = write_npy(&DMatrix::from_element(2, 2, 1.0), false);
         let s = String::from_utf8_lossy(&b).replace("<f8", ">f8");
-        assert!(parse_npy(s.as_bytes(), "t").unwrap_err().to_string().contains("'<f8'"));
+        assert!(
+            parse_npy(s.as_bytes(), "t")
+                .unwrap_err()
+                .to_string()
+                .contains("'<f8'")
+        );
         let s = String::from_utf8_lossy(&b).replace("(2, 2)", "(4,)  ");
-        assert!(parse_npy(s.as_bytes(), "t").unwrap_err().to_string().contains("2-D"));
+        assert!(
+            parse_npy(s.as_bytes(), "t")
+                .unwrap_err()
+                .to_string()
+                .contains("2-D")
+        );
     }
 }

@@ -21,4 +21,6 @@ pub use gaussian::{Gaussian, product_of_gaussians};
 pub use gmm::{Gmm, GmmParams, Gmr, ValidGmmParams};
 pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
 pub use mixture::GaussianMixture;
+/// The linear algebra crate of every public signature, re-exported for binaries and tests.
+pub use nalgebra;
 pub use student_t::{StudentT, StudentTMixture};

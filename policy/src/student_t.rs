@@ -56,23 +56,29 @@ impl TryFrom<StudentTRaw> for StudentT {
 
 impl From<StudentT> for StudentTRaw {
     fn from(t: StudentT) -> Self {
-        StudentTRaw { nu: t.nu, mean: t.mean, scale: t.scale }
+        StudentTRaw {
+            nu: t.nu,
+            mean: t.mean,
+            scale: t.scale,
+        }
     }
 }
 
 /// Lower Cholesky factor of a symmetric positive definite matrix, or a typed error.
 pub(crate) fn cholesky_lower(m: &DMatrix<f64>, context: &str) -> Result<DMatrix<f64>> {
     if m.iter().any(|v| !v.is_finite()) {
-        return Err(PolicyError::NonFinite { context: context.to_string() });
+        return Err(PolicyError::NonFinite {
+            context: context.to_string(),
+        });
     }
-    Cholesky::<f64, Dyn>::new(m.clone()).map(|c| c.unpack()).ok_or_else(|| {
-        PolicyError::NotPositiveDefinite {
+    Cholesky::<f64, Dyn>::new(m.clone())
+        .map(|c| c.unpack())
+        .ok_or_else(|| PolicyError::NotPositiveDefinite {
             context: context.to_string(),
             advice: "check the data for duplicated or constant columns, or increase the \
                      covariance prior"
                 .to_string(),
-        }
-    })
+        })
 }
 
 /// `ln |Σ|` from the lower Cholesky factor `L` of `Σ`.
@@ -153,11 +159,17 @@ impl StudentT {
             return Err(PolicyError::DimensionMismatch {
                 context: "Student-t scale matrix".to_string(),
                 expected: p,
-                got: if scale.nrows() != p { scale.nrows() } else { scale.ncols() },
+                got: if scale.nrows() != p {
+                    scale.nrows()
+                } else {
+                    scale.ncols()
+                },
             });
         }
         if mean.iter().any(|v| !v.is_finite()) {
-            return Err(PolicyError::NonFinite { context: "Student-t mean".to_string() });
+            return Err(PolicyError::NonFinite {
+                context: "Student-t mean".to_string(),
+            });
         }
         let chol = cholesky_lower(&scale, "Student-t scale matrix")?;
         let pf = p as f64;
@@ -165,7 +177,13 @@ impl StudentT {
             - ln_gamma(0.5 * nu)
             - 0.5 * pf * (nu * std::f64::consts::PI).ln()
             - 0.5 * log_det_from_chol(&chol);
-        Ok(Self { nu, mean, scale, chol, log_norm })
+        Ok(Self {
+            nu,
+            mean,
+            scale,
+            chol,
+            log_norm,
+        })
     }
 
     /// Dimension `p`.
@@ -208,7 +226,9 @@ impl StudentT {
             });
         }
         let mean = DVector::from_iterator(dims.len(), dims.iter().map(|&i| self.mean[i]));
-        let scale = DMatrix::from_fn(dims.len(), dims.len(), |i, j| self.scale[(dims[i], dims[j])]);
+        let scale = DMatrix::from_fn(dims.len(), dims.len(), |i, j| {
+            self.scale[(dims[i], dims[j])]
+        });
         Self::new(self.nu, mean, scale)
     }
 
@@ -235,7 +255,10 @@ impl StudentT {
         })?;
         let dx = DVector::from_iterator(
             input_dims.len(),
-            input_dims.iter().zip(x.iter()).map(|(&i, v)| v - self.mean[i]),
+            input_dims
+                .iter()
+                .zip(x.iter())
+                .map(|(&i, v)| v - self.mean[i]),
         );
         let sol = chol.solve(&dx); // Σ_xx⁻¹ (x - μ_x)
         let delta = dx.dot(&sol);
@@ -251,7 +274,9 @@ impl StudentT {
     /// One sample: `μ + L g / sqrt(u / ν)` with `g ~ N(0, I)`, `u ~ χ²_ν`.
     pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> DVector<f64> {
         let g = DVector::from_fn(self.dim(), |_, _| rng.sample::<f64, _>(StandardNormal));
-        let u = ChiSquared::new(self.nu).map(|c| c.sample(rng)).unwrap_or(self.nu);
+        let u = ChiSquared::new(self.nu)
+            .map(|c| c.sample(rng))
+            .unwrap_or(self.nu);
         &self.mean + (&self.chol * g) / (u / self.nu).sqrt()
     }
 }

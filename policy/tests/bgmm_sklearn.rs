@@ -23,7 +23,11 @@ fn fixtures() -> Value {
 }
 
 fn vec_f(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 
 fn mat(v: &Value) -> DMatrix<f64> {
@@ -55,8 +59,12 @@ fn matches_sklearn_on_all_cases() {
         let name = c["name"].as_str().unwrap();
         let data = mat(&c["data"]);
         let k = c["k"].as_u64().unwrap() as usize;
-        let labels: Vec<usize> =
-            c["init_labels"].as_array().unwrap().iter().map(|v| v.as_u64().unwrap() as usize).collect();
+        let labels: Vec<usize> = c["init_labels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap() as usize)
+            .collect();
         let mut resp = DMatrix::zeros(data.nrows(), k);
         for (i, &l) in labels.iter().enumerate() {
             resp[(i, l)] = 1.0;
@@ -85,7 +93,11 @@ fn matches_sklearn_on_all_cases() {
         if c["mean_prior_given"].as_bool().unwrap() {
             p = p.mean_prior(DVector::from_vec(vec_f(&c["mean_prior"])));
         }
-        let m = p.check().unwrap().fit_from_responsibilities(&data, &resp).unwrap();
+        let m = p
+            .check()
+            .unwrap()
+            .fit_from_responsibilities(&data, &resp)
+            .unwrap();
         assert_eq!(m.n_iter(), c["max_iter"].as_u64().unwrap() as usize);
         // The resolved priors agree (checks the defaults too).
         for (j, w) in vec_f(&c["mean_prior"]).iter().enumerate() {
@@ -98,10 +110,20 @@ fn matches_sklearn_on_all_cases() {
         for (k_, (g, w)) in m.weights().iter().zip(vec_f(&c["weights"])).enumerate() {
             close(&format!("{name} weights[{k_}]"), *g, w);
         }
-        for (k_, (g, w)) in m.degrees_of_freedom().iter().zip(vec_f(&c["degrees_of_freedom"])).enumerate() {
+        for (k_, (g, w)) in m
+            .degrees_of_freedom()
+            .iter()
+            .zip(vec_f(&c["degrees_of_freedom"]))
+            .enumerate()
+        {
             close(&format!("{name} dof[{k_}]"), *g, w);
         }
-        for (k_, (g, w)) in m.mean_precision().iter().zip(vec_f(&c["mean_precision"])).enumerate() {
+        for (k_, (g, w)) in m
+            .mean_precision()
+            .iter()
+            .zip(vec_f(&c["mean_precision"]))
+            .enumerate()
+        {
             close(&format!("{name} mean_precision[{k_}]"), *g, w);
         }
         let (a, b) = m.weight_concentration();
@@ -118,13 +140,22 @@ fn matches_sklearn_on_all_cases() {
                 close(&format!("{name} means[{k_}][{j}]"), mk[j], means[(k_, j)]);
             }
         }
-        let covs: Vec<DMatrix<f64>> = c["covariances"].as_array().unwrap().iter().map(mat).collect();
+        let covs: Vec<DMatrix<f64>> = c["covariances"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(mat)
+            .collect();
         for (k_, (g, w)) in m.covariances().iter().zip(&covs).enumerate() {
             for (x, y) in g.iter().zip(w.iter()) {
                 close(&format!("{name} covariances[{k_}]"), *x, *y);
             }
         }
-        close(&format!("{name} lower_bound"), m.lower_bound(), c["lower_bound"].as_f64().unwrap());
+        close(
+            &format!("{name} lower_bound"),
+            m.lower_bound(),
+            c["lower_bound"].as_f64().unwrap(),
+        );
     }
     assert!(seen_dp && seen_dd);
 }
@@ -133,14 +164,26 @@ fn matches_sklearn_on_all_cases() {
 fn kmeans_init_fit_finds_the_three_clusters() {
     let fx = fixtures();
     let data = mat(&fx["cases"][0]["data"]);
-    let m = BgmmParams::new(6).n_init(3).seed(7).check().unwrap().fit(&data).unwrap();
+    let m = BgmmParams::new(6)
+        .n_init(3)
+        .seed(7)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
     let big: Vec<f64> = m.weights().into_iter().filter(|w| *w > 0.05).collect();
     assert_eq!(big.len(), 3, "weights {:?}", m.weights());
     for w in big {
         assert!((w - 1.0 / 3.0).abs() < 0.03);
     }
     // Same seed, same model.
-    let m2 = BgmmParams::new(6).n_init(3).seed(7).check().unwrap().fit(&data).unwrap();
+    let m2 = BgmmParams::new(6)
+        .n_init(3)
+        .seed(7)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
     assert_eq!(m.lower_bound(), m2.lower_bound());
     assert!(m.converged());
 }
@@ -149,8 +192,19 @@ fn kmeans_init_fit_finds_the_three_clusters() {
 fn more_restarts_never_lower_the_bound() {
     let fx = fixtures();
     let data = mat(&fx["cases"][2]["data"]);
-    let one = BgmmParams::new(6).seed(3).check().unwrap().fit(&data).unwrap();
-    let five = BgmmParams::new(6).seed(3).n_init(5).check().unwrap().fit(&data).unwrap();
+    let one = BgmmParams::new(6)
+        .seed(3)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
+    let five = BgmmParams::new(6)
+        .seed(3)
+        .n_init(5)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
     // The first restart of both uses the same generator state.
     assert!(five.lower_bound() >= one.lower_bound() - 1e-9);
 }

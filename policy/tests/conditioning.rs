@@ -4,7 +4,9 @@
 //! from the data, the Jacobian against finite differences, and model save/load.
 
 use nalgebra::{DMatrix, DVector};
-use policy::bgmm::{BayesianGmm, BgmmParams, Conditioner, CovPrior, MAX_T_VARIANCE_FACTOR, WeightPrior};
+use policy::bgmm::{
+    BayesianGmm, BgmmParams, Conditioner, CovPrior, MAX_T_VARIANCE_FACTOR, WeightPrior,
+};
 use policy::io::{decode_model, encode_model, load_model, save_model};
 use policy::{PolicyError, StudentT};
 use rand::SeedableRng;
@@ -13,11 +15,18 @@ use serde_json::Value;
 use std::path::Path;
 
 fn fixtures() -> Value {
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/bgmm_sklearn.json");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/bgmm_sklearn.json"
+    );
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 fn vec_f(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect()
 }
 fn mat(v: &Value) -> DMatrix<f64> {
     let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vec_f).collect();
@@ -58,13 +67,23 @@ fn fixture_model(fx: &Value, idx: usize) -> (BayesianGmm, DMatrix<f64>) {
     if c["mean_prior_given"].as_bool().unwrap() {
         p = p.mean_prior(DVector::from_vec(vec_f(&c["mean_prior"])));
     }
-    (p.check().unwrap().fit_from_responsibilities(&data, &resp).unwrap(), data)
+    (
+        p.check()
+            .unwrap()
+            .fit_from_responsibilities(&data, &resp)
+            .unwrap(),
+        data,
+    )
 }
 
 fn fixture_t(fx: &Value) -> StudentT {
     let t = &fx["student_t"];
-    StudentT::new(t["nu"].as_f64().unwrap(), DVector::from_vec(vec_f(&t["mean"])), mat(&t["scale"]))
-        .unwrap()
+    StudentT::new(
+        t["nu"].as_f64().unwrap(),
+        DVector::from_vec(vec_f(&t["mean"])),
+        mat(&t["scale"]),
+    )
+    .unwrap()
 }
 
 #[test]
@@ -73,9 +92,16 @@ fn student_t_log_pdf_and_marginal_match_scipy() {
     let f = &fx["student_t"];
     let t = fixture_t(&fx);
     let pts = mat(&f["points"]);
-    let dims: Vec<usize> = vec_f(&f["marginal_dims"]).iter().map(|v| *v as usize).collect();
+    let dims: Vec<usize> = vec_f(&f["marginal_dims"])
+        .iter()
+        .map(|v| *v as usize)
+        .collect();
     let marg = t.marginal(&dims).unwrap();
-    for (i, (lp, mlp)) in vec_f(&f["logpdf"]).iter().zip(vec_f(&f["marginal_logpdf"])).enumerate() {
+    for (i, (lp, mlp)) in vec_f(&f["logpdf"])
+        .iter()
+        .zip(vec_f(&f["marginal_logpdf"]))
+        .enumerate()
+    {
         let z = pts.row(i).transpose();
         close("logpdf", t.log_pdf(&z), *lp, 1e-12);
         let zm = DVector::from_fn(dims.len(), |j, _| z[dims[j]]);
@@ -88,7 +114,10 @@ fn student_t_conditional_matches_numpy_and_scipy() {
     let fx = fixtures();
     let f = &fx["student_t"];
     let t = fixture_t(&fx);
-    let inputs: Vec<usize> = vec_f(&f["cond_inputs"]).iter().map(|v| *v as usize).collect();
+    let inputs: Vec<usize> = vec_f(&f["cond_inputs"])
+        .iter()
+        .map(|v| *v as usize)
+        .collect();
     let x = DVector::from_vec(vec_f(&f["cond_x"]));
     let c = t.condition(&inputs, &x).unwrap();
     close("cond nu", c.nu(), f["cond_nu"].as_f64().unwrap(), 1e-14);
@@ -125,7 +154,12 @@ fn single_component_conditioner_equals_closed_form() {
     }
     // ln p(x) is the marginal density of the inputs.
     let marg = t.marginal(&inputs).unwrap();
-    close("log_px", c.log_px(), marg.log_pdf(&DVector::from_vec(x)), 1e-12);
+    close(
+        "log_px",
+        c.log_px(),
+        marg.log_pdf(&DVector::from_vec(x)),
+        1e-12,
+    );
     // The moment match of one component is its mean and ν/(ν-2) Σ.
     let cov = closed.covariance().unwrap();
     for (g, w) in c.covariance().iter().zip(cov.iter()) {
@@ -139,14 +173,24 @@ fn fitted_model_conditionals_match_numpy() {
     let fx = fixtures();
     for cset in fx["conditionals"].as_array().unwrap() {
         let name = cset["case"].as_str().unwrap();
-        let idx = fx["cases"].as_array().unwrap().iter().position(|c| c["name"] == name).unwrap();
+        let idx = fx["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .position(|c| c["name"] == name)
+            .unwrap();
         let (m, _) = fixture_model(&fx, idx);
         let inputs: Vec<usize> = vec_f(&cset["inputs"]).iter().map(|v| *v as usize).collect();
         let cond = m.conditioner(&inputs).unwrap();
         for q in cset["queries"].as_array().unwrap() {
             let x = vec_f(&q["x"]);
             let c = cond.condition(&x).unwrap();
-            close(&format!("{name} log_px at {x:?}"), c.log_px(), q["log_px"].as_f64().unwrap(), 1e-6);
+            close(
+                &format!("{name} log_px at {x:?}"),
+                c.log_px(),
+                q["log_px"].as_f64().unwrap(),
+                1e-6,
+            );
             for (g, w) in c.weights().iter().zip(vec_f(&q["weights"])) {
                 assert!((g - w).abs() < 1e-6, "{name} weights at {x:?}: {g} vs {w}");
             }
@@ -183,7 +227,11 @@ fn moment_match_has_the_mixture_moments_monte_carlo() {
         }
     }
     let c = cond.condition(&best).unwrap();
-    assert!(c.weights().iter().filter(|w| **w > 0.05).count() >= 2, "{:?}", c.weights());
+    assert!(
+        c.weights().iter().filter(|w| **w > 0.05).count() >= 2,
+        "{:?}",
+        c.weights()
+    );
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let n = 200_000;
     let dy = 2;
@@ -199,10 +247,18 @@ fn moment_match_has_the_mixture_moments_monte_carlo() {
     let mm = c.moment_match().unwrap();
     let sd = mm.cov().diagonal().map(f64::sqrt);
     for i in 0..dy {
-        assert!((mean[i] - mm.mean()[i]).abs() < 5.0 * sd[i] / (n as f64).sqrt() + 1e-3, "mean {i}");
+        assert!(
+            (mean[i] - mm.mean()[i]).abs() < 5.0 * sd[i] / (n as f64).sqrt() + 1e-3,
+            "mean {i}"
+        );
         for j in 0..dy {
             let tol = 0.02 * sd[i] * sd[j];
-            assert!((cov[(i, j)] - mm.cov()[(i, j)]).abs() < tol, "cov {i},{j}: {} vs {}", cov[(i, j)], mm.cov()[(i, j)]);
+            assert!(
+                (cov[(i, j)] - mm.cov()[(i, j)]).abs() < tol,
+                "cov {i},{j}: {} vs {}",
+                cov[(i, j)],
+                mm.cov()[(i, j)]
+            );
         }
     }
     // The per-component Gaussian mixture has the same two moments.
@@ -214,7 +270,10 @@ fn moment_match_has_the_mixture_moments_monte_carlo() {
     for (a, b) in g.cov().iter().zip(mm.cov().iter()) {
         close("gm cov", *a, *b, 1e-9);
     }
-    let h = 0.5 * (mm.cov() * (2.0 * std::f64::consts::PI * std::f64::consts::E)).determinant().ln();
+    let h = 0.5
+        * (mm.cov() * (2.0 * std::f64::consts::PI * std::f64::consts::E))
+            .determinant()
+            .ln();
     close("entropy", c.entropy().unwrap(), h, 1e-10);
 }
 
@@ -239,7 +298,10 @@ fn dp_conditional_far_away_is_finite_and_reverts_to_the_prior() {
         let prior_weight = *c.weights().last().unwrap();
         let gap = ((c.mean()[0] - p.mean()[0]) / p.covariance()[(0, 0)].sqrt()).abs()
             + (c.covariance()[(0, 0)] / p.covariance()[(0, 0)] - 1.0).abs();
-        assert!(gap < 0.05, "conditional at {far} sd is not prior-like: gap {gap}");
+        assert!(
+            gap < 0.05,
+            "conditional at {far} sd is not prior-like: gap {gap}"
+        );
         if far == 1000.0 {
             // All weight is on the prior component and on the empty (prior-like) ones.
             let nu0 = m.hyperparameters().2;
@@ -247,7 +309,10 @@ fn dp_conditional_far_away_is_finite_and_reverts_to_the_prior() {
                 .filter(|&k| m.degrees_of_freedom()[k] - nu0 > 1.0)
                 .map(|k| c.weights()[k])
                 .sum();
-            assert!(fitted < 1e-3 && prior_weight > 0.0, "weight on fitted components {fitted}");
+            assert!(
+                fitted < 1e-3 && prior_weight > 0.0,
+                "weight on fitted components {fitted}"
+            );
             assert!(gap < 0.01, "gap {gap}");
         }
     }
@@ -275,7 +340,11 @@ fn jacobian_matches_finite_differences() {
             let mm = cond.condition(&xm).unwrap().mean().to_vec();
             for r in 0..2 {
                 let fd = (mp[r] - mm[r]) / (2.0 * h);
-                assert!((j[(r, s)] - fd).abs() < 1e-6 * (1.0 + fd.abs()), "J[{r},{s}] at {x:?}: {} vs {fd}", j[(r, s)]);
+                assert!(
+                    (j[(r, s)] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "J[{r},{s}] at {x:?}: {} vs {fd}",
+                    j[(r, s)]
+                );
             }
         }
     }
@@ -291,8 +360,14 @@ fn update_reuses_the_conditional() {
     let fresh = cond.condition(&[5.0, 5.0]).unwrap();
     assert_eq!(c.mean(), fresh.mean());
     assert_eq!(c.log_px(), fresh.log_px());
-    assert!(matches!(c.update(&[1.0]), Err(PolicyError::DimensionMismatch { .. })));
-    assert!(matches!(c.update(&[f64::NAN, 1.0]), Err(PolicyError::NonFinite { .. })));
+    assert!(matches!(
+        c.update(&[1.0]),
+        Err(PolicyError::DimensionMismatch { .. })
+    ));
+    assert!(matches!(
+        c.update(&[f64::NAN, 1.0]),
+        Err(PolicyError::NonFinite { .. })
+    ));
     assert!(m.conditioner(&[0, 1, 2, 3]).is_err());
     assert!(m.conditioner(&[7]).is_err());
     assert!(m.conditioner(&[1, 1]).is_err());
@@ -301,12 +376,22 @@ fn update_reuses_the_conditional() {
 #[test]
 fn heavy_tails_are_capped_and_flagged() {
     // ν = 0.5 jointly, ν = 1.5 after conditioning on one input: no covariance exists.
-    let t = StudentT::new(0.5, DVector::from_vec(vec![0.0, 1.0]), DMatrix::identity(2, 2)).unwrap();
+    let t = StudentT::new(
+        0.5,
+        DVector::from_vec(vec![0.0, 1.0]),
+        DMatrix::identity(2, 2),
+    )
+    .unwrap();
     let c = Conditioner::from_student_t(&t, &[0]).unwrap();
     let q = c.condition(&[2.0]).unwrap();
     assert!(q.covariance_capped());
     let s = q.component_scale(0)[(0, 0)];
-    close("capped var", q.covariance()[(0, 0)], MAX_T_VARIANCE_FACTOR * s, 1e-12);
+    close(
+        "capped var",
+        q.covariance()[(0, 0)],
+        MAX_T_VARIANCE_FACTOR * s,
+        1e-12,
+    );
 }
 
 #[test]
@@ -319,15 +404,24 @@ fn save_load_round_trip_and_corrupt_files() {
         let path = dir.join(format!("model.{ext}"));
         save_model(&m, &path).unwrap();
         let back = load_model(&path).unwrap();
-        let (a, b) = (m.conditioner(&[0, 1]).unwrap(), back.conditioner(&[0, 1]).unwrap());
-        let (ca, cb) = (a.condition(&[1.0, 2.0]).unwrap(), b.condition(&[1.0, 2.0]).unwrap());
+        let (a, b) = (
+            m.conditioner(&[0, 1]).unwrap(),
+            back.conditioner(&[0, 1]).unwrap(),
+        );
+        let (ca, cb) = (
+            a.condition(&[1.0, 2.0]).unwrap(),
+            b.condition(&[1.0, 2.0]).unwrap(),
+        );
         assert_eq!(ca.mean(), cb.mean());
         assert_eq!(ca.log_px(), cb.log_px());
         assert_eq!(m.lower_bound(), back.lower_bound());
         let bytes = encode_model(&m, &path).unwrap();
         // Truncated.
         let e = decode_model(&bytes[..bytes.len() / 2], &path).unwrap_err();
-        assert!(matches!(e, PolicyError::Format { .. }), "{ext} truncated: {e}");
+        assert!(
+            matches!(e, PolicyError::Format { .. }),
+            "{ext} truncated: {e}"
+        );
         // Corrupted in the middle.
         let mut bad = bytes.clone();
         let mid = bad.len() / 3;
@@ -335,18 +429,29 @@ fn save_load_round_trip_and_corrupt_files() {
             *b = 0xff;
         }
         let e = decode_model(&bad, &path).unwrap_err();
-        assert!(matches!(e, PolicyError::Format { .. }), "{ext} corrupt: {e}");
+        assert!(
+            matches!(e, PolicyError::Format { .. }),
+            "{ext} corrupt: {e}"
+        );
         // Trailing garbage.
         let mut long = bytes.clone();
         long.extend_from_slice(b"xx");
-        assert!(matches!(decode_model(&long, &path), Err(PolicyError::Format { .. })));
+        assert!(matches!(
+            decode_model(&long, &path),
+            Err(PolicyError::Format { .. })
+        ));
     }
     // A wrong version is refused with a message naming it.
     let path = dir.join("model.json");
     let text = String::from_utf8(encode_model(&m, &path).unwrap()).unwrap();
     let text = text.replacen("\"format_version\": 1", "\"format_version\": 99", 1);
-    let e = decode_model(text.as_bytes(), &path).unwrap_err().to_string();
+    let e = decode_model(text.as_bytes(), &path)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("version 99"), "{e}");
-    assert!(matches!(save_model(&m, Path::new("model.txt")), Err(PolicyError::InvalidParameter { .. })));
+    assert!(matches!(
+        save_model(&m, Path::new("model.txt")),
+        Err(PolicyError::InvalidParameter { .. })
+    ));
     std::fs::remove_dir_all(&dir).unwrap();
 }

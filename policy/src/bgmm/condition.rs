@@ -32,9 +32,7 @@ use super::special::{ln_gamma, log_sum_exp};
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::mixture::GaussianMixture;
-use crate::student_t::{
-    StudentT, StudentTMixture, cholesky_lower, log_det_from_chol, output_dims,
-};
+use crate::student_t::{StudentT, StudentTMixture, cholesky_lower, log_det_from_chol, output_dims};
 
 /// Cap on the Student-t variance factor `ν/(ν-2)` (reached for `ν ≤ 20/9`, and used for
 /// `ν ≤ 2`, where the covariance is infinite).
@@ -77,10 +75,13 @@ pub struct Conditioner {
 impl Conditioner {
     /// Builds the conditioner of a Student-t mixture for the given input dimensions.
     pub fn new(mix: &StudentTMixture, input_dims: &[usize]) -> Result<Self> {
-        let first = mix.components.first().ok_or_else(|| PolicyError::InvalidParameter {
-            name: "mixture",
-            reason: "the mixture has no component".into(),
-        })?;
+        let first = mix
+            .components
+            .first()
+            .ok_or_else(|| PolicyError::InvalidParameter {
+                name: "mixture",
+                reason: "the mixture has no component".into(),
+            })?;
         let d = first.dim();
         let out = output_dims(d, input_dims)?;
         let (dx, dy) = (input_dims.len(), out.len());
@@ -162,7 +163,13 @@ impl Conditioner {
 
     /// A conditioner for a single Student-t (one-component mixture).
     pub fn from_student_t(t: &StudentT, input_dims: &[usize]) -> Result<Self> {
-        Self::new(&StudentTMixture { weights: vec![1.0], components: vec![t.clone()] }, input_dims)
+        Self::new(
+            &StudentTMixture {
+                weights: vec![1.0],
+                components: vec![t.clone()],
+            },
+            input_dims,
+        )
     }
 
     /// The input dimensions `x`.
@@ -229,7 +236,9 @@ impl Conditional<'_> {
             });
         }
         if let Some(j) = x.iter().position(|v| !v.is_finite()) {
-            return Err(PolicyError::NonFinite { context: format!("query input {j}") });
+            return Err(PolicyError::NonFinite {
+                context: format!("query input {j}"),
+            });
         }
         self.x.copy_from_slice(x);
         let dxf = dx as f64;
@@ -326,8 +335,13 @@ impl Conditional<'_> {
     }
     /// The conditional as a Student-t mixture (eq. posterior_cond_pred).
     pub fn to_student_t_mixture(&self) -> Result<StudentTMixture> {
-        let components = (0..self.n_components()).map(|k| self.component(k)).collect::<Result<_>>()?;
-        Ok(StudentTMixture { weights: self.weights.clone(), components })
+        let components = (0..self.n_components())
+            .map(|k| self.component(k))
+            .collect::<Result<_>>()?;
+        Ok(StudentTMixture {
+            weights: self.weights.clone(),
+            components,
+        })
     }
     /// `ln p(y | x)` of the Student-t mixture.
     pub fn log_pdf(&self, y: &DVector<f64>) -> Result<f64> {

@@ -296,7 +296,11 @@ impl BayesianGmm {
     }
     /// `T_k / ν_k`, scikit-learn's `covariances_`.
     pub fn covariances(&self) -> Vec<DMatrix<f64>> {
-        self.scatter.iter().zip(&self.degrees_of_freedom).map(|(t, nu)| t / *nu).collect()
+        self.scatter
+            .iter()
+            .zip(&self.degrees_of_freedom)
+            .map(|(t, nu)| t / *nu)
+            .collect()
     }
     /// The posterior Wishart matrices `T_k`.
     pub fn scatter(&self) -> &[DMatrix<f64>] {
@@ -328,7 +332,12 @@ impl BayesianGmm {
         self.converged
     }
 
-    fn predictive_t(nu: f64, kappa: f64, mean: &DVector<f64>, t: &DMatrix<f64>) -> Result<StudentT> {
+    fn predictive_t(
+        nu: f64,
+        kappa: f64,
+        mean: &DVector<f64>,
+        t: &DMatrix<f64>,
+    ) -> Result<StudentT> {
         let d = mean.len() as f64;
         let dof = nu - d + 1.0;
         StudentT::new(dof, mean.clone(), t * ((kappa + 1.0) / (kappa * dof)))
@@ -360,13 +369,17 @@ impl BayesianGmm {
     /// stick mass.
     pub fn posterior_predictive(&self) -> Result<StudentTMixture> {
         let (mut weights, rest) = self.predictive_weights();
-        let mut components =
-            (0..self.n_components()).map(|k| self.predictive_component(k)).collect::<Result<Vec<_>>>()?;
+        let mut components = (0..self.n_components())
+            .map(|k| self.predictive_component(k))
+            .collect::<Result<Vec<_>>>()?;
         if rest > 0.0 {
             weights.push(rest);
             components.push(self.prior_predictive()?);
         }
-        Ok(StudentTMixture { weights, components })
+        Ok(StudentTMixture {
+            weights,
+            components,
+        })
     }
 
     /// Checks the internal consistency of a model (used after loading one from a file).
@@ -401,7 +414,12 @@ impl BayesianGmm {
         {
             return Err(bad("concentrations and precisions must be positive"));
         }
-        if self.degrees_of_freedom.iter().chain([&self.nu0]).any(|&nu| !(nu > d as f64 - 1.0)) {
+        if self
+            .degrees_of_freedom
+            .iter()
+            .chain([&self.nu0])
+            .any(|&nu| !(nu > d as f64 - 1.0))
+        {
             return Err(bad("degrees of freedom must exceed d - 1"));
         }
         self.posterior_predictive().map(|_| ())
@@ -436,7 +454,12 @@ mod tests {
         assert!(BgmmParams::new(2).kappa0(0.0).check().is_err());
         assert!(BgmmParams::new(2).max_iter(0).check().is_err());
         assert!(BgmmParams::new(2).tol(f64::NAN).check().is_err());
-        assert!(BgmmParams::new(2).cov_prior(CovPrior::Isotropic(0.0)).check().is_err());
+        assert!(
+            BgmmParams::new(2)
+                .cov_prior(CovPrior::Isotropic(0.0))
+                .check()
+                .is_err()
+        );
     }
 
     #[test]
@@ -449,12 +472,17 @@ mod tests {
         let few = DMatrix::from_fn(3, 3, |i, j| (i + j * j) as f64);
         assert!(matches!(p.fit(&few), Err(PolicyError::NotEnoughData(_))));
         let p30 = BgmmParams::new(30).check().unwrap();
-        assert!(matches!(p30.fit(&DMatrix::from_fn(20, 2, |i, j| (i * j) as f64)), Err(PolicyError::NotEnoughData(_))));
+        assert!(matches!(
+            p30.fit(&DMatrix::from_fn(20, 2, |i, j| (i * j) as f64)),
+            Err(PolicyError::NotEnoughData(_))
+        ));
     }
 
     #[test]
     fn stick_weights_and_prior_mass_sum_to_one() {
-        let x = DMatrix::from_fn(60, 2, |i, j| ((i * 13 + j * 5) % 17) as f64 + if i < 30 { 0.0 } else { 40.0 });
+        let x = DMatrix::from_fn(60, 2, |i, j| {
+            ((i * 13 + j * 5) % 17) as f64 + if i < 30 { 0.0 } else { 40.0 }
+        });
         let m = BgmmParams::new(4).check().unwrap().fit(&x).unwrap();
         let (w, rest) = m.predictive_weights();
         assert!(rest > 0.0);

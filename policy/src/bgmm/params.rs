@@ -232,15 +232,24 @@ impl<R: Rng + Clone> BgmmParams<R> {
             Err(PolicyError::InvalidParameter { name, reason })
         };
         if self.n_components == 0 {
-            return bad("k", "K = 0: the number of components must be at least 1".into());
+            return bad(
+                "k",
+                "K = 0: the number of components must be at least 1".into(),
+            );
         }
         if let Some(a) = self.alpha0
             && !(a > 0.0 && a.is_finite())
         {
-            return bad("alpha0", format!("alpha0 = {a}: the weight concentration must be > 0"));
+            return bad(
+                "alpha0",
+                format!("alpha0 = {a}: the weight concentration must be > 0"),
+            );
         }
         if !(self.kappa0 > 0.0 && self.kappa0.is_finite()) {
-            return bad("kappa0", format!("kappa0 = {}: the mean precision must be > 0", self.kappa0));
+            return bad(
+                "kappa0",
+                format!("kappa0 = {}: the mean precision must be > 0", self.kappa0),
+            );
         }
         if let Some(nu) = self.nu0
             && !nu.is_finite()
@@ -249,21 +258,39 @@ impl<R: Rng + Clone> BgmmParams<R> {
         }
         match &self.cov_prior {
             CovPrior::Isotropic(s) if !(*s > 0.0 && s.is_finite()) => {
-                return bad("cov_prior", format!("cov-prior = {s}: the scale must be > 0"));
+                return bad(
+                    "cov_prior",
+                    format!("cov-prior = {s}: the scale must be > 0"),
+                );
             }
             _ => {}
         }
         if !(self.reg_covar >= 0.0 && self.reg_covar.is_finite()) {
-            return bad("reg_covar", format!("reg_covar = {}: must be >= 0", self.reg_covar));
+            return bad(
+                "reg_covar",
+                format!("reg_covar = {}: must be >= 0", self.reg_covar),
+            );
         }
         if !(self.tol >= 0.0 && self.tol.is_finite()) {
-            return bad("tol", format!("tol = {}: must be >= 0 (0 runs max_iter iterations)", self.tol));
+            return bad(
+                "tol",
+                format!(
+                    "tol = {}: must be >= 0 (0 runs max_iter iterations)",
+                    self.tol
+                ),
+            );
         }
         if self.max_iter == 0 {
-            return bad("max_iter", "max_iter = 0: run at least one iteration".into());
+            return bad(
+                "max_iter",
+                "max_iter = 0: run at least one iteration".into(),
+            );
         }
         if self.n_init == 0 {
-            return bad("n_init", "n_init = 0: make at least one initialisation".into());
+            return bad(
+                "n_init",
+                "n_init = 0: make at least one initialisation".into(),
+            );
         }
         Ok(ValidBgmmParams(self))
     }

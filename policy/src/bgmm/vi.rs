@@ -217,7 +217,15 @@ pub(crate) fn update(
         t.push(tk);
         chol.push(l);
     }
-    Ok(Posterior { conc_a, conc_b, kappa, nu, means, t, chol })
+    Ok(Posterior {
+        conc_a,
+        conc_b,
+        kappa,
+        nu,
+        means,
+        t,
+        chol,
+    })
 }
 
 /// `E[ln π_k]`.
@@ -267,10 +275,12 @@ pub(crate) fn e_step(x: &DMatrix<f64>, prior: &Prior, post: &Posterior) -> (Resp
             c_all[k * d + i] = c[i];
         }
         let log_lambda: f64 = df * 2f64.ln()
-            + (0..d).map(|i| digamma(0.5 * (post.nu[k] - i as f64))).sum::<f64>();
-        konst[k] = log_w[k] - 0.5 * df * (2.0 * std::f64::consts::PI).ln()
-            - 0.5 * log_det_from_chol(l)
-            + 0.5 * (log_lambda - df / post.kappa[k]);
+            + (0..d)
+                .map(|i| digamma(0.5 * (post.nu[k] - i as f64)))
+                .sum::<f64>();
+        konst[k] =
+            log_w[k] - 0.5 * df * (2.0 * std::f64::consts::PI).ln() - 0.5 * log_det_from_chol(l)
+                + 0.5 * (log_lambda - df / post.kappa[k]);
     }
     let mut data = vec![0.0; n * k_total];
     let entropy: f64 = data
@@ -344,15 +354,21 @@ pub(crate) fn lower_bound(prior: &Prior, post: &Posterior, entropy: f64, d: usiz
             + (0..d).map(|i| ln_gamma(0.5 * (nu - i as f64))).sum::<f64>();
     }
     let log_norm_weight = match prior.weight_prior {
-        WeightPrior::DirichletProcess => {
-            -post.conc_a.iter().zip(&post.conc_b).map(|(&a, &b)| ln_beta(a, b)).sum::<f64>()
-        }
+        WeightPrior::DirichletProcess => -post
+            .conc_a
+            .iter()
+            .zip(&post.conc_b)
+            .map(|(&a, &b)| ln_beta(a, b))
+            .sum::<f64>(),
         WeightPrior::DirichletDistribution => {
             ln_gamma(post.conc_a.iter().sum())
                 - post.conc_a.iter().map(|&a| ln_gamma(a)).sum::<f64>()
         }
     };
-    entropy - log_wishart - log_norm_weight - 0.5 * df * post.kappa.iter().map(|k| k.ln()).sum::<f64>()
+    entropy
+        - log_wishart
+        - log_norm_weight
+        - 0.5 * df * post.kappa.iter().map(|k| k.ln()).sum::<f64>()
 }
 
 /// One restart: from initial responsibilities to convergence or `max_iter`.

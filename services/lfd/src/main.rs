@@ -6,6 +6,7 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bgmm;
 mod demo;
 mod doctor;
 
@@ -22,6 +23,8 @@ enum Command {
     Doctor,
     /// Run the demo: the simulator renders, this process tracks, publishes and prints.
     Demo(demo::DemoArgs),
+    /// Fit and query Bayesian GMMs
+    Bgmm(bgmm::BgmmArgs),
 }
 
 fn main() -> Result<()> {
@@ -29,5 +32,6 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Doctor => doctor::run(),
         Command::Demo(args) => demo::run(args),
+        Command::Bgmm(args) => bgmm::run(args),
     }
 }
