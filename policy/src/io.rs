@@ -413,19 +413,19 @@ mod tests {
     #[test]
     fn npy_rejects_other_dtypes_and_shapes() {
         let b = write_npy(&DMatrix::from_element(2, 2, 1.0), false);
-        let s = String::from_utf8_lossy(&b).replace("<f8", ">f8");
-        assert!(
-            parse_npy(s.as_bytes(), "t")
-                .unwrap_err()
-                .to_string()
-                .contains("'<f8'")
-        );
-        let s = String::from_utf8_lossy(&b).replace("(2, 2)", "(4,)  ");
-        assert!(
-            parse_npy(s.as_bytes(), "t")
-                .unwrap_err()
-                .to_string()
-                .contains("2-D")
-        );
+        let replace = |from: &[u8], to: &[u8]| {
+            let i = b.windows(from.len()).position(|w| w == from).unwrap();
+            let mut c = b.clone();
+            c[i..i + to.len()].copy_from_slice(to);
+            c
+        };
+        let e = parse_npy(&replace(b"<f8", b">f8"), "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("'<f8'"), "{e}");
+        let e = parse_npy(&replace(b"(2, 2)", b"(4,)  "), "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("2-D"), "{e}");
     }
 }

@@ -407,18 +407,18 @@ impl BayesianGmm {
             return Err(bad("the Dirichlet process needs K Beta parameters b"));
         }
         let pos = |v: &[f64]| v.iter().all(|x| x.is_finite() && *x > 0.0);
-        if !pos(&self.conc_a)
-            || !pos(&self.conc_b)
-            || !pos(&self.mean_precision)
-            || !(self.alpha0 > 0.0 && self.kappa0 > 0.0)
-        {
+        let all_positive = pos(&self.conc_a)
+            && pos(&self.conc_b)
+            && pos(&self.mean_precision)
+            && pos(&[self.alpha0, self.kappa0]);
+        if !all_positive {
             return Err(bad("concentrations and precisions must be positive"));
         }
         if self
             .degrees_of_freedom
             .iter()
             .chain([&self.nu0])
-            .any(|&nu| !(nu > d as f64 - 1.0))
+            .any(|&nu| nu.is_nan() || nu <= d as f64 - 1.0)
         {
             return Err(bad("degrees of freedom must exceed d - 1"));
         }

@@ -84,23 +84,29 @@ pub enum CovPrior {
 /// use nalgebra::DMatrix;
 /// use policy::bgmm::{BgmmParams, WeightPrior};
 ///
-/// // Two clusters on a line in 2-D.
+/// // Two clusters in 2-D, around (-3, -3) and (3, 3).
 /// let data = DMatrix::from_fn(200, 2, |i, j| {
 ///     let c = if i % 2 == 0 { -3.0 } else { 3.0 };
-///     c + 0.1 * ((i * 7 + j * 3) % 11) as f64
+///     c + 0.3 * ((i * (j + 3)) as f64 * 1.7).sin()
 /// });
 /// let model = BgmmParams::new(4)
 ///     .weight_prior(WeightPrior::DirichletProcess)
 ///     .max_iter(200)
 ///     .check()?
 ///     .fit(&data)?;
-/// // Both clusters are found; the spare components carry (almost) no weight.
-/// let big = model.weights().iter().filter(|&&w| w > 0.1).count();
-/// assert_eq!(big, 2);
-/// // Conditioning y on x near the left cluster gives a mean near -3.
+/// // Half of the weight is on the left cluster.
+/// let left: f64 = model
+///     .means()
+///     .iter()
+///     .zip(model.weights())
+///     .filter(|(m, _)| m[0] < 0.0)
+///     .map(|(_, w)| w)
+///     .sum();
+/// assert!((left - 0.5).abs() < 0.05);
+/// // Conditioning y on x = -3 gives a mean near -3 (eq. posterior_cond_pred).
 /// let cond = model.conditioner(&[0])?;
 /// let c = cond.condition(&[-3.0])?;
-/// assert!((c.mean()[0] + 2.5).abs() < 1.0);
+/// assert!((c.mean()[0] + 3.0).abs() < 0.5);
 /// # Ok::<(), policy::PolicyError>(())
 /// ```
 #[derive(Debug, Clone)]

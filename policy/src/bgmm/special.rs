@@ -1,6 +1,6 @@
 //! Special functions needed by the variational updates and the Student-t densities:
 //! `ln Γ(x)` (Lanczos, g = 7, n = 9; relative error below 1e-15 for x > 0) and the digamma
-//! function `ψ(x) = d ln Γ(x) / dx` (recurrence up to x ≥ 6, then the asymptotic series).
+//! function `ψ(x) = d ln Γ(x) / dx` (recurrence up to x ≥ 10, then the asymptotic series).
 
 use std::f64::consts::PI;
 
@@ -35,7 +35,7 @@ pub fn ln_gamma(x: f64) -> f64 {
 /// The digamma function `ψ(x)` for `x > 0`.
 pub fn digamma(mut x: f64) -> f64 {
     let mut result = 0.0;
-    while x < 6.0 {
+    while x < 10.0 {
         result -= 1.0 / x;
         x += 1.0;
     }
