@@ -31,7 +31,7 @@ pub use params::{BgmmParams, CovPrior, DEFAULT_SEED, ValidBgmmParams, WeightPrio
 
 use crate::error::{PolicyError, Result};
 use crate::student_t::{StudentT, StudentTMixture, cholesky_lower};
-use vi::{Prior, Resp};
+use vi::Prior;
 
 /// A fitted Bayesian GMM: the variational posterior over weights, means and precisions.
 ///
@@ -189,7 +189,7 @@ impl<R: Rng + Clone> ValidBgmmParams<R> {
             for (i, &l) in km.labels.iter().enumerate() {
                 r[(i, l)] = 1.0;
             }
-            match vi::run(data, &prior, &Resp::from_matrix(&r), p.tol, p.max_iter) {
+            match vi::run(data, &prior, &r, p.tol, p.max_iter) {
                 Ok(res) => {
                     if best.as_ref().is_none_or(|b| res.1 > b.1) {
                         best = Some(res);
@@ -235,7 +235,7 @@ impl<R: Rng + Clone> ValidBgmmParams<R> {
         }
         let prior = self.prior(data)?;
         let (post, lb, it, conv) =
-            vi::run(data, &prior, &Resp::from_matrix(resp), p.tol, p.max_iter)?;
+            vi::run(data, &prior, resp, p.tol, p.max_iter)?;
         Ok(Self::build(prior, post, lb, it, conv))
     }
 }

@@ -19,7 +19,14 @@
 //! Lower bound (scikit-learn's form, up to constants):
 //! `-Σ r ln r - Σ_k ln B_W(ν_k, T_k) - ln C(weights) - d/2 Σ_k ln κ_k`.
 //!
-//! The E-step runs over blocks of rows in parallel; the M-step over components in parallel.
+//! **Speed.** The data are centred once and split into row chunks that are processed in
+//! parallel. For `d <= 16` each point also gets its quadratic features
+//! `q = [x_i x_j (i <= j), x_i, 1]`, so that the E-step's Mahalanobis terms of all components
+//! are one matrix product `Q W` and the M-step's sufficient statistics one product `Rᵀ Q`
+//! (BLAS-like kernels with runtime AVX/FMA dispatch). Both forms cancel digits when a
+//! component is far from the data centre relative to its width; a bound on that error is
+//! checked per component and, where it exceeds 1e-7 (log-probabilities, worst case) or 1e-6 (relative,
+//! scatter diagonal), that component falls back to the exact centred two-pass computation.
 
 use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
@@ -29,8 +36,17 @@ use super::special::{digamma, ln_beta, ln_gamma};
 use crate::error::{PolicyError, Result};
 use crate::student_t::{cholesky_lower, log_det_from_chol};
 
-/// Rows per E-step block.
-pub(crate) const BLOCK: usize = 256;
+/// Largest dimension for which the quadratic-feature products are used.
+const MAX_FEATURE_DIM: usize = 16;
+/// Smallest row chunk.
+const MIN_CHUNK: usize = 256;
+/// Largest accepted bound on the absolute error of a log-probability from `Q W`.
+const MAX_LOGPROB_ERR: f64 = 1e-7;
+/// Smallest accepted `S_ii / E[x_i²]` for the one-pass scatter.
+const MIN_SCATTER_RATIO: f64 = 1e-6;
+/// Below this soft count a component's scatter enters `T_k = T0 + N_k S_k + ..` with a weight
+/// so small that the one-pass form is kept (an almost empty component needs no exact pass).
+const MIN_EXACT_MASS: f64 = 1e-6;
 
 /// The normal-Wishart and weight prior, resolved against the data.
 #[derive(Debug, Clone)]
@@ -56,30 +72,101 @@ pub(crate) struct Posterior {
     pub chol: Vec<DMatrix<f64>>,
 }
 
-/// Responsibilities in row blocks: block `b` (rows `a..e`) holds `r[k][i]` at
-/// `a*K + k*(e-a) + (i-a)`.
+/// The data, centred and split into row chunks, with their quadratic features.
+#[derive(Debug)]
+pub(crate) struct Data {
+    d: usize,
+    shift: DVector<f64>,
+    /// Centred points, one `nb x d` matrix per chunk.
+    xs: Vec<DMatrix<f64>>,
+    /// Features `[x_i x_j (i <= j), x_i, 1]`, one `nb x F` matrix per chunk (empty if
+    /// `d > MAX_FEATURE_DIM`).
+    qs: Vec<DMatrix<f64>>,
+    /// The transposes of `qs` (`F x nb`).
+    qts: Vec<DMatrix<f64>>,
+    /// `max_n |x_n - shift|`.
+    radius: f64,
+}
+
+impl Data {
+    pub fn new(x: &DMatrix<f64>) -> Self {
+        let (n, d) = x.shape();
+        let shift = DVector::from_fn(d, |j, _| x.column(j).mean());
+        let threads = rayon::current_num_threads().max(1);
+        let n_chunks = (n / MIN_CHUNK).clamp(1, 4 * threads);
+        let len = n.div_ceil(n_chunks);
+        let mut xs = Vec::with_capacity(n_chunks);
+        let mut a = 0;
+        while a < n {
+            let nb = len.min(n - a);
+            xs.push(DMatrix::from_fn(nb, d, |i, j| x[(a + i, j)] - shift[j]));
+            a += nb;
+        }
+        let radius = xs
+            .iter()
+            .flat_map(|c| c.row_iter().map(|r| r.norm()).collect::<Vec<_>>())
+            .fold(0.0, f64::max);
+        let qs = if d <= MAX_FEATURE_DIM {
+            xs.par_iter()
+                .map(|c| {
+                    let nb = c.nrows();
+                    let f = n_features(d);
+                    let mut q = DMatrix::zeros(nb, f);
+                    let mut p = 0;
+                    for i in 0..d {
+                        for j in i..d {
+                            for r in 0..nb {
+                                q[(r, p)] = c[(r, i)] * c[(r, j)];
+                            }
+                            p += 1;
+                        }
+                    }
+                    for i in 0..d {
+                        q.column_mut(p + i).copy_from(&c.column(i));
+                    }
+                    q.column_mut(f - 1).fill(1.0);
+                    q
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        let qts = qs.iter().map(|q| q.transpose()).collect();
+        Self {
+            d,
+            shift,
+            xs,
+            qs,
+            qts,
+            radius,
+        }
+    }
+
+    /// Splits an `N x K` matrix into the (transposed) chunks of this data.
+    pub fn split(&self, r: &DMatrix<f64>) -> Resp {
+        let mut chunks = Vec::with_capacity(self.xs.len());
+        let mut a = 0;
+        for c in &self.xs {
+            chunks.push(r.rows(a, c.nrows()).transpose());
+            a += c.nrows();
+        }
+        Resp {
+            k: r.ncols(),
+            chunks,
+        }
+    }
+}
+
+fn n_features(d: usize) -> usize {
+    d * (d + 1) / 2 + d + 1
+}
+
+/// Responsibilities, one `K x nb` matrix per chunk of [`Data`] (a point's K values are
+/// contiguous).
 #[derive(Debug, Clone)]
 pub(crate) struct Resp {
     pub k: usize,
-    pub data: Vec<f64>,
-}
-
-impl Resp {
-    /// From an `N x K` matrix (rows are points).
-    pub fn from_matrix(r: &DMatrix<f64>) -> Self {
-        let (n, k) = r.shape();
-        let mut data = vec![0.0; n * k];
-        for (bi, chunk) in data.chunks_mut(BLOCK * k).enumerate() {
-            let a = bi * BLOCK;
-            let nb = chunk.len() / k;
-            for c in 0..k {
-                for i in 0..nb {
-                    chunk[c * nb + i] = r[(a + i, c)];
-                }
-            }
-        }
-        Self { k, data }
-    }
+    pub chunks: Vec<DMatrix<f64>>,
 }
 
 /// 4-accumulator dot product (vectorises without fast-math).
@@ -101,70 +188,129 @@ fn dot(a: &[f64], b: &[f64]) -> f64 {
     s
 }
 
+/// Exact centred two-pass soft count, mean (centred coordinates) and scatter of component `k`.
+fn exact_stats(
+    data: &Data,
+    resp: &Resp,
+    k: usize,
+    reg_covar: f64,
+) -> (f64, DVector<f64>, DMatrix<f64>) {
+    let d = data.d;
+    let mut nk = 0.0;
+    let mut sx = vec![0.0; d];
+    for (x, r) in data.xs.iter().zip(&resp.chunks) {
+        let rk: Vec<f64> = r.row(k).iter().copied().collect();
+        nk += rk.iter().sum::<f64>();
+        for (j, s) in sx.iter_mut().enumerate() {
+            *s += dot(&rk, x.column(j).as_slice());
+        }
+    }
+    let nk = nk + 10.0 * f64::EPSILON;
+    let mean: Vec<f64> = sx.iter().map(|s| s / nk).collect();
+    let mut s = DMatrix::<f64>::zeros(d, d);
+    for (x, r) in data.xs.iter().zip(&resp.chunks) {
+        let nb = x.nrows();
+        let rk: Vec<f64> = r.row(k).iter().copied().collect();
+        let mut cen = vec![0.0; d * nb];
+        let mut wcen = vec![0.0; d * nb];
+        for j in 0..d {
+            let col = x.column(j);
+            let col = col.as_slice();
+            for (((c, w), v), ri) in cen[j * nb..(j + 1) * nb]
+                .iter_mut()
+                .zip(&mut wcen[j * nb..(j + 1) * nb])
+                .zip(col)
+                .zip(&rk)
+            {
+                *c = v - mean[j];
+                *w = ri * *c;
+            }
+        }
+        for i in 0..d {
+            for j in i..d {
+                s[(i, j)] += dot(&wcen[i * nb..(i + 1) * nb], &cen[j * nb..(j + 1) * nb]);
+            }
+        }
+    }
+    for i in 0..d {
+        for j in i..d {
+            let v = s[(i, j)] / nk;
+            s[(i, j)] = v;
+            s[(j, i)] = v;
+        }
+        s[(i, i)] += reg_covar;
+    }
+    (nk, DVector::from_vec(mean), s)
+}
+
 /// Soft counts, means and scatter matrices of each component (scikit-learn's
-/// `_estimate_gaussian_parameters`, full covariances).
+/// `_estimate_gaussian_parameters`, full covariances: `N_k = Σ r + 10 ε`,
+/// `x̄_k = Σ r x / N_k`, `S_k = Σ r (x - x̄_k)(x - x̄_k)ᵀ / N_k + reg_covar I`).
 #[allow(clippy::type_complexity)]
 pub(crate) fn stats(
-    x: &DMatrix<f64>,
+    data: &Data,
     resp: &Resp,
     reg_covar: f64,
 ) -> (Vec<f64>, Vec<DVector<f64>>, Vec<DMatrix<f64>>) {
-    let (n, d) = x.shape();
+    let d = data.d;
     let k_total = resp.k;
-    let xs = x.as_slice();
-    let per: Vec<(f64, DVector<f64>, DMatrix<f64>)> = (0..k_total)
-        .into_par_iter()
-        .map(|k| {
-            let mut nk = 0.0;
-            let mut sx = vec![0.0; d];
-            for (bi, chunk) in resp.data.chunks(BLOCK * k_total).enumerate() {
-                let a = bi * BLOCK;
-                let nb = chunk.len() / k_total;
-                let r = &chunk[k * nb..(k + 1) * nb];
-                nk += r.iter().sum::<f64>();
-                for (j, s) in sx.iter_mut().enumerate() {
-                    *s += dot(r, &xs[j * n + a..j * n + a + nb]);
-                }
-            }
-            let nk = nk + 10.0 * f64::EPSILON;
-            let mean: Vec<f64> = sx.iter().map(|s| s / nk).collect();
-            let mut s = DMatrix::<f64>::zeros(d, d);
-            let mut cen = vec![0.0; d * BLOCK];
-            let mut wcen = vec![0.0; d * BLOCK];
-            for (bi, chunk) in resp.data.chunks(BLOCK * k_total).enumerate() {
-                let a = bi * BLOCK;
-                let nb = chunk.len() / k_total;
-                let r = &chunk[k * nb..(k + 1) * nb];
-                for j in 0..d {
-                    let col = &xs[j * n + a..j * n + a + nb];
-                    let c = &mut cen[j * nb..(j + 1) * nb];
-                    let w = &mut wcen[j * nb..(j + 1) * nb];
-                    for i in 0..nb {
-                        c[i] = col[i] - mean[j];
-                        w[i] = r[i] * c[i];
-                    }
-                }
+    let mut out: Vec<(f64, DVector<f64>, DMatrix<f64>)> = if data.qs.is_empty() {
+        (0..k_total)
+            .into_par_iter()
+            .map(|k| exact_stats(data, resp, k, reg_covar))
+            .collect()
+    } else {
+        // M = Rᵀ Q (K x F): Σ r x_i x_j, Σ r x_i, Σ r.
+        let m = data
+            .qs
+            .par_iter()
+            .zip(&resp.chunks)
+            .map(|(q, r)| r * q)
+            .reduce_with(|a, b| a + b)
+            .unwrap_or_else(|| DMatrix::zeros(k_total, n_features(d)));
+        let f = n_features(d);
+        let pairs = f - d - 1;
+        (0..k_total)
+            .into_par_iter()
+            .map(|k| {
+                let sr = m[(k, f - 1)];
+                let nk = sr + 10.0 * f64::EPSILON;
+                let mean = DVector::from_fn(d, |i, _| m[(k, pairs + i)] / nk);
+                // Σ r (x - x̄)(x - x̄)ᵀ = Σ r x xᵀ - (2 N_k - Σ r) x̄ x̄ᵀ.
+                let c = 2.0 - sr / nk;
+                let mut s = DMatrix::zeros(d, d);
+                let mut p = 0;
+                let mut ok = true;
                 for i in 0..d {
                     for j in i..d {
-                        s[(i, j)] += dot(&wcen[i * nb..(i + 1) * nb], &cen[j * nb..(j + 1) * nb]);
+                        let exx = m[(k, p)] / nk;
+                        let v = exx - c * mean[i] * mean[j];
+                        if i == j
+                            && sr > MIN_EXACT_MASS
+                            && (v.is_nan() || v <= MIN_SCATTER_RATIO * exx)
+                        {
+                            ok = false;
+                        }
+                        s[(i, j)] = v;
+                        s[(j, i)] = v;
+                        p += 1;
                     }
                 }
-            }
-            for i in 0..d {
-                for j in i..d {
-                    let v = s[(i, j)] / nk;
-                    s[(i, j)] = v;
-                    s[(j, i)] = v;
+                if !ok {
+                    return exact_stats(data, resp, k, reg_covar);
                 }
-                s[(i, i)] += reg_covar;
-            }
-            (nk, DVector::from_vec(mean), s)
-        })
-        .collect();
+                for i in 0..d {
+                    s[(i, i)] += reg_covar;
+                }
+                (nk, mean, s)
+            })
+            .collect()
+    };
     let mut nks = Vec::with_capacity(k_total);
     let mut xks = Vec::with_capacity(k_total);
     let mut sks = Vec::with_capacity(k_total);
-    for (a, b, c) in per {
+    for (a, mut b, c) in out.drain(..) {
+        b += &data.shift;
         nks.push(a);
         xks.push(b);
         sks.push(c);
@@ -249,31 +395,29 @@ pub(crate) fn expected_log_weights(weight_prior: WeightPrior, a: &[f64], b: &[f6
 }
 
 /// E-step: responsibilities and `-Σ r ln r`.
-pub(crate) fn e_step(x: &DMatrix<f64>, prior: &Prior, post: &Posterior) -> (Resp, f64) {
-    let (n, d) = x.shape();
+pub(crate) fn e_step(data: &Data, prior: &Prior, post: &Posterior) -> (Resp, f64) {
+    let d = data.d;
     let k_total = post.nu.len();
-    let xs = x.as_slice();
     let df = d as f64;
     let log_w = expected_log_weights(prior.weight_prior, &post.conc_a, &post.conc_b);
-    // Per component: G = sqrt(ν) L⁻¹ (row-major lower triangle), c = G m, constant.
-    let mut g_all = vec![0.0; k_total * d * d];
-    let mut c_all = vec![0.0; k_total * d];
+    let f = n_features(d);
+    let pairs = f.saturating_sub(d + 1);
+    // Per component: G = sqrt(ν) L⁻¹ (Λ = Gᵀ G = ν T⁻¹), centred mean, constant, and the
+    // feature weights W (F x K) where the bound on the cancellation error allows them.
+    let mut g_all = Vec::with_capacity(k_total);
+    let mut c_all = Vec::with_capacity(k_total);
     let mut konst = vec![0.0; k_total];
+    let mut use_q = vec![false; k_total];
+    let mut w = DMatrix::zeros(k_total, if data.qs.is_empty() { 0 } else { f });
     for k in 0..k_total {
         let l = &post.chol[k];
         let linv = l
             .clone()
             .solve_lower_triangular(&DMatrix::identity(d, d))
             .unwrap_or_else(|| DMatrix::identity(d, d));
-        let s = post.nu[k].sqrt();
-        let g = linv * s;
-        let c = &g * &post.means[k];
-        for i in 0..d {
-            for j in 0..=i {
-                g_all[k * d * d + i * d + j] = g[(i, j)];
-            }
-            c_all[k * d + i] = c[i];
-        }
+        let g = linv * post.nu[k].sqrt();
+        let mc = &post.means[k] - &data.shift;
+        let c = &g * &mc;
         let log_lambda: f64 = df * 2f64.ln()
             + (0..d)
                 .map(|i| digamma(0.5 * (post.nu[k] - i as f64)))
@@ -281,65 +425,99 @@ pub(crate) fn e_step(x: &DMatrix<f64>, prior: &Prior, post: &Posterior) -> (Resp
         konst[k] =
             log_w[k] - 0.5 * df * (2.0 * std::f64::consts::PI).ln() - 0.5 * log_det_from_chol(l)
                 + 0.5 * (log_lambda - df / post.kappa[k]);
-    }
-    let mut data = vec![0.0; n * k_total];
-    let entropy: f64 = data
-        .par_chunks_mut(BLOCK * k_total)
-        .enumerate()
-        .map(|(bi, chunk)| {
-            let a = bi * BLOCK;
-            let nb = chunk.len() / k_total;
-            let mut acc = vec![0.0; nb];
-            for k in 0..k_total {
-                let out = &mut chunk[k * nb..(k + 1) * nb];
-                out.fill(0.0);
-                let g = &g_all[k * d * d..(k + 1) * d * d];
+        if !data.qs.is_empty() {
+            let bound = f64::EPSILON * f as f64 * (g.norm() * data.radius + c.norm()).powi(2);
+            if bound <= MAX_LOGPROB_ERR {
+                use_q[k] = true;
+                let lam = g.tr_mul(&g);
+                let b = &lam * &mc;
+                let mut p = 0;
                 for i in 0..d {
-                    acc.fill(-c_all[k * d + i]);
-                    for j in 0..=i {
-                        let gij = g[i * d + j];
-                        let col = &xs[j * n + a..j * n + a + nb];
-                        for (s, v) in acc.iter_mut().zip(col) {
-                            *s += gij * v;
+                    for j in i..d {
+                        w[(k, p)] = if i == j {
+                            -0.5 * lam[(i, i)]
+                        } else {
+                            -lam[(i, j)]
+                        };
+                        p += 1;
+                    }
+                }
+                for i in 0..d {
+                    w[(k, pairs + i)] = b[i];
+                }
+                w[(k, f - 1)] = konst[k] - 0.5 * mc.dot(&b);
+            }
+        }
+        g_all.push(g);
+        c_all.push(c);
+    }
+    let all_q = use_q.iter().all(|u| *u);
+    let results: Vec<(DMatrix<f64>, f64)> = data
+        .xs
+        .par_iter()
+        .enumerate()
+        .map(|(ci, x)| {
+            let nb = x.nrows();
+            let mut l = if data.qs.is_empty() {
+                DMatrix::zeros(k_total, nb)
+            } else {
+                &w * &data.qts[ci]
+            };
+            if !all_q {
+                let mut acc = vec![0.0; nb];
+                let mut out = vec![0.0; nb];
+                for k in (0..k_total).filter(|&k| !use_q[k]) {
+                    let g = &g_all[k];
+                    out.fill(0.0);
+                    for i in 0..d {
+                        acc.fill(-c_all[k][i]);
+                        for j in 0..=i {
+                            let gij = g[(i, j)];
+                            for (s, v) in acc.iter_mut().zip(x.column(j).iter()) {
+                                *s += gij * v;
+                            }
+                        }
+                        for (o, s) in out.iter_mut().zip(&acc) {
+                            *o += s * s;
                         }
                     }
-                    for (o, s) in out.iter_mut().zip(&acc) {
-                        *o += s * s;
+                    for (i, o) in out.iter().enumerate() {
+                        l[(k, i)] = konst[k] - 0.5 * o;
                     }
                 }
-                let kk = konst[k];
-                for o in out.iter_mut() {
-                    *o = kk - 0.5 * *o;
-                }
             }
-            // Normalise each row in log space.
+            // Normalise each point's column in log space.
             let mut ent = 0.0;
-            for i in 0..nb {
-                let mut m = f64::NEG_INFINITY;
-                for k in 0..k_total {
-                    m = m.max(chunk[k * nb + i]);
-                }
+            for col in l.as_mut_slice().chunks_exact_mut(k_total) {
+                let m = col.iter().copied().fold(f64::NEG_INFINITY, f64::max);
                 let mut s = 0.0;
                 let mut t = 0.0;
-                for k in 0..k_total {
-                    let lm = chunk[k * nb + i] - m;
-                    let e = lm.exp();
-                    chunk[k * nb + i] = e;
+                for v in col.iter_mut() {
+                    let lm = *v - m;
+                    // exp underflows to exactly 0 below -745.2; skip the slow libm path.
+                    let e = if lm < -746.0 { 0.0 } else { lm.exp() };
+                    *v = e;
                     s += e;
                     t += e * lm;
                 }
                 // -Σ_k r ln r with ln r = lm - ln s and Σ_k r = 1.
-                let ln_s = s.ln();
-                ent -= t / s - ln_s;
+                ent -= t / s - s.ln();
                 let inv = 1.0 / s;
-                for k in 0..k_total {
-                    chunk[k * nb + i] *= inv;
+                for v in col.iter_mut() {
+                    *v *= inv;
                 }
             }
-            ent
+            (l, ent)
         })
-        .sum();
-    (Resp { k: k_total, data }, entropy)
+        .collect();
+    let entropy = results.iter().map(|r| r.1).sum();
+    (
+        Resp {
+            k: k_total,
+            chunks: results.into_iter().map(|r| r.0).collect(),
+        },
+        entropy,
+    )
 }
 
 /// The variational lower bound (scikit-learn's `_compute_lower_bound`).
@@ -371,18 +549,19 @@ pub(crate) fn lower_bound(prior: &Prior, post: &Posterior, entropy: f64, d: usiz
         - 0.5 * df * post.kappa.iter().map(|k| k.ln()).sum::<f64>()
 }
 
-/// One restart: from initial responsibilities to convergence or `max_iter`.
+/// One restart: from initial responsibilities (`N x K`) to convergence or `max_iter`.
 /// Returns the posterior, the final lower bound, the iterations run and whether it converged.
 pub(crate) fn run(
     x: &DMatrix<f64>,
     prior: &Prior,
-    resp0: &Resp,
+    resp0: &DMatrix<f64>,
     tol_per_point: f64,
     max_iter: usize,
 ) -> Result<(Posterior, f64, usize, bool)> {
     let n = x.nrows() as f64;
     let d = x.ncols();
-    let (nk, xk, sk) = stats(x, resp0, prior.reg_covar);
+    let data = Data::new(x);
+    let (nk, xk, sk) = stats(&data, &data.split(resp0), prior.reg_covar);
     let mut post = update(prior, &nk, &xk, &sk)?;
     let mut lb = f64::NEG_INFINITY;
     let mut converged = false;
@@ -390,8 +569,8 @@ pub(crate) fn run(
     for it in 1..=max_iter {
         n_iter = it;
         let prev = lb;
-        let (resp, ent) = e_step(x, prior, &post);
-        let (nk, xk, sk) = stats(x, &resp, prior.reg_covar);
+        let (resp, ent) = e_step(&data, prior, &post);
+        let (nk, xk, sk) = stats(&data, &resp, prior.reg_covar);
         post = update(prior, &nk, &xk, &sk)?;
         lb = lower_bound(prior, &post, ent, d);
         if !lb.is_finite() {
@@ -408,4 +587,79 @@ pub(crate) fn run(
         }
     }
     Ok((post, lb, n_iter, converged))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn two_clusters(offset: f64, spread: f64) -> (DMatrix<f64>, DMatrix<f64>) {
+        let n = 600;
+        let x = DMatrix::from_fn(n, 2, |i, j| {
+            let c = if i % 2 == 0 { -offset } else { offset };
+            c + spread * ((i * (j + 2)) as f64 * 0.7).sin()
+        });
+        let r = DMatrix::from_fn(n, 2, |i, k| if i % 2 == k { 1.0 } else { 0.0 });
+        (x, r)
+    }
+
+    fn check_stats_against_exact(offset: f64, spread: f64) {
+        let (x, r) = two_clusters(offset, spread);
+        let data = Data::new(&x);
+        assert!(!data.qs.is_empty());
+        let resp = data.split(&r);
+        let (nk, xk, sk) = stats(&data, &resp, 0.0);
+        for k in 0..2 {
+            let (n2, mut x2, s2) = exact_stats(&data, &resp, k, 0.0);
+            x2 += &data.shift;
+            assert!((nk[k] - n2).abs() < 1e-9 * n2);
+            assert!((&xk[k] - x2).norm() < 1e-12 * (offset + 1.0));
+            assert!(
+                (&sk[k] - &s2).norm() < 1e-8 * s2.norm(),
+                "{} vs {}",
+                sk[k],
+                s2
+            );
+        }
+    }
+
+    #[test]
+    fn one_pass_statistics_equal_the_exact_ones() {
+        // Well conditioned: the one-pass form is used.
+        check_stats_against_exact(3.0, 1.0);
+        // Far clusters, tiny spread: the guard falls back to the exact pass.
+        check_stats_against_exact(1e4, 1e-3);
+    }
+
+    #[test]
+    fn e_step_is_accurate_for_narrow_far_components() {
+        let (x, r) = two_clusters(1e4, 1e-3);
+        let data = Data::new(&x);
+        let prior = Prior {
+            weight_prior: WeightPrior::DirichletDistribution,
+            alpha0: 1.0,
+            kappa0: 1.0,
+            nu0: 4.0,
+            mean: DVector::zeros(2),
+            t0: DMatrix::identity(2, 2) * 1e-6,
+            reg_covar: 1e-12,
+        };
+        let (nk, xk, sk) = stats(&data, &data.split(&r), prior.reg_covar);
+        let post = update(&prior, &nk, &xk, &sk).unwrap();
+        let (resp, ent) = e_step(&data, &prior, &post);
+        assert!(ent.is_finite());
+        let mut a = 0;
+        for c in &resp.chunks {
+            for i in 0..c.ncols() {
+                let k = (a + i) % 2;
+                assert!(
+                    (c[(k, i)] - 1.0).abs() < 1e-12,
+                    "point {} resp {}",
+                    a + i,
+                    c[(k, i)]
+                );
+            }
+            a += c.ncols();
+        }
+    }
 }
