@@ -12,6 +12,7 @@
 
 use crate::SimError;
 use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use nalgebra::{Matrix3, Point3, Vector3};
 
 /// Intrinsics and extrinsics of one camera at one instant.
@@ -65,7 +66,10 @@ impl CameraModel {
 
     /// Principal point `(c_u, c_v)` in pixel coordinates.
     pub fn principal_point_px(&self) -> (f64, f64) {
-        (0.5 * self.width as f64 - 0.5, 0.5 * self.height as f64 - 0.5)
+        (
+            0.5 * self.width as f64 - 0.5,
+            0.5 * self.height as f64 - 0.5,
+        )
     }
 
     /// The point in the camera frame (x right, y up, z backwards).
@@ -97,15 +101,23 @@ impl CameraModel {
 
 /// The index of camera `name`, or an error listing the cameras the model has.
 pub fn camera_id(model: &MjModel, name: &str) -> Result<usize, SimError> {
-    model.name_to_id(MjtObjBase::mjOBJ_CAMERA, name).ok_or_else(|| SimError::UnknownName {
-        kind: "camera",
-        name: name.to_owned(),
-        available: names(model, MjtObjBase::mjOBJ_CAMERA, model.ffi().ncam as usize),
-    })
+    model
+        .name_to_id(MjtObjBase::mjOBJ_CAMERA, name)
+        .ok_or_else(|| SimError::UnknownName {
+            kind: "camera",
+            name: name.to_owned(),
+            available: names(model, MjtObjBase::mjOBJ_CAMERA, model.ffi().ncam as usize),
+        })
 }
 
 /// Comma-separated names of all objects of a kind, for error messages.
 pub(crate) fn names(model: &MjModel, kind: MjtObjBase, count: usize) -> String {
-    let all: Vec<String> = (0..count).filter_map(|i| model.id_to_name(kind, i).map(str::to_owned)).collect();
-    if all.is_empty() { "none".to_owned() } else { all.join(", ") }
+    let all: Vec<String> = (0..count)
+        .filter_map(|i| model.id_to_name(kind, i).map(str::to_owned))
+        .collect();
+    if all.is_empty() {
+        "none".to_owned()
+    } else {
+        all.join(", ")
+    }
 }

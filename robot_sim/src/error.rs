@@ -22,12 +22,16 @@ pub enum SimError {
         available: String,
     },
     /// The offscreen renderer could not be created or used.
-    #[error("offscreen rendering failed: {0}. Headless rendering needs the Mesa EGL runtime \
-             (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri, or run deploy/setup.sh)")]
+    #[error(
+        "offscreen rendering failed: {0}. Headless rendering needs the Mesa EGL runtime \
+             (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri, or run deploy/setup.sh)"
+    )]
     Render(String),
     /// The requested image is larger than the model's offscreen buffer.
-    #[error("render size {width}x{height} exceeds the model's offscreen buffer \
-             {max_width}x{max_height}; raise <visual><global offwidth/offheight> in the MJCF")]
+    #[error(
+        "render size {width}x{height} exceeds the model's offscreen buffer \
+             {max_width}x{max_height}; raise <visual><global offwidth/offheight> in the MJCF"
+    )]
     RenderSize {
         /// Requested width.
         width: u32,

@@ -10,6 +10,7 @@ use crate::SimError;
 use crate::camera::camera_id;
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
+use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use std::sync::Arc;
 use std::sync::mpsc::{self, Receiver, Sender, SyncSender};
 use std::thread::JoinHandle;
@@ -81,7 +82,12 @@ impl RenderThread {
         let global = &model.vis().global;
         let (max_width, max_height) = (global.offwidth as u32, global.offheight as u32);
         if width == 0 || height == 0 || width > max_width || height > max_height {
-            return Err(SimError::RenderSize { width, height, max_width, max_height });
+            return Err(SimError::RenderSize {
+                width,
+                height,
+                max_width,
+                max_height,
+            });
         }
         let ids = cameras
             .iter()
@@ -161,7 +167,14 @@ fn render_loop(
     data.forward();
     let _ = ready.send(Ok(()));
     for job in jobs {
-        let result = render_once(&mut renderer, &mut data, &cameras, width, height, &job.snapshot);
+        let result = render_once(
+            &mut renderer,
+            &mut data,
+            &cameras,
+            width,
+            height,
+            &job.snapshot,
+        );
         let _ = job.reply.send(result);
     }
 }
@@ -175,11 +188,27 @@ fn render_once(
     snapshot: &StateSnapshot,
 ) -> Result<Vec<Image>, SimError> {
     let check = |what, expected: usize, got: usize| {
-        if expected == got { Ok(()) } else { Err(SimError::StateSize { what, expected, got }) }
+        if expected == got {
+            Ok(())
+        } else {
+            Err(SimError::StateSize {
+                what,
+                expected,
+                got,
+            })
+        }
     };
     check("qpos", data.qpos().len(), snapshot.qpos.len())?;
-    check("mocap_pos", data.mocap_pos().len(), snapshot.mocap_pos.len())?;
-    check("mocap_quat", data.mocap_quat().len(), snapshot.mocap_quat.len())?;
+    check(
+        "mocap_pos",
+        data.mocap_pos().len(),
+        snapshot.mocap_pos.len(),
+    )?;
+    check(
+        "mocap_quat",
+        data.mocap_quat().len(),
+        snapshot.mocap_quat.len(),
+    )?;
     data.qpos_mut().copy_from_slice(&snapshot.qpos);
     data.mocap_pos_mut().copy_from_slice(&snapshot.mocap_pos);
     data.mocap_quat_mut().copy_from_slice(&snapshot.mocap_quat);
@@ -188,13 +217,22 @@ fn render_once(
     let mut images = Vec::with_capacity(cameras.len());
     for (id, name) in cameras {
         renderer.set_camera(MjvCamera::new_fixed(*id));
-        renderer.sync_data(data).map_err(|e| SimError::Render(format!("{e:?}")))?;
-        renderer.render().map_err(|e| SimError::Render(format!("{e:?}")))?;
+        renderer
+            .sync_data(data)
+            .map_err(|e| SimError::Render(format!("{e:?}")))?;
+        renderer
+            .render()
+            .map_err(|e| SimError::Render(format!("{e:?}")))?;
         let rgb = renderer
             .rgb_flat()
             .ok_or_else(|| SimError::Render("RGB output is disabled".into()))?
             .to_vec();
-        images.push(Image { camera: name.clone(), width, height, rgb });
+        images.push(Image {
+            camera: name.clone(),
+            width,
+            height,
+            rgb,
+        });
     }
     Ok(images)
 }

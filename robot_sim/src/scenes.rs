@@ -46,14 +46,23 @@ impl std::str::FromStr for Scene {
 pub fn load_mjcf(name: &str, mjcf: &str) -> Result<Arc<MjModel>, SimError> {
     MjModel::from_xml_string(mjcf)
         .map(Arc::new)
-        .map_err(|e| SimError::Model { name: name.to_owned(), reason: format!("{e}") })
+        .map_err(|e| SimError::Model {
+            name: name.to_owned(),
+            reason: format!("{e}"),
+        })
 }
 
 /// The name ids of a body, or an error listing the model's bodies.
 pub fn body_id(model: &MjModel, name: &str) -> Result<usize, SimError> {
-    model.name_to_id(MjtObjBase::mjOBJ_BODY, name).ok_or_else(|| SimError::UnknownName {
-        kind: "body",
-        name: name.to_owned(),
-        available: crate::camera::names(model, MjtObjBase::mjOBJ_BODY, model.ffi().nbody as usize),
-    })
+    model
+        .name_to_id(MjtObjBase::mjOBJ_BODY, name)
+        .ok_or_else(|| SimError::UnknownName {
+            kind: "body",
+            name: name.to_owned(),
+            available: crate::camera::names(
+                model,
+                MjtObjBase::mjOBJ_BODY,
+                model.ffi().nbody as usize,
+            ),
+        })
 }

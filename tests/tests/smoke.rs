@@ -13,7 +13,6 @@ use robot_sim::render::{Image, RenderThread, StateSnapshot};
 use robot_sim::scenes::{Scene, body_id};
 use std::time::Duration;
 use vision::{Detections, Tracker, TrackerConfig};
-use zenoh::Wait;
 
 /// Maximum centroid error against the projected centre (pixels). The ball's image is a disc
 /// whose centroid is the projected centre up to perspective (sub-pixel here); the disc's top
@@ -45,12 +44,19 @@ fn render_smoke(width: u32, height: u32, red: [f64; 3], blue: [f64; 3]) -> Rende
         let x = data.xpos()[b];
         Point3::new(x[0], x[1], x[2])
     };
-    Rendered { images, cameras, red_world: p(red_body), blue_world: p(blue_body) }
+    Rendered {
+        images,
+        cameras,
+        red_world: p(red_body),
+        blue_world: p(blue_body),
+    }
 }
 
 fn track(image: &Image) -> Detections {
     let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
-    tracker.track_rgb(&image.rgb, image.width, image.height).unwrap()
+    tracker
+        .track_rgb(&image.rgb, image.width, image.height)
+        .unwrap()
 }
 
 fn assert_near(what: &str, got: (f64, f64), want: [f64; 2]) {
@@ -80,8 +86,12 @@ fn both_cameras_see_both_blobs_at_the_projected_pixels() {
                 let red_px = cam.project(&r.red_world).unwrap();
                 let blue_px = cam.project(&r.blue_world).unwrap();
                 assert!(cam.in_image(red_px) && cam.in_image(blue_px));
-                let red_blob = seen.red.unwrap_or_else(|| panic!("{}: no red blob", cam.name));
-                let blue_blob = seen.blue.unwrap_or_else(|| panic!("{}: no blue blob", cam.name));
+                let red_blob = seen
+                    .red
+                    .unwrap_or_else(|| panic!("{}: no red blob", cam.name));
+                let blue_blob = seen
+                    .blue
+                    .unwrap_or_else(|| panic!("{}: no blue blob", cam.name));
                 let what = format!("{} {width}x{height} red", cam.name);
                 assert_near(&what, (red_blob.u_px, red_blob.v_px), red_px);
                 let what = format!("{} {width}x{height} blue", cam.name);
@@ -117,7 +127,11 @@ fn a_render_size_beyond_the_offscreen_buffer_is_an_error() {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -131,8 +145,15 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
         area_px: d.area_px,
         confidence: d.confidence,
     };
-    let frame =
-        Frame::rgb8(&image.camera, 0, 0, image.width, image.height, image.rgb.clone()).unwrap();
+    let frame = Frame::rgb8(
+        &image.camera,
+        0,
+        0,
+        image.width,
+        image.height,
+        image.rgb.clone(),
+    )
+    .unwrap();
     let obs = BlobObservation {
         camera: image.camera.clone(),
         frame_seq: 0,
@@ -146,7 +167,14 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     let b_args = BusArgs::loopback(&["tcp/127.0.0.1:0"], &[&endpoint]);
     let json = format!("{}", a_args.config().unwrap());
     assert!(json.contains(&endpoint));
-    assert_eq!(a_args.config().unwrap().get_json("scouting/multicast/enabled").unwrap(), "false");
+    assert_eq!(
+        a_args
+            .config()
+            .unwrap()
+            .get_json("scouting/multicast/enabled")
+            .unwrap(),
+        "false"
+    );
     let a = zenoh::open(a_args.config().unwrap()).await.unwrap();
     let b = zenoh::open(b_args.config().unwrap()).await.unwrap();
 
@@ -166,7 +194,10 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     .await
     .expect("the subscriber never matched");
 
-    frame_pub.put(lfd_msg::encode(&frame).unwrap()).await.unwrap();
+    frame_pub
+        .put(lfd_msg::encode(&frame).unwrap())
+        .await
+        .unwrap();
     blobs_pub.put(lfd_msg::encode(&obs).unwrap()).await.unwrap();
 
     let got_frame = tokio::time::timeout(Duration::from_secs(10), frames.recv_async())
@@ -178,7 +209,8 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     // The received pixels still show the blobs where they were.
     assert_eq!(track(image), {
         let mut t = Tracker::new(TrackerConfig::default()).unwrap();
-        t.track_rgb(&got_frame.data, got_frame.width, got_frame.height).unwrap()
+        t.track_rgb(&got_frame.data, got_frame.width, got_frame.height)
+            .unwrap()
     });
 
     let got_obs = tokio::time::timeout(Duration::from_secs(10), blobs.recv_async())
@@ -188,7 +220,11 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     let got_obs: BlobObservation = lfd_bus::decode_sample(&got_obs).unwrap();
     assert_eq!(got_obs, obs);
     let red = got_obs.red.expect("red blob");
-    assert_near("decoded red", (red.u_px, red.v_px), r.cameras[0].project(&r.red_world).unwrap());
+    assert_near(
+        "decoded red",
+        (red.u_px, red.v_px),
+        r.cameras[0].project(&r.red_world).unwrap(),
+    );
 
     b.close().await.unwrap();
     a.close().await.unwrap();

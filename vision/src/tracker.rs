@@ -60,8 +60,18 @@ pub struct TrackerConfig {
 impl Default for TrackerConfig {
     fn default() -> Self {
         TrackerConfig {
-            red: ColorRange { h_min: 170, h_max: 10, s_min: 120, v_min: 60 },
-            blue: ColorRange { h_min: 100, h_max: 130, s_min: 120, v_min: 60 },
+            red: ColorRange {
+                h_min: 170,
+                h_max: 10,
+                s_min: 120,
+                v_min: 60,
+            },
+            blue: ColorRange {
+                h_min: 100,
+                h_max: 130,
+                s_min: 120,
+                v_min: 60,
+            },
             min_area_px: 12.0,
             open_kernel_px: 3,
         }
@@ -111,15 +121,18 @@ impl Tracker {
                 config.open_kernel_px
             )));
         }
-        if !(config.min_area_px >= 0.0) {
+        if config.min_area_px.is_nan() || config.min_area_px < 0.0 {
             return Err(VisionError::Config(format!(
                 "min_area_px must be a non-negative number, got {}",
                 config.min_area_px
             )));
         }
         let k = config.open_kernel_px;
-        let kernel =
-            imgproc::get_structuring_element(imgproc::MORPH_RECT, Size::new(k, k), Point::new(-1, -1))?;
+        let kernel = imgproc::get_structuring_element(
+            imgproc::MORPH_RECT,
+            Size::new(k, k),
+            Point::new(-1, -1),
+        )?;
         Ok(Tracker {
             config,
             kernel,
@@ -145,10 +158,15 @@ impl Tracker {
     ) -> Result<Detections, VisionError> {
         let expected = width as usize * height as usize * 3;
         if rgb.len() != expected || width == 0 || height == 0 {
-            return Err(VisionError::FrameSize { width, height, expected, got: rgb.len() });
+            return Err(VisionError::FrameSize {
+                width,
+                height,
+                expected,
+                got: rgb.len(),
+            });
         }
         let frame = Mat::new_rows_cols_with_bytes::<Vec3b>(height as i32, width as i32, rgb)?;
-        imgproc::cvt_color_def(&*frame, &mut self.hsv, imgproc::COLOR_RGB2HSV)?;
+        imgproc::cvt_color_def(&frame, &mut self.hsv, imgproc::COLOR_RGB2HSV)?;
         let red = self.detect(self.config.red)?;
         let blue = self.detect(self.config.blue)?;
         Ok(Detections { red, blue })
@@ -158,7 +176,12 @@ impl Tracker {
         let lo = |h: u8| Scalar::new(h as f64, range.s_min as f64, range.v_min as f64, 0.0);
         let hi = |h: u8| Scalar::new(h as f64, 255.0, 255.0, 0.0);
         if range.h_min <= range.h_max {
-            core::in_range(&self.hsv, &lo(range.h_min), &hi(range.h_max), &mut self.mask)?;
+            core::in_range(
+                &self.hsv,
+                &lo(range.h_min),
+                &hi(range.h_max),
+                &mut self.mask,
+            )?;
         } else {
             core::in_range(&self.hsv, &lo(range.h_min), &hi(179), &mut self.mask)?;
             core::in_range(&self.hsv, &lo(0), &hi(range.h_max), &mut self.mask_b)?;
@@ -193,13 +216,20 @@ impl Tracker {
                 best = Some((area, contour));
             }
         }
-        let Some((_, contour)) = best else { return Ok(None) };
+        let Some((_, contour)) = best else {
+            return Ok(None);
+        };
         // Moments of the mask pixels inside the contour's bounding box, restricted to the
         // contour: the centroid of the pixels themselves, not of the contour polygon.
         let rect = imgproc::bounding_rect(&contour)?;
         let mut blob_mask = Mat::zeros(rect.height, rect.width, core::CV_8UC1)?.to_mat()?;
         let mut shifted = Vector::<Vector<Point>>::new();
-        shifted.push(contour.iter().map(|p| Point::new(p.x - rect.x, p.y - rect.y)).collect());
+        shifted.push(
+            contour
+                .iter()
+                .map(|p| Point::new(p.x - rect.x, p.y - rect.y))
+                .collect(),
+        );
         imgproc::draw_contours(
             &mut blob_mask,
             &shifted,
@@ -213,7 +243,7 @@ impl Tracker {
         )?;
         let roi = Mat::roi(&self.opened, rect)?;
         let mut pixels = Mat::default();
-        core::bitwise_and_def(&*roi, &blob_mask, &mut pixels)?;
+        core::bitwise_and_def(&roi, &blob_mask, &mut pixels)?;
         let m = imgproc::moments(&pixels, true)?;
         if m.m00 < self.config.min_area_px.max(1.0) {
             return Ok(None);

@@ -14,6 +14,7 @@
 use lfd_msg::codec::Validate;
 use serde::{Serialize, de::DeserializeOwned};
 use zenoh::Wait;
+use zenoh::qos::CongestionControl;
 
 /// The default listening endpoint: loopback, a port chosen by the OS.
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:0";
@@ -80,7 +81,9 @@ pub enum BusError {
         reason: String,
     },
     /// The session could not be opened (e.g. client mode and no router reachable).
-    #[error("cannot open the zenoh session (mode {mode}, listen {listen:?}, connect {connect:?}): {reason}")]
+    #[error(
+        "cannot open the zenoh session (mode {mode}, listen {listen:?}, connect {connect:?}): {reason}"
+    )]
     Open {
         /// Mode.
         mode: &'static str,
@@ -121,18 +124,29 @@ impl BusArgs {
     pub fn config(&self) -> Result<zenoh::Config, BusError> {
         let mut config = zenoh::Config::default();
         let mut set = |key: &str, value: String| {
-            config.insert_json5(key, &value).map_err(|e| BusError::Config {
-                what: format!("{key} = {value}"),
-                reason: e.to_string(),
-            })
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| BusError::Config {
+                    what: format!("{key} = {value}"),
+                    reason: e.to_string(),
+                })
         };
         let json_list = |v: &[String]| {
-            format!("[{}]", v.iter().map(|s| format!("{s:?}")).collect::<Vec<_>>().join(","))
+            format!(
+                "[{}]",
+                v.iter()
+                    .map(|s| format!("{s:?}"))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            )
         };
         set("mode", format!("{:?}", self.mode.as_str()))?;
         set("scouting/multicast/enabled", "false".into())?;
-        let listen =
-            if self.listen.is_empty() { vec![DEFAULT_LISTEN.to_owned()] } else { self.listen.clone() };
+        let listen = if self.listen.is_empty() {
+            vec![DEFAULT_LISTEN.to_owned()]
+        } else {
+            self.listen.clone()
+        };
         // A client does not listen; peers and routers listen where told (loopback by default).
         if self.mode != Mode::Client {
             set("listen/endpoints", json_list(&listen))?;
@@ -155,14 +169,19 @@ pub fn open(args: &BusArgs) -> Result<zenoh::Session, BusError> {
     })
 }
 
-/// Encodes `value` and publishes it on `key`.
+/// Encodes `value` and publishes it on `key`, reliably: when the transmission queue is full
+/// the call waits instead of dropping the message (zenoh's default for `put` is to drop).
 pub fn put<T: Serialize>(session: &zenoh::Session, key: &str, value: &T) -> Result<(), BusError> {
     let bytes = lfd_msg::encode(value)?;
-    session.put(key, bytes).wait().map_err(|e| BusError::Zenoh {
-        op: "put",
-        key: key.to_owned(),
-        reason: e.to_string(),
-    })
+    session
+        .put(key, bytes)
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(|e| BusError::Zenoh {
+            op: "put",
+            key: key.to_owned(),
+            reason: e.to_string(),
+        })
 }
 
 /// Decodes a received sample's payload.
@@ -172,10 +191,19 @@ pub fn decode_sample<T: DeserializeOwned + Validate>(
     Ok(lfd_msg::decode(&sample.payload().to_bytes())?)
 }
 
-/// The endpoints this session actually listens on (with the ports the OS chose), e.g. to tell
-/// child processes where to connect.
-pub fn listening_endpoints(session: &zenoh::Session) -> Vec<String> {
-    session.info().locators().wait().into_iter().map(|l| l.to_string()).collect()
+/// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (the OS picks it), for
+/// a process that must tell others where it listens. Another process could take the port in
+/// between; the session's `open` then fails and says so.
+pub fn free_loopback_endpoint() -> Result<String, BusError> {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").map_err(|e| BusError::Config {
+        what: "a free loopback port".into(),
+        reason: e.to_string(),
+    })?;
+    let port = listener.local_addr().map_err(|e| BusError::Config {
+        what: "a free loopback port".into(),
+        reason: e.to_string(),
+    })?;
+    Ok(format!("tcp/127.0.0.1:{}", port.port()))
 }
 
 /// Waits until at least one subscriber matches a publisher on `key`, up to `timeout`; returns
@@ -187,7 +215,12 @@ pub fn wait_for_subscriber(
 ) -> bool {
     let deadline = std::time::Instant::now() + timeout;
     loop {
-        if publisher.matching_status().wait().map(|s| s.matching()).unwrap_or(false) {
+        if publisher
+            .matching_status()
+            .wait()
+            .map(|s| s.matching())
+            .unwrap_or(false)
+        {
             return true;
         }
         if std::time::Instant::now() >= deadline {

@@ -88,13 +88,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let sim = sim_binary(args.sim_bin.clone())?;
     let mut bus = args.bus.clone();
     if bus.listen.is_empty() {
-        bus.listen.push(lfd_bus::DEFAULT_LISTEN.to_owned());
+        bus.listen.push(lfd_bus::free_loopback_endpoint()?);
     }
+    let endpoint = bus.listen[0].clone();
     let session = lfd_bus::open(&bus)?;
-    let endpoint = lfd_bus::listening_endpoints(&session)
-        .into_iter()
-        .find(|l| l.starts_with("tcp/"))
-        .context("the session listens on no TCP endpoint")?;
     let prefix = bus.prefix.clone();
 
     let frames = session
@@ -110,10 +107,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing to detections: {e}"))?;
 
-    println!("lfd demo: zenoh peer on {endpoint}; starting {} smoke", sim.display());
+    println!(
+        "lfd demo: zenoh peer on {endpoint}; starting {} smoke",
+        sim.display()
+    );
     let child = Command::new(&sim)
         .args(["--connect", &endpoint, "--key-prefix", &prefix, "smoke"])
-        .args(["--frames", &args.frames.to_string(), "--rate-hz", &args.rate_hz.to_string()])
+        .args([
+            "--frames",
+            &args.frames.to_string(),
+            "--rate-hz",
+            &args.rate_hz.to_string(),
+        ])
         .stdin(Stdio::null())
         .spawn()
         .with_context(|| format!("starting {}", sim.display()))?;
@@ -124,9 +129,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let expected = args.frames * CAMERAS.len() as u64;
     let (mut tracked, mut printed) = (0u64, 0u64);
     let mut errors = Vec::new();
-    let deadline = Instant::now()
-        + Duration::from_secs_f64(30.0 + args.frames as f64 / args.rate_hz.max(0.1));
-    while printed < expected && Instant::now() < deadline {
+    let deadline =
+        Instant::now() + Duration::from_secs_f64(30.0 + args.frames as f64 / args.rate_hz.max(0.1));
+    let drain_truths = |truth_of: &mut HashMap<(String, u64), GroundTruthPixels>| {
         while let Ok(Some(sample)) = truths.try_recv() {
             match lfd_bus::decode_sample::<GroundTruthPixels>(&sample) {
                 Ok(t) => {
@@ -135,6 +140,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 Err(e) => eprintln!("lfd demo: dropping a ground-truth message: {e}"),
             }
         }
+    };
+    while printed < expected && Instant::now() < deadline {
         if let Ok(Some(sample)) = frames.recv_timeout(Duration::from_millis(20)) {
             match lfd_bus::decode_sample::<Frame>(&sample) {
                 Ok(frame) => {
@@ -166,6 +173,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
                     continue;
                 }
             };
+            // The simulator publishes a frame's ground truth just before the frame.
+            drain_truths(&mut truth_of);
             let truth = truth_of.remove(&(obs.camera.clone(), obs.frame_seq));
             if let Some(t) = &truth {
                 errors.extend(err_px(&obs.red, t.red_px));
@@ -181,10 +190,10 @@ pub fn run(args: DemoArgs) -> Result<()> {
             );
             printed += 1;
         }
-        if let Ok(Some(status)) = child.0.try_wait() {
-            if !status.success() {
-                bail!("the simulator exited with {status}");
-            }
+        if let Ok(Some(status)) = child.0.try_wait()
+            && !status.success()
+        {
+            bail!("the simulator exited with {status}");
         }
     }
     let _ = session.close().wait();

@@ -33,10 +33,18 @@ pub struct Check {
 
 impl Check {
     fn ok(name: &'static str, detail: String) -> Self {
-        Check { name, ok: true, detail }
+        Check {
+            name,
+            ok: true,
+            detail,
+        }
     }
     fn fail(name: &'static str, detail: String) -> Self {
-        Check { name, ok: false, detail }
+        Check {
+            name,
+            ok: false,
+            detail,
+        }
     }
 }
 
@@ -49,7 +57,12 @@ pub fn run() -> Result<()> {
         check_zenoh(),
     ];
     for c in &checks {
-        println!("{:<4}  {:<16} {}", if c.ok { "ok" } else { "FAIL" }, c.name, c.detail);
+        println!(
+            "{:<4}  {:<16} {}",
+            if c.ok { "ok" } else { "FAIL" },
+            c.name,
+            c.detail
+        );
     }
     let failed = checks.iter().filter(|c| !c.ok).count();
     if failed > 0 {
@@ -87,9 +100,15 @@ fn check_mujoco_candidates(dir: &Path, candidates: &[PathBuf]) -> Check {
                     }
                     Ok(v) => Check::fail(
                         NAME,
-                        format!("{} is version {v}, mujoco-rs needs {MUJOCO_VERSION}: {FIX_SETUP}", path.display()),
+                        format!(
+                            "{} is version {v}, mujoco-rs needs {MUJOCO_VERSION}: {FIX_SETUP}",
+                            path.display()
+                        ),
                     ),
-                    Err(e) => Check::fail(NAME, format!("{} is not MuJoCo ({e}): {FIX_SETUP}", path.display())),
+                    Err(e) => Check::fail(
+                        NAME,
+                        format!("{} is not MuJoCo ({e}): {FIX_SETUP}", path.display()),
+                    ),
                 };
             }
             Err(e) => errors.push(format!("{}: {e}", path.display())),
@@ -134,14 +153,17 @@ fn open_egl_context() -> Result<String, String> {
         let attempt = (|| -> Result<String, glutin::error::Error> {
             // SAFETY: `device` comes from query_devices; no native display is needed.
             let display = unsafe { Display::with_device(&device, None)? };
-            let template =
-                ConfigTemplateBuilder::new().with_surface_type(ConfigSurfaceTypes::PBUFFER).build();
+            let template = ConfigTemplateBuilder::new()
+                .with_surface_type(ConfigSurfaceTypes::PBUFFER)
+                .build();
             // SAFETY: valid display and template.
-            let config = unsafe { display.find_configs(template)? }.next().ok_or_else(|| {
-                glutin::error::Error::from(glutin::error::ErrorKind::NotSupported(
-                    "no pbuffer config",
-                ))
-            })?;
+            let config = unsafe { display.find_configs(template)? }
+                .next()
+                .ok_or_else(|| {
+                    glutin::error::Error::from(glutin::error::ErrorKind::NotSupported(
+                        "no pbuffer config",
+                    ))
+                })?;
             let attrs = ContextAttributesBuilder::new()
                 .with_profile(GlProfile::Compatibility)
                 .with_context_api(ContextApi::OpenGl(Some(Version::new(2, 0))))
@@ -158,7 +180,10 @@ fn open_egl_context() -> Result<String, String> {
             } else {
                 device.name().unwrap_or("unnamed").to_owned()
             };
-            Ok(format!("pbuffer context on EGL device {index} ({kind}), {}", display.version_string()))
+            Ok(format!(
+                "pbuffer context on EGL device {index} ({kind}), {}",
+                display.version_string()
+            ))
         })();
         match attempt {
             Ok(s) => return Ok(s),
@@ -168,16 +193,26 @@ fn open_egl_context() -> Result<String, String> {
     if errors.is_empty() {
         Err("no EGL device found".into())
     } else {
-        Err(format!("no EGL device opened a context ({})", errors.join("; ")))
+        Err(format!(
+            "no EGL device opened a context ({})",
+            errors.join("; ")
+        ))
     }
 }
 
 fn check_opencv() -> Check {
     const NAME: &str = "OpenCV";
     let version = vision::opencv_version();
-    match version.split('.').next().and_then(|m| m.parse::<u32>().ok()) {
+    match version
+        .split('.')
+        .next()
+        .and_then(|m| m.parse::<u32>().ok())
+    {
         Some(major) if major >= 4 => Check::ok(NAME, version),
-        _ => Check::fail(NAME, format!("version {version}, need 4.x: apt-get install libopencv-dev")),
+        _ => Check::fail(
+            NAME,
+            format!("version {version}, need 4.x: apt-get install libopencv-dev"),
+        ),
     }
 }
 
@@ -189,29 +224,39 @@ fn check_zenoh() -> Check {
         Ok(detail) => Check::ok(NAME, detail),
         Err(e) => Check::fail(
             NAME,
-            format!("{e}: check that the loopback interface is up and no firewall blocks 127.0.0.1"),
+            format!(
+                "{e}: check that the loopback interface is up and no firewall blocks 127.0.0.1"
+            ),
         ),
     }
 }
 
 fn zenoh_round_trip() -> Result<String, String> {
     use zenoh::Wait;
-    let listener = lfd_bus::open(&lfd_bus::BusArgs::loopback(&["tcp/127.0.0.1:0"], &[]))
-        .map_err(|e| e.to_string())?;
-    let endpoint = lfd_bus::listening_endpoints(&listener)
-        .into_iter()
-        .find(|l| l.starts_with("tcp/127.0.0.1:"))
-        .ok_or("the session listens on no loopback endpoint")?;
+    let endpoint = lfd_bus::free_loopback_endpoint().map_err(|e| e.to_string())?;
+    let listener =
+        lfd_bus::open(&lfd_bus::BusArgs::loopback(&[&endpoint], &[])).map_err(|e| e.to_string())?;
     let key = "lfd/doctor/ping";
-    let subscriber = listener.declare_subscriber(key).wait().map_err(|e| e.to_string())?;
+    let subscriber = listener
+        .declare_subscriber(key)
+        .wait()
+        .map_err(|e| e.to_string())?;
     let talker = lfd_bus::open(&lfd_bus::BusArgs::loopback(&[], &[endpoint.as_str()]))
         .map_err(|e| e.to_string())?;
-    let publisher = talker.declare_publisher(key).wait().map_err(|e| e.to_string())?;
+    let publisher = talker
+        .declare_publisher(key)
+        .wait()
+        .map_err(|e| e.to_string())?;
     if !lfd_bus::wait_for_subscriber(&publisher, Duration::from_secs(5)) {
-        return Err(format!("the second session did not see the first at {endpoint} within 5 s"));
+        return Err(format!(
+            "the second session did not see the first at {endpoint} within 5 s"
+        ));
     }
     let start = Instant::now();
-    publisher.put(b"ping".to_vec()).wait().map_err(|e| e.to_string())?;
+    publisher
+        .put(b"ping".to_vec())
+        .wait()
+        .map_err(|e| e.to_string())?;
     let sample = subscriber
         .recv_timeout(Duration::from_secs(5))
         .map_err(|e| e.to_string())?
@@ -222,7 +267,9 @@ fn zenoh_round_trip() -> Result<String, String> {
     }
     let _ = talker.close().wait();
     let _ = listener.close().wait();
-    Ok(format!("peer sessions on {endpoint}, message delivered in {latency:.1?}"))
+    Ok(format!(
+        "peer sessions on {endpoint}, message delivered in {latency:.1?}"
+    ))
 }
 
 #[cfg(test)]
@@ -234,7 +281,12 @@ mod tests {
         let dir = Path::new("/nonexistent/mujoco/lib");
         let c = check_mujoco_candidates(dir, &[dir.join("libmujoco.so.3.17.0")]);
         assert!(!c.ok);
-        assert!(c.detail.contains("libmujoco.so.3.17.0 not found in /nonexistent"), "{}", c.detail);
+        assert!(
+            c.detail
+                .contains("libmujoco.so.3.17.0 not found in /nonexistent"),
+            "{}",
+            c.detail
+        );
         assert!(c.detail.contains("deploy/setup.sh"), "{}", c.detail);
     }
 

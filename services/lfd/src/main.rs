@@ -11,7 +11,11 @@ mod demo;
 mod doctor;
 
 #[derive(Debug, Parser)]
-#[command(name = "lfd", version, about = "Bayesian GMM policy imitation for robots")]
+#[command(
+    name = "lfd",
+    version,
+    about = "Bayesian GMM policy imitation for robots"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

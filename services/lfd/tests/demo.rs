@@ -17,7 +17,15 @@ fn sim_bin() -> PathBuf {
 #[test]
 fn demo_tracks_every_frame_and_prints_errors_against_ground_truth() {
     let out = Command::new(env!("CARGO_BIN_EXE_lfd"))
-        .args(["demo", "--frames", "3", "--rate-hz", "20", "--key-prefix", "demotest"])
+        .args([
+            "demo",
+            "--frames",
+            "3",
+            "--rate-hz",
+            "20",
+            "--key-prefix",
+            "demotest",
+        ])
         .arg("--sim-bin")
         .arg(sim_bin())
         .output()
@@ -59,10 +67,21 @@ fn demo_with_a_missing_simulator_says_how_to_build_it() {
 
 #[test]
 fn doctor_reports_every_check() {
-    let out = Command::new(env!("CARGO_BIN_EXE_lfd")).arg("doctor").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_lfd"))
+        .arg("doctor")
+        .output()
+        .unwrap();
     let stdout = String::from_utf8_lossy(&out.stdout);
-    for name in ["MuJoCo library", "EGL offscreen", "OpenCV", "zenoh loopback"] {
-        let line = stdout.lines().find(|l| l.contains(name)).unwrap_or_else(|| panic!("{stdout}"));
+    for name in [
+        "MuJoCo library",
+        "EGL offscreen",
+        "OpenCV",
+        "zenoh loopback",
+    ] {
+        let line = stdout
+            .lines()
+            .find(|l| l.contains(name))
+            .unwrap_or_else(|| panic!("{stdout}"));
         assert!(line.starts_with("ok "), "{line}");
     }
     assert!(out.status.success(), "{stdout}");

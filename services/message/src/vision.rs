@@ -49,7 +49,9 @@ pub struct GroundTruthPixels {
 
 fn check_blob(which: &str, blob: &Option<Blob>) -> Result<(), CodecError> {
     if let Some(b) = blob {
-        let finite = [b.u_px, b.v_px, b.area_px, b.confidence].iter().all(|x| x.is_finite());
+        let finite = [b.u_px, b.v_px, b.area_px, b.confidence]
+            .iter()
+            .all(|x| x.is_finite());
         if !finite || b.area_px < 0.0 || !(0.0..=1.0).contains(&b.confidence) {
             return Err(CodecError::Invalid {
                 type_name: "BlobObservation",
@@ -69,7 +71,12 @@ impl Validate for BlobObservation {
 
 impl Validate for GroundTruthPixels {
     fn validate(&self) -> Result<(), CodecError> {
-        if self.red_px.iter().chain(&self.blue_px).all(|x| x.is_finite()) {
+        if self
+            .red_px
+            .iter()
+            .chain(&self.blue_px)
+            .all(|x| x.is_finite())
+        {
             Ok(())
         } else {
             Err(CodecError::Invalid {

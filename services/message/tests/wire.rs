@@ -33,7 +33,12 @@ fn observation_golden_bytes() {
         camera: "c".into(),
         frame_seq: 3,
         stamp_ns: 4,
-        red: Some(Blob { u_px: 1.5, v_px: 2.0, area_px: 10.0, confidence: 1.0 }),
+        red: Some(Blob {
+            u_px: 1.5,
+            v_px: 2.0,
+            area_px: 10.0,
+            confidence: 1.0,
+        }),
         blue: None,
     };
     let bytes = encode(&obs).unwrap();
@@ -53,17 +58,22 @@ fn observation_golden_bytes() {
 fn rejects_malformed_truncated_trailing_and_wrong_type() {
     let frame = Frame::rgb8("cam1", 1, 2, 2, 2, vec![9; 12]).unwrap();
     let bytes = encode(&frame).unwrap();
-    for bad in [
-        &bytes[..bytes.len() - 3],
-        &[][..],
-        &[0xff, 0x00, 0x13][..],
-    ] {
-        assert!(matches!(decode::<Frame>(bad), Err(CodecError::Decode { .. })));
+    for bad in [&bytes[..bytes.len() - 3], &[][..], &[0xff, 0x00, 0x13][..]] {
+        assert!(matches!(
+            decode::<Frame>(bad),
+            Err(CodecError::Decode { .. })
+        ));
     }
     let mut trailing = bytes.clone();
     trailing.push(0);
-    assert!(matches!(decode::<Frame>(&trailing), Err(CodecError::Decode { .. })));
-    assert!(matches!(decode::<BlobObservation>(&bytes), Err(CodecError::Decode { .. })));
+    assert!(matches!(
+        decode::<Frame>(&trailing),
+        Err(CodecError::Decode { .. })
+    ));
+    assert!(matches!(
+        decode::<BlobObservation>(&bytes),
+        Err(CodecError::Decode { .. })
+    ));
 }
 
 #[test]
@@ -82,7 +92,12 @@ fn rejects_non_finite_blobs() {
         camera: "c".into(),
         frame_seq: 0,
         stamp_ns: 0,
-        red: Some(Blob { u_px: f64::NAN, v_px: 0.0, area_px: 1.0, confidence: 0.5 }),
+        red: Some(Blob {
+            u_px: f64::NAN,
+            v_px: 0.0,
+            area_px: 1.0,
+            confidence: 0.5,
+        }),
         blue: None,
     };
     let err = decode::<BlobObservation>(&encode(&obs).unwrap()).unwrap_err();

@@ -65,8 +65,16 @@ fn main() -> Result<()> {
 /// Where the smoke scene's objects are at time `t` (seconds): slow circles on the table.
 fn smoke_object_positions(t: f64) -> ([f64; 3], [f64; 3]) {
     let w = 0.8;
-    let red = [0.08 + 0.06 * (w * t).cos(), -0.05 + 0.06 * (w * t).sin(), 0.12];
-    let blue = [-0.06 + 0.05 * (w * t).sin(), 0.07 - 0.05 * (w * t).cos(), 0.05];
+    let red = [
+        0.08 + 0.06 * (w * t).cos(),
+        -0.05 + 0.06 * (w * t).sin(),
+        0.12,
+    ];
+    let blue = [
+        -0.06 + 0.05 * (w * t).sin(),
+        0.07 - 0.05 * (w * t).cos(),
+        0.05,
+    ];
     (red, blue)
 }
 
@@ -86,10 +94,18 @@ fn run_smoke(bus: &BusArgs, args: &SmokeArgs) -> Result<()> {
     let mut data = MjData::new(model.clone());
 
     let session = lfd_bus::open(bus)?;
-    let frame_keys: Vec<String> = cameras.iter().map(|c| keys::camera_frame(&bus.prefix, c)).collect();
+    let frame_keys: Vec<String> = cameras
+        .iter()
+        .map(|c| keys::camera_frame(&bus.prefix, c))
+        .collect();
     let publishers = frame_keys
         .iter()
-        .map(|k| session.declare_publisher(k.clone()).wait())
+        .map(|k| {
+            session
+                .declare_publisher(k.clone())
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+        })
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!("declaring the frame publishers: {e}"))?;
     let wait = Duration::from_secs_f64(args.wait_subscriber_secs.max(0.0));
@@ -121,7 +137,8 @@ fn run_smoke(bus: &BusArgs, args: &SmokeArgs) -> Result<()> {
         for ((image, publisher), camera) in images.into_iter().zip(&publishers).zip(&cameras) {
             let cam = CameraModel::from_mujoco(&model, &data, camera, args.width, args.height)?;
             let project = |p: [f64; 3]| {
-                cam.project(&Point3::new(p[0], p[1], p[2])).unwrap_or([f64::NAN, f64::NAN])
+                cam.project(&Point3::new(p[0], p[1], p[2]))
+                    .unwrap_or([f64::NAN, f64::NAN])
             };
             let truth = GroundTruthPixels {
                 camera: (*camera).to_owned(),
@@ -129,8 +146,19 @@ fn run_smoke(bus: &BusArgs, args: &SmokeArgs) -> Result<()> {
                 red_px: project(data.xpos()[red_body]),
                 blue_px: project(data.xpos()[blue_body]),
             };
-            lfd_bus::put(&session, &keys::camera_ground_truth(&bus.prefix, camera), &truth)?;
-            let frame = Frame::rgb8(image.camera, seq, stamp_ns, image.width, image.height, image.rgb)?;
+            lfd_bus::put(
+                &session,
+                &keys::camera_ground_truth(&bus.prefix, camera),
+                &truth,
+            )?;
+            let frame = Frame::rgb8(
+                image.camera,
+                seq,
+                stamp_ns,
+                image.width,
+                image.height,
+                image.rgb,
+            )?;
             publisher
                 .put(lfd_msg::encode(&frame)?)
                 .wait()
@@ -144,6 +172,9 @@ fn run_smoke(bus: &BusArgs, args: &SmokeArgs) -> Result<()> {
     }
     // Give the last messages time to leave before the session closes.
     std::thread::sleep(Duration::from_millis(200));
-    session.close().wait().map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
+    session
+        .close()
+        .wait()
+        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
     Ok(())
 }

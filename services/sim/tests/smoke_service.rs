@@ -13,14 +13,32 @@ use zenoh::Wait;
 
 #[test]
 fn sim_service_publishes_frames_and_ground_truth_that_agree() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let session = lfd_bus::open(&BusArgs::loopback(&[&endpoint], &[])).unwrap();
-    let frames = session.declare_subscriber("svc/camera/*/frame").wait().unwrap();
-    let truths = session.declare_subscriber("svc/sim/*/ground_truth").wait().unwrap();
+    let frames = session
+        .declare_subscriber("svc/camera/*/frame")
+        .wait()
+        .unwrap();
+    let truths = session
+        .declare_subscriber("svc/sim/*/ground_truth")
+        .wait()
+        .unwrap();
 
     let mut child = Command::new(env!("CARGO_BIN_EXE_lfd-sim"))
-        .args(["--connect", &endpoint, "--key-prefix", "svc", "smoke", "--frames", "4"])
+        .args([
+            "--connect",
+            &endpoint,
+            "--key-prefix",
+            "svc",
+            "smoke",
+            "--frames",
+            "4",
+        ])
         .args(["--rate-hz", "20"])
         .stdin(Stdio::null())
         .spawn()
@@ -48,18 +66,30 @@ fn sim_service_publishes_frames_and_ground_truth_that_agree() {
     assert_eq!(got.len(), 8, "4 frames from each of 2 cameras");
     for frame in &got {
         assert_eq!((frame.width, frame.height), (320, 240));
-        let t = truth.get(&(frame.camera.clone(), frame.seq)).expect("ground truth for the frame");
-        let seen = tracker.track_rgb(&frame.data, frame.width, frame.height).unwrap();
+        let t = truth
+            .get(&(frame.camera.clone(), frame.seq))
+            .expect("ground truth for the frame");
+        let seen = tracker
+            .track_rgb(&frame.data, frame.width, frame.height)
+            .unwrap();
         for (name, blob, px) in [("red", seen.red, t.red_px), ("blue", seen.blue, t.blue_px)] {
-            let b = blob.unwrap_or_else(|| panic!("{} #{}: no {name} blob", frame.camera, frame.seq));
+            let b =
+                blob.unwrap_or_else(|| panic!("{} #{}: no {name} blob", frame.camera, frame.seq));
             let err = ((b.u_px - px[0]).powi(2) + (b.v_px - px[1]).powi(2)).sqrt();
-            assert!(err < 2.0, "{} #{} {name}: error {err:.2} px", frame.camera, frame.seq);
+            assert!(
+                err < 2.0,
+                "{} #{} {name}: error {err:.2} px",
+                frame.camera,
+                frame.seq
+            );
         }
     }
     // The objects move between frames.
     let first = &truth[&("cam1".to_owned(), 0)];
     let last = &truth[&("cam1".to_owned(), 3)];
-    assert!((first.red_px[0] - last.red_px[0]).abs() + (first.red_px[1] - last.red_px[1]).abs() > 1.0);
+    assert!(
+        (first.red_px[0] - last.red_px[0]).abs() + (first.red_px[1] - last.red_px[1]).abs() > 1.0
+    );
     session.close().wait().unwrap();
 }
 
@@ -71,5 +101,8 @@ fn bad_arguments_are_reported() {
         .unwrap();
     assert!(!out.status.success());
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(stderr.contains("--rate-hz must be a positive number"), "{stderr}");
+    assert!(
+        stderr.contains("--rate-hz must be a positive number"),
+        "{stderr}"
+    );
 }
