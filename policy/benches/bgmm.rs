@@ -193,7 +193,7 @@ fn main() {
     }
 
     println!(
-        "\nFit time (k-means++ init + VI to tol 1e-4 per point, max 100 it, n_init 1), d = {d}"
+        "\nFit time (k-means++ init + VI to tol 1e-3 per point, max 100 it, n_init 1), d = {d}"
     );
     println!("| N \\ K | 5 | 25 | 100 |");
     println!("|---|---|---|---|");

@@ -28,7 +28,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::Rng;
 use rand_distr::{ChiSquared, Distribution, StandardNormal};
 
-use super::special::{ln_gamma, log_sum_exp};
+use super::special::ln_gamma;
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::mixture::GaussianMixture;
@@ -248,7 +248,7 @@ impl Conditional<'_> {
             for j in 0..dx {
                 self.diff[j] = x[j] - mux[j];
             }
-            // Forward: L y = diff (y stored in sol), δ = |y|².
+            // Forward: L y = diff (y kept in sol for the Jacobian), δ = |y|².
             let sol = &mut self.sol[k * dx..(k + 1) * dx];
             let mut delta = 0.0;
             for i in 0..dx {
@@ -259,14 +259,6 @@ impl Conditional<'_> {
                 let y = s / l[i * dx + i];
                 sol[i] = y;
                 delta += y * y;
-            }
-            // Backward: Lᵀ sol = y, so sol = Σ_xx⁻¹ diff.
-            for i in (0..dx).rev() {
-                let mut s = sol[i];
-                for j in i + 1..dx {
-                    s -= l[j * dx + i] * sol[j];
-                }
-                sol[i] = s / l[i * dx + i];
             }
             let nu = c.nu[k];
             self.delta[k] = delta;
@@ -283,11 +275,19 @@ impl Conditional<'_> {
                 m[i] = s;
             }
         }
-        self.log_px = log_sum_exp(&self.log_w);
+        // Log-sum-exp and the weights with one exponential per component.
+        let m = self.log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let mut sum = 0.0;
+        for (w, lw) in self.weights.iter_mut().zip(&self.log_w) {
+            *w = (lw - m).exp();
+            sum += *w;
+        }
+        self.log_px = m + sum.ln();
+        let inv = 1.0 / sum;
         self.mean.fill(0.0);
         for k in 0..c.nu.len() {
-            let w = (self.log_w[k] - self.log_px).exp();
-            self.weights[k] = w;
+            self.weights[k] *= inv;
+            let w = self.weights[k];
             for i in 0..dy {
                 self.mean[i] += w * self.means[k * dy + i];
             }
@@ -450,7 +450,16 @@ impl Conditional<'_> {
             }
             let gk = -(c.nu[k] + dx as f64) / (c.nu[k] + self.delta[k]);
             let a = &c.a[k * dy * dx..(k + 1) * dy * dx];
-            let sol = &self.sol[k * dx..(k + 1) * dx];
+            // Backward: Lᵀ s = y gives s = Σ_xx⁻¹ (x - μ_x).
+            let l = &c.lxx[k * dx * dx..(k + 1) * dx * dx];
+            let mut sol = self.sol[k * dx..(k + 1) * dx].to_vec();
+            for i in (0..dx).rev() {
+                let mut s = sol[i];
+                for j in i + 1..dx {
+                    s -= l[j * dx + i] * sol[j];
+                }
+                sol[i] = s / l[i * dx + i];
+            }
             for r in 0..dy {
                 let dm = self.means[k * dy + r] - self.mean[r];
                 for s in 0..dx {

@@ -66,7 +66,7 @@ pub enum CovPrior {
 /// | `cov_prior` (T0) | `covariance_prior` | empirical covariance (as scikit-learn) |
 /// | `reg_covar` | `reg_covar` | 1e-6 (as scikit-learn) |
 /// | `max_iter`, `n_init` | `max_iter`, `n_init` | 100, 1 |
-/// | `tol` | `tol` | 1e-4 **per data point** (scikit-learn: total lower bound) |
+/// | `tol` | `tol` | 1e-3 **per data point**, like scikit-learn's `GaussianMixture` (its `BayesianGaussianMixture` applies `tol` to the total lower bound) |
 ///
 /// `covariance_prior` in scikit-learn is exactly `T0`, the matrix *added* to the scatter
 /// (`covariances_[k] = (covariance_prior + N_k S_k + ...) / ν_k`): it is the *inverse* of
@@ -142,7 +142,7 @@ impl BgmmParams<ChaCha8Rng> {
             mean_prior: None,
             cov_prior: CovPrior::Empirical,
             reg_covar: 1e-6,
-            tol: 1e-4,
+            tol: 1e-3,
             max_iter: 100,
             n_init: 1,
             kmeans_iter: 100,

@@ -15,9 +15,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use policy::nalgebra::DMatrix;
 use policy::bgmm::{BgmmParams, CovPrior, DEFAULT_SEED, WeightPrior};
 use policy::io::{load_model, read_matrix, save_model, to_csv};
+use policy::nalgebra::DMatrix;
 
 /// Fit and query Bayesian GMMs.
 #[derive(Debug, Args)]
@@ -69,7 +69,7 @@ struct FitArgs {
     /// Maximum number of iterations; default 100.
     #[arg(long = "max-iter")]
     max_iter: Option<usize>,
-    /// Convergence threshold on the change of the lower bound per data point; default 1e-4.
+    /// Convergence threshold on the change of the lower bound per data point; default 1e-3.
     #[arg(long)]
     tol: Option<f64>,
     /// Seed of the k-means++ initialisation.
