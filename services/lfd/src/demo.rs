@@ -193,13 +193,13 @@ pub fn run(args: DemoArgs) -> Result<()> {
         if let Ok(Some(status)) = child.0.try_wait()
             && !status.success()
         {
-            bail!("the simulator exited with {status}");
+            bail!("the simulator exited with {status} (`lfd doctor` checks what it needs)");
         }
     }
     let _ = session.close().wait();
     let status = child.0.wait().context("waiting for the simulator")?;
     if !status.success() {
-        bail!("the simulator exited with {status}");
+        bail!("the simulator exited with {status} (`lfd doctor` checks what it needs)");
     }
     let max = errors.iter().cloned().fold(0.0, f64::max);
     let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;

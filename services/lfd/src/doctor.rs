@@ -6,7 +6,6 @@
 // dlopen of libmujoco and EGL display creation are FFI: unsafe is confined to this module.
 #![allow(unsafe_code)]
 
-use anyhow::{Result, bail};
 use std::ffi::{CStr, c_char};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -48,8 +47,8 @@ impl Check {
     }
 }
 
-/// Runs every check, prints one line each, and fails if any failed.
-pub fn run() -> Result<()> {
+/// Runs every check and prints one line each; returns whether all passed.
+pub fn run() -> bool {
     let checks = [
         check_mujoco(Path::new(MUJOCO_DIR)),
         check_egl(),
@@ -66,10 +65,11 @@ pub fn run() -> Result<()> {
     }
     let failed = checks.iter().filter(|c| !c.ok).count();
     if failed > 0 {
-        bail!("{failed} of {} checks failed (fixes above)", checks.len());
+        println!("{failed} of {} checks failed: the fixes are above", checks.len());
+    } else {
+        println!("all {} checks passed", checks.len());
     }
-    println!("all {} checks passed", checks.len());
-    Ok(())
+    failed == 0
 }
 
 /// Loads `libmujoco.so.3.17.0` from `dir` (falling back to the loader's search path) and asks
@@ -111,7 +111,8 @@ fn check_mujoco_candidates(dir: &Path, candidates: &[PathBuf]) -> Check {
                     ),
                 };
             }
-            Err(e) => errors.push(format!("{}: {e}", path.display())),
+            // libloading's message names the path.
+            Err(e) => errors.push(e.to_string()),
         }
     }
     Check::fail(
