@@ -65,7 +65,10 @@ pub fn run() -> bool {
     }
     let failed = checks.iter().filter(|c| !c.ok).count();
     if failed > 0 {
-        println!("{failed} of {} checks failed: the fixes are above", checks.len());
+        println!(
+            "{failed} of {} checks failed: the fixes are above",
+            checks.len()
+        );
     } else {
         println!("all {} checks passed", checks.len());
     }

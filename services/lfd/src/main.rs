@@ -34,7 +34,12 @@ enum Command {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
-        Command::Doctor => doctor::run(),
+        Command::Doctor => {
+            if !doctor::run() {
+                std::process::exit(1);
+            }
+            Ok(())
+        }
         Command::Demo(args) => demo::run(args),
         Command::Bgmm(args) => bgmm::run(args),
     }
