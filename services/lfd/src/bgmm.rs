@@ -212,6 +212,9 @@ fn predict(a: PredictArgs) -> Result<()> {
             cols.len()
         );
     }
+    if q.nrows() == 0 {
+        bail!("--query {}: no query rows", a.query.display());
+    }
     let m = model.dim() - cols.len();
     let mut header: Vec<String> = (0..m).map(|i| format!("mean_{i}")).collect();
     for i in 0..m {
