@@ -145,7 +145,10 @@ fn npy_data_cbor_model_and_stdout() {
     let q = dir.join("q.npy");
     std::fs::write(
         &q,
-        policy::io::write_npy(&policy::nalgebra::DMatrix::from_row_slice(1, 1, &[3.0]), true),
+        policy::io::write_npy(
+            &policy::nalgebra::DMatrix::from_row_slice(1, 1, &[3.0]),
+            true,
+        ),
     )
     .unwrap();
     let out = lfd(&[
