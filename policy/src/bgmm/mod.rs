@@ -234,8 +234,7 @@ impl<R: Rng + Clone> ValidBgmmParams<R> {
             });
         }
         let prior = self.prior(data)?;
-        let (post, lb, it, conv) =
-            vi::run(data, &prior, resp, p.tol, p.max_iter)?;
+        let (post, lb, it, conv) = vi::run(data, &prior, resp, p.tol, p.max_iter)?;
         Ok(Self::build(prior, post, lb, it, conv))
     }
 }
