@@ -66,6 +66,7 @@ pub enum CovPrior {
 /// | `cov_prior` (T0) | `covariance_prior` | empirical covariance (as scikit-learn) |
 /// | `reg_covar` | `reg_covar` | 1e-6 (as scikit-learn) |
 /// | `max_iter`, `n_init` | `max_iter`, `n_init` | 100, 1 |
+/// | `kmeans_iter` | (`KMeans(max_iter=300)` inside `init_params='kmeans'`) | 10 |
 /// | `tol` | `tol` | 1e-3 **per data point**, like scikit-learn's `GaussianMixture` (its `BayesianGaussianMixture` applies `tol` to the total lower bound) |
 ///
 /// `covariance_prior` in scikit-learn is exactly `T0`, the matrix *added* to the scatter
@@ -145,7 +146,7 @@ impl BgmmParams<ChaCha8Rng> {
             tol: 1e-3,
             max_iter: 100,
             n_init: 1,
-            kmeans_iter: 100,
+            kmeans_iter: 10,
             rng: ChaCha8Rng::seed_from_u64(DEFAULT_SEED),
         }
     }
@@ -229,6 +230,14 @@ impl<R: Rng + Clone> BgmmParams<R> {
     /// Number of restarts (k-means++ initialisations); the best lower bound is kept.
     pub fn n_init(mut self, n: usize) -> Self {
         self.n_init = n;
+        self
+    }
+
+    /// Lloyd iterations of the k-means initialisation after k-means++ seeding (default 10;
+    /// 0 labels each point by its nearest seed). The VI refines the clusters anyway, so a
+    /// rough partition is enough.
+    pub fn kmeans_iter(mut self, n: usize) -> Self {
+        self.kmeans_iter = n;
         self
     }
 
