@@ -55,4 +55,46 @@ pub enum SimError {
         /// Given length.
         got: usize,
     },
+    /// A command with a non-finite value; the robot holds its posture instead.
+    #[error("rejected command {command}: {reason}; the robot now holds its posture")]
+    InvalidCommand {
+        /// The command's kind.
+        command: &'static str,
+        /// What is wrong with it.
+        reason: String,
+    },
+    /// A step duration that is not a positive multiple of the physics timestep.
+    #[error(
+        "cannot step by {dt_secs} s: give a finite duration that is a positive multiple of the \
+         timestep {timestep_secs} s and at most {max_secs} s"
+    )]
+    InvalidStep {
+        /// Requested duration (seconds).
+        dt_secs: f64,
+        /// The model's timestep (seconds).
+        timestep_secs: f64,
+        /// Longest step accepted (seconds).
+        max_secs: f64,
+    },
+    /// The scene has no Panda (e.g. the smoke scene).
+    #[error("scene `{0}` has no arm; use one of obstacle, peg_in_hole, wiping")]
+    NoArm(&'static str),
+    /// The model does not have the arm's joints first, as `PandaSim` requires.
+    #[error(
+        "the arm's joint {joint} is not at qpos/dof address {expected}: define the arm first in <worldbody>"
+    )]
+    ArmLayout {
+        /// Joint name.
+        joint: String,
+        /// Expected address.
+        expected: usize,
+    },
+    /// The physics produced non-finite state; the simulation was reset to its home posture.
+    #[error(
+        "the simulation diverged at t = {time_secs} s (non-finite state); it was reset to the home posture"
+    )]
+    Diverged {
+        /// Simulation time when it was detected (seconds).
+        time_secs: f64,
+    },
 }

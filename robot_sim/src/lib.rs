@@ -3,7 +3,9 @@
 //! A MuJoCo simulation (through `mujoco-rs`, MuJoCo 3.17.0) of the paper's experiments, with no
 //! middleware: services wrap it. This crate provides
 //!
-//! - [`scenes`]: MJCF scenes, loaded into an `Arc<MjModel>` ([`scenes::load`]);
+//! - [`panda`]: the Franka Panda: DH kinematics, its generated MJCF, and [`panda::PandaSim`]
+//!   with the joint velocity, Cartesian velocity and Cartesian force control modes;
+//! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::load`]);
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
 //!   points to pixels for ground truth;
 //! - [`render`]: headless offscreen rendering (EGL on the CPU) on a dedicated thread
@@ -14,6 +16,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod panda;
 pub mod render;
 pub mod scenes;
 
