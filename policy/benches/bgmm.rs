@@ -206,7 +206,7 @@ fn main() {
             let mut it = 0;
             let t = time(reps, || it = p.fit(&x).unwrap().n_iter());
             cells.push(format!(
-                "{:.1} ms ({it} it, {:.2} ms/it)",
+                "{:.1} ms ({it} it, {:.2} ms total/it)",
                 t * 1e3,
                 t * 1e3 / it as f64
             ));

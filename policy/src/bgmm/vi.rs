@@ -36,6 +36,8 @@ use super::special::{digamma, ln_beta, ln_gamma};
 use crate::error::{PolicyError, Result};
 use crate::student_t::{cholesky_lower, log_det_from_chol};
 
+/// Relative log-responsibility below which a responsibility is set to 0 (e^-50 ≈ 2e-22).
+const LOG_RESP_FLOOR: f64 = -50.0;
 /// Largest dimension for which the quadratic-feature products are used.
 const MAX_FEATURE_DIM: usize = 16;
 /// Smallest row chunk.
@@ -494,8 +496,9 @@ pub(crate) fn e_step(data: &Data, prior: &Prior, post: &Posterior) -> (Resp, f64
                 let mut t = 0.0;
                 for v in col.iter_mut() {
                     let lm = *v - m;
-                    // exp underflows to exactly 0 below -745.2; skip the slow libm path.
-                    let e = if lm < -746.0 { 0.0 } else { lm.exp() };
+                    // Responsibilities below e^-50 relative to the row's largest (about 2e-22)
+                    // are set to 0: no exponential, and no change beyond 1e-20 anywhere.
+                    let e = if lm < LOG_RESP_FLOOR { 0.0 } else { lm.exp() };
                     *v = e;
                     s += e;
                     t += e * lm;
