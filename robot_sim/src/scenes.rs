@@ -15,8 +15,11 @@ use std::sync::Arc;
 /// Physics timestep of the task scenes (seconds): the Panda's 1 kHz control rate.
 pub const TIMESTEP_SECS: f64 = 0.001;
 
-/// Peg-in-hole: the receptacle's carrier plate starts here (world, metres).
-pub const CARRIER_START_METRES: [f64; 3] = [0.5, 0.0, 0.005];
+/// Peg-in-hole: the receptacle's carrier plate starts here (world, metres); it floats 0.5 mm
+/// above the table and slides in x and y only.
+pub const CARRIER_START_METRES: [f64; 3] = [0.5, 0.0, 0.0055];
+/// Peg-in-hole: the carrier's travel from its start in x and in y (metres).
+pub const CARRIER_TRAVEL_METRES: f64 = 0.3;
 /// Peg-in-hole: tube wall thickness (metres).
 pub const TUBE_WALL_METRES: f64 = 0.006;
 /// Peg-in-hole: height of the grey lower part of the tube (metres).
@@ -42,8 +45,10 @@ pub enum Scene {
     /// site `grasp_target` at the pose the peg tip must reach).
     ObstacleNavigation,
     /// The arm holding the red peg; a receptacle (free body `receptacle`: base plate and a tube
-    /// whose top part `tube_top*` is blue) standing on a carrier plate (mocap body
-    /// `receptacle_carrier`) that moves it along a path; sites `hole_top` (centre of the rim)
+    /// whose top part `tube_top*` is blue) standing on a carrier plate (body
+    /// `receptacle_carrier` on slide joints `carrier_x`, `carrier_y`, driven by the position
+    /// actuators of the same names, setpoints relative to [`CARRIER_START_METRES`]) that moves it
+    /// along a path; sites `hole_top` (centre of the rim)
     /// and `hole_bottom`; fixed cameras `cam1`, `cam2` on the side.
     PegInHole,
     /// The arm above a fixed whiteboard (geom `board`, surface at [`BOARD_SURFACE_Z_METRES`]) with
@@ -112,15 +117,11 @@ struct SceneParts<'a> {
     sensor: String,
     /// Extra `qpos` after the arm's, in the `home` keyframe.
     key_qpos_rest: Vec<f64>,
-    /// `mpos` of the `home` keyframe (all mocap bodies), if any.
-    key_mpos: Option<String>,
+    /// Actuators after the arm's.
+    actuator: String,
 }
 
 fn task_scene(parts: SceneParts<'_>) -> String {
-    let key_mpos = parts
-        .key_mpos
-        .map(|m| format!(r#" mpos="{m}""#))
-        .unwrap_or_default();
     format!(
         r#"<mujoco model="{name}">
   <compiler angle="radian" autolimits="true"/>
@@ -145,12 +146,13 @@ fn task_scene(parts: SceneParts<'_>) -> String {
   </contact>
   <actuator>
     {actuators}
+    {actuator}
   </actuator>
   <sensor>
     {sensor}
   </sensor>
   <keyframe>
-    <key name="home" qpos="{qpos}"{key_mpos}/>
+    <key name="home" qpos="{qpos}"/>
   </keyframe>
 </mujoco>
 "#,
@@ -162,6 +164,7 @@ fn task_scene(parts: SceneParts<'_>) -> String {
         contact = parts.contact,
         actuators = mjcf::actuator_xml(),
         sensor = parts.sensor,
+        actuator = parts.actuator,
         qpos = mjcf::key_qpos(&panda::Q_HOME_RAD, &parts.key_qpos_rest),
     )
 }
@@ -188,7 +191,7 @@ fn obstacle_mjcf() -> String {
         contact: String::new(),
         sensor: String::new(),
         key_qpos_rest: Vec::new(),
-        key_mpos: None,
+        actuator: String::new(),
     })
 }
 
@@ -244,8 +247,10 @@ fn peg_in_hole_mjcf() -> String {
     let rz = cz + receptacle_above_carrier_metres();
     let rim = 0.5 * RECEPTACLE_BASE_METRES + TUBE_LOWER_HEIGHT_METRES + TUBE_TOP_HEIGHT_METRES;
     let world = format!(
-        r#"<body name="receptacle_carrier" mocap="true" pos="{cx} {cy} {cz}">
-      <geom name="carrier" type="box" size="0.08 0.08 0.005" rgba="0.3 0.3 0.3 1" friction="1.0 0.01 0.001"/>
+        r#"<body name="receptacle_carrier" pos="{cx} {cy} {cz}">
+      <joint name="carrier_x" type="slide" axis="1 0 0" range="-{travel} {travel}" damping="2"/>
+      <joint name="carrier_y" type="slide" axis="0 1 0" range="-{travel} {travel}" damping="2"/>
+      <geom name="carrier" type="box" size="0.08 0.08 0.005" mass="2" rgba="0.3 0.3 0.3 1" friction="1.0 0.01 0.001"/>
     </body>
     <body name="receptacle" pos="{cx} {cy} {rz}">
       <freejoint name="receptacle_free"/>
@@ -259,14 +264,19 @@ fn peg_in_hole_mjcf() -> String {
     <light name="side" pos="0.5 -1 1" dir="0 1 -1" castshadow="false" diffuse="0.3 0.3 0.3"/>"#,
         hb = 0.5 * RECEPTACLE_BASE_METRES,
         tube = tube_geoms(),
+        travel = CARRIER_TRAVEL_METRES,
     );
     task_scene(SceneParts {
         name: "peg_in_hole",
         world,
         contact: String::new(),
         sensor: String::new(),
-        key_qpos_rest: vec![cx, cy, rz, 1.0, 0.0, 0.0, 0.0],
-        key_mpos: Some(format!("{cx} {cy} {cz}")),
+        key_qpos_rest: vec![0.0, 0.0, cx, cy, rz, 1.0, 0.0, 0.0, 0.0],
+        actuator: format!(
+            r#"<position name="carrier_x" joint="carrier_x" kp="3000" kv="170" ctrlrange="-{t} {t}"/>
+    <position name="carrier_y" joint="carrier_y" kp="3000" kv="170" ctrlrange="-{t} {t}"/>"#,
+            t = CARRIER_TRAVEL_METRES
+        ),
     })
 }
 
@@ -289,7 +299,7 @@ fn wiping_mjcf() -> String {
         contact: String::new(),
         sensor: r#"<touch name="board_touch" site="board_touch_zone"/>"#.to_owned(),
         key_qpos_rest: Vec::new(),
-        key_mpos: None,
+        actuator: String::new(),
     })
 }
 

@@ -110,12 +110,20 @@ fn all_scenes_load_and_the_arm_starts_free_of_contacts() {
             assert!(PandaSim::new(scene, 0).is_err());
             continue;
         }
-        let sim = PandaSim::new(scene, 0).unwrap();
+        let mut sim = PandaSim::new(scene, 0).unwrap();
         assert!(
-            sim.contacts().is_empty(),
+            sim.arm_contacts().is_empty(),
             "{}: {:?}",
             scene.name(),
-            sim.contacts()
+            sim.arm_contacts()
+        );
+        // The scene settles without the arm touching anything.
+        sim.step(0.5).unwrap();
+        assert!(
+            sim.arm_contacts().is_empty(),
+            "{}: {:?}",
+            scene.name(),
+            sim.arm_contacts()
         );
     }
 }
@@ -143,7 +151,9 @@ fn peg_in_hole_scene_has_the_cameras_and_a_free_receptacle() {
     let joint = model.body_jntadr()[receptacle] as usize;
     assert_eq!(model.jnt_type()[joint], MjtJoint::mjJNT_FREE);
     let carrier = body_id(&model, "receptacle_carrier").unwrap();
-    assert!(model.body_mocapid()[carrier] >= 0);
+    assert_eq!(model.body_jntnum()[carrier], 2);
+    let joint = model.body_jntadr()[carrier] as usize;
+    assert_eq!(model.jnt_type()[joint], MjtJoint::mjJNT_SLIDE);
     assert_eq!(model.vis().global.offwidth, 640);
     assert_eq!(model.vis().global.offheight, 480);
 }

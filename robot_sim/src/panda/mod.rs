@@ -11,7 +11,8 @@
 //!
 //! with `theta_i = q_i` for the seven revolute joints and a fixed flange row (`theta = 0`).
 //!
-//! - [`PANDA_DH`], [`Q_MIN_RAD`], [`Q_MAX_RAD`], [`DQ_MAX_RAD_PER_SEC`], [`TAU_MAX_NEWTON_METRES`]:
+//! - [`PANDA_DH`], [`Q_MIN_RAD`], [`Q_MAX_RAD`], [`DQ_MAX_RAD_PER_SEC`], [`DDQ_MAX_RAD_PER_SEC2`],
+//!   [`TAU_MAX_NEWTON_METRES`]:
 //!   the published tables;
 //! - [`forward_kinematics`]: pure-Rust (nalgebra) DH forward kinematics;
 //! - [`mjcf`]: the MJCF of the arm, generated from the same table, with a hand holding a peg;
@@ -78,6 +79,8 @@ pub const Q_MIN_RAD: [f64; N_JOINTS] = [
 pub const Q_MAX_RAD: [f64; N_JOINTS] = [2.8973, 1.7628, 2.8973, -0.0698, 2.8973, 3.7525, 2.8973];
 /// Joint velocity limits (radians per second).
 pub const DQ_MAX_RAD_PER_SEC: [f64; N_JOINTS] = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
+/// Joint acceleration limits (radians per second squared).
+pub const DDQ_MAX_RAD_PER_SEC2: [f64; N_JOINTS] = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0];
 /// Joint torque limits (newton metres).
 pub const TAU_MAX_NEWTON_METRES: [f64; N_JOINTS] = [87.0, 87.0, 87.0, 87.0, 12.0, 12.0, 12.0];
 

@@ -3,11 +3,13 @@
 //! Every physics step (1 kHz) computes joint torques `tau` (newton metres, clamped to
 //! [`TAU_MAX_NEWTON_METRES`]) for the motors from the current [`Command`]:
 //!
-//! - **Joint velocity** (`x = q`, `u = dq`): `dq_d` is clamped to [`DQ_MAX_RAD_PER_SEC`]; a joint
-//!   reference `q_r` integrates it and stops at the position limits (less [`LIMIT_MARGIN_RAD`]).
-//!   Computed torque: `tau = M (Kp (q_r - q) + Kd (dq_d - dq)) + b(q, dq) + D dq`, with `M` the
-//!   joint-space inertia, `b` MuJoCo's `qfrc_bias` (Coriolis, centrifugal, gravity) and `D` the
-//!   joint damping.
+//! - **Joint velocity** (`x = q`, `u = dq`): `dq_d` is clamped to [`DQ_MAX_RAD_PER_SEC`], its rate
+//!   of change to [`DDQ_MAX_RAD_PER_SEC2`], and to a braking envelope
+//!   `|dq_d| <= sqrt(2 ddq_max d)` with `d` the distance to the position limit (less
+//!   [`LIMIT_MARGIN_RAD`]), so that every joint stops at its limits. A joint reference `q_r`
+//!   integrates `dq_d`. Computed torque:
+//!   `tau = M (ddq_d + Kp (q_r - q) + Kd (dq_d - dq)) + b(q, dq) + D dq`, with `M` the joint-space
+//!   inertia, `b` MuJoCo's `qfrc_bias` (Coriolis, centrifugal, gravity) and `D` the joint damping.
 //! - **Cartesian linear velocity** of the peg tip with the orientation held at the one it had when
 //!   the mode was entered: damped least squares differential IK
 //!   `dq = J^T (J J^T + lambda^2 I)^-1 [v_d + Kx (x_r - x); Kr log(R_r R^T)]` with the 6x7 site
@@ -24,11 +26,13 @@
 //! posture. `PandaSim` has no global state and is `Send`.
 
 use super::mjcf::JOINT_DAMPING;
-use super::{DQ_MAX_RAD_PER_SEC, N_JOINTS, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES};
+use super::{
+    DDQ_MAX_RAD_PER_SEC2, DQ_MAX_RAD_PER_SEC, N_JOINTS, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES,
+};
 use crate::SimError;
-use crate::scenes::{self, Scene};
+use crate::scenes::{self, CARRIER_START_METRES, CARRIER_TRAVEL_METRES, Scene};
 use mujoco_rs::prelude::*;
-use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector3};
+use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -135,6 +139,8 @@ pub struct Observation {
     pub board_normal_force_newtons: Option<f64>,
     /// Peg-in-hole scene: the receptacle's position, world frame (metres).
     pub receptacle_pos_metres: Option<[f64; 3]>,
+    /// Peg-in-hole scene: the carrier plate's position, world frame (metres).
+    pub carrier_pos_metres: Option<[f64; 3]>,
 }
 
 /// What happened during one [`PandaSim::step`].
@@ -169,13 +175,15 @@ struct Ids {
     arm_bodies: std::ops::RangeInclusive<usize>,
     board_geom: Option<usize>,
     receptacle_body: Option<usize>,
-    carrier_mocap: Option<usize>,
+    /// Peg-in-hole: the carrier's body and its x and y actuators.
+    carrier: Option<(usize, [usize; 2])>,
 }
 
 /// The internal references of the active control mode.
 #[derive(Debug, Clone, Copy)]
 struct Refs {
     q_ref: Vec7,
+    dq_d_prev: Vec7,
     x_ref: Vector3<f64>,
     rot_ref: UnitQuaternion<f64>,
     q_posture: Vec7,
@@ -190,7 +198,9 @@ pub struct PandaSim {
     ids: Ids,
     command: Command,
     refs: Refs,
-    carrier_target_metres: Option<Vector3<f64>>,
+    /// Peg-in-hole: the carrier's target and its current (rate-limited) setpoint, world x, y.
+    carrier_target_metres: Option<Vector2<f64>>,
+    carrier_setpoint_metres: Vector2<f64>,
     last_tau: Vec7,
 }
 
@@ -230,10 +240,9 @@ impl PandaSim {
             receptacle_body: (scene == Scene::PegInHole)
                 .then(|| scenes::body_id(&model, "receptacle"))
                 .transpose()?,
-            carrier_mocap: (scene == Scene::PegInHole)
-                .then(|| scenes::body_id(&model, "receptacle_carrier"))
-                .transpose()?
-                .map(|b| model.body_mocapid()[b] as usize),
+            carrier: (scene == Scene::PegInHole)
+                .then(|| carrier_ids(&model))
+                .transpose()?,
         };
         let mut data = MjData::new(model.clone());
         data.reset_keyframe(0).map_err(|e| SimError::Model {
@@ -260,11 +269,13 @@ impl PandaSim {
             command: Command::Hold,
             refs: Refs {
                 q_ref: Vec7::zeros(),
+                dq_d_prev: Vec7::zeros(),
                 x_ref: Vector3::zeros(),
                 rot_ref: UnitQuaternion::identity(),
                 q_posture: Vec7::zeros(),
             },
             carrier_target_metres: None,
+            carrier_setpoint_metres: Vector2::new(CARRIER_START_METRES[0], CARRIER_START_METRES[1]),
             last_tau: Vec7::zeros(),
         };
         sim.reset_refs();
@@ -314,22 +325,28 @@ impl PandaSim {
         Ok(())
     }
 
-    /// Peg-in-hole: moves the receptacle's carrier plate towards `target_metres` (world) at
-    /// [`CARRIER_SPEED_MAX_METRES_PER_SEC`]; the free-standing receptacle rides on it by friction.
-    pub fn set_carrier_target(&mut self, target_metres: [f64; 3]) -> Result<(), SimError> {
-        if self.ids.carrier_mocap.is_none() {
+    /// Peg-in-hole: moves the receptacle's carrier plate towards `target_xy_metres` (world x, y,
+    /// within [`CARRIER_TRAVEL_METRES`] of the start) at [`CARRIER_SPEED_MAX_METRES_PER_SEC`]
+    /// under position control; the free-standing receptacle rides on it by friction.
+    pub fn set_carrier_target(&mut self, target_xy_metres: [f64; 2]) -> Result<(), SimError> {
+        if self.ids.carrier.is_none() {
             return Err(SimError::InvalidCommand {
                 command: "carrier target",
                 reason: format!("scene `{}` has no receptacle carrier", self.scene.name()),
             });
         }
-        if target_metres.iter().any(|v| !v.is_finite()) {
+        let out_of_travel = (0..2)
+            .any(|i| (target_xy_metres[i] - CARRIER_START_METRES[i]).abs() > CARRIER_TRAVEL_METRES);
+        if target_xy_metres.iter().any(|v| !v.is_finite()) || out_of_travel {
             return Err(SimError::InvalidCommand {
                 command: "carrier target",
-                reason: format!("non-finite target {target_metres:?}"),
+                reason: format!(
+                    "target {target_xy_metres:?} is not finite or farther than \
+                     {CARRIER_TRAVEL_METRES} m from the start {CARRIER_START_METRES:?}"
+                ),
             });
         }
-        self.carrier_target_metres = Some(Vector3::from(target_metres));
+        self.carrier_target_metres = Some(Vector2::from(target_xy_metres));
         Ok(())
     }
 
@@ -426,6 +443,7 @@ impl PandaSim {
             ee_vel_metres_per_sec: v.into(),
             board_normal_force_newtons: self.ids.board_geom.map(|g| self.normal_force_on_geom(g)),
             receptacle_pos_metres: self.ids.receptacle_body.map(|b| self.data.xpos()[b]),
+            carrier_pos_metres: self.ids.carrier.map(|(b, _)| self.data.xpos()[b]),
         }
     }
 
@@ -446,6 +464,14 @@ impl PandaSim {
                     normal_force_newtons: self.data.contact_force(i)[0],
                 }
             })
+            .collect()
+    }
+
+    /// Contacts involving at least one arm body (the arm touching itself or the scene).
+    pub fn arm_contacts(&self) -> Vec<ContactInfo> {
+        self.contacts()
+            .into_iter()
+            .filter(|c| c.bodies.iter().any(|b| self.ids.arm_bodies.contains(b)))
             .collect()
     }
 
@@ -524,6 +550,7 @@ impl PandaSim {
         let (x, rot) = self.ee_pose();
         self.refs = Refs {
             q_ref: q,
+            dq_d_prev: self.dq(),
             x_ref: x,
             rot_ref: UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rot)),
             q_posture: q,
@@ -537,19 +564,23 @@ impl PandaSim {
     }
 
     fn move_carrier(&mut self, dt_secs: f64) {
-        let (Some(mocap), Some(target)) = (self.ids.carrier_mocap, self.carrier_target_metres)
-        else {
+        let Some((_, actuators)) = self.ids.carrier else {
             return;
         };
-        let pos = Vector3::from(self.data.mocap_pos()[mocap]);
-        let delta = target - pos;
-        let max_step = CARRIER_SPEED_MAX_METRES_PER_SEC * dt_secs;
-        let step = if delta.norm() > max_step {
-            delta * (max_step / delta.norm())
-        } else {
-            delta
-        };
-        self.data.mocap_pos_mut()[mocap] = (pos + step).into();
+        if let Some(target) = self.carrier_target_metres {
+            let delta = target - self.carrier_setpoint_metres;
+            let max_step = CARRIER_SPEED_MAX_METRES_PER_SEC * dt_secs;
+            let step = if delta.norm() > max_step {
+                delta * (max_step / delta.norm())
+            } else {
+                delta
+            };
+            self.carrier_setpoint_metres += step;
+        }
+        let ctrl = self.data.ctrl_mut();
+        for (i, &a) in actuators.iter().enumerate() {
+            ctrl[a] = self.carrier_setpoint_metres[i] - CARRIER_START_METRES[i];
+        }
     }
 
     /// Motor torques for the current command (before clamping).
@@ -588,19 +619,28 @@ impl PandaSim {
     fn joint_velocity_torque(&mut self, mut dq_d: Vec7, dt_secs: f64, info: &mut StepInfo) -> Vec7 {
         let q = self.q();
         let dq = self.dq();
+        let prev = self.refs.dq_d_prev;
         for j in 0..N_JOINTS {
             let lo = Q_MIN_RAD[j] + LIMIT_MARGIN_RAD;
             let hi = Q_MAX_RAD[j] - LIMIT_MARGIN_RAD;
-            let mut r = self.refs.q_ref[j] + dq_d[j] * dt_secs;
-            if r <= lo || r >= hi {
-                info.at_position_limit |= dq_d[j] != 0.0;
-                r = r.clamp(lo, hi);
-                dq_d[j] = 0.0;
+            let acc = DDQ_MAX_RAD_PER_SEC2[j];
+            let dv = acc * dt_secs;
+            dq_d[j] = dq_d[j].clamp(prev[j] - dv, prev[j] + dv);
+            // Braking envelope: the joint can always stop before its limit at `acc`.
+            let r = self.refs.q_ref[j];
+            let up = (2.0 * acc * (hi - r).max(0.0)).sqrt();
+            let down = -(2.0 * acc * (r - lo).max(0.0)).sqrt();
+            if dq_d[j] > up || dq_d[j] < down {
+                info.at_position_limit = true;
+                dq_d[j] = dq_d[j].clamp(down, up);
             }
+            let r = (r + dq_d[j] * dt_secs).clamp(lo, hi);
             self.refs.q_ref[j] =
                 r.clamp(q[j] - MAX_TRACKING_ERROR_RAD, q[j] + MAX_TRACKING_ERROR_RAD);
         }
-        let acc = (self.refs.q_ref - q) * KP_JOINT + (dq_d - dq) * KD_JOINT;
+        let ddq_ff = (dq_d - prev) / dt_secs;
+        self.refs.dq_d_prev = dq_d;
+        let acc = ddq_ff + (self.refs.q_ref - q) * KP_JOINT + (dq_d - dq) * KD_JOINT;
         self.mass_matrix() * acc + self.bias() + Vec7::from(JOINT_DAMPING).component_mul(&dq)
     }
 
@@ -675,6 +715,25 @@ impl PandaSim {
             + self.bias()
             + null * posture
     }
+}
+
+fn carrier_ids(model: &MjModel) -> Result<(usize, [usize; 2]), SimError> {
+    let body = scenes::body_id(model, "receptacle_carrier")?;
+    let mut actuators = [0; 2];
+    for (slot, name) in actuators.iter_mut().zip(["carrier_x", "carrier_y"]) {
+        *slot = model
+            .name_to_id(MjtObjBase::mjOBJ_ACTUATOR, name)
+            .ok_or_else(|| SimError::UnknownName {
+                kind: "actuator",
+                name: name.to_owned(),
+                available: crate::camera::names(
+                    model,
+                    MjtObjBase::mjOBJ_ACTUATOR,
+                    model.ffi().nu as usize,
+                ),
+            })?;
+    }
+    Ok((body, actuators))
 }
 
 /// Damped least squares: `J^T (J J^T + lambda^2 I)^-1 e` (zero if the system cannot be solved).
