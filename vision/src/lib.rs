@@ -1,16 +1,30 @@
-//! # vision: red/blue blob tracking with OpenCV
+//! # vision: two-camera red/blue blob tracking with OpenCV
 //!
-//! Finds the red peg and the blue top of the tube in RGB frames: HSV thresholds (with red's hue
-//! wrap-around), a morphological opening, external contours, and the largest blob's sub-pixel
-//! centroid (image moments of the opened mask inside the blob's contour), its area and a
-//! confidence. A colour that is not seen is reported as `None`, never guessed.
+//! In the peg-in-hole task the robot sees only pixels: the state is the displacement of the red
+//! peg from the blue top of the tube in each of two cameras (Pignat & Calinon 2019, Sec. V-B).
+//!
+//! - [`tracker`]: HSV thresholds (red's hue wraps around 180), a morphological opening,
+//!   external contours, and the largest blob's sub-pixel centroid, area, solidity and
+//!   confidence; a blob that is not seen is `None`, a partly hidden one is flagged `partial`.
+//!   Colour ranges and minimum areas are configurable in TOML.
+//! - [`source`]: frames from the simulator (lent without a copy), V4L2 cameras, video files and
+//!   image sequences, behind one [`source::FrameSource`] trait.
+//! - [`state`]: the state vector `x = [p_peg,1 - p_hole,1, p_peg,2 - p_hole,2]` with timestamps,
+//!   per-camera validity and a bounded hold of lost values.
+//! - [`overlay`]: PNG overlays of masks, blobs and centroids, for a person to look at.
 //!
 //! Pixel convention: `u` right, `v` down, `(0, 0)` at the centre of the top-left pixel.
 //! No middleware here: services wrap the tracker.
 
+pub mod error;
+pub mod overlay;
+pub mod source;
+pub mod state;
 pub mod tracker;
 
-pub use tracker::{BlobDetection, ColorRange, Detections, Tracker, TrackerConfig, VisionError};
+pub use error::VisionError;
+pub use state::{CameraStatus, PixelState, StateBuilder};
+pub use tracker::{BlobDetection, Color, ColorRange, Detections, Tracker, TrackerConfig};
 
 /// The OpenCV version this crate was built against, e.g. `4.6.0`.
 pub fn opencv_version() -> String {
