@@ -42,13 +42,12 @@ pub enum PolicyError {
     #[error("not enough data: {0}")]
     NotEnoughData(String),
     /// Reading or writing a file failed.
-    #[error("I/O error on {path}: {source}")]
+    #[error("I/O error on {path}: {cause}")]
     Io {
         /// The file.
         path: String,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (shown in the message, so not also chained as a source).
+        cause: std::io::Error,
     },
     /// A file could not be parsed (corrupt, truncated, wrong version or wrong format).
     #[error("cannot read {path}: {reason}")]

@@ -25,10 +25,10 @@ fn fmt_err(path: &str, reason: impl Into<String>) -> PolicyError {
     }
 }
 
-fn io_err(path: &Path, source: std::io::Error) -> PolicyError {
+fn io_err(path: &Path, cause: std::io::Error) -> PolicyError {
     PolicyError::Io {
         path: path.display().to_string(),
-        source,
+        cause,
     }
 }
 

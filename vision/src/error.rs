@@ -27,13 +27,12 @@ pub enum VisionError {
         reason: String,
     },
     /// Reading a file failed.
-    #[error("I/O error on {path}: {source}")]
+    #[error("I/O error on {path}: {cause}")]
     Io {
         /// The file.
         path: String,
-        /// The underlying error.
-        #[source]
-        source: std::io::Error,
+        /// The underlying error (shown in the message, so not also chained as a source).
+        cause: std::io::Error,
     },
     /// OpenCV reported an error.
     #[error("OpenCV: {0}")]

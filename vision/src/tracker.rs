@@ -153,7 +153,7 @@ impl TrackerConfig {
         let path = path.as_ref();
         let text = std::fs::read_to_string(path).map_err(|e| VisionError::Io {
             path: path.display().to_string(),
-            source: e,
+            cause: e,
         })?;
         Self::from_toml_str(&text).map_err(|e| match e {
             VisionError::Config(msg) => VisionError::Config(format!("{}: {msg}", path.display())),

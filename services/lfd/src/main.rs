@@ -5,6 +5,7 @@
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
+use std::process::ExitCode;
 
 mod bgmm;
 mod demo;
@@ -31,16 +32,25 @@ enum Command {
     Bgmm(bgmm::BgmmArgs),
 }
 
-fn main() -> Result<()> {
+fn main() -> ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result: Result<()> = match cli.command {
         Command::Doctor => {
-            if !doctor::run() {
-                std::process::exit(1);
+            if doctor::run() {
+                Ok(())
+            } else {
+                return ExitCode::FAILURE;
             }
-            Ok(())
         }
         Command::Demo(args) => demo::run(args),
         Command::Bgmm(args) => bgmm::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            // The whole chain of causes on one line, no backtrace: these are user errors.
+            eprintln!("lfd: error: {e:#}");
+            ExitCode::FAILURE
+        }
     }
 }

@@ -55,10 +55,17 @@ struct SmokeArgs {
     wait_subscriber_secs: f64,
 }
 
-fn main() -> Result<()> {
+fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match cli.command {
+    let result = match cli.command {
         Command::Smoke(args) => run_smoke(&cli.bus, &args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("lfd-sim: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }
 
