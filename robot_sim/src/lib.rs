@@ -5,6 +5,8 @@
 //!
 //! - [`panda`]: the Franka Panda: DH kinematics, its generated MJCF, and [`panda::PandaSim`]
 //!   with the joint velocity, Cartesian velocity and Cartesian force control modes;
+//! - [`outcome`]: episode outcomes of the peg-in-hole task (inserted, touched, receptacle
+//!   displaced, timed out);
 //! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::load`]);
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
 //!   points to pixels for ground truth;
@@ -16,6 +18,7 @@
 
 pub mod camera;
 pub mod error;
+pub mod outcome;
 pub mod panda;
 pub mod render;
 pub mod scenes;

@@ -30,6 +30,7 @@ use super::{
     DDQ_MAX_RAD_PER_SEC2, DQ_MAX_RAD_PER_SEC, N_JOINTS, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES,
 };
 use crate::SimError;
+use crate::outcome::PegInHoleState;
 use crate::scenes::{self, CARRIER_START_METRES, CARRIER_TRAVEL_METRES, Scene};
 use mujoco_rs::prelude::*;
 use nalgebra::{Matrix3, Rotation3, SMatrix, SVector, UnitQuaternion, Vector2, Vector3};
@@ -175,6 +176,8 @@ struct Ids {
     arm_bodies: std::ops::RangeInclusive<usize>,
     board_geom: Option<usize>,
     receptacle_body: Option<usize>,
+    hole_top_site: Option<usize>,
+    peg_geom: usize,
     /// Peg-in-hole: the carrier's body and its x and y actuators.
     carrier: Option<(usize, [usize; 2])>,
 }
@@ -240,6 +243,10 @@ impl PandaSim {
             receptacle_body: (scene == Scene::PegInHole)
                 .then(|| scenes::body_id(&model, "receptacle"))
                 .transpose()?,
+            hole_top_site: (scene == Scene::PegInHole)
+                .then(|| scenes::site_id(&model, "hole_top"))
+                .transpose()?,
+            peg_geom: scenes::geom_id(&model, "peg")?,
             carrier: (scene == Scene::PegInHole)
                 .then(|| carrier_ids(&model))
                 .transpose()?,
@@ -445,6 +452,30 @@ impl PandaSim {
             receptacle_pos_metres: self.ids.receptacle_body.map(|b| self.data.xpos()[b]),
             carrier_pos_metres: self.ids.carrier.map(|(b, _)| self.data.xpos()[b]),
         }
+    }
+
+    /// Peg-in-hole: the privileged state the episode outcome is decided on
+    /// (see [`crate::outcome`]); `None` in the other scenes.
+    pub fn peg_in_hole_state(&self) -> Option<PegInHoleState> {
+        let receptacle = self.ids.receptacle_body?;
+        let rim = self.ids.hole_top_site?;
+        let (carrier, _) = self.ids.carrier?;
+        let rim_pos = Vector3::from(self.data.site_xpos()[rim]);
+        let rim_rot = Matrix3::from_row_slice(&self.data.site_xmat()[rim]);
+        let (tip, _) = self.ee_pose();
+        let axis = rim_rot.column(2).into_owned();
+        let peg_touches_receptacle = self.contacts().iter().any(|c| {
+            (c.geoms[0] == self.ids.peg_geom && c.bodies[1] == receptacle)
+                || (c.geoms[1] == self.ids.peg_geom && c.bodies[0] == receptacle)
+        });
+        Some(PegInHoleState {
+            time_secs: self.data.time(),
+            tip_in_rim_frame_metres: rim_rot.transpose() * (tip - rim_pos),
+            receptacle_from_carrier_metres: Vector3::from(self.data.xpos()[receptacle])
+                - Vector3::from(self.data.xpos()[carrier]),
+            receptacle_tilt_rad: axis.z.clamp(-1.0, 1.0).acos(),
+            peg_touches_receptacle,
+        })
     }
 
     /// All contacts of the current state with their normal forces.

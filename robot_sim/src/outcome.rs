@@ -1,0 +1,253 @@
+//! Episode outcomes of the peg-in-hole task, from privileged simulator state.
+//!
+//! With `p` the peg tip in the receptacle frame, origin at the centre of the tube's rim and `z`
+//! along the tube's axis (up), the peg is **inserted** when `p_z <= -insertion_depth` and
+//! `sqrt(p_x^2 + p_y^2) < hole_radius`. The receptacle is **displaced** when its position
+//! relative to the carrier plate moved by more than `displacement_max` since the start of the
+//! episode, or its axis tilted by more than `tilt_max` from the vertical. The episode **times
+//! out** at `timeout`. **Touched** (any contact of the peg with the receptacle) is not terminal:
+//! it is remembered and reported with the outcome.
+//!
+//! ```
+//! use nalgebra::Vector3;
+//! use robot_sim::outcome::{PegInHoleCriteria, PegInHoleMonitor, PegInHoleState, PegInHoleStatus};
+//!
+//! let start = PegInHoleState {
+//!     time_secs: 0.0,
+//!     tip_in_rim_frame_metres: Vector3::new(0.0, 0.0, 0.05),
+//!     receptacle_from_carrier_metres: Vector3::new(0.0, 0.0, 0.015),
+//!     receptacle_tilt_rad: 0.0,
+//!     peg_touches_receptacle: false,
+//! };
+//! let mut monitor = PegInHoleMonitor::new(PegInHoleCriteria::default(), &start);
+//! let inside = PegInHoleState {
+//!     time_secs: 2.0,
+//!     tip_in_rim_frame_metres: Vector3::new(0.002, 0.0, -0.02),
+//!     ..start
+//! };
+//! assert_eq!(monitor.update(&inside), PegInHoleStatus::Inserted);
+//! assert!(!monitor.touched());
+//! ```
+
+use crate::panda::mjcf::HOLE_RADIUS_METRES;
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+/// Thresholds of the peg-in-hole outcomes.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PegInHoleCriteria {
+    /// Depth of the tip below the rim that counts as inserted (metres).
+    pub insertion_depth_metres: f64,
+    /// Radius of the hole (metres).
+    pub hole_radius_metres: f64,
+    /// Largest displacement of the receptacle on its carrier before the episode fails (metres).
+    pub displacement_max_metres: f64,
+    /// Largest tilt of the receptacle before the episode fails (radians).
+    pub tilt_max_rad: f64,
+    /// Episode duration (seconds).
+    pub timeout_secs: f64,
+}
+
+impl Default for PegInHoleCriteria {
+    /// 1 cm insertion, the scene's hole, 2 cm displacement, 0.2 rad tilt, 10 s.
+    fn default() -> Self {
+        PegInHoleCriteria {
+            insertion_depth_metres: 0.01,
+            hole_radius_metres: HOLE_RADIUS_METRES,
+            displacement_max_metres: 0.02,
+            tilt_max_rad: 0.2,
+            timeout_secs: 10.0,
+        }
+    }
+}
+
+/// The privileged state the outcome is decided on.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PegInHoleState {
+    /// Simulation time (seconds).
+    pub time_secs: f64,
+    /// Peg tip in the rim frame (origin at the rim's centre, z along the tube's axis; metres).
+    pub tip_in_rim_frame_metres: Vector3<f64>,
+    /// Receptacle position minus carrier position, world frame (metres).
+    pub receptacle_from_carrier_metres: Vector3<f64>,
+    /// Angle between the tube's axis and the world's vertical (radians).
+    pub receptacle_tilt_rad: f64,
+    /// Whether the peg is in contact with any geom of the receptacle.
+    pub peg_touches_receptacle: bool,
+}
+
+/// Where an episode stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PegInHoleStatus {
+    /// Not decided yet.
+    InProgress,
+    /// The peg tip is inside the tube, below the rim (success).
+    Inserted,
+    /// The receptacle was knocked off its place (failure).
+    ReceptacleDisplaced,
+    /// The episode's time ran out (failure).
+    TimedOut,
+}
+
+/// Follows one episode; the first terminal status sticks.
+#[derive(Debug, Clone)]
+pub struct PegInHoleMonitor {
+    criteria: PegInHoleCriteria,
+    start_time_secs: f64,
+    start_offset_metres: Vector3<f64>,
+    touched: bool,
+    first_touch_secs: Option<f64>,
+    status: PegInHoleStatus,
+}
+
+impl PegInHoleMonitor {
+    /// Starts monitoring at `start` (its receptacle offset is the reference for displacement).
+    pub fn new(criteria: PegInHoleCriteria, start: &PegInHoleState) -> Self {
+        let mut monitor = PegInHoleMonitor {
+            criteria,
+            start_time_secs: start.time_secs,
+            start_offset_metres: start.receptacle_from_carrier_metres,
+            touched: false,
+            first_touch_secs: None,
+            status: PegInHoleStatus::InProgress,
+        };
+        monitor.update(start);
+        monitor
+    }
+
+    /// Takes one state into account and returns the status.
+    pub fn update(&mut self, state: &PegInHoleState) -> PegInHoleStatus {
+        if state.peg_touches_receptacle && !self.touched {
+            self.touched = true;
+            self.first_touch_secs = Some(state.time_secs);
+        }
+        if self.status != PegInHoleStatus::InProgress {
+            return self.status;
+        }
+        let c = &self.criteria;
+        let p = state.tip_in_rim_frame_metres;
+        let displacement = (state.receptacle_from_carrier_metres - self.start_offset_metres).norm();
+        self.status = if displacement > c.displacement_max_metres
+            || state.receptacle_tilt_rad > c.tilt_max_rad
+        {
+            PegInHoleStatus::ReceptacleDisplaced
+        } else if p.z <= -c.insertion_depth_metres && p.xy().norm() < c.hole_radius_metres {
+            PegInHoleStatus::Inserted
+        } else if state.time_secs - self.start_time_secs >= c.timeout_secs {
+            PegInHoleStatus::TimedOut
+        } else {
+            PegInHoleStatus::InProgress
+        };
+        self.status
+    }
+
+    /// The current status.
+    pub fn status(&self) -> PegInHoleStatus {
+        self.status
+    }
+
+    /// Whether the peg has touched the receptacle during the episode.
+    pub fn touched(&self) -> bool {
+        self.touched
+    }
+
+    /// When the peg first touched the receptacle (seconds), if it did.
+    pub fn first_touch_secs(&self) -> Option<f64> {
+        self.first_touch_secs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(time_secs: f64, tip: [f64; 3]) -> PegInHoleState {
+        PegInHoleState {
+            time_secs,
+            tip_in_rim_frame_metres: Vector3::from(tip),
+            receptacle_from_carrier_metres: Vector3::new(0.0, 0.0, 0.015),
+            receptacle_tilt_rad: 0.0,
+            peg_touches_receptacle: false,
+        }
+    }
+
+    #[test]
+    fn a_clean_insertion_succeeds_without_a_touch() {
+        let mut m =
+            PegInHoleMonitor::new(PegInHoleCriteria::default(), &state(0.0, [0.0, 0.0, 0.1]));
+        assert_eq!(
+            m.update(&state(1.0, [0.001, 0.0, 0.002])),
+            PegInHoleStatus::InProgress
+        );
+        assert_eq!(
+            m.update(&state(1.5, [0.001, 0.0, -0.009])),
+            PegInHoleStatus::InProgress
+        );
+        assert_eq!(
+            m.update(&state(2.0, [0.001, 0.001, -0.011])),
+            PegInHoleStatus::Inserted
+        );
+        assert!(!m.touched());
+        // Terminal: a later timeout does not change it.
+        assert_eq!(
+            m.update(&state(20.0, [0.0, 0.0, 0.1])),
+            PegInHoleStatus::Inserted
+        );
+    }
+
+    #[test]
+    fn a_touch_is_remembered_and_a_tip_beside_the_tube_is_not_inserted() {
+        let mut m =
+            PegInHoleMonitor::new(PegInHoleCriteria::default(), &state(0.0, [0.0, 0.0, 0.1]));
+        let mut touching = state(1.0, [0.02, 0.0, 0.0]);
+        touching.peg_touches_receptacle = true;
+        assert_eq!(m.update(&touching), PegInHoleStatus::InProgress);
+        assert_eq!(m.first_touch_secs(), Some(1.0));
+        // Below the rim but outside the tube.
+        assert_eq!(
+            m.update(&state(2.0, [0.04, 0.0, -0.03])),
+            PegInHoleStatus::InProgress
+        );
+        assert_eq!(
+            m.update(&state(3.0, [0.0, 0.0, -0.03])),
+            PegInHoleStatus::Inserted
+        );
+        assert!(m.touched());
+        assert_eq!(m.first_touch_secs(), Some(1.0));
+    }
+
+    #[test]
+    fn a_knocked_or_tilted_receptacle_fails_even_with_the_tip_inside() {
+        let criteria = PegInHoleCriteria::default();
+        let start = state(0.0, [0.0, 0.0, 0.1]);
+        let mut m = PegInHoleMonitor::new(criteria, &start);
+        let mut knocked = state(1.0, [0.0, 0.0, -0.03]);
+        knocked.receptacle_from_carrier_metres += Vector3::new(0.021, 0.0, 0.0);
+        assert_eq!(m.update(&knocked), PegInHoleStatus::ReceptacleDisplaced);
+        let mut m = PegInHoleMonitor::new(criteria, &start);
+        let mut nudged = state(1.0, [0.0, 0.0, 0.05]);
+        nudged.receptacle_from_carrier_metres += Vector3::new(0.015, 0.0, 0.0);
+        assert_eq!(m.update(&nudged), PegInHoleStatus::InProgress);
+        let mut tilted = state(1.5, [0.0, 0.0, 0.05]);
+        tilted.receptacle_tilt_rad = 0.3;
+        assert_eq!(m.update(&tilted), PegInHoleStatus::ReceptacleDisplaced);
+    }
+
+    #[test]
+    fn the_episode_times_out() {
+        let criteria = PegInHoleCriteria {
+            timeout_secs: 3.0,
+            ..PegInHoleCriteria::default()
+        };
+        let mut m = PegInHoleMonitor::new(criteria, &state(1.0, [0.0, 0.0, 0.1]));
+        assert_eq!(
+            m.update(&state(3.9, [0.0, 0.0, 0.05])),
+            PegInHoleStatus::InProgress
+        );
+        assert_eq!(
+            m.update(&state(4.0, [0.0, 0.0, 0.05])),
+            PegInHoleStatus::TimedOut
+        );
+        assert_eq!(m.status(), PegInHoleStatus::TimedOut);
+    }
+}
