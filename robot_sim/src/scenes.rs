@@ -259,8 +259,10 @@ fn peg_in_hole_mjcf() -> String {
       <site name="hole_top" pos="0 0 {rim:.4}" size="0.004" rgba="0 1 0 0.5"/>
       <site name="hole_bottom" pos="0 0 {hb}" size="0.004" rgba="0 1 0 0.5"/>
     </body>
-    <camera name="cam1" pos="0.45 -0.65 0.32" xyaxes="1 0 0 0 0.3 1" fovy="45"/>
-    <camera name="cam2" pos="1.1 0.0 0.32" xyaxes="0 1 0 -0.3 0 1" fovy="45"/>
+    <!-- Both cameras aim at (0.4, 0, 0.22), between the peg's home and the hole: cam1 from the
+         -y side, cam2 from the front diagonal (+x, +y), 0.76 m away. -->
+    <camera name="cam1" pos="0.4 -0.75 0.35" xyaxes="1 0 0 0 0.17 1" fovy="45"/>
+    <camera name="cam2" pos="0.93 0.53 0.35" xyaxes="-0.707107 0.707107 0 -0.121 -0.121 0.986" fovy="45"/>
     <light name="side" pos="0.5 -1 1" dir="0 1 -1" castshadow="false" diffuse="0.3 0.3 0.3"/>"#,
         hb = 0.5 * RECEPTACLE_BASE_METRES,
         tube = tube_geoms(),

@@ -157,3 +157,25 @@ fn peg_in_hole_scene_has_the_cameras_and_a_free_receptacle() {
     assert_eq!(model.vis().global.offwidth, 640);
     assert_eq!(model.vis().global.offheight, 480);
 }
+
+#[test]
+fn both_cameras_see_the_peg_and_the_tube_top_at_home() {
+    use robot_sim::camera::CameraModel;
+    let sim = PandaSim::new(Scene::PegInHole, 0).unwrap();
+    let model = sim.model();
+    let tip = nalgebra::Point3::from(Vector3::from(sim.observe().ee_pos_metres));
+    let rim_site = site_id(model, "hole_top").unwrap();
+    let rim = nalgebra::Point3::from(Vector3::from(sim.data().site_xpos()[rim_site]));
+    for cam in ["cam1", "cam2"] {
+        let camera = CameraModel::from_mujoco(model, sim.data(), cam, 320, 240).unwrap();
+        for (what, point) in [("peg tip", tip), ("rim", rim)] {
+            let px = camera.project(&point).unwrap();
+            assert!(camera.in_image(px), "{cam}: {what} at {px:?}");
+            // Not at the border: a tracked blob needs room around it.
+            assert!(
+                px[0] > 20.0 && px[0] < 300.0 && px[1] > 20.0 && px[1] < 220.0,
+                "{cam}: {what} {px:?}"
+            );
+        }
+    }
+}
