@@ -33,9 +33,9 @@
 //! # Ok::<(), policy::PolicyError>(())
 //! ```
 
-use std::sync::OnceLock;
+use std::sync::{Arc, OnceLock};
 
-use nalgebra::{DMatrix, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
@@ -52,6 +52,24 @@ enum Factor {
     Cov(DMatrix<f64>),
     /// `Lambda = L_p L_p^T`.
     Precision(DMatrix<f64>),
+    /// `Lambda = L_p L_p^T` with `L_p` stored column-major (strict upper triangle zero) at
+    /// `buf[offset..offset + d * d]` of a buffer shared by many Gaussians: the components of a
+    /// mixture product share one allocation for all their factors.
+    SharedPrecision { buf: Arc<[f64]>, offset: usize },
+}
+
+impl Factor {
+    /// `(is the covariance factor, lower factor as a view)`.
+    fn view(&self, d: usize) -> (bool, DMatrixView<'_, f64>) {
+        match self {
+            Factor::Cov(l) => (true, l.view((0, 0), (d, d))),
+            Factor::Precision(lp) => (false, lp.view((0, 0), (d, d))),
+            Factor::SharedPrecision { buf, offset } => (
+                false,
+                DMatrixView::from_slice(&buf[*offset..*offset + d * d], d, d),
+            ),
+        }
+    }
 }
 
 /// A multivariate normal distribution `N(mu, Sigma)` with a cached Cholesky factor (see the
@@ -118,7 +136,7 @@ impl From<Gaussian> for GaussianRepr {
 /// symmetrised matrix. `what` names the matrix in messages ("covariance" or "precision").
 fn check_mean_matrix(
     mean: &DVector<f64>,
-    m: &DMatrix<f64>,
+    mut m: DMatrix<f64>,
     what: &'static str,
 ) -> Result<DMatrix<f64>> {
     let d = mean.len();
@@ -165,7 +183,15 @@ fn check_mean_matrix(
             }
         }
     }
-    Ok((m + m.transpose()) * 0.5)
+    // (M + M^T) / 2 in place (the diagonal is unchanged).
+    for i in 0..d {
+        for j in 0..i {
+            let v = (m[(i, j)] + m[(j, i)]) * 0.5;
+            m[(i, j)] = v;
+            m[(j, i)] = v;
+        }
+    }
+    Ok(m)
 }
 
 fn cholesky_lower(m: DMatrix<f64>, what: &str) -> Result<DMatrix<f64>> {
@@ -187,7 +213,7 @@ impl Gaussian {
     /// `N(mean, cov)`. `cov` must be symmetric (to a relative 1e-8; it is then symmetrised),
     /// finite and positive definite, of size `mean.len()`.
     pub fn new(mean: DVector<f64>, cov: DMatrix<f64>) -> Result<Self> {
-        let cov = check_mean_matrix(&mean, &cov, "covariance")?;
+        let cov = check_mean_matrix(&mean, cov, "covariance")?;
         let l = cholesky_lower(cov.clone(), "covariance")?;
         let log_det_cov = log_det_from_lower(&l);
         let cache = OnceLock::new();
@@ -203,7 +229,7 @@ impl Gaussian {
 
     /// `N(mean, precision^{-1})`, from a symmetric positive-definite precision matrix.
     pub fn from_precision(mean: DVector<f64>, precision: DMatrix<f64>) -> Result<Self> {
-        let precision = check_mean_matrix(&mean, &precision, "precision")?;
+        let precision = check_mean_matrix(&mean, precision, "precision")?;
         let lp = cholesky_lower(precision.clone(), "precision")?;
         let log_det_cov = -log_det_from_lower(&lp);
         let cache = OnceLock::new();
@@ -230,19 +256,41 @@ impl Gaussian {
         }
     }
 
-    /// As [`Gaussian::from_precision_cholesky`] with `log|Sigma|` already known.
-    pub(crate) fn from_precision_cholesky_log_det(
+    /// As [`Gaussian::from_precision_cholesky`] with `log|Sigma|` already known and `L_p`
+    /// stored column-major at `buf[offset..offset + d * d]` (`d = mean.len()`, strict upper
+    /// triangle zero), in a buffer that other Gaussians may share.
+    pub(crate) fn from_shared_precision_cholesky(
         mean: DVector<f64>,
-        lp: DMatrix<f64>,
+        buf: Arc<[f64]>,
+        offset: usize,
         log_det_cov: f64,
     ) -> Self {
+        debug_assert!(offset + mean.len() * mean.len() <= buf.len());
         Self {
             mean,
-            factor: Factor::Precision(lp),
+            factor: Factor::SharedPrecision { buf, offset },
             log_det_cov,
             cov: OnceLock::new(),
             precision: OnceLock::new(),
         }
+    }
+
+    /// The precision if it is already known (given, or computed and cached).
+    pub(crate) fn precision_if_cached(&self) -> Option<&DMatrix<f64>> {
+        self.precision.get()
+    }
+
+    /// `(is the covariance factor, lower Cholesky factor)`: `Sigma = L L^T` if the flag is true,
+    /// else `Lambda = L_p L_p^T`.
+    pub(crate) fn factor_view(&self) -> (bool, DMatrixView<'_, f64>) {
+        self.factor.view(self.dim())
+    }
+
+    /// Caches a precision computed elsewhere (from [`Gaussian::factor_view`]) and borrows it;
+    /// keeps the cached one if there already is one.
+    pub(crate) fn cache_precision(&self, precision: DMatrix<f64>) -> &DMatrix<f64> {
+        let _ = self.precision.set(precision);
+        self.precision_ref()
     }
 
     /// The dimension `d`.
@@ -257,10 +305,10 @@ impl Gaussian {
 
     /// The covariance `Sigma` (computed from the precision factor on first use if needed).
     pub fn cov(&self) -> &DMatrix<f64> {
-        self.cov.get_or_init(|| match &self.factor {
-            Factor::Cov(l) => l * l.transpose(),
-            Factor::Precision(lp) => {
-                let inv = lower_inverse(lp);
+        self.cov.get_or_init(|| match self.factor_view() {
+            (true, l) => l * l.transpose(),
+            (false, lp) => {
+                let inv = lower_inverse(&lp);
                 inv.tr_mul(&inv)
             }
         })
@@ -273,12 +321,12 @@ impl Gaussian {
 
     /// The precision `Lambda = Sigma^{-1}`, borrowed from the cache.
     pub fn precision_ref(&self) -> &DMatrix<f64> {
-        self.precision.get_or_init(|| match &self.factor {
-            Factor::Cov(l) => {
-                let inv = lower_inverse(l);
+        self.precision.get_or_init(|| match self.factor_view() {
+            (true, l) => {
+                let inv = lower_inverse(&l);
                 inv.tr_mul(&inv)
             }
-            Factor::Precision(lp) => lp * lp.transpose(),
+            (false, lp) => lp * lp.transpose(),
         })
     }
 
@@ -294,12 +342,12 @@ impl Gaussian {
             return f64::NAN;
         }
         let diff = x - &self.mean;
-        match &self.factor {
-            Factor::Cov(l) => match l.solve_lower_triangular(&diff) {
+        match self.factor_view() {
+            (true, l) => match l.solve_lower_triangular(&diff) {
                 Some(v) => v.norm_squared(),
                 None => f64::NAN,
             },
-            Factor::Precision(lp) => lp.tr_mul(&diff).norm_squared(),
+            (false, lp) => lp.tr_mul(&diff).norm_squared(),
         }
     }
 
@@ -335,9 +383,9 @@ impl Gaussian {
     /// One sample: `mu + L z` (covariance factor) or `mu + L_p^{-T} z` (precision factor).
     pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> DVector<f64> {
         let z = DVector::from_fn(self.dim(), |_, _| rng.sample::<f64, _>(StandardNormal));
-        match &self.factor {
-            Factor::Cov(l) => &self.mean + l * z,
-            Factor::Precision(lp) => {
+        match self.factor_view() {
+            (true, l) => &self.mean + l * z,
+            (false, lp) => {
                 let y = lp.tr_solve_lower_triangular(&z).unwrap_or(z);
                 &self.mean + y
             }
@@ -367,7 +415,7 @@ impl Gaussian {
 }
 
 /// `L^{-1}` of a lower-triangular matrix with a positive diagonal.
-fn lower_inverse(l: &DMatrix<f64>) -> DMatrix<f64> {
+fn lower_inverse(l: &DMatrixView<'_, f64>) -> DMatrix<f64> {
     let d = l.nrows();
     l.solve_lower_triangular(&DMatrix::identity(d, d))
         .unwrap_or_else(|| DMatrix::from_element(d, d, f64::NAN))

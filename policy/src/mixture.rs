@@ -19,6 +19,8 @@
 //!    = mu_i^T Lambda_i mu_i + mu_j^T Lambda_j mu_j - eta_ij^T Lambda_ij^{-1} eta_ij`,
 //! `eta_ij = Lambda_i mu_i + Lambda_j mu_j`; the log weights are normalised by log-sum-exp.
 
+use std::sync::Arc;
+
 use nalgebra::{DMatrix, DVector};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -321,15 +323,29 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
         offset: Vec::with_capacity(k),
     };
     for (g, lw) in components.iter().zip(log_weights) {
-        let lam = g.precision_ref();
+        let lam = match g.precision_if_cached() {
+            Some(lam) => lam,
+            None => match d {
+                1 => g.cache_precision(precision_fixed::<1>(g)),
+                2 => g.cache_precision(precision_fixed::<2>(g)),
+                3 => g.cache_precision(precision_fixed::<3>(g)),
+                4 => g.cache_precision(precision_fixed::<4>(g)),
+                5 => g.cache_precision(precision_fixed::<5>(g)),
+                6 => g.cache_precision(precision_fixed::<6>(g)),
+                7 => g.cache_precision(precision_fixed::<7>(g)),
+                8 => g.cache_precision(precision_fixed::<8>(g)),
+                _ => g.precision_ref(),
+            },
+        };
         let mu = g.mean();
+        let (lam, mu) = (lam.as_slice(), mu.as_slice());
         let mut quad = 0.0;
         for r in 0..d {
             let mut e = 0.0;
-            for c in 0..d {
-                let v = lam[(r, c)];
-                p.precision.push(v);
-                e += v * mu[c];
+            // Row r of the column-major `lam`: entries r, r + d, r + 2 d, ...
+            for (v, m) in lam[r..].iter().step_by(d).zip(mu) {
+                p.precision.push(*v);
+                e += v * m;
             }
             p.eta.push(e);
             quad += e * mu[r];
@@ -339,14 +355,103 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
     p
 }
 
+/// The precision of a `D`-dimensional Gaussian from its Cholesky factor, on the stack:
+/// `Lambda = L^{-T} L^{-1}` for a covariance factor `L`, `L_p L_p^T` for a precision factor.
+#[allow(clippy::needless_range_loop)]
+fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
+    let (is_cov, f) = g.factor_view();
+    let mut l = [[0.0; D]; D];
+    for r in 0..D {
+        for c in 0..=r {
+            l[r][c] = f[(r, c)];
+        }
+    }
+    let mut lam = [[0.0; D]; D];
+    if is_cov {
+        // M = L^{-1} (lower), column by column: L m_c = e_c.
+        let mut m = [[0.0; D]; D];
+        for c in 0..D {
+            m[c][c] = 1.0 / l[c][c];
+            for r in c + 1..D {
+                let mut s = 0.0;
+                for k in c..r {
+                    s -= l[r][k] * m[k][c];
+                }
+                m[r][c] = s / l[r][r];
+            }
+        }
+        // Lambda = M^T M.
+        for r in 0..D {
+            for c in 0..=r {
+                let mut s = 0.0;
+                for k in r..D {
+                    s += m[k][r] * m[k][c];
+                }
+                lam[r][c] = s;
+                lam[c][r] = s;
+            }
+        }
+    } else {
+        for r in 0..D {
+            for c in 0..=r {
+                let mut s = 0.0;
+                for k in 0..=c {
+                    s += l[r][k] * l[c][k];
+                }
+                lam[r][c] = s;
+                lam[c][r] = s;
+            }
+        }
+    }
+    DMatrix::from_fn(D, D, |r, c| lam[r][c])
+}
+
+/// Largest dimension served by the fixed-size kernel ([`batch_kernel`]); larger ones use the
+/// run-time-sized [`pair_kernel`].
+const MAX_FIXED_DIM: usize = 8;
+
+/// Pairs processed together by [`batch_kernel`]: independent factorisations interleaved so
+/// that the latency of the square roots, divisions and dependent updates of one overlaps the
+/// others (and pairs of lanes share SIMD instructions).
+const LANES: usize = 4;
+
+/// The output of the pair loop: everything the product mixture's components are built from.
+struct PairsOut {
+    /// Unnormalised log weight of each pair.
+    log_w: Vec<f64>,
+    /// `mu_ij` of each pair, `n * d`.
+    means: Vec<f64>,
+    /// Lower Cholesky factor of `Lambda_ij`, column-major, `n * d * d`, strict upper triangle
+    /// zero; shared by all output components.
+    factors: Arc<[f64]>,
+    /// `log |Lambda_ij|` of each pair.
+    log_det_lam: Vec<f64>,
+}
+
+impl PairsOut {
+    fn new(n: usize, d: usize) -> Self {
+        Self {
+            log_w: Vec::with_capacity(n),
+            means: Vec::with_capacity(n * d),
+            factors: std::iter::repeat_n(0.0, n * d * d).collect(),
+            log_det_lam: Vec::with_capacity(n),
+        }
+    }
+}
+
+fn not_pd(i: usize, j: usize) -> PolicyError {
+    PolicyError::NotPositiveDefinite {
+        context: format!("sum of precisions of components {i} and {j} in a mixture product"),
+        advice: "the components' covariances are too ill-conditioned; regularise them".into(),
+    }
+}
+
 /// The pairwise product kernel on row-major buffers. `a` receives `Lambda_i + Lambda_j` and is
-/// overwritten by its lower Cholesky factor (its strict upper triangle must be zero and is
-/// left untouched); `w` receives `L^{-1} eta` and then `mu_ij`; `inv`
-/// receives `1 / L_rr`.
+/// overwritten by its lower Cholesky factor (its strict upper triangle is left untouched); `w`
+/// receives `L^{-1} eta` and then `mu_ij`; `inv` receives `1 / L_rr`.
 /// Returns `(log|Lambda_ij|, eta^T Lambda_ij^{-1} eta)`, or `None` if `Lambda_ij` is not
-/// numerically positive definite. `#[inline(always)]` so that a call with a constant `d`
-/// compiles to fully unrolled loops.
-#[inline(always)]
+/// numerically positive definite. [`batch_kernel`] performs the same operations in the same
+/// order (so the two agree to the last bit).
 #[allow(clippy::too_many_arguments)]
 fn pair_kernel(
     d: usize,
@@ -411,46 +516,220 @@ fn pair_kernel(
     Some((log_det, quad))
 }
 
-/// Runs the kernel for all pairs; `d` is a parameter so that calls with a literal dimension get
-/// specialised copies of the inlined kernel.
-#[inline(always)]
-fn all_pairs(
-    d: usize,
-    left: &Prepared,
-    right: &Prepared,
-    log_w: &mut Vec<f64>,
-    comps: &mut Vec<Gaussian>,
-) -> Result<()> {
+/// Run-time-sized loop over all pairs (any `d`).
+fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut) -> Result<()> {
     let (k1, k2) = (left.offset.len(), right.offset.len());
     let mut a = vec![0.0; d * d];
     let mut w = vec![0.0; d];
     let mut inv = vec![0.0; d];
     let norm = -0.5 * d as f64 * LN_2PI;
+    let factors = Arc::get_mut(&mut out.factors).expect("freshly allocated, not shared");
     for i in 0..k1 {
         let (lam_i, eta_i) = (&left.precision[i * d * d..], &left.eta[i * d..]);
         for j in 0..k2 {
             let (lam_j, eta_j) = (&right.precision[j * d * d..], &right.eta[j * d..]);
-            let (log_det_lam, quad) = pair_kernel(
-                d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w, &mut inv,
-            )
-            .ok_or_else(|| PolicyError::NotPositiveDefinite {
-                context: format!(
-                    "sum of precisions of components {i} and {j} in a mixture product"
-                ),
-                advice: "the components' covariances are too ill-conditioned; \
-                                 regularise them"
-                    .into(),
-            })?;
-            log_w.push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad);
-            let lp = DMatrix::from_fn(d, d, |r, c| a[r * d + c]);
-            comps.push(Gaussian::from_precision_cholesky_log_det(
-                DVector::from_column_slice(&w),
-                lp,
-                -log_det_lam,
-            ));
+            let (log_det_lam, quad) =
+                pair_kernel(d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w, &mut inv)
+                    .ok_or_else(|| not_pd(i, j))?;
+            out.log_w
+                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad);
+            out.log_det_lam.push(log_det_lam);
+            out.means.extend_from_slice(&w);
+            let f = &mut factors[(i * k2 + j) * d * d..][..d * d];
+            for c in 0..d {
+                for r in c..d {
+                    f[c * d + r] = a[r * d + c];
+                }
+            }
         }
     }
     Ok(())
+}
+
+/// [`pair_kernel`] for `LANES` pairs at once with a compile-time dimension `D`: lane `l` takes
+/// `Lambda_a[l] + Lambda_b[l]` and `eta_a[l] + eta_b[l]`. Fills `fac[r][c][l]` (`c <= r`) with
+/// the lower Cholesky factor and `mu[r][l]` with the mean; returns per lane
+/// `(log|Lambda|, eta^T Lambda^{-1} eta, positive definite)`. Same operations, same order as
+/// [`pair_kernel`]; a lane that is not positive definite yields NaNs in its own lane only.
+#[inline(always)]
+#[allow(clippy::needless_range_loop, clippy::type_complexity)]
+fn batch_kernel<const D: usize>(
+    lam_a: [&[[f64; D]; D]; LANES],
+    lam_b: [&[[f64; D]; D]; LANES],
+    eta_a: [&[f64; D]; LANES],
+    eta_b: [&[f64; D]; LANES],
+    fac: &mut [[[f64; LANES]; D]; D],
+    mu: &mut [[f64; LANES]; D],
+) -> ([f64; LANES], [f64; LANES], [bool; LANES]) {
+    let mut inv = [[0.0; LANES]; D];
+    let mut det = [1.0; LANES];
+    let mut ok = [true; LANES];
+    for r in 0..D {
+        for c in 0..r {
+            let mut s = [0.0; LANES];
+            for l in 0..LANES {
+                s[l] = lam_a[l][r][c] + lam_b[l][r][c];
+            }
+            for k in 0..c {
+                for l in 0..LANES {
+                    s[l] -= fac[r][k][l] * fac[c][k][l];
+                }
+            }
+            for l in 0..LANES {
+                fac[r][c][l] = s[l] * inv[c][l];
+            }
+        }
+        let mut s = [0.0; LANES];
+        for l in 0..LANES {
+            s[l] = lam_a[l][r][r] + lam_b[l][r][r];
+        }
+        for k in 0..r {
+            for l in 0..LANES {
+                s[l] -= fac[r][k][l] * fac[r][k][l];
+            }
+        }
+        for l in 0..LANES {
+            let v = s[l].sqrt();
+            fac[r][r][l] = v;
+            inv[r][l] = 1.0 / v;
+            det[l] *= s[l];
+        }
+    }
+    // `s` was finite and positive at every step iff every `sqrt(s)` is finite and positive
+    // (the square root of a negative or NaN `s` is NaN, for which both tests are false).
+    for r in 0..D {
+        for l in 0..LANES {
+            let v = fac[r][r][l];
+            ok[l] &= (v > 0.0) & (v < f64::INFINITY);
+        }
+    }
+    let mut log_det = [0.0; LANES];
+    for l in 0..LANES {
+        log_det[l] = if det[l].is_normal() {
+            det[l].ln()
+        } else {
+            (0..D).map(|r| 2.0 * fac[r][r][l].ln()).sum()
+        };
+    }
+    let mut quad = [0.0; LANES];
+    for r in 0..D {
+        let mut s = [0.0; LANES];
+        for l in 0..LANES {
+            s[l] = eta_a[l][r] + eta_b[l][r];
+        }
+        for k in 0..r {
+            for l in 0..LANES {
+                s[l] -= fac[r][k][l] * mu[k][l];
+            }
+        }
+        for l in 0..LANES {
+            let y = s[l] * inv[r][l];
+            mu[r][l] = y;
+            quad[l] += y * y;
+        }
+    }
+    for r in (0..D).rev() {
+        let mut s = mu[r];
+        for k in r + 1..D {
+            for l in 0..LANES {
+                s[l] -= fac[k][r][l] * mu[k][l];
+            }
+        }
+        for l in 0..LANES {
+            mu[r][l] = s[l] * inv[r][l];
+        }
+    }
+    (log_det, quad, ok)
+}
+
+/// Fixed-size loop over all pairs, `LANES` consecutive pairs (in output order `i * K2 + j`) at
+/// a time; the last batch is padded by repeating the last pair.
+fn all_pairs_fixed<const D: usize>(
+    left: &Prepared,
+    right: &Prepared,
+    out: &mut PairsOut,
+) -> Result<()> {
+    let (k1, k2) = (left.offset.len(), right.offset.len());
+    let n = k1 * k2;
+    fn blocks<const D: usize>(p: &Prepared) -> Vec<(&[[f64; D]; D], &[f64; D])> {
+        let lam: &[[f64; D]] = p.precision.as_chunks::<D>().0;
+        let eta: &[[f64; D]] = p.eta.as_chunks::<D>().0;
+        lam.chunks_exact(D)
+            .zip(eta)
+            .map(|(l, e)| (l.try_into().expect("D rows"), e))
+            .collect()
+    }
+    let (lb, rb) = (blocks::<D>(left), blocks::<D>(right));
+    let norm = -0.5 * D as f64 * LN_2PI;
+    let factors = Arc::get_mut(&mut out.factors).expect("freshly allocated, not shared");
+    let mut fac = [[[0.0; LANES]; D]; D];
+    let mut mu = [[0.0; LANES]; D];
+    // (i, j) of the next pair.
+    let (mut i, mut j) = (0, 0);
+    let mut start = 0;
+    while start < n {
+        let mut ij = [(0, 0); LANES];
+        for slot in ij.iter_mut() {
+            *slot = (i, j);
+            if i * k2 + j + 1 < n {
+                j += 1;
+                if j == k2 {
+                    (i, j) = (i + 1, 0);
+                }
+            }
+        }
+        let a: [_; LANES] = std::array::from_fn(|l| lb[ij[l].0]);
+        let b: [_; LANES] = std::array::from_fn(|l| rb[ij[l].1]);
+        let (log_det, quad, ok) = batch_kernel::<D>(
+            a.map(|x| x.0),
+            b.map(|x| x.0),
+            a.map(|x| x.1),
+            b.map(|x| x.1),
+            &mut fac,
+            &mut mu,
+        );
+        let live = LANES.min(n - start);
+        if let Some(l) = ok[..live].iter().position(|&o| !o) {
+            return Err(not_pd(ij[l].0, ij[l].1));
+        }
+        for l in 0..live {
+            let (i, j) = ij[l];
+            out.log_w
+                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l]);
+            out.log_det_lam.push(log_det[l]);
+            out.means.extend(mu.iter().map(|m| m[l]));
+            let p = start + l;
+            let f: &mut [[f64; D]] = factors[p * D * D..(p + 1) * D * D].as_chunks_mut::<D>().0;
+            let f: &mut [[f64; D]; D] = f.try_into().expect("D columns");
+            for c in 0..D {
+                for r in c..D {
+                    f[c][r] = fac[r][c][l];
+                }
+            }
+        }
+        start += LANES;
+    }
+    Ok(())
+}
+
+/// The pair loop, on the fixed-size kernel for `d <= MAX_FIXED_DIM` unless `generic`.
+fn all_pairs(left: &Prepared, right: &Prepared, d: usize, generic: bool) -> Result<PairsOut> {
+    let mut out = PairsOut::new(left.offset.len() * right.offset.len(), d);
+    if generic || d > MAX_FIXED_DIM {
+        all_pairs_dyn(d, left, right, &mut out)?;
+        return Ok(out);
+    }
+    match d {
+        1 => all_pairs_fixed::<1>(left, right, &mut out)?,
+        2 => all_pairs_fixed::<2>(left, right, &mut out)?,
+        3 => all_pairs_fixed::<3>(left, right, &mut out)?,
+        4 => all_pairs_fixed::<4>(left, right, &mut out)?,
+        5 => all_pairs_fixed::<5>(left, right, &mut out)?,
+        6 => all_pairs_fixed::<6>(left, right, &mut out)?,
+        7 => all_pairs_fixed::<7>(left, right, &mut out)?,
+        _ => all_pairs_fixed::<8>(left, right, &mut out)?,
+    }
+    Ok(out)
 }
 
 /// The normalised product of `left` with the mixture (`right`, `right_log_w`).
@@ -458,6 +737,16 @@ fn mixture_product(
     left: &GaussianMixture,
     right: &[Gaussian],
     right_log_w: &[f64],
+) -> Result<GaussianMixture> {
+    mixture_product_impl(left, right, right_log_w, false)
+}
+
+/// [`mixture_product`], on the run-time-sized kernel only if `generic`.
+fn mixture_product_impl(
+    left: &GaussianMixture,
+    right: &[Gaussian],
+    right_log_w: &[f64],
+    generic: bool,
 ) -> Result<GaussianMixture> {
     let d = left.dim();
     if right[0].dim() != d {
@@ -469,26 +758,27 @@ fn mixture_product(
     }
     let lp = prepare(&left.components, &left.log_weights);
     let rp = prepare(right, right_log_w);
-    let n = left.len() * right.len();
-    let mut log_w = Vec::with_capacity(n);
-    let mut comps = Vec::with_capacity(n);
-    match d {
-        2 => all_pairs(2, &lp, &rp, &mut log_w, &mut comps)?,
-        3 => all_pairs(3, &lp, &rp, &mut log_w, &mut comps)?,
-        4 => all_pairs(4, &lp, &rp, &mut log_w, &mut comps)?,
-        6 => all_pairs(6, &lp, &rp, &mut log_w, &mut comps)?,
-        7 => all_pairs(7, &lp, &rp, &mut log_w, &mut comps)?,
-        _ => all_pairs(d, &lp, &rp, &mut log_w, &mut comps)?,
-    }
-    if let Some(c) = comps
-        .iter()
-        .position(|g| g.mean().iter().any(|v| !v.is_finite()))
-    {
+    let out = all_pairs(&lp, &rp, d, generic)?;
+    if let Some(k) = out.means.iter().position(|v| !v.is_finite()) {
         return Err(PolicyError::NonFinite {
-            context: format!("mean of product component {c}"),
+            context: format!("mean of product component {}", k / d),
         });
     }
-    GaussianMixture::from_log_weights(log_w, comps)
+    let comps = out
+        .means
+        .chunks_exact(d)
+        .zip(&out.log_det_lam)
+        .enumerate()
+        .map(|(p, (m, ld))| {
+            Gaussian::from_shared_precision_cholesky(
+                DVector::from_column_slice(m),
+                Arc::clone(&out.factors),
+                p * d * d,
+                -ld,
+            )
+        })
+        .collect();
+    GaussianMixture::from_log_weights(out.log_w, comps)
 }
 
 #[cfg(test)]
@@ -526,6 +816,60 @@ mod tests {
             GaussianMixture::new(vec![1.0, 1.0], vec![g(&[0.0], 1.0), g(&[0.0, 1.0], 1.0)]),
             Err(PolicyError::DimensionMismatch { .. })
         ));
+    }
+
+    fn random_mixture(k: usize, d: usize, seed: u64) -> GaussianMixture {
+        use rand::SeedableRng;
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let comps = (0..k)
+            .map(|_| {
+                let a = DMatrix::from_fn(d, d, |_, _| rng.random_range(-1.0..1.0));
+                let cov = &a * a.transpose() + DMatrix::identity(d, d) * 0.3;
+                let mean = DVector::from_fn(d, |_, _| rng.random_range(-3.0..3.0));
+                Gaussian::new(mean, cov).unwrap()
+            })
+            .collect();
+        let w = (0..k).map(|_| rng.random_range(0.1..1.0)).collect();
+        GaussianMixture::new(w, comps).unwrap()
+    }
+
+    /// The fixed-size batched kernel (d <= 8) and the run-time-sized one agree to 1e-12 on
+    /// everything the product exposes, for every batch remainder (K1 * K2 mod 4) and for
+    /// d = 9 (where both take the run-time-sized path).
+    #[test]
+    fn fixed_size_path_equals_generic_path() {
+        for d in 1..=9 {
+            for (k1, k2) in [(5, 7), (3, 1), (1, 1), (4, 4), (2, 3)] {
+                let a = random_mixture(k1, d, 100 + d as u64);
+                let b = random_mixture(k2, d, 200 + d as u64 + k2 as u64);
+                let fast = mixture_product_impl(&a, &b.components, &b.log_weights, false).unwrap();
+                let slow = mixture_product_impl(&a, &b.components, &b.log_weights, true).unwrap();
+                assert_eq!(fast.len(), k1 * k2);
+                assert_eq!(slow.len(), k1 * k2);
+                let x = DVector::from_fn(d, |r, _| 0.3 * r as f64 - 0.5);
+                for (lw_f, lw_s) in fast.log_weights().iter().zip(slow.log_weights()) {
+                    assert_relative_eq!(lw_f, lw_s, epsilon = 1e-12);
+                }
+                for (w_f, w_s) in fast.weights().iter().zip(slow.weights()) {
+                    assert_relative_eq!(w_f, w_s, epsilon = 1e-12);
+                }
+                for (f, s) in fast.components().iter().zip(slow.components()) {
+                    assert_relative_eq!(f.mean(), s.mean(), epsilon = 1e-12);
+                    assert_relative_eq!(f.log_det_cov(), s.log_det_cov(), epsilon = 1e-12);
+                    assert_relative_eq!(f.precision_ref(), s.precision_ref(), epsilon = 1e-12);
+                    assert_relative_eq!(f.cov(), s.cov(), epsilon = 1e-12);
+                    assert_relative_eq!(f.log_pdf(&x), s.log_pdf(&x), epsilon = 1e-12);
+                }
+                assert_relative_eq!(fast.log_pdf(&x), slow.log_pdf(&x), epsilon = 1e-12);
+                // And both equal the explicit pairwise product of Gaussians.
+                let last = a.components()[k1 - 1]
+                    .product_with(&b.components()[k2 - 1])
+                    .unwrap();
+                let f = &fast.components()[k1 * k2 - 1];
+                assert_relative_eq!(f.mean(), last.mean(), epsilon = 1e-9);
+                assert_relative_eq!(f.cov(), last.cov(), epsilon = 1e-9);
+            }
+        }
     }
 
     #[test]
