@@ -195,14 +195,59 @@ fn check_mean_matrix(
 }
 
 fn cholesky_lower(m: DMatrix<f64>, what: &str) -> Result<DMatrix<f64>> {
-    m.cholesky()
-        .map(|c| c.unpack())
-        .ok_or_else(|| PolicyError::NotPositiveDefinite {
-            context: format!("Gaussian {what}"),
-            advice: "check the matrix, or add a small multiple of the identity to it \
-                     (regularisation)"
-                .into(),
-        })
+    let l = match m.nrows() {
+        1 => cholesky_fixed::<1>(m),
+        2 => cholesky_fixed::<2>(m),
+        3 => cholesky_fixed::<3>(m),
+        4 => cholesky_fixed::<4>(m),
+        5 => cholesky_fixed::<5>(m),
+        6 => cholesky_fixed::<6>(m),
+        7 => cholesky_fixed::<7>(m),
+        8 => cholesky_fixed::<8>(m),
+        _ => m.cholesky().map(|c| c.unpack()),
+    };
+    l.ok_or_else(|| PolicyError::NotPositiveDefinite {
+        context: format!("Gaussian {what}"),
+        advice: "check the matrix, or add a small multiple of the identity to it \
+                 (regularisation)"
+            .into(),
+    })
+}
+
+/// The lower Cholesky factor of a symmetric `D x D` matrix (its lower triangle is read),
+/// computed on the stack (Cholesky-Crout) and written back into `m`'s storage; `None` unless
+/// every pivot is finite and positive.
+#[allow(clippy::needless_range_loop)]
+fn cholesky_fixed<const D: usize>(mut m: DMatrix<f64>) -> Option<DMatrix<f64>> {
+    let mut l = [[0.0; D]; D];
+    for c in 0..D {
+        for r in c..D {
+            l[r][c] = m[(r, c)];
+        }
+    }
+    for r in 0..D {
+        for c in 0..r {
+            let mut s = l[r][c];
+            for k in 0..c {
+                s -= l[r][k] * l[c][k];
+            }
+            l[r][c] = s / l[c][c];
+        }
+        let mut s = l[r][r];
+        for k in 0..r {
+            s -= l[r][k] * l[r][k];
+        }
+        if !(s > 0.0 && s < f64::INFINITY) {
+            return None;
+        }
+        l[r][r] = s.sqrt();
+    }
+    for c in 0..D {
+        for r in 0..D {
+            m[(r, c)] = if r >= c { l[r][c] } else { 0.0 };
+        }
+    }
+    Some(m)
 }
 
 fn log_det_from_lower(l: &DMatrix<f64>) -> f64 {

@@ -304,9 +304,9 @@ impl GaussianMixture {
     }
 }
 
-/// Per-component quantities for the product kernel, row-major, `d x d` precision blocks.
+/// Per-component quantities for the product kernel, column-major `d x d` precision blocks.
 struct Prepared {
-    /// `Lambda_k`, `K * d * d`, row-major.
+    /// `Lambda_k`, `K * d * d`, column-major (entry `(r, c)` at `c * d + r`).
     precision: Vec<f64>,
     /// `eta_k = Lambda_k mu_k`, `K * d`.
     eta: Vec<f64>,
@@ -339,17 +339,17 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
         };
         let mu = g.mean();
         let (lam, mu) = (lam.as_slice(), mu.as_slice());
-        let mut quad = 0.0;
-        for r in 0..d {
-            let mut e = 0.0;
-            // Row r of the column-major `lam`: entries r, r + d, r + 2 d, ...
-            for (v, m) in lam[r..].iter().step_by(d).zip(mu) {
-                p.precision.push(*v);
-                e += v * m;
+        p.precision.extend_from_slice(lam);
+        // eta = Lambda mu, column by column (each entry summed over c = 0..d in order).
+        let e0 = p.eta.len();
+        p.eta.resize(e0 + d, 0.0);
+        let eta = &mut p.eta[e0..];
+        for (col, m) in lam.chunks_exact(d).zip(mu) {
+            for (e, v) in eta.iter_mut().zip(col) {
+                *e += v * m;
             }
-            p.eta.push(e);
-            quad += e * mu[r];
         }
+        let quad: f64 = eta.iter().zip(mu).map(|(e, m)| e * m).sum();
         p.offset.push(lw - 0.5 * (g.log_det_cov() + quad));
     }
     p
@@ -446,7 +446,8 @@ fn not_pd(i: usize, j: usize) -> PolicyError {
     }
 }
 
-/// The pairwise product kernel on row-major buffers. `a` receives `Lambda_i + Lambda_j` and is
+/// The pairwise product kernel. `lam_*` are column-major (as in [`Prepared`]; only their lower
+/// triangles are read); `a` (row-major) receives `Lambda_i + Lambda_j` and is
 /// overwritten by its lower Cholesky factor (its strict upper triangle is left untouched); `w`
 /// receives `L^{-1} eta` and then `mu_ij`; `inv` receives `1 / L_rr`.
 /// Returns `(log|Lambda_ij|, eta^T Lambda_ij^{-1} eta)`, or `None` if `Lambda_ij` is not
@@ -469,7 +470,7 @@ fn pair_kernel(
     let mut det = 1.0;
     for r in 0..d {
         for c in 0..r {
-            let mut s = lam_i[r * d + c] + lam_j[r * d + c];
+            let mut s = lam_i[c * d + r] + lam_j[c * d + r];
             for k in 0..c {
                 s -= a[r * d + k] * a[c * d + k];
             }
@@ -547,7 +548,8 @@ fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut
 }
 
 /// [`pair_kernel`] for `LANES` pairs at once with a compile-time dimension `D`: lane `l` takes
-/// `Lambda_a[l] + Lambda_b[l]` and `eta_a[l] + eta_b[l]`. Fills `fac[r][c][l]` (`c <= r`) with
+/// `Lambda_a[l] + Lambda_b[l]` (column-major: `lam[c][r]` is entry `(r, c)`) and
+/// `eta_a[l] + eta_b[l]`. Fills `fac[r][c][l]` (`c <= r`) with
 /// the lower Cholesky factor and `mu[r][l]` with the mean; returns per lane
 /// `(log|Lambda|, eta^T Lambda^{-1} eta, positive definite)`. Same operations, same order as
 /// [`pair_kernel`]; a lane that is not positive definite yields NaNs in its own lane only.
@@ -568,7 +570,7 @@ fn batch_kernel<const D: usize>(
         for c in 0..r {
             let mut s = [0.0; LANES];
             for l in 0..LANES {
-                s[l] = lam_a[l][r][c] + lam_b[l][r][c];
+                s[l] = lam_a[l][c][r] + lam_b[l][c][r];
             }
             for k in 0..c {
                 for l in 0..LANES {
