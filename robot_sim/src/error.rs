@@ -97,4 +97,26 @@ pub enum SimError {
         /// Simulation time when it was detected (seconds).
         time_secs: f64,
     },
+    /// The posture sampler found no valid posture.
+    #[error(
+        "no valid {task} posture in {attempts} attempts (last rejection: {last_reason}); widen          the sampling region or relax its constraints"
+    )]
+    NoPosture {
+        /// Which sampler.
+        task: &'static str,
+        /// Attempts made.
+        attempts: usize,
+        /// Why the last candidate was rejected.
+        last_reason: String,
+    },
+    /// A scripted demonstration did not succeed.
+    #[error("the {task} demonstrator failed on demonstration {index}: {reason}; try another seed")]
+    DemoFailed {
+        /// Which demonstrator.
+        task: &'static str,
+        /// Index of the demonstration.
+        index: usize,
+        /// What went wrong.
+        reason: String,
+    },
 }

@@ -20,6 +20,7 @@ pub mod camera;
 pub mod error;
 pub mod outcome;
 pub mod panda;
+pub mod postures;
 pub mod render;
 pub mod scenes;
 

@@ -18,6 +18,7 @@
 //! - [`mjcf`]: the MJCF of the arm, generated from the same table, with a hand holding a peg;
 //! - [`sim`]: [`PandaSim`], the arm in a scene with its control modes.
 
+pub mod ik;
 pub mod mjcf;
 pub mod sim;
 
