@@ -1,0 +1,73 @@
+//! Renders the peg-in-hole scene (the Panda at its seeded home posture) and writes the
+//! tracker's debug overlays of both cameras as PNG files, with the tracked centroids next to
+//! the projections of the peg's axis midpoint and of the tube top's centre.
+//!
+//! `cargo run --release -p vision --example peg_overlay -- OUT_DIR [SEED] [WIDTH HEIGHT [DZ]]`
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use robot_sim::camera::CameraModel;
+use robot_sim::panda::{PandaSim, mjcf};
+use robot_sim::render::{RenderThread, StateSnapshot};
+use robot_sim::scenes::{Scene, TUBE_TOP_HEIGHT_METRES, site_id};
+use vision::{Tracker, TrackerConfig};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let out = std::path::PathBuf::from(
+        args.first()
+            .ok_or("usage: peg_overlay OUT_DIR [SEED] [W H]")?,
+    );
+    let seed: u64 = args.get(1).map(|s| s.parse()).transpose()?.unwrap_or(0);
+    let (w, h): (u32, u32) = match (args.get(2), args.get(3)) {
+        (Some(w), Some(h)) => (w.parse()?, h.parse()?),
+        _ => (320, 240),
+    };
+    std::fs::create_dir_all(&out)?;
+    let mut sim = PandaSim::new(Scene::PegInHole, seed)?;
+    let model = sim.model().clone();
+    if let Some(dz) = args.get(4) {
+        // Drive the peg tip to `dz` metres above the rim, over the hole.
+        let target = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?])
+            + Vector3::new(0.0, 0.0, dz.parse::<f64>()?);
+        for _ in 0..800 {
+            let error = target - Vector3::from(sim.observe().ee_pos_metres);
+            let v = error * 4.0;
+            let v = if v.norm() > 0.25 {
+                v * (0.25 / v.norm())
+            } else {
+                v
+            };
+            sim.command(robot_sim::panda::Command::CartesianVelocity {
+                v_metres_per_sec: v.into(),
+            })?;
+            sim.step(0.01)?;
+        }
+    }
+    let obs = sim.observe();
+    let q = obs.ee_quat_wxyz;
+    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+    let peg_mid = Vector3::from(obs.ee_pos_metres)
+        - rot * Vector3::new(0.0, 0.0, 0.5 * mjcf::PEG_LENGTH_METRES);
+    let rim = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?]);
+    let band = rim - Vector3::new(0.0, 0.0, 0.5 * TUBE_TOP_HEIGHT_METRES);
+    let renderer = RenderThread::spawn(model.clone(), &["cam1", "cam2"], w, h)?;
+    let mut tracker = Tracker::new(TrackerConfig::default())?;
+    for image in renderer.render(StateSnapshot::of(sim.data()))? {
+        let cam = CameraModel::from_mujoco(&model, sim.data(), &image.camera, w, h)?;
+        let seen = tracker.track_rgb(&image.rgb, w, h)?;
+        let path = out.join(format!("peg_{}.png", image.camera));
+        vision::overlay::save_overlay_png(&path, &mut tracker, &image.rgb, w, h, &seen)?;
+        println!(
+            "{}: red {:?} (projected peg middle {:?})\n      blue {:?} (projected band centre {:?})\n  -> {}",
+            image.camera,
+            seen.red
+                .map(|b| (b.u_px, b.v_px, b.area_px, b.solidity, b.partial)),
+            cam.project(&Point3::from(peg_mid)),
+            seen.blue
+                .map(|b| (b.u_px, b.v_px, b.area_px, b.solidity, b.partial)),
+            cam.project(&Point3::from(band)),
+            path.display()
+        );
+    }
+    Ok(())
+}
