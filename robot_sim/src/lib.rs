@@ -5,8 +5,10 @@
 //!
 //! - [`panda`]: the Franka Panda: DH kinematics, its generated MJCF, and [`panda::PandaSim`]
 //!   with the joint velocity, Cartesian velocity and Cartesian force control modes;
-//! - [`outcome`]: episode outcomes of the peg-in-hole task (inserted, touched, receptacle
-//!   displaced, timed out);
+//! - [`outcome`]: episode outcomes of the peg-in-hole (inserted, touched, receptacle
+//!   displaced, timed out), obstacle (collided, reached the grasp pose) and wiping (force trace,
+//!   wiped fraction of the circle) tasks;
+//! - [`postures`]: seeded random initial postures for evaluation;
 //! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::load`]);
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
 //!   points to pixels for ground truth;

@@ -1,4 +1,7 @@
-//! Episode outcomes of the peg-in-hole task, from privileged simulator state.
+//! Episode outcomes, from privileged simulator state: peg-in-hole here, obstacle navigation in
+//! [`obstacle`], board wiping in [`wiping`].
+//!
+//! ## Peg-in-hole
 //!
 //! With `p` the peg tip in the receptacle frame, origin at the centre of the tube's rim and `z`
 //! along the tube's axis (up), the peg is **inserted** when `p_z <= -insertion_depth` and
@@ -28,6 +31,12 @@
 //! assert_eq!(monitor.update(&inside), PegInHoleStatus::Inserted);
 //! assert!(!monitor.touched());
 //! ```
+
+pub mod obstacle;
+pub mod wiping;
+
+pub use obstacle::{GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, ObstacleStatus};
+pub use wiping::{ForceSample, WipingCriteria, WipingMonitor};
 
 use crate::panda::mjcf::HOLE_RADIUS_METRES;
 use nalgebra::Vector3;

@@ -1,0 +1,150 @@
+//! Episode outcomes of the board-wiping task: the normal-force trace and the fraction of the
+//! circular path wiped with force.
+//!
+//! The circle (centre `c`, radius `r` on the board) is cut into `n_bins` equal angular bins. A
+//! sample with tip `p` and normal force `f_n` wipes the bin of angle `atan2(p_y - c_y, p_x - c_x)`
+//! when `| |p_xy - c| - r | <= radial_tol` and `f_n >= force_threshold`. The wiped fraction is the
+//! number of bins wiped at least once over `n_bins`.
+
+use crate::scenes::BOARD_CENTRE_XY_METRES;
+use serde::{Deserialize, Serialize};
+use std::f64::consts::{PI, TAU};
+
+/// The wiping path and thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WipingCriteria {
+    /// Circle centre on the board (world x, y, metres).
+    pub centre_xy_metres: [f64; 2],
+    /// Circle radius (metres).
+    pub radius_metres: f64,
+    /// Largest distance of the tip from the circle that still wipes it (metres).
+    pub radial_tol_metres: f64,
+    /// Smallest normal force that wipes (newtons).
+    pub force_threshold_newtons: f64,
+    /// Number of angular bins.
+    pub n_bins: usize,
+}
+
+impl Default for WipingCriteria {
+    /// The board's centre, 8 cm radius, 1.5 cm tolerance, 3 N, 36 bins of 10 degrees.
+    fn default() -> Self {
+        WipingCriteria {
+            centre_xy_metres: BOARD_CENTRE_XY_METRES,
+            radius_metres: 0.08,
+            radial_tol_metres: 0.015,
+            force_threshold_newtons: 3.0,
+            n_bins: 36,
+        }
+    }
+}
+
+/// One sample of the force trace.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ForceSample {
+    /// Simulation time (seconds).
+    pub time_secs: f64,
+    /// Normal force of the tip on the board (newtons).
+    pub normal_force_newtons: f64,
+}
+
+/// Accumulates a wiping episode.
+#[derive(Debug, Clone)]
+pub struct WipingMonitor {
+    criteria: WipingCriteria,
+    wiped: Vec<bool>,
+    trace: Vec<ForceSample>,
+}
+
+impl WipingMonitor {
+    /// An empty episode (`n_bins` is raised to at least 1).
+    pub fn new(criteria: WipingCriteria) -> Self {
+        WipingMonitor {
+            criteria,
+            wiped: vec![false; criteria.n_bins.max(1)],
+            trace: Vec::new(),
+        }
+    }
+
+    /// Takes one sample (tip position in metres, normal force in newtons).
+    pub fn update(&mut self, time_secs: f64, tip_metres: [f64; 3], normal_force_newtons: f64) {
+        self.trace.push(ForceSample {
+            time_secs,
+            normal_force_newtons,
+        });
+        let c = &self.criteria;
+        let dx = tip_metres[0] - c.centre_xy_metres[0];
+        let dy = tip_metres[1] - c.centre_xy_metres[1];
+        let on_path = ((dx * dx + dy * dy).sqrt() - c.radius_metres).abs() <= c.radial_tol_metres;
+        if on_path && normal_force_newtons >= c.force_threshold_newtons {
+            let n = self.wiped.len();
+            let angle = dy.atan2(dx) + PI; // [0, 2 pi]
+            let bin = ((angle / TAU * n as f64) as usize).min(n - 1);
+            self.wiped[bin] = true;
+        }
+    }
+
+    /// Fraction of the circle wiped with force, in `[0, 1]`.
+    pub fn wiped_fraction(&self) -> f64 {
+        self.wiped.iter().filter(|w| **w).count() as f64 / self.wiped.len() as f64
+    }
+
+    /// The normal-force trace.
+    pub fn force_trace(&self) -> &[ForceSample] {
+        &self.trace
+    }
+
+    /// Mean normal force over the samples at or above the threshold (newtons); `None` if none.
+    pub fn mean_pressing_force_newtons(&self) -> Option<f64> {
+        let pressing: Vec<f64> = self
+            .trace
+            .iter()
+            .map(|s| s.normal_force_newtons)
+            .filter(|f| *f >= self.criteria.force_threshold_newtons)
+            .collect();
+        (!pressing.is_empty()).then(|| pressing.iter().sum::<f64>() / pressing.len() as f64)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn on_circle(angle: f64, radius: f64) -> [f64; 3] {
+        let [cx, cy] = BOARD_CENTRE_XY_METRES;
+        [cx + radius * angle.cos(), cy + radius * angle.sin(), 0.15]
+    }
+
+    #[test]
+    fn a_full_pressed_turn_wipes_everything_and_half_a_turn_half() {
+        let mut m = WipingMonitor::new(WipingCriteria::default());
+        for k in 0..720 {
+            let a = TAU * k as f64 / 720.0;
+            m.update(k as f64 * 0.01, on_circle(a, 0.085), 10.0);
+        }
+        assert_eq!(m.wiped_fraction(), 1.0);
+        assert_eq!(m.force_trace().len(), 720);
+        assert_eq!(m.mean_pressing_force_newtons(), Some(10.0));
+        let mut m = WipingMonitor::new(WipingCriteria::default());
+        for k in 0..360 {
+            m.update(0.0, on_circle(PI * (k as f64 + 0.5) / 360.0, 0.08), 10.0);
+        }
+        assert!((m.wiped_fraction() - 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn no_force_or_off_the_path_wipes_nothing() {
+        let mut m = WipingMonitor::new(WipingCriteria::default());
+        for k in 0..720 {
+            let a = TAU * k as f64 / 720.0;
+            m.update(0.0, on_circle(a, 0.08), 2.9);
+            m.update(0.0, on_circle(a, 0.1), 20.0);
+            m.update(0.0, on_circle(a, 0.06), 20.0);
+        }
+        assert_eq!(m.wiped_fraction(), 0.0);
+        assert!(m.mean_pressing_force_newtons().unwrap() > 19.0);
+        assert_eq!(
+            WipingMonitor::new(WipingCriteria::default()).mean_pressing_force_newtons(),
+            None
+        );
+    }
+}
