@@ -431,10 +431,10 @@ struct PairsOut {
 impl PairsOut {
     fn new(n: usize, d: usize) -> Self {
         Self {
-            log_w: Vec::with_capacity(n),
-            means: Vec::with_capacity(n * d),
+            log_w: vec![0.0; n],
+            means: vec![0.0; n * d],
             factors: std::iter::repeat_n(0.0, n * d * d).collect(),
-            log_det_lam: Vec::with_capacity(n),
+            log_det_lam: vec![0.0; n],
         }
     }
 }
@@ -532,11 +532,11 @@ fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut
             let (log_det_lam, quad) =
                 pair_kernel(d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w, &mut inv)
                     .ok_or_else(|| not_pd(i, j))?;
-            out.log_w
-                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad);
-            out.log_det_lam.push(log_det_lam);
-            out.means.extend_from_slice(&w);
-            let f = &mut factors[(i * k2 + j) * d * d..][..d * d];
+            let p = i * k2 + j;
+            out.log_w[p] = norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad;
+            out.log_det_lam[p] = log_det_lam;
+            out.means[p * d..(p + 1) * d].copy_from_slice(&w);
+            let f = &mut factors[p * d * d..][..d * d];
             for c in 0..d {
                 for r in c..d {
                     f[c * d + r] = a[r * d + c];
@@ -646,34 +646,72 @@ fn batch_kernel<const D: usize>(
 
 /// Fixed-size loop over all pairs, `LANES` consecutive pairs (in output order `i * K2 + j`) at
 /// a time; the last batch is padded by repeating the last pair.
+/// Per-input-component blocks of a [`Prepared`] as fixed-size arrays.
+type Blocks<'a, const D: usize> = Vec<(&'a [[f64; D]; D], &'a [f64; D])>;
+
+fn blocks<const D: usize>(p: &Prepared) -> Blocks<'_, D> {
+    let lam: &[[f64; D]] = p.precision.as_chunks::<D>().0;
+    let eta: &[[f64; D]] = p.eta.as_chunks::<D>().0;
+    lam.chunks_exact(D)
+        .zip(eta)
+        .map(|(l, e)| (l.try_into().expect("D rows"), e))
+        .collect()
+}
+
+/// The output slices of a contiguous range of pairs.
+struct RangeOut<'a> {
+    log_w: &'a mut [f64],
+    log_det_lam: &'a mut [f64],
+    means: &'a mut [f64],
+    factors: &'a mut [f64],
+}
+
+/// Fixed-size loop over all pairs (output order `i * K2 + j`).
 fn all_pairs_fixed<const D: usize>(
     left: &Prepared,
     right: &Prepared,
     out: &mut PairsOut,
 ) -> Result<()> {
-    let (k1, k2) = (left.offset.len(), right.offset.len());
-    let n = k1 * k2;
-    fn blocks<const D: usize>(p: &Prepared) -> Vec<(&[[f64; D]; D], &[f64; D])> {
-        let lam: &[[f64; D]] = p.precision.as_chunks::<D>().0;
-        let eta: &[[f64; D]] = p.eta.as_chunks::<D>().0;
-        lam.chunks_exact(D)
-            .zip(eta)
-            .map(|(l, e)| (l.try_into().expect("D rows"), e))
-            .collect()
-    }
+    let n = left.offset.len() * right.offset.len();
     let (lb, rb) = (blocks::<D>(left), blocks::<D>(right));
-    let norm = -0.5 * D as f64 * LN_2PI;
     let factors = Arc::get_mut(&mut out.factors).expect("freshly allocated, not shared");
+    let all = RangeOut {
+        log_w: &mut out.log_w,
+        log_det_lam: &mut out.log_det_lam,
+        means: &mut out.means,
+        factors,
+    };
+    // Splitting the range in two halves over `rayon::join` was measured slower here (2 loaded
+    // cores; the allocation of the output components stays serial): one thread.
+    pairs_range::<D>((left, right, &lb[..], &rb[..]), 0, n, all)
+}
+
+/// Pairs `p0..p1` (`p0` a multiple of `LANES`), `LANES` at a time, the last batch padded by
+/// repeating the last pair; `out` holds the outputs of exactly these pairs.
+#[allow(clippy::type_complexity)]
+fn pairs_range<const D: usize>(
+    (left, right, lb, rb): (
+        &Prepared,
+        &Prepared,
+        &[(&[[f64; D]; D], &[f64; D])],
+        &[(&[[f64; D]; D], &[f64; D])],
+    ),
+    p0: usize,
+    p1: usize,
+    out: RangeOut<'_>,
+) -> Result<()> {
+    let k2 = right.offset.len();
+    let norm = -0.5 * D as f64 * LN_2PI;
     let mut fac = [[[0.0; LANES]; D]; D];
     let mut mu = [[0.0; LANES]; D];
     // (i, j) of the next pair.
-    let (mut i, mut j) = (0, 0);
-    let mut start = 0;
-    while start < n {
+    let (mut i, mut j) = (p0 / k2, p0 % k2);
+    let mut start = p0;
+    while start < p1 {
         let mut ij = [(0, 0); LANES];
         for slot in ij.iter_mut() {
             *slot = (i, j);
-            if i * k2 + j + 1 < n {
+            if i * k2 + j + 1 < p1 {
                 j += 1;
                 if j == k2 {
                     (i, j) = (i + 1, 0);
@@ -690,18 +728,22 @@ fn all_pairs_fixed<const D: usize>(
             &mut fac,
             &mut mu,
         );
-        let live = LANES.min(n - start);
+        let live = LANES.min(p1 - start);
         if let Some(l) = ok[..live].iter().position(|&o| !o) {
             return Err(not_pd(ij[l].0, ij[l].1));
         }
         for l in 0..live {
             let (i, j) = ij[l];
-            out.log_w
-                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l]);
-            out.log_det_lam.push(log_det[l]);
-            out.means.extend(mu.iter().map(|m| m[l]));
-            let p = start + l;
-            let f: &mut [[f64; D]] = factors[p * D * D..(p + 1) * D * D].as_chunks_mut::<D>().0;
+            let q = start - p0 + l;
+            out.log_w[q] =
+                norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l];
+            out.log_det_lam[q] = log_det[l];
+            for (m, v) in out.means[q * D..(q + 1) * D].iter_mut().zip(&mu) {
+                *m = v[l];
+            }
+            let f: &mut [[f64; D]] = out.factors[q * D * D..(q + 1) * D * D]
+                .as_chunks_mut::<D>()
+                .0;
             let f: &mut [[f64; D]; D] = f.try_into().expect("D columns");
             for c in 0..D {
                 for r in c..D {
@@ -841,7 +883,7 @@ mod tests {
     #[test]
     fn fixed_size_path_equals_generic_path() {
         for d in 1..=9 {
-            for (k1, k2) in [(5, 7), (3, 1), (1, 1), (4, 4), (2, 3)] {
+            for (k1, k2) in [(5, 7), (3, 1), (1, 1), (4, 4), (2, 3), (13, 11)] {
                 let a = random_mixture(k1, d, 100 + d as u64);
                 let b = random_mixture(k2, d, 200 + d as u64 + k2 as u64);
                 let fast = mixture_product_impl(&a, &b.components, &b.log_weights, false).unwrap();
