@@ -119,4 +119,7 @@ pub enum SimError {
         /// What went wrong.
         reason: String,
     },
+    /// A dataset file could not be parsed.
+    #[error("cannot parse the dataset: {0}; give JSON written by Dataset::to_json")]
+    Dataset(String),
 }

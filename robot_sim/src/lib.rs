@@ -8,6 +8,8 @@
 //! - [`outcome`]: episode outcomes of the peg-in-hole (inserted, touched, receptacle
 //!   displaced, timed out), obstacle (collided, reached the grasp pose) and wiping (force trace,
 //!   wiped fraction of the circle) tasks;
+//! - [`demos`]: scripted expert demonstrators (peg-in-hole, obstacle, wiping, pixel-Jacobian
+//!   motion) producing [`demos::Dataset`]s shaped like the paper's, sampled at 50 Hz;
 //! - [`postures`]: seeded random initial postures for evaluation;
 //! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::load`]);
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
@@ -19,6 +21,7 @@
 //! pixel (OpenCV's convention for centroids).
 
 pub mod camera;
+pub mod demos;
 pub mod error;
 pub mod outcome;
 pub mod panda;

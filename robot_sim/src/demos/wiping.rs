@@ -1,0 +1,193 @@
+//! Board-wiping demonstrations in force mode.
+//!
+//! Expert: a reference `p_ref(t)` on the board's circle ([`WipingCriteria::default`]: centre
+//! [`crate::scenes::BOARD_CENTRE_XY_METRES`], radius 8 cm), counter-clockwise, and a tip force
+//!
+//! ```text
+//! F_xy = Kp (p_ref - p)_xy + Kd (v_ref - v)_xy + mu F_press v_ref / |v_ref| + n
+//! F_z  = clamp(Kz (z_ref - z), -F_press, 15 N) - Dz v_z
+//! ```
+//!
+//! with `Kp = 400 N/m`, `Kd = 40 N s/m`, `mu = 0.3` (the board's friction), `Kz = 600 N/m`,
+//! `Dz = 20 N s/m`, `F_press` uniform in 8-12 N, `n ~ N(0, (0.3 N)^2)` per axis; `z_ref` descends
+//! by minimum jerk to 2 cm below the surface, so that on the board `F_z = -F_press`.
+//!
+//! - one cyclic demonstration: from 3-5 cm above the circle's point at angle 0, 1.5 s of descent,
+//!   then three turns of period 6.5-7.5 s;
+//! - seven recoveries from off-board starts (the tip 5-12 cm above the board, not touching it,
+//!   anywhere within 15 cm of the centre): 2 s to the nearest point of the circle while
+//!   descending, then 4.5 s along it.
+//!
+//! State: tip position (metres) and velocity (metres per second); command: `F` (newtons).
+//! The force trace is the mean normal force on the board over each sample period (the flat
+//! peg tip's contact flickers between 1 ms physics steps). Success: that force above 3 N during at least 60 % of the last 2 s, and
+//! for the cyclic demonstration at least 90 % of the circle wiped.
+
+use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, min_jerk, with_retries};
+use crate::SimError;
+use crate::outcome::{WipingCriteria, WipingMonitor};
+use crate::panda::{Command, PandaSim, ee_pose, ik};
+use crate::postures::tip_down_rotation;
+use crate::scenes::{BOARD_SURFACE_Z_METRES, Scene, TIMESTEP_SECS};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use std::f64::consts::TAU;
+
+/// Recovery demonstrations (as in the paper, with one cyclic one).
+pub const N_RECOVERIES: usize = 7;
+
+/// The cyclic demonstration then the seven recoveries (see the module docs).
+pub fn demonstrations(seed: u64) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
+    demonstrations_n(seed, N_RECOVERIES)
+}
+
+/// The cyclic demonstration then `n_recoveries` recoveries, the same as the first ones of
+/// [`demonstrations`] for the same seed.
+pub fn demonstrations_n(
+    seed: u64,
+    n_recoveries: usize,
+) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
+    let mut dataset = Dataset::new(
+        "wiping",
+        None,
+        &[
+            "x_metres",
+            "y_metres",
+            "z_metres",
+            "vx_metres_per_sec",
+            "vy_metres_per_sec",
+            "vz_metres_per_sec",
+        ],
+        &["fx_newtons", "fy_newtons", "fz_newtons"],
+    );
+    let mut master = ChaCha8Rng::seed_from_u64(seed);
+    let mut summaries = Vec::new();
+    for index in 0..=n_recoveries {
+        let (demo, summary) = with_retries("wiping", index, &mut || master.random(), |s| {
+            one_demo(s, index == 0).map_err(|e| e.to_string())?
+        })?;
+        dataset.demos.push(demo);
+        summaries.push(summary);
+    }
+    Ok((dataset, summaries))
+}
+
+fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let criteria = WipingCriteria::default();
+    let [cx, cy] = criteria.centre_xy_metres;
+    let r = criteria.radius_metres;
+    let surface = BOARD_SURFACE_Z_METRES;
+    let (start, approach_secs, period_secs, follow_secs) = if cyclic {
+        let period = rng.random_range(6.5..7.5);
+        let start = Vector3::new(cx + r, cy, surface + rng.random_range(0.03..0.05));
+        (start, 1.5, period, 3.0 * period)
+    } else {
+        let a = rng.random_range(0.0..TAU);
+        let d = rng.random_range(0.0..0.15);
+        let start = Vector3::new(
+            cx + d * a.cos(),
+            cy + d * a.sin(),
+            surface + rng.random_range(0.05..0.12),
+        );
+        (start, 2.0, rng.random_range(6.5..7.5), 4.5)
+    };
+    let angle0 = (start.y - cy).atan2(start.x - cx);
+    let on_circle = |angle: f64| Vector3::new(cx + r * angle.cos(), cy + r * angle.sin(), surface);
+    let Some(q0) = ik::solve(
+        &Isometry3::from_parts(Translation3::from(start), tip_down_rotation()),
+        &crate::panda::Q_HOME_RAD,
+    ) else {
+        return Ok(Err("no IK solution for the start".into()));
+    };
+    let mut sim = PandaSim::new(Scene::Wiping, rng.random())?;
+    sim.set_posture(&q0)?;
+    if !sim.arm_contacts().is_empty() {
+        return Ok(Err("the start touches the scene".into()));
+    }
+    let f_press = rng.random_range(8.0..12.0);
+    let noise = Normal::new(0.0, 0.3).expect("valid sigma");
+    let omega = TAU / period_secs;
+    let total = approach_secs + follow_secs;
+    let start_xy = ee_pose(&q0).translation.vector;
+    let z_low = surface - 0.02;
+    let mut monitor = WipingMonitor::new(criteria);
+    let mut demo = Demo {
+        t_secs: Vec::new(),
+        x: Vec::new(),
+        u: Vec::new(),
+    };
+    let n = (total / SAMPLE_PERIOD_SECS).round() as usize;
+    let substeps = (SAMPLE_PERIOD_SECS / TIMESTEP_SECS).round() as usize;
+    for k in 0..n {
+        let t = k as f64 * SAMPLE_PERIOD_SECS;
+        let obs = sim.observe();
+        let p = Vector3::from(obs.ee_pos_metres);
+        let v = Vector3::from(obs.ee_vel_metres_per_sec);
+        let (p_ref, v_ref, z_ref) = if t < approach_secs {
+            let (s, ds) = min_jerk(t / approach_secs);
+            let target = on_circle(angle0);
+            let delta = target - start_xy;
+            (
+                start_xy + delta * s,
+                delta * (ds / approach_secs),
+                start_xy.z + (z_low - start_xy.z) * s,
+            )
+        } else {
+            let a = angle0 + omega * (t - approach_secs);
+            let v = Vector3::new(-a.sin(), a.cos(), 0.0) * (r * omega);
+            (on_circle(a), v, z_low)
+        };
+        let mut f = Vector3::zeros();
+        for i in 0..2 {
+            f[i] = 400.0 * (p_ref[i] - p[i]) + 40.0 * (v_ref[i] - v[i]) + noise.sample(&mut rng);
+        }
+        let speed = v_ref.xy().norm();
+        if speed > 1e-6 && t >= approach_secs {
+            f[0] += 0.3 * f_press * v_ref.x / speed;
+            f[1] += 0.3 * f_press * v_ref.y / speed;
+        }
+        f[2] = (600.0 * (z_ref - p.z)).clamp(-f_press, 15.0) - 20.0 * v.z;
+        sim.command(Command::CartesianForce {
+            force_newtons: f.into(),
+        })?;
+        let mut x: Vec<f64> = p.iter().copied().collect();
+        x.extend(v.iter());
+        demo.push(t, x, f.iter().copied().collect());
+        // The contact of the peg's flat tip flickers between physics steps: the force trace is
+        // the mean normal force over the sample period, like a low-passed force sensor.
+        let mut force_sum = 0.0;
+        for _ in 0..substeps {
+            sim.step(TIMESTEP_SECS)?;
+            force_sum += sim.observe().board_normal_force_newtons.unwrap_or(0.0);
+        }
+        let obs = sim.observe();
+        monitor.update(
+            t + SAMPLE_PERIOD_SECS,
+            obs.ee_pos_metres,
+            force_sum / substeps as f64,
+        );
+    }
+    let last = (2.0 / SAMPLE_PERIOD_SECS) as usize;
+    let trace = monitor.force_trace();
+    let pressing = trace[trace.len() - last..]
+        .iter()
+        .filter(|s| s.normal_force_newtons > criteria.force_threshold_newtons)
+        .count() as f64
+        / last as f64;
+    let wiped = monitor.wiped_fraction();
+    let detail = format!(
+        "pressing {:.0} % of the last 2 s, mean force {:.1} N (commanded {f_press:.1} N), \
+         wiped {:.0} %",
+        100.0 * pressing,
+        monitor.mean_pressing_force_newtons().unwrap_or(0.0),
+        100.0 * wiped
+    );
+    Ok(if pressing >= 0.6 && (!cyclic || wiped >= 0.9) {
+        Ok((demo, detail))
+    } else {
+        Err(detail)
+    })
+}
