@@ -11,7 +11,7 @@
 //! - [`demos`]: scripted expert demonstrators (peg-in-hole, obstacle, wiping, pixel-Jacobian
 //!   motion) producing [`demos::Dataset`]s shaped like the paper's, sampled at 50 Hz;
 //! - [`postures`]: seeded random initial postures for evaluation;
-//! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::load`]);
+//! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::Scene::load`]);
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
 //!   points to pixels for ground truth;
 //! - [`render`]: headless offscreen rendering (EGL on the CPU) on a dedicated thread
