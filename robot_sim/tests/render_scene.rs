@@ -31,14 +31,14 @@ fn both_cameras_render_the_peg_and_the_tube_top_at_their_projections() {
     let (w, h) = (320, 240);
     let renderer = RenderThread::spawn(model.clone(), &["cam1", "cam2"], w, h).unwrap();
     let images = renderer.render(StateSnapshot::of(sim.data())).unwrap();
-    // A point on the peg's axis, half-way up, and the centre of the blue top band's front.
+    // The centre of the peg's red part on its axis, and the centre of the blue top band.
     let obs = sim.observe();
     let q = obs.ee_quat_wxyz;
     let rot = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
         q[0], q[1], q[2], q[3],
     ));
     let peg_mid = Vector3::from(obs.ee_pos_metres)
-        - rot * Vector3::new(0.0, 0.0, 0.5 * mjcf::PEG_LENGTH_METRES);
+        - rot * Vector3::new(0.0, 0.0, mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES);
     let rim = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top").unwrap()]);
     let band = rim - Vector3::new(0.0, 0.0, 0.5 * robot_sim::scenes::TUBE_TOP_HEIGHT_METRES);
     let red = |c: [u8; 3]| c[0] > 120 && c[1] < 60 && c[2] < 60;

@@ -26,28 +26,30 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut sim = PandaSim::new(Scene::PegInHole, seed)?;
     let model = sim.model().clone();
     if let Some(dz) = args.get(4) {
-        // Drive the peg tip to `dz` metres above the rim, over the hole.
-        let target = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?])
-            + Vector3::new(0.0, 0.0, dz.parse::<f64>()?);
-        for _ in 0..800 {
-            let error = target - Vector3::from(sim.observe().ee_pos_metres);
-            let v = error * 4.0;
-            let v = if v.norm() > 0.25 {
-                v * (0.25 / v.norm())
-            } else {
-                v
-            };
-            sim.command(robot_sim::panda::Command::CartesianVelocity {
-                v_metres_per_sec: v.into(),
-            })?;
-            sim.step(0.01)?;
+        // Drive the peg tip over the hole, 10 cm above the rim, then to `dz` metres above it
+        // (below it when negative: into the tube).
+        let rim = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?]);
+        for target_dz in [0.1, dz.parse::<f64>()?] {
+            let target = rim + Vector3::new(0.0, 0.0, target_dz);
+            for _ in 0..800 {
+                let error = target - Vector3::from(sim.observe().ee_pos_metres);
+                let v = error * 4.0;
+                let v = if v.norm() > 0.25 {
+                    v * (0.25 / v.norm())
+                } else {
+                    v
+                };
+                let v_metres_per_sec = v.into();
+                sim.command(robot_sim::panda::Command::CartesianVelocity { v_metres_per_sec })?;
+                sim.step(0.01)?;
+            }
         }
     }
     let obs = sim.observe();
     let q = obs.ee_quat_wxyz;
     let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
     let peg_mid = Vector3::from(obs.ee_pos_metres)
-        - rot * Vector3::new(0.0, 0.0, 0.5 * mjcf::PEG_LENGTH_METRES);
+        - rot * Vector3::new(0.0, 0.0, mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES);
     let rim = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?]);
     let band = rim - Vector3::new(0.0, 0.0, 0.5 * TUBE_TOP_HEIGHT_METRES);
     let renderer = RenderThread::spawn(model.clone(), &["cam1", "cam2"], w, h)?;

@@ -11,7 +11,7 @@
 //! motor actuators taking joint torques (newton metres) clamped to the torque limits. All arm geoms
 //! collide with each other and with the scene (contype = conaffinity = 1); adjacent links are
 //! excluded explicitly. The hand (`hand`, rotated -45 degrees about the flange axis, like Franka's)
-//! has closed fingers holding a red peg (`peg`); the site `ee` sits at the centre of the peg's tip
+//! has closed fingers holding a peg (`peg`, red below the fingers: `peg_marker`); the site `ee` sits at the centre of the peg's tip
 //! face, the site `flange` at the DH flange frame.
 
 use super::{N_JOINTS, PANDA_DH, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES};
@@ -24,6 +24,13 @@ pub const HOLE_RADIUS_METRES: f64 = 0.02;
 pub const PEG_RADIUS_METRES: f64 = 0.85 * HOLE_RADIUS_METRES;
 /// Peg length (metres).
 pub const PEG_LENGTH_METRES: f64 = 0.09;
+/// Length of the peg's red part, from the tip up to just below the fingers (metres). The
+/// fingers hide the rest of the peg from some views, so only this part is red: what the
+/// cameras track is then never partly hidden by the hand, and its centre is
+/// [`PEG_MARKER_CENTRE_FROM_TIP_METRES`] up the axis from the tip.
+pub const PEG_MARKER_LENGTH_METRES: f64 = 0.038;
+/// Distance from the peg tip to the centre of its red part, along the peg's axis (metres).
+pub const PEG_MARKER_CENTRE_FROM_TIP_METRES: f64 = 0.5 * PEG_MARKER_LENGTH_METRES;
 /// Distance from the flange to the peg tip along the flange's z axis (metres).
 pub const EE_OFFSET_METRES: f64 = 0.15;
 /// Rotation of the hand about the flange's z axis (radians), as on the real robot.
@@ -107,8 +114,10 @@ const LINK_GEOMS: [&[(&str, f64)]; N_JOINTS] = [
 
 /// Geom colour of the arm (RGBA).
 const ARM_RGBA: &str = "0.92 0.92 0.92 1";
-/// Geom colour of the peg (RGBA): pure enough a red for an HSV tracker.
+/// Geom colour of the peg's red part (RGBA): pure enough a red for an HSV tracker.
 pub const PEG_RGBA: &str = "0.9 0.05 0.05 1";
+/// Geom colour of the rest of the peg, between the fingers (RGBA).
+const PEG_SHAFT_RGBA: &str = "0.55 0.55 0.58 1";
 
 /// The `<default>` class `panda` used by the arm's joints and geoms.
 pub fn defaults_xml() -> String {
@@ -159,6 +168,11 @@ pub fn arm_xml(base_pos_metres: [f64; 3]) -> String {
     let (hs, hc) = (0.5 * HAND_YAW_RAD).sin_cos();
     let finger_y = PEG_RADIUS_METRES + 0.008;
     let peg_centre = EE_OFFSET_METRES - 0.5 * PEG_LENGTH_METRES;
+    // The red part: a visual-only sleeve 0.2 mm proud of the collision cylinder, ending
+    // 0.2 mm past the tip so the tip face is red too.
+    let marker_centre = EE_OFFSET_METRES + 0.0002 - PEG_MARKER_CENTRE_FROM_TIP_METRES;
+    let marker_half = PEG_MARKER_CENTRE_FROM_TIP_METRES;
+    let marker_radius = PEG_RADIUS_METRES + 0.0002;
     let _ = writeln!(
         xml,
         r#"<site name="flange" pos="0 0 {d}" size="0.005" rgba="0 1 0 0.5"/>
@@ -166,7 +180,8 @@ pub fn arm_xml(base_pos_metres: [f64; 3]) -> String {
         <geom name="hand_geom" type="box" pos="0 0 0.03" size="0.025 0.09 0.03" mass="0.6"/>
         <geom name="finger_left" type="box" pos="0 {finger_y:.4} 0.085" size="0.01 0.008 0.025" mass="0.02"/>
         <geom name="finger_right" type="box" pos="0 -{finger_y:.4} 0.085" size="0.01 0.008 0.025" mass="0.02"/>
-        <geom name="peg" type="cylinder" pos="0 0 {peg_centre:.4}" size="{PEG_RADIUS_METRES:.4} {:.4}" mass="0.05" rgba="{PEG_RGBA}"/>
+        <geom name="peg" type="cylinder" pos="0 0 {peg_centre:.4}" size="{PEG_RADIUS_METRES:.4} {:.4}" mass="0.05" rgba="{PEG_SHAFT_RGBA}"/>
+        <geom name="peg_marker" type="cylinder" pos="0 0 {marker_centre:.4}" size="{marker_radius:.4} {marker_half:.4}" mass="0" contype="0" conaffinity="0" rgba="{PEG_RGBA}"/>
         <site name="ee" pos="0 0 {EE_OFFSET_METRES}" size="0.004" rgba="1 1 0 1"/>
       </body>"#,
         0.5 * PEG_LENGTH_METRES,

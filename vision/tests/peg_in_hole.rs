@@ -1,0 +1,156 @@
+//! The tracker on the peg-in-hole scene rendered by `robot_sim` with the Panda driven to known
+//! peg positions: the red centroid is within 1.5 px of the projected centre of the peg's red part
+//! and the blue centroid within 1.5 px of the projected centre of the tube's blue top, in both
+//! cameras; with the peg partly inside the tube, the tracker flags the hidden blob instead of
+//! returning a wrong number, and the state builder holds the last valid state.
+
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use robot_sim::camera::CameraModel;
+use robot_sim::panda::{Command, PandaSim, mjcf};
+use robot_sim::render::{Image, RenderThread, StateSnapshot};
+use robot_sim::scenes::{Scene, TUBE_TOP_HEIGHT_METRES, site_id};
+use vision::{CameraStatus, StateBuilder, Tracker, TrackerConfig};
+
+const W: u32 = 320;
+const H: u32 = 240;
+
+/// Drives the peg tip to `target` (world, metres) with Cartesian velocity commands.
+fn drive_to(sim: &mut PandaSim, target: Vector3<f64>) {
+    for _ in 0..800 {
+        let error = target - Vector3::from(sim.observe().ee_pos_metres);
+        if error.norm() < 5e-4 {
+            break;
+        }
+        let v = error * 4.0;
+        let v = if v.norm() > 0.25 {
+            v * (0.25 / v.norm())
+        } else {
+            v
+        };
+        sim.command(Command::CartesianVelocity {
+            v_metres_per_sec: v.into(),
+        })
+        .unwrap();
+        sim.step(0.01).unwrap();
+    }
+    sim.command(Command::CartesianVelocity {
+        v_metres_per_sec: [0.0; 3],
+    })
+    .unwrap();
+    sim.step(0.05).unwrap();
+}
+
+fn hole_top(sim: &PandaSim) -> Vector3<f64> {
+    Vector3::from(sim.data().site_xpos()[site_id(sim.model(), "hole_top").unwrap()])
+}
+
+/// (centre of the peg's red part, blue top centre) in the world.
+fn truth(sim: &PandaSim) -> (Point3<f64>, Point3<f64>) {
+    let obs = sim.observe();
+    let q = obs.ee_quat_wxyz;
+    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
+    let peg_mid = Vector3::from(obs.ee_pos_metres)
+        - rot * Vector3::new(0.0, 0.0, mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES);
+    let band = hole_top(sim) - Vector3::new(0.0, 0.0, 0.5 * TUBE_TOP_HEIGHT_METRES);
+    (Point3::from(peg_mid), Point3::from(band))
+}
+
+fn render(renderer: &RenderThread, sim: &PandaSim) -> Vec<Image> {
+    renderer.render(StateSnapshot::of(sim.data())).unwrap()
+}
+
+fn err(b: &vision::BlobDetection, px: [f64; 2]) -> f64 {
+    ((b.u_px - px[0]).powi(2) + (b.v_px - px[1]).powi(2)).sqrt()
+}
+
+#[test]
+fn peg_and_hole_centroids_match_their_projections() {
+    let mut sim = PandaSim::new(Scene::PegInHole, 1).unwrap();
+    let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], W, H).unwrap();
+    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    let top = hole_top(&sim);
+    for offset in [
+        [0.0, 0.0, 0.12],
+        [0.05, -0.04, 0.15],
+        [-0.04, 0.05, 0.1],
+        [0.03, 0.03, 0.2],
+    ] {
+        drive_to(&mut sim, top + Vector3::from(offset));
+        let (peg, band) = truth(&sim);
+        for image in render(&renderer, &sim) {
+            let cam =
+                CameraModel::from_mujoco(sim.model(), sim.data(), &image.camera, W, H).unwrap();
+            let seen = tracker.track_rgb(&image.rgb, W, H).unwrap();
+            let red = seen
+                .red
+                .unwrap_or_else(|| panic!("{} {offset:?}: no peg", image.camera));
+            let blue = seen
+                .blue
+                .unwrap_or_else(|| panic!("{} {offset:?}: no tube", image.camera));
+            assert!(
+                red.is_valid() && blue.is_valid(),
+                "{} {offset:?}: {red:?} {blue:?}",
+                image.camera
+            );
+            let (er, eb) = (
+                err(&red, cam.project(&peg).unwrap()),
+                err(&blue, cam.project(&band).unwrap()),
+            );
+            assert!(
+                er < 1.5,
+                "{} {offset:?}: peg centroid off by {er:.2} px",
+                image.camera
+            );
+            assert!(
+                eb < 1.5,
+                "{} {offset:?}: tube top centroid off by {eb:.2} px",
+                image.camera
+            );
+        }
+    }
+}
+
+#[test]
+fn a_peg_inside_the_tube_is_flagged_not_measured() {
+    let mut sim = PandaSim::new(Scene::PegInHole, 2).unwrap();
+    let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], W, H).unwrap();
+    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut state = StateBuilder::new(500_000_000);
+    let top = hole_top(&sim);
+
+    drive_to(&mut sim, top + Vector3::new(0.0, 0.0, 0.1));
+    for (cam, image) in render(&renderer, &sim).iter().enumerate() {
+        let seen = tracker.track_rgb(&image.rgb, W, H).unwrap();
+        state.update(cam, 0, &seen);
+    }
+    let above = state.state(0);
+    assert!(
+        above
+            .cameras
+            .iter()
+            .all(|c| c.status == CameraStatus::Fresh),
+        "{above:?}"
+    );
+
+    // Tip 3 cm below the rim: the lower part of the peg is inside the tube, whose wall hides it,
+    // and the peg hides part of the blue top.
+    drive_to(&mut sim, top - Vector3::new(0.0, 0.0, 0.03));
+    for (cam, image) in render(&renderer, &sim).iter().enumerate() {
+        let seen = tracker.track_rgb(&image.rgb, W, H).unwrap();
+        let flagged = [seen.red, seen.blue]
+            .iter()
+            .any(|b| b.is_none_or(|b| !b.is_valid()));
+        assert!(flagged, "{}: {:?}", image.camera, seen);
+        state.update(cam, 100_000_000, &seen);
+    }
+    let inside = state.state(100_000_000);
+    for c in &inside.cameras {
+        assert_eq!(
+            c.status,
+            CameraStatus::Held {
+                age_ns: 100_000_000
+            }
+        );
+    }
+    assert_eq!(inside.x, above.x, "the last valid state, not a guess");
+}
