@@ -97,10 +97,19 @@ fn peg_is_red_and_fifteen_percent_thinner_than_the_hole() {
     let marker = robot_sim::scenes::geom_id(&model, "peg_marker").unwrap();
     let rgba = model.geom_rgba()[marker];
     assert!(rgba[0] > 0.8 && rgba[1] < 0.1 && rgba[2] < 0.1, "{rgba:?}");
-    assert_eq!((model.geom_contype()[marker], model.geom_conaffinity()[marker]), (0, 0));
+    assert_eq!(
+        (
+            model.geom_contype()[marker],
+            model.geom_conaffinity()[marker]
+        ),
+        (0, 0)
+    );
     assert!((model.geom_size()[marker][0] - radius).abs() < 5e-4);
     let shaft = model.geom_rgba()[peg];
-    assert!(!(shaft[0] > 0.5 && shaft[1] < 0.3), "the part between the fingers is not red");
+    assert!(
+        !(shaft[0] > 0.5 && shaft[1] < 0.3),
+        "the part between the fingers is not red"
+    );
     // The tube's walls leave an inner clearance of the hole's radius.
     let wall = robot_sim::scenes::geom_id(&model, "tube_top0").unwrap();
     let inner = model.geom_pos()[wall][0] - model.geom_size()[wall][0];
