@@ -7,8 +7,9 @@
 //! along the tube's axis (up), the peg is **inserted** when `p_z <= -insertion_depth` and
 //! `sqrt(p_x^2 + p_y^2) < hole_radius`. The receptacle is **displaced** when its position
 //! relative to the carrier plate moved by more than `displacement_max` since the start of the
-//! episode, or its axis tilted by more than `tilt_max` from the vertical. The episode **times
-//! out** at `timeout`. **Touched** (any contact of the peg with the receptacle) is not terminal:
+//! episode, or its axis tilted by more than `tilt_max` from the vertical. The peg is **stuck**
+//! when it has stayed in contact with the receptacle for `stuck_secs` while its tip moved less
+//! than `stuck_progress` (e.g. pressing on the rim). The episode **times out** at `timeout`. **Touched** (any contact of the peg with the receptacle) is not terminal:
 //! it is remembered and reported with the outcome.
 //!
 //! ```
@@ -55,10 +56,15 @@ pub struct PegInHoleCriteria {
     pub tilt_max_rad: f64,
     /// Episode duration (seconds).
     pub timeout_secs: f64,
+    /// Time in contact without progress after which the peg is stuck (seconds).
+    pub stuck_secs: f64,
+    /// Tip motion that counts as progress while in contact (metres).
+    pub stuck_progress_metres: f64,
 }
 
 impl Default for PegInHoleCriteria {
-    /// 1 cm insertion, the scene's hole, 2 cm displacement, 0.2 rad tilt, 10 s.
+    /// 1 cm insertion, the scene's hole, 2 cm displacement, 0.2 rad tilt, 10 s; stuck after
+    /// 2 s in contact with less than 2 mm of progress.
     fn default() -> Self {
         PegInHoleCriteria {
             insertion_depth_metres: 0.01,
@@ -66,6 +72,8 @@ impl Default for PegInHoleCriteria {
             displacement_max_metres: 0.02,
             tilt_max_rad: 0.2,
             timeout_secs: 10.0,
+            stuck_secs: 2.0,
+            stuck_progress_metres: 0.002,
         }
     }
 }
@@ -94,6 +102,8 @@ pub enum PegInHoleStatus {
     Inserted,
     /// The receptacle was knocked off its place (failure).
     ReceptacleDisplaced,
+    /// The peg stayed in contact with the receptacle without progress (failure).
+    Stuck,
     /// The episode's time ran out (failure).
     TimedOut,
 }
@@ -106,6 +116,8 @@ pub struct PegInHoleMonitor {
     start_offset_metres: Vector3<f64>,
     touched: bool,
     first_touch_secs: Option<f64>,
+    /// While in contact: when and where the tip last made progress.
+    contact_anchor: Option<(f64, Vector3<f64>)>,
     status: PegInHoleStatus,
 }
 
@@ -118,6 +130,7 @@ impl PegInHoleMonitor {
             start_offset_metres: start.receptacle_from_carrier_metres,
             touched: false,
             first_touch_secs: None,
+            contact_anchor: None,
             status: PegInHoleStatus::InProgress,
         };
         monitor.update(start);
@@ -135,6 +148,17 @@ impl PegInHoleMonitor {
         }
         let c = &self.criteria;
         let p = state.tip_in_rim_frame_metres;
+        let stuck = if state.peg_touches_receptacle {
+            let anchor = match self.contact_anchor {
+                Some((t, at)) if (p - at).norm() < c.stuck_progress_metres => (t, at),
+                _ => (state.time_secs, p),
+            };
+            self.contact_anchor = Some(anchor);
+            state.time_secs - anchor.0 >= c.stuck_secs
+        } else {
+            self.contact_anchor = None;
+            false
+        };
         let displacement = (state.receptacle_from_carrier_metres - self.start_offset_metres).norm();
         self.status = if displacement > c.displacement_max_metres
             || state.receptacle_tilt_rad > c.tilt_max_rad
@@ -142,6 +166,8 @@ impl PegInHoleMonitor {
             PegInHoleStatus::ReceptacleDisplaced
         } else if p.z <= -c.insertion_depth_metres && p.xy().norm() < c.hole_radius_metres {
             PegInHoleStatus::Inserted
+        } else if stuck {
+            PegInHoleStatus::Stuck
         } else if state.time_secs - self.start_time_secs >= c.timeout_secs {
             PegInHoleStatus::TimedOut
         } else {

@@ -113,3 +113,61 @@ fn hovering_above_the_hole_times_out() {
             .is_none()
     );
 }
+
+#[test]
+fn pressing_on_the_rim_without_progress_is_stuck() {
+    let (mut sim, mut monitor, rim) = start();
+    // Over the tube's wall (hole radius 2 cm, wall 6 mm), then down onto it.
+    let over_wall = rim + Vector3::new(0.03, 0.0, 0.03);
+    assert_eq!(
+        servo_to(&mut sim, &mut monitor, over_wall, 4.0),
+        PegInHoleStatus::InProgress
+    );
+    let into_wall = rim + Vector3::new(0.03, 0.0, -0.003);
+    let status = servo_to(&mut sim, &mut monitor, into_wall, 4.0);
+    assert_eq!(
+        status,
+        PegInHoleStatus::Stuck,
+        "{:?}",
+        sim.peg_in_hole_state()
+    );
+    assert!(monitor.touched());
+}
+
+/// A constructed state: the tip at `p` in the rim frame, touching or not.
+fn state(t: f64, p: [f64; 3], touching: bool) -> robot_sim::outcome::PegInHoleState {
+    robot_sim::outcome::PegInHoleState {
+        time_secs: t,
+        tip_in_rim_frame_metres: Vector3::from(p),
+        receptacle_from_carrier_metres: Vector3::new(0.0, 0.0, 0.015),
+        receptacle_tilt_rad: 0.0,
+        peg_touches_receptacle: touching,
+    }
+}
+
+#[test]
+fn contact_with_progress_or_breaks_is_not_stuck() {
+    let criteria = PegInHoleCriteria::default();
+    // Sliding along the rim: 5 mm every half second, always in contact.
+    let mut m = PegInHoleMonitor::new(criteria, &state(0.0, [0.03, 0.0, 0.0], true));
+    for k in 1..=8 {
+        let s = state(0.5 * k as f64, [0.03 - 0.005 * k as f64, 0.0, 0.01], true);
+        assert_eq!(m.update(&s), PegInHoleStatus::InProgress, "step {k}");
+    }
+    // Touching on and off at the same place: each break restarts the clock.
+    let mut m = PegInHoleMonitor::new(criteria, &state(0.0, [0.03, 0.0, 0.0], true));
+    for k in 1..=8 {
+        let s = state(0.5 * k as f64, [0.03, 0.0, 0.0], k % 3 != 0);
+        assert_eq!(m.update(&s), PegInHoleStatus::InProgress, "step {k}");
+    }
+    // Pressing still: stuck once 2 s have passed.
+    let mut m = PegInHoleMonitor::new(criteria, &state(0.0, [0.03, 0.0, 0.0], true));
+    assert_eq!(
+        m.update(&state(1.9, [0.0301, 0.0, 0.0], true)),
+        PegInHoleStatus::InProgress
+    );
+    assert_eq!(
+        m.update(&state(2.0, [0.0302, 0.0, 0.0], true)),
+        PegInHoleStatus::Stuck
+    );
+}

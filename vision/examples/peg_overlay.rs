@@ -4,11 +4,11 @@
 //!
 //! `cargo run --release -p vision --example peg_overlay -- OUT_DIR [SEED] [WIDTH HEIGHT [DZ]]`
 
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Vector3};
 use robot_sim::camera::CameraModel;
-use robot_sim::panda::{PandaSim, mjcf};
+use robot_sim::panda::PandaSim;
 use robot_sim::render::{RenderThread, StateSnapshot};
-use robot_sim::scenes::{Scene, TUBE_TOP_HEIGHT_METRES, site_id};
+use robot_sim::scenes::{Scene, site_id};
 use vision::{Tracker, TrackerConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -45,13 +45,9 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }
         }
     }
-    let obs = sim.observe();
-    let q = obs.ee_quat_wxyz;
-    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
-    let peg_mid = Vector3::from(obs.ee_pos_metres)
-        - rot * Vector3::new(0.0, 0.0, mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES);
-    let rim = Vector3::from(sim.data().site_xpos()[site_id(&model, "hole_top")?]);
-    let band = rim - Vector3::new(0.0, 0.0, 0.5 * TUBE_TOP_HEIGHT_METRES);
+    let (peg_mid, band) = sim
+        .tracked_points_metres()
+        .ok_or("not the peg-in-hole scene")?;
     let renderer = RenderThread::spawn(model.clone(), &["cam1", "cam2"], w, h)?;
     let mut tracker = Tracker::new(TrackerConfig::default())?;
     for image in renderer.render(StateSnapshot::of(sim.data()))? {

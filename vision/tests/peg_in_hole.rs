@@ -4,11 +4,11 @@
 //! cameras; with the peg partly inside the tube, the tracker flags the hidden blob instead of
 //! returning a wrong number, and the state builder holds the last valid state.
 
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{Point3, Vector3};
 use robot_sim::camera::CameraModel;
-use robot_sim::panda::{Command, PandaSim, mjcf};
+use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::{Image, RenderThread, StateSnapshot};
-use robot_sim::scenes::{Scene, TUBE_TOP_HEIGHT_METRES, site_id};
+use robot_sim::scenes::{Scene, site_id};
 use vision::{CameraStatus, StateBuilder, Tracker, TrackerConfig};
 
 const W: u32 = 320;
@@ -44,15 +44,10 @@ fn hole_top(sim: &PandaSim) -> Vector3<f64> {
     Vector3::from(sim.data().site_xpos()[site_id(sim.model(), "hole_top").unwrap()])
 }
 
-/// (centre of the peg's red part, blue top centre) in the world.
+/// (centre of the peg's red part, centre of the blue top) in the world.
 fn truth(sim: &PandaSim) -> (Point3<f64>, Point3<f64>) {
-    let obs = sim.observe();
-    let q = obs.ee_quat_wxyz;
-    let rot = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q[0], q[1], q[2], q[3]));
-    let peg_mid = Vector3::from(obs.ee_pos_metres)
-        - rot * Vector3::new(0.0, 0.0, mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES);
-    let band = hole_top(sim) - Vector3::new(0.0, 0.0, 0.5 * TUBE_TOP_HEIGHT_METRES);
-    (Point3::from(peg_mid), Point3::from(band))
+    let (peg, top) = sim.tracked_points_metres().expect("peg-in-hole scene");
+    (Point3::from(peg), Point3::from(top))
 }
 
 fn render(renderer: &RenderThread, sim: &PandaSim) -> Vec<Image> {

@@ -8,8 +8,10 @@
 //! `v = v_ref(t) + 3 (p_ref(t) - p) + n`, `n ~ N(0, (3 mm/s)^2)` per axis.
 //! Success: [`PegInHoleStatus::Inserted`] by the end, receptacle not displaced.
 //!
-//! State: `[du1, dv1, du2, dv2]`, the pixel displacement of the projected peg tip from the
-//! projected rim centre in `cam1` and `cam2` at 320x240 ([`PixelSource::ProjectedGroundTruth`]).
+//! State: `[du1, dv1, du2, dv2]`, the pixel displacement of the peg from the hole in `cam1` and
+//! `cam2` at 320x240: the projected centre of the peg's red part minus the projected centre of
+//! the tube's blue top ([`PandaSim::tracked_points_metres`], what the blob tracker measures;
+//! [`PixelSource::ProjectedGroundTruth`]).
 
 use super::{Dataset, Demo, DemoSummary, PixelSource, SAMPLE_PERIOD_SECS, ViaPath, with_retries};
 use crate::SimError;
@@ -28,13 +30,14 @@ pub const N_DEMOS: usize = 19;
 /// Duration of the pixel-Jacobian motion (seconds).
 pub const JACOBIAN_MOTION_SECS: f64 = 10.0;
 
-/// Projected pixels of the peg tip and the rim centre in each camera.
-fn pixels(cameras: &[CameraModel], tip: Vector3<f64>, rim: Vector3<f64>) -> Vec<[f64; 4]> {
+/// Projected pixels `[u_peg, v_peg, u_hole, v_hole]` of the tracked points in each camera.
+fn pixels(cameras: &[CameraModel], sim: &PandaSim) -> Vec<[f64; 4]> {
+    let (peg, hole) = sim.tracked_points_metres().expect("the peg-in-hole scene");
     cameras
         .iter()
         .map(|c| {
-            let p = c.project(&Point3::from(tip)).unwrap_or([f64::NAN; 2]);
-            let h = c.project(&Point3::from(rim)).unwrap_or([f64::NAN; 2]);
+            let p = c.project(&Point3::from(peg)).unwrap_or([f64::NAN; 2]);
+            let h = c.project(&Point3::from(hole)).unwrap_or([f64::NAN; 2]);
             [p[0], p[1], h[0], h[1]]
         })
         .collect()
@@ -141,7 +144,7 @@ fn one_demo(seed: u64, partial: bool) -> Result<Result<(Demo, String), String>, 
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
         let tip = scene.tip();
-        let px = pixels(&scene.cameras, tip, scene.rim());
+        let px = pixels(&scene.cameras, &scene.sim);
         let x = px
             .iter()
             .flat_map(|p| [p[0] - p[2], p[1] - p[3]])
@@ -223,7 +226,7 @@ pub fn jacobian_motion(seed: u64) -> Result<Dataset, SimError> {
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
         let tip = scene.tip();
-        let px = pixels(&scene.cameras, tip, scene.rim());
+        let px = pixels(&scene.cameras, &scene.sim);
         let mut x: Vec<f64> = tip.iter().copied().collect();
         x.extend(px.iter().flat_map(|p| [p[0], p[1]]));
         let v = Vector3::from_fn(|axis, _| {

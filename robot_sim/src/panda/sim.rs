@@ -478,6 +478,19 @@ impl PandaSim {
         })
     }
 
+    /// Peg-in-hole: the world positions (metres) of what the cameras track, the centre of the
+    /// peg's red part and the centre of the tube's blue top; `None` in the other scenes. Their
+    /// projections are the ground truth of the blob tracker's centroids.
+    pub fn tracked_points_metres(&self) -> Option<(Vector3<f64>, Vector3<f64>)> {
+        let rim = self.ids.hole_top_site?;
+        let rim_pos = Vector3::from(self.data.site_xpos()[rim]);
+        let rim_rot = Matrix3::from_row_slice(&self.data.site_xmat()[rim]);
+        let (tip, rot) = self.ee_pose();
+        let peg = tip - rot.column(2) * super::mjcf::PEG_MARKER_CENTRE_FROM_TIP_METRES;
+        let top = rim_pos - rim_rot.column(2) * (0.5 * scenes::TUBE_TOP_HEIGHT_METRES);
+        Some((peg, top))
+    }
+
     /// All contacts of the current state with their normal forces.
     pub fn contacts(&self) -> Vec<ContactInfo> {
         let model = self.model();
