@@ -144,6 +144,7 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
         v_px: d.v_px,
         area_px: d.area_px,
         confidence: d.confidence,
+        partial: d.partial,
     };
     let frame = Frame::rgb8(
         &image.camera,

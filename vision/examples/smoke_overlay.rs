@@ -1,7 +1,7 @@
 //! Renders the smoke scene with the red ball at a given position and writes the tracker's debug
 //! overlays of both cameras as PNG files.
 //!
-//! `cargo run --release -p vision --example smoke_overlay -- OUT_DIR [RED_X RED_Y RED_Z]`
+//! `cargo run --release -p vision --example smoke_overlay -- OUT_DIR [RED_X RED_Y RED_Z [BLUE_X BLUE_Y BLUE_Z]]`
 
 use robot_sim::mujoco_rs::prelude::*;
 use robot_sim::render::{RenderThread, StateSnapshot};
@@ -10,7 +10,10 @@ use vision::{Tracker, TrackerConfig};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let out = std::path::PathBuf::from(args.first().ok_or("usage: smoke_overlay OUT_DIR [X Y Z]")?);
+    let out = std::path::PathBuf::from(
+        args.first()
+            .ok_or("usage: smoke_overlay OUT_DIR [X Y Z [X Y Z]]")?,
+    );
     let red: Vec<f64> = args[1..]
         .iter()
         .map(|s| s.parse())
@@ -18,9 +21,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     std::fs::create_dir_all(&out)?;
     let model = Scene::Smoke.load()?;
     let mut data = MjData::new(model.clone());
-    if red.len() == 3 {
-        let b = body_id(&model, "red_peg")?;
-        data.mocap_pos_mut()[model.body_mocapid()[b] as usize] = [red[0], red[1], red[2]];
+    for (body, xyz) in [("red_peg", red.get(0..3)), ("blue_top", red.get(3..6))] {
+        if let Some(p) = xyz {
+            let b = body_id(&model, body)?;
+            data.mocap_pos_mut()[model.body_mocapid()[b] as usize] = [p[0], p[1], p[2]];
+        }
     }
     data.forward();
     let renderer = RenderThread::spawn(model, &["cam1", "cam2"], 320, 240)?;

@@ -7,8 +7,10 @@
 //! accurate; the area is its pixel count. A blob is *partial* (reported, but not valid) when
 //! its solidity (area over convex-hull area) is below [`ColorRange::min_solidity`] (or below
 //! the stricter [`ColorRange::min_solidity_touching`] when it touches the other colour, the
-//! likely occluder), as when the peg entering the tube cuts a notch into the blue top, or when
-//! it touches the image border.
+//! likely occluder), as when the peg entering the tube cuts a notch into the blue top; when its
+//! boundary runs along the other colour for more than [`ColorRange::max_shared_boundary`] of its
+//! perimeter (the two overlap in the image: one hides the other); or when it touches the image
+//! border.
 
 use crate::VisionError;
 use opencv::core::{self, Mat, Point, Scalar, Size, Vector};
@@ -38,6 +40,15 @@ pub struct ColorRange {
     /// occluder (a peg in front of the tube's top bites a shallow notch into it).
     #[serde(default = "default_min_solidity_touching")]
     pub min_solidity_touching: f64,
+    /// A blob whose boundary runs along the other colour for more than this fraction of its
+    /// perimeter is partial: the other object overlaps it in the image, so one hides the
+    /// other (a mere tangent contact shares only a few pixels).
+    #[serde(default = "default_max_shared_boundary")]
+    pub max_shared_boundary: f64,
+}
+
+fn default_max_shared_boundary() -> f64 {
+    0.2
 }
 
 fn default_min_solidity() -> f64 {
@@ -103,6 +114,7 @@ impl Default for TrackerConfig {
                 min_area_px: 12.0,
                 min_solidity: 0.85,
                 min_solidity_touching: 0.95,
+                max_shared_boundary: 0.2,
             },
             blue: ColorRange {
                 h_min: 100,
@@ -112,6 +124,7 @@ impl Default for TrackerConfig {
                 min_area_px: 12.0,
                 min_solidity: 0.85,
                 min_solidity_touching: 0.95,
+                max_shared_boundary: 0.2,
             },
             open_kernel_px: 3,
         }
@@ -245,6 +258,7 @@ impl Detections {
 pub struct Tracker {
     config: TrackerConfig,
     kernel: Mat,
+    near_kernel: Mat,
     raw: [Mat; 2],
     opened: [Mat; 2],
     blob_mask: Mat,
@@ -263,9 +277,17 @@ impl Tracker {
             Size::new(k, k),
             Point::new(-1, -1),
         )?;
+        // Reach of the "touches the other colour" test: 2 px, across the darker, unsaturated
+        // silhouette pixels that belong to neither mask.
+        let near_kernel = imgproc::get_structuring_element(
+            imgproc::MORPH_ELLIPSE,
+            Size::new(5, 5),
+            Point::new(-1, -1),
+        )?;
         Ok(Tracker {
             config,
             kernel,
+            near_kernel,
             raw: [Mat::default(), Mat::default()],
             opened: [Mat::default(), Mat::default()],
             blob_mask: Mat::default(),
@@ -432,11 +454,14 @@ impl Tracker {
         // Does the other colour touch this blob (within one pixel)? Then it may be what hides
         // part of it: a weaker dent suffices to call it partial.
         let other_roi = Mat::roi(&self.opened[other], rect)?;
-        imgproc::dilate_def(&other_roi, &mut self.near_other, &self.kernel)?;
+        imgproc::dilate_def(&other_roi, &mut self.near_other, &self.near_kernel)?;
         core::bitwise_and_def(&self.pixels, &self.near_other, &mut self.touching)?;
-        let touches_other = core::count_non_zero(&self.touching)? > 0;
+        let shared_px = core::count_non_zero(&self.touching)? as f64;
+        let touches_other = shared_px > 0.0;
+        let shared_fraction = shared_px / imgproc::arc_length(&contour, true)?.max(1.0);
         let partial = touches_border
             || solidity < range.min_solidity
+            || shared_fraction > range.max_shared_boundary
             || (touches_other && solidity < range.min_solidity_touching);
         let size_factor = (m.m00 / (4.0 * range.min_area_px)).min(1.0);
         Ok(Some(BlobDetection {

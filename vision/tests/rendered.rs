@@ -99,7 +99,8 @@ fn occlusion_gives_a_partial_flag_and_hiding_gives_none() {
     let seen = tracker.track_rgb(&shot.images[0].rgb, 320, 240).unwrap();
     let b = seen.blue.expect("part of the disc is still visible");
     assert!(b.touches_other && b.partial && !b.is_valid(), "{b:?}");
-    assert!(seen.red.unwrap().is_valid(), "the occluder itself is whole");
+    // Which of two overlapping blobs is in front is not known: the ball is flagged too.
+    assert!(seen.red.unwrap().touches_other);
     // The same disc unoccluded (cam2 sees it clear) is valid.
     let clear = tracker.track_rgb(&shot.images[1].rgb, 320, 240).unwrap();
     assert!(clear.blue.unwrap().is_valid());

@@ -146,7 +146,9 @@ fn a_notched_blob_is_partial_and_a_border_blob_too() {
     let seen = track(&bytes(&img));
     let blue = seen.blue.expect("the blue top is still seen");
     assert!(blue.partial && !blue.is_valid(), "{blue:?}");
-    assert!(seen.red.unwrap().is_valid());
+    // The tracker cannot tell which of two overlapping blobs is in front: the peg, whose long
+    // sides run along the blue, is flagged too.
+    assert!(seen.red.unwrap().touches_other);
 
     let mut img = canvas();
     disc(&mut img, 2.0, 120.0, 10.0, RED);
@@ -373,4 +375,22 @@ fn bgr_images_give_the_same_detections_as_rgb() {
     imgproc::cvt_color_def(&img, &mut bgr, imgproc::COLOR_RGB2BGR).unwrap();
     let mut t = Tracker::new(TrackerConfig::default()).unwrap();
     assert_eq!(t.track_bgr_mat(&bgr).unwrap(), track(&rgb));
+}
+
+#[test]
+fn overlapping_blobs_are_partial_but_tangent_ones_are_not() {
+    // Tangent: the discs' edges meet at one point.
+    let mut img = canvas();
+    disc(&mut img, 100.0, 120.0, 12.0, BLUE);
+    disc(&mut img, 124.5, 120.0, 12.0, RED);
+    let seen = track(&bytes(&img));
+    let (r, b) = (seen.red.unwrap(), seen.blue.unwrap());
+    assert!(r.is_valid() && b.is_valid(), "{r:?} {b:?}");
+    // Overlapping: the red disc in front hides a shallow cap of the blue one.
+    let mut img = canvas();
+    disc(&mut img, 100.0, 120.0, 12.0, BLUE);
+    disc(&mut img, 118.0, 120.0, 10.0, RED);
+    let seen = track(&bytes(&img));
+    let b = seen.blue.unwrap();
+    assert!(b.touches_other && b.partial, "{b:?}");
 }

@@ -64,12 +64,19 @@ fn sim_binary(explicit: Option<PathBuf>) -> Result<PathBuf> {
     }
 }
 
+/// The centroid's distance to the truth, for whole blobs only (a partial blob's centroid is
+/// not the object's, and the tracker says so).
 fn err_px(blob: &Option<Blob>, truth: [f64; 2]) -> Option<f64> {
-    blob.map(|b| ((b.u_px - truth[0]).powi(2) + (b.v_px - truth[1]).powi(2)).sqrt())
+    blob.filter(|b| !b.partial)
+        .map(|b| ((b.u_px - truth[0]).powi(2) + (b.v_px - truth[1]).powi(2)).sqrt())
 }
 
 fn describe(blob: &Option<Blob>, truth: Option<[f64; 2]>) -> String {
     match (blob, truth) {
+        (Some(b), Some(t)) if b.partial => format!(
+            "({:6.1},{:6.1}) truth ({:6.1},{:6.1}) partial (occluded or cut), not a measurement",
+            b.u_px, b.v_px, t[0], t[1],
+        ),
         (Some(b), Some(t)) => format!(
             "({:6.1},{:6.1}) truth ({:6.1},{:6.1}) err {:4.2} px",
             b.u_px,
@@ -127,7 +134,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mut tracker = Tracker::new(TrackerConfig::default())?;
     let mut truth_of: HashMap<(String, u64), GroundTruthPixels> = HashMap::new();
     let expected = args.frames * CAMERAS.len() as u64;
-    let (mut tracked, mut printed) = (0u64, 0u64);
+    let (mut tracked, mut printed, mut partial) = (0u64, 0u64, 0u64);
     let mut errors = Vec::new();
     let deadline =
         Instant::now() + Duration::from_secs_f64(30.0 + args.frames as f64 / args.rate_hz.max(0.1));
@@ -151,6 +158,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
                         v_px: d.v_px,
                         area_px: d.area_px,
                         confidence: d.confidence,
+                        partial: d.partial,
                     };
                     let obs = BlobObservation {
                         camera: frame.camera.clone(),
@@ -180,6 +188,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
                 errors.extend(err_px(&obs.red, t.red_px));
                 errors.extend(err_px(&obs.blue, t.blue_px));
             }
+            partial += [obs.red, obs.blue]
+                .iter()
+                .flatten()
+                .filter(|b| b.partial)
+                .count() as u64;
             println!(
                 "{} #{:03} t={:5.2}s  red {}  blue {}",
                 obs.camera,
@@ -205,7 +218,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let mean = errors.iter().sum::<f64>() / errors.len().max(1) as f64;
     println!(
         "lfd demo: tracked {tracked} of {expected} frames, printed {printed} detections; \
-         centroid error vs projected ground truth: mean {mean:.2} px, max {max:.2} px over {} blobs",
+         centroid error vs projected ground truth: mean {mean:.2} px, max {max:.2} px over {} \
+         whole blobs ({partial} partial blobs flagged and left out)",
         errors.len()
     );
     if printed < expected {

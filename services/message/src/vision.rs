@@ -16,6 +16,10 @@ pub struct Blob {
     pub area_px: f64,
     /// Confidence in [0, 1] (1: a clean, large, compact blob).
     pub confidence: f64,
+    /// Only partly visible (occluded or cut by the image border): reported, but its centroid is
+    /// not the object's, so consumers should not use it as a measurement.
+    #[serde(default)]
+    pub partial: bool,
 }
 
 /// What the tracker saw in one frame of one camera. A blob that was not seen is `None`,

@@ -38,6 +38,7 @@ fn observation_golden_bytes() {
             v_px: 2.0,
             area_px: 10.0,
             confidence: 1.0,
+            partial: false,
         }),
         blue: None,
     };
@@ -47,11 +48,27 @@ fn observation_golden_bytes() {
     assert_eq!(
         hex(&bytes),
         "a566636\
-         16d6572616163696672616d655f73657103687374616d705f6e730463726564a4647\
+         16d6572616163696672616d655f73657103687374616d705f6e730463726564a5647\
          55f7078f93e0064765f7078f940006761726561\
-         5f7078f949006a636f6e666964656e6365f93c0064626c7565f6"
+         5f7078f949006a636f6e666964656e6365f93c00677061727469616cf464626c7565f6"
             .replace(char::is_whitespace, "")
     );
+}
+
+#[test]
+fn observations_without_the_partial_field_still_decode() {
+    // Bytes of the first wire version, before `Blob::partial` existed.
+    let old = "a56663616d6572616163696672616d655f73657103687374616d705f6e730463726564a4647\
+               55f7078f93e0064765f7078f940006761726561\
+               5f7078f949006a636f6e666964656e6365f93c0064626c7565f6"
+        .replace(char::is_whitespace, "");
+    let bytes: Vec<u8> = (0..old.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&old[i..i + 2], 16).unwrap())
+        .collect();
+    let obs: BlobObservation = decode(&bytes).unwrap();
+    let red = obs.red.unwrap();
+    assert_eq!((red.u_px, red.partial), (1.5, false));
 }
 
 #[test]
@@ -97,6 +114,7 @@ fn rejects_non_finite_blobs() {
             v_px: 0.0,
             area_px: 1.0,
             confidence: 0.5,
+            partial: false,
         }),
         blue: None,
     };
@@ -116,7 +134,7 @@ proptest! {
     #[test]
     fn observation_round_trip(u in -1e4f64..1e4, v in -1e4f64..1e4, a in 0f64..1e5,
                               c in 0f64..=1.0, seen: bool) {
-        let blob = Blob { u_px: u, v_px: v, area_px: a, confidence: c };
+        let blob = Blob { u_px: u, v_px: v, area_px: a, confidence: c, partial: !seen };
         let obs = BlobObservation { camera: "cam2".into(), frame_seq: 1, stamp_ns: 2,
                                     red: seen.then_some(blob), blue: Some(blob) };
         let back: BlobObservation = decode(&encode(&obs).unwrap()).unwrap();
