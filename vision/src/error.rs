@@ -38,3 +38,17 @@ pub enum VisionError {
     #[error("OpenCV: {0}")]
     OpenCv(#[from] opencv::Error),
 }
+
+/// Checks that an RGB8 buffer holds exactly `width * height` pixels (and is not empty).
+pub(crate) fn check_rgb_size(len: usize, width: u32, height: u32) -> Result<(), VisionError> {
+    let expected = width as usize * height as usize * 3;
+    if len != expected || width == 0 || height == 0 {
+        return Err(VisionError::FrameSize {
+            width,
+            height,
+            expected,
+            got: len,
+        });
+    }
+    Ok(())
+}

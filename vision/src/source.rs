@@ -60,15 +60,7 @@ impl PushedFrames {
         height: u32,
         stamp_ns: u64,
     ) -> Result<(), VisionError> {
-        let expected = width as usize * height as usize * 3;
-        if rgb.len() != expected || width == 0 || height == 0 {
-            return Err(VisionError::FrameSize {
-                width,
-                height,
-                expected,
-                got: rgb.len(),
-            });
-        }
+        crate::error::check_rgb_size(rgb.len(), width, height)?;
         self.pending.push_back((rgb, width, height, stamp_ns));
         Ok(())
     }

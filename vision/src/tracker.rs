@@ -310,15 +310,7 @@ impl Tracker {
         width: u32,
         height: u32,
     ) -> Result<Detections, VisionError> {
-        let expected = width as usize * height as usize * 3;
-        if rgb.len() != expected || width == 0 || height == 0 {
-            return Err(VisionError::FrameSize {
-                width,
-                height,
-                expected,
-                got: rgb.len(),
-            });
-        }
+        crate::error::check_rgb_size(rgb.len(), width, height)?;
         self.threshold(rgb, width as i32, height as i32, [0, 1, 2])?;
         self.detect_both()
     }
