@@ -12,6 +12,7 @@ pub mod gaussian;
 pub mod gmm;
 pub mod io;
 pub mod kmeans;
+pub mod lqt;
 pub mod mixture;
 pub mod student_t;
 
@@ -20,6 +21,7 @@ pub use error::{PolicyError, Result};
 pub use gaussian::{Gaussian, product_of_gaussians};
 pub use gmm::{Gmm, GmmParams, Gmr, ValidGmmParams};
 pub use kmeans::{KMeans, kmeans, kmeans_plus_plus};
+pub use lqt::{LinearDynamics, Lqr, Lqt, RiccatiIteration, Rollout, TrackingCost};
 pub use mixture::GaussianMixture;
 /// The linear algebra crate of every public signature, re-exported for binaries and tests.
 pub use nalgebra;
