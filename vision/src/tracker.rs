@@ -60,6 +60,21 @@ fn default_min_solidity_touching() -> f64 {
 }
 
 impl ColorRange {
+    /// An HSV box with the default blob thresholds (12 px minimum area, the serde defaults of
+    /// the solidity and shared-boundary limits).
+    pub fn with_default_thresholds(h_min: u8, h_max: u8, s_min: u8, v_min: u8) -> Self {
+        ColorRange {
+            h_min,
+            h_max,
+            s_min,
+            v_min,
+            min_area_px: 12.0,
+            min_solidity: default_min_solidity(),
+            min_solidity_touching: default_min_solidity_touching(),
+            max_shared_boundary: default_max_shared_boundary(),
+        }
+    }
+
     fn check(&self, name: &str) -> Result<(), VisionError> {
         let bad = |what: String| Err(VisionError::Config(format!("[{name}] {what}")));
         if self.h_min > 179 || self.h_max > 179 {
@@ -106,27 +121,9 @@ fn default_open_kernel() -> i32 {
 impl Default for TrackerConfig {
     fn default() -> Self {
         TrackerConfig {
-            red: ColorRange {
-                h_min: 170,
-                h_max: 10,
-                s_min: 120,
-                v_min: 60,
-                min_area_px: 12.0,
-                min_solidity: 0.85,
-                min_solidity_touching: 0.95,
-                max_shared_boundary: 0.2,
-            },
-            blue: ColorRange {
-                h_min: 100,
-                h_max: 130,
-                s_min: 120,
-                v_min: 60,
-                min_area_px: 12.0,
-                min_solidity: 0.85,
-                min_solidity_touching: 0.95,
-                max_shared_boundary: 0.2,
-            },
-            open_kernel_px: 3,
+            red: ColorRange::with_default_thresholds(170, 10, 120, 60),
+            blue: ColorRange::with_default_thresholds(100, 130, 120, 60),
+            open_kernel_px: default_open_kernel(),
         }
     }
 }
