@@ -20,7 +20,7 @@ MUJOCO_WHEEL_SHA256=d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff
 MUJOCO_LIB_SHA256=23496b023ee80fb61ab71167e94bc649f9941710fde96b18bb8204fb332523ad
 MUJOCO_PREFIX=/opt/mujoco-${MUJOCO_VERSION}
 APT_PACKAGES=(libopencv-dev clang libclang-dev libegl1 libegl-mesa0 libgl1-mesa-dri
-    pkg-config python3 python3-pip ca-certificates)
+    pkg-config python3 python3-pip ca-certificates fonts-dejavu-core)
 
 step=""
 fail() {
