@@ -14,6 +14,7 @@ pub mod io;
 pub mod kmeans;
 pub mod lqt;
 pub mod mixture;
+pub mod policies;
 pub mod student_t;
 
 pub use bgmm::{BayesianGmm, BgmmParams, Conditional, Conditioner, ValidBgmmParams, WeightPrior};
@@ -25,4 +26,8 @@ pub use lqt::{LinearDynamics, Lqr, Lqt, RiccatiIteration, Rollout, TrackingCost}
 pub use mixture::GaussianMixture;
 /// The linear algebra crate of every public signature, re-exported for binaries and tests.
 pub use nalgebra;
+pub use policies::{
+    ConservativePolicy, GmrPolicy, ImitationPolicy, LqrPolicy, LqtPolicy, MixturePolicy, Policy,
+    ProductPolicy, fuse, fuse_mixtures, optimal_control_policy,
+};
 pub use student_t::{StudentT, StudentTMixture};

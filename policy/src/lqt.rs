@@ -536,6 +536,8 @@ impl Default for RiccatiIteration {
 /// `P = Q + A'PA - A'PB (R + B'PB)^{-1} B'PA`, `u = -K x` with `K = (R + B'PB)^{-1} B'PA`.
 #[derive(Debug, Clone)]
 pub struct Lqr {
+    dynamics: LinearDynamics,
+    q: DMatrix<f64>,
     p: DMatrix<f64>,
     gain: DMatrix<f64>,
     precision: DMatrix<f64>,
@@ -586,6 +588,8 @@ impl Lqr {
                 let (precision, chol) = control_hessian(&r, b, &p, "convergence")?;
                 let gain = chol.solve(&(b.transpose() * &p * a));
                 return Ok(Self {
+                    dynamics: dynamics.clone(),
+                    q,
                     p,
                     gain,
                     precision,
@@ -602,6 +606,16 @@ impl Lqr {
                 iteration.max_iterations
             ),
         })
+    }
+
+    /// The dynamics the problem was solved for (with `c = 0`).
+    pub fn dynamics(&self) -> &LinearDynamics {
+        &self.dynamics
+    }
+
+    /// The state weight `Q` (symmetrised).
+    pub fn state_weight(&self) -> &DMatrix<f64> {
+        &self.q
     }
 
     /// The DARE solution `P`.

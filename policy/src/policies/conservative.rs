@@ -1,0 +1,431 @@
+//! The conservative policy (paper Sec. IV, "Conservative policy"): an LQR whose state cost is a
+//! local quadratic model of `-log p(x | X)`, the BGMM's marginal predictive over the state.
+//!
+//! # Quadratic model of the negative log-density
+//!
+//! The state density is a Student-t mixture (eq. `posterior_pred` marginalised on the state),
+//! `p(x) = Σ_k π_k t_{ν_k}(x | μ_k, S_k)` in dimension `d`. With
+//! `δ_k(x) = (x - μ_k)' S_k⁻¹ (x - μ_k)`, the responsibilities
+//! `r_k(x) = π_k t_k(x) / p(x)` and the Student-t weights `w_k(x) = (ν_k + d) / (ν_k + δ_k(x))`,
+//! the exact gradient of `f(x) = -log p(x)` is
+//!
+//! ```text
+//! g(x) = Σ_k r_k w_k S_k⁻¹ (x - μ_k).
+//! ```
+//!
+//! The Hessian of `f` is not positive definite in general (between modes, and in the tails of a
+//! Student-t), so the curvature used is the Gauss-Newton / EM-majoriser one, the Hessian with
+//! `r_k` and `w_k` frozen at `x`:
+//!
+//! ```text
+//! Q = Σ_k r_k w_k S_k⁻¹   (positive definite),     x* = Q⁻¹ Σ_k r_k w_k S_k⁻¹ μ_k,
+//! ```
+//!
+//! so that `f(x') ≈ 1/2 (x' - x*)' Q (x' - x*) + const` near `x`, with the model's gradient at
+//! `x`, `Q (x - x*)`, equal to the exact `g(x)`. It is also the quadratic that an EM step on
+//! the Student-t mixture (Gaussian scale mixture) would minimise: `x*` is the point the EM
+//! fixed-point iteration of the mode search moves to from `x`. Everything is in log space
+//! (`r_k` by log-sum-exp over `ln π_k + ln t_k(x)`), so a state 1000 standard deviations away
+//! still gives finite numbers: there `w_k ~ (ν_k + d) / δ_k` and `Q` shrinks like `1 / |x|²`,
+//! the cost of a heavy tail, and the policy's precision with it.
+//!
+//! # The LQR and the policy
+//!
+//! With the dynamics `x_{t+1} = A x_t + B u_t + c` and the control cost `1/2 u' R u`, the
+//! infinite-horizon problem with state cost `1/2 (x - x*)' Q (x - x*)` has the DARE solution
+//! `P = Q + A'PA - A'PB (R + B'PB)⁻¹ B'PA`, the gain `K = (R + B'PB)⁻¹ B'PA` and the stationary
+//! feedforward `k = (R + B'PB)⁻¹ B' (s - P c)`, `s = (I - (A - BK)')⁻¹ (Q x* - (A - BK)' P c)`
+//! (see [`super::LqrPolicy`]; for `A = I, c = 0` it is `k = K x*`). The policy is the
+//! maximum-entropy Gaussian of eq. `LQR_policy`,
+//!
+//! ```text
+//! p(u | x) = N(-K x + k, (R + B'PB)⁻¹).
+//! ```
+//!
+//! The quadratic model is rebuilt at every call around the current `x` (a receding,
+//! iterative-LQR-like linearisation), so the policy follows the shape of the density, not just
+//! one Gaussian around its mean: it pulls toward the nearest high-density region.
+//!
+//! # Solving the DARE: doubling instead of a warm-started Riccati iteration
+//!
+//! The Riccati iteration `P <- Q + A'PA - ...` converges linearly, with rate `ρ(A - BK)²`. For a
+//! 1 kHz point mass (`A = I`, `B = dt I`) the closed-loop pole is `1 - dt K ≈ 0.99` or closer to
+//! 1 (and closer still far from the data, where `Q` is small), so even from the previous call's
+//! `P` (a warm start) it needs hundreds to thousands of iterations to get back to 1e-12. The
+//! structure-preserving doubling algorithm (SDA; Chu, Fan, Lin & Wang, "Structure-preserving
+//! algorithms for periodic discrete-time algebraic Riccati equations", Int. J. Control 77(8),
+//! 2004) computes the `2^j`-step Riccati map directly and converges quadratically: with
+//! `G = B R⁻¹ B'` (constant, computed once), `A_0 = A`, `G_0 = G`, `H_0 = Q`,
+//!
+//! ```text
+//! W_j = I + G_j H_j
+//! A_{j+1} = A_j W_j⁻¹ A_j
+//! G_{j+1} = G_j + A_j W_j⁻¹ G_j A_j'
+//! H_{j+1} = H_j + A_j' H_j W_j⁻¹ A_j        -> P,
+//! ```
+//!
+//! so `log2` of the iteration count suffices (about 10-15 doublings here), at a cost that does
+//! not depend on the previous call. A warm start saves less than one doubling (the error after
+//! `N` steps scales as `ρ^{2N}` times the initial error, and `N` doubles per step), so none is
+//! kept: the policy is a pure function of `x`.
+
+use nalgebra::{DMatrix, DVector};
+
+use super::control::stationary_feedforward;
+use super::{Policy, check_state};
+use crate::bgmm::BayesianGmm;
+use crate::bgmm::special::ln_gamma;
+use crate::error::{PolicyError, Result};
+use crate::gaussian::Gaussian;
+use crate::lqt::LinearDynamics;
+use crate::student_t::StudentTMixture;
+
+/// Relative tolerance of the doubling iteration on the largest entry of the change of `H_j`.
+const DARE_TOLERANCE: f64 = 1e-12;
+/// Doublings before giving up (`2^60` Riccati steps).
+const DARE_MAX_DOUBLINGS: usize = 60;
+
+/// One Student-t component, prepared for the quadratic model.
+#[derive(Debug, Clone)]
+struct Component {
+    /// `ln π_k + ln Γ((ν+d)/2) - ln Γ(ν/2) - d/2 ln(νπ) - 1/2 ln|S|`.
+    log_c: f64,
+    nu: f64,
+    mean: DVector<f64>,
+    /// Lower Cholesky factor of `S_k`.
+    chol: DMatrix<f64>,
+    /// `S_k⁻¹`.
+    precision: DMatrix<f64>,
+    /// `S_k⁻¹ μ_k`.
+    eta: DVector<f64>,
+}
+
+/// Conservative policy (paper "Conservative policy"): at each call, the local quadratic model
+/// of `-log p(x | X)` around the current `x` (see the [module docs](self)) is the state cost of
+/// an infinite-horizon LQR on `dynamics` with control cost `R`; the policy is its
+/// maximum-entropy Gaussian `N(-K x + k, (R + B'PB)⁻¹)`. Time-independent.
+#[derive(Debug, Clone)]
+pub struct ConservativePolicy {
+    density: StudentTMixture,
+    components: Vec<Component>,
+    dynamics: LinearDynamics,
+    control_cost: DMatrix<f64>,
+    /// `B R⁻¹ B'`.
+    g: DMatrix<f64>,
+}
+
+impl ConservativePolicy {
+    /// From the state density `p(x | X)` (a Student-t mixture over the state), the dynamics and
+    /// the control cost `R` (`m x m`, symmetric positive definite).
+    ///
+    /// Errors: an empty mixture or weights that are not positive and finite
+    /// ([`PolicyError::InvalidParameter`]); components or dynamics of another state dimension,
+    /// `R` of the wrong size ([`PolicyError::DimensionMismatch`]); `R` not symmetric positive
+    /// definite ([`PolicyError::NotPositiveDefinite`], [`PolicyError::InvalidParameter`]).
+    pub fn new(
+        state_density: StudentTMixture,
+        dynamics: LinearDynamics,
+        control_cost: DMatrix<f64>,
+    ) -> Result<Self> {
+        let n = dynamics.state_dim();
+        let m = dynamics.control_dim();
+        if state_density.components.is_empty() {
+            return Err(PolicyError::InvalidParameter {
+                name: "state_density",
+                reason: "the state density has no component".into(),
+            });
+        }
+        if state_density.weights.len() != state_density.components.len() {
+            return Err(PolicyError::DimensionMismatch {
+                context: "state density: number of weights vs number of components".into(),
+                expected: state_density.components.len(),
+                got: state_density.weights.len(),
+            });
+        }
+        let df = n as f64;
+        let mut components = Vec::with_capacity(state_density.components.len());
+        for (k, (w, t)) in state_density
+            .weights
+            .iter()
+            .zip(&state_density.components)
+            .enumerate()
+        {
+            if t.dim() != n {
+                return Err(PolicyError::DimensionMismatch {
+                    context: format!(
+                        "state density component {k} vs the dynamics' state dimension"
+                    ),
+                    expected: n,
+                    got: t.dim(),
+                });
+            }
+            if !(w.is_finite() && *w > 0.0) {
+                return Err(PolicyError::InvalidParameter {
+                    name: "state_density",
+                    reason: format!("weight {k} is {w}; weights must be positive and finite"),
+                });
+            }
+            let chol =
+                t.scale()
+                    .clone()
+                    .cholesky()
+                    .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                        context: format!("scale of state density component {k}"),
+                        advice: "increase the covariance prior of the model".into(),
+                    })?;
+            let precision = chol.inverse();
+            let precision = (&precision + precision.transpose()) * 0.5;
+            let l = chol.unpack();
+            let log_det = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
+            let nu = t.nu();
+            components.push(Component {
+                log_c: w.ln() + ln_gamma(0.5 * (nu + df))
+                    - ln_gamma(0.5 * nu)
+                    - 0.5 * df * (nu * std::f64::consts::PI).ln()
+                    - 0.5 * log_det,
+                nu,
+                eta: &precision * t.mean(),
+                mean: t.mean().clone(),
+                chol: l,
+                precision,
+            });
+        }
+        if control_cost.shape() != (m, m) {
+            return Err(PolicyError::DimensionMismatch {
+                context: format!(
+                    "control cost R ({}x{}) vs the dynamics' command",
+                    control_cost.nrows(),
+                    control_cost.ncols()
+                ),
+                expected: m,
+                got: if control_cost.nrows() != m {
+                    control_cost.nrows()
+                } else {
+                    control_cost.ncols()
+                },
+            });
+        }
+        if let Some(i) = control_cost.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::NonFinite {
+                context: format!("control cost R, entry ({}, {})", i % m, i / m),
+            });
+        }
+        let asym = (&control_cost - control_cost.transpose()).amax();
+        if asym > 1e-9 * control_cost.amax().max(1.0) {
+            return Err(PolicyError::InvalidParameter {
+                name: "control_cost",
+                reason: format!(
+                    "R is not symmetric (largest |R - R'| entry {asym:e}); pass (R + R') / 2"
+                ),
+            });
+        }
+        let control_cost = (&control_cost + control_cost.transpose()) * 0.5;
+        let r_chol =
+            control_cost
+                .clone()
+                .cholesky()
+                .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                    context: "control cost R".into(),
+                    advice: "R must be positive definite (every command must cost something); add \
+                         a small multiple of the identity"
+                        .into(),
+                })?;
+        let b = dynamics.b();
+        let g = b * r_chol.solve(&b.transpose());
+        let g = (&g + g.transpose()) * 0.5;
+        Ok(Self {
+            density: state_density,
+            components,
+            dynamics,
+            control_cost,
+            g,
+        })
+    }
+
+    /// From a BGMM: the state density is the marginal of its posterior predictive
+    /// ([`BayesianGmm::posterior_predictive`], with the prior component of a Dirichlet
+    /// process) over the columns `state_dims`, in that order.
+    ///
+    /// Errors: as [`ConservativePolicy::new`], and `state_dims` out of range.
+    pub fn from_bgmm(
+        model: &BayesianGmm,
+        state_dims: &[usize],
+        dynamics: LinearDynamics,
+        control_cost: DMatrix<f64>,
+    ) -> Result<Self> {
+        let predictive = model.posterior_predictive()?;
+        let components = predictive
+            .components
+            .iter()
+            .map(|t| t.marginal(state_dims))
+            .collect::<Result<Vec<_>>>()?;
+        Self::new(
+            StudentTMixture {
+                weights: predictive.weights,
+                components,
+            },
+            dynamics,
+            control_cost,
+        )
+    }
+
+    /// The state density `p(x | X)`.
+    pub fn state_density(&self) -> &StudentTMixture {
+        &self.density
+    }
+
+    /// The dynamics.
+    pub fn dynamics(&self) -> &LinearDynamics {
+        &self.dynamics
+    }
+
+    /// The control cost `R`.
+    pub fn control_cost(&self) -> &DMatrix<f64> {
+        &self.control_cost
+    }
+
+    /// The quadratic model at `x`: `(x*, Q)` with
+    /// `-log p(x') ≈ 1/2 (x' - x*)' Q (x' - x*) + const` near `x`, `Q = Σ_k r_k w_k S_k⁻¹`
+    /// and `Q (x - x*)` the exact gradient of `-log p` at `x` (see the [module docs](self)).
+    ///
+    /// Errors: `x` of the wrong length or not finite; `Q` not numerically positive definite
+    /// (a state so far away that every `w_k` underflows, beyond about 1e150 standard
+    /// deviations) ([`PolicyError::NotPositiveDefinite`]).
+    pub fn quadratic_model(&self, x: &DVector<f64>) -> Result<(DVector<f64>, DMatrix<f64>)> {
+        let n = self.dynamics.state_dim();
+        check_state(x, n, "ConservativePolicy")?;
+        let df = n as f64;
+        let k_total = self.components.len();
+        let mut log_r = Vec::with_capacity(k_total);
+        let mut tw = Vec::with_capacity(k_total);
+        let mut diff = vec![0.0; n];
+        let mut y = vec![0.0; n];
+        for c in &self.components {
+            for i in 0..n {
+                diff[i] = x[i] - c.mean[i];
+            }
+            let mut delta = 0.0;
+            for i in 0..n {
+                let s: f64 = y[..i]
+                    .iter()
+                    .enumerate()
+                    .map(|(j, yj)| c.chol[(i, j)] * yj)
+                    .sum();
+                y[i] = (diff[i] - s) / c.chol[(i, i)];
+                delta += y[i] * y[i];
+            }
+            log_r.push(c.log_c - 0.5 * (c.nu + df) * (delta / c.nu).ln_1p());
+            tw.push((c.nu + df) / (c.nu + delta));
+        }
+        let max = log_r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let mut sum = 0.0;
+        for v in &mut log_r {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        let mut q = DMatrix::<f64>::zeros(n, n);
+        let mut b = DVector::<f64>::zeros(n);
+        for (c, (r, w)) in self.components.iter().zip(log_r.iter().zip(&tw)) {
+            let f = r / sum * w;
+            if f == 0.0 {
+                continue;
+            }
+            q += &c.precision * f;
+            b += &c.eta * f;
+        }
+        let chol = q
+            .clone()
+            .cholesky()
+            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                context: "curvature Q of the conservative policy's quadratic model".into(),
+                advice: "the state is so far from the data that the density's curvature \
+                         underflows; bring the state back or add a fallback expert"
+                    .into(),
+            })?;
+        Ok((chol.solve(&b), q))
+    }
+}
+
+/// The stabilising solution of the DARE `P = Q + A'PA - A'PB (R + B'PB)⁻¹ B'PA` by the
+/// doubling algorithm of the [module docs](self), with `g = B R⁻¹ B'`.
+pub(crate) fn solve_dare(
+    a: &DMatrix<f64>,
+    g: &DMatrix<f64>,
+    q: &DMatrix<f64>,
+) -> Result<DMatrix<f64>> {
+    let n = a.nrows();
+    let mut ak = a.clone();
+    let mut gk = g.clone();
+    let mut hk = q.clone();
+    let mut last_change = f64::INFINITY;
+    for j in 1..=DARE_MAX_DOUBLINGS {
+        let mut w = &gk * &hk;
+        for i in 0..n {
+            w[(i, i)] += 1.0;
+        }
+        let lu = w.lu();
+        let x1 = lu.solve(&ak);
+        let x2 = lu.solve(&gk);
+        let (Some(x1), Some(x2)) = (x1, x2) else {
+            return Err(PolicyError::NotPositiveDefinite {
+                context: format!("I + G H at doubling step {j} of the Riccati solver"),
+                advice: "the state cost or the dynamics are badly scaled; rescale them".into(),
+            });
+        };
+        let h_next = &hk + ak.transpose() * (&hk * &x1);
+        let h_next = (&h_next + h_next.transpose()) * 0.5;
+        let g_next = &gk + &ak * x2 * ak.transpose();
+        gk = (&g_next + g_next.transpose()) * 0.5;
+        ak = &ak * x1;
+        if let Some(i) = h_next.iter().position(|v| !v.is_finite()) {
+            return Err(PolicyError::NonFinite {
+                context: format!(
+                    "Riccati solution at doubling step {j}, entry ({}, {}); (A, B) is not \
+                     stabilisable",
+                    i % n,
+                    i / n
+                ),
+            });
+        }
+        last_change = (&h_next - &hk).amax();
+        hk = h_next;
+        if last_change <= DARE_TOLERANCE * hk.amax() {
+            return Ok(hk);
+        }
+    }
+    Err(PolicyError::InvalidParameter {
+        name: "dynamics",
+        reason: format!(
+            "the Riccati doubling did not converge in {DARE_MAX_DOUBLINGS} steps (last change \
+             {last_change:e}); check that (A, B) is stabilisable"
+        ),
+    })
+}
+
+impl Policy for ConservativePolicy {
+    fn state_dim(&self) -> usize {
+        self.dynamics.state_dim()
+    }
+
+    fn command_dim(&self) -> usize {
+        self.dynamics.control_dim()
+    }
+
+    fn act(&mut self, _t: usize, x: &DVector<f64>) -> Result<Gaussian> {
+        let (target, q) = self.quadratic_model(x)?;
+        let (a, b) = (self.dynamics.a(), self.dynamics.b());
+        let p = solve_dare(a, &self.g, &q)?;
+        let h = &self.control_cost + b.transpose() * &p * b;
+        let h = (&h + h.transpose()) * 0.5;
+        let chol = h
+            .clone()
+            .cholesky()
+            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                context: "R + B'PB of the conservative policy".into(),
+                advice: "rescale the control cost R".into(),
+            })?;
+        let gain = chol.solve(&(b.transpose() * &p * a));
+        let k = stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?;
+        Gaussian::from_precision(k - gain * x, h)
+    }
+}
