@@ -64,10 +64,30 @@
 //! H_{j+1} = H_j + A_j' H_j W_j⁻¹ A_j        -> P,
 //! ```
 //!
-//! so `log2` of the iteration count suffices (about 10-15 doublings here), at a cost that does
+//! so `log2` of the iteration count suffices (about 15-20 doublings here), at a cost that does
 //! not depend on the previous call. A warm start saves less than one doubling (the error after
 //! `N` steps scales as `ρ^{2N}` times the initial error, and `N` doubles per step), so none is
-//! kept: the policy is a pure function of `x`.
+//! kept: the policy is a pure function of `x`. (`cargo bench -p policy --bench policies`
+//! prints the iteration counts: about 700 warm-started Riccati iterations for the 2-D point mass
+//! at dt = 10 ms, about 8600 for a 7-joint arm at dt = 1 ms.)
+//!
+//! # Integrator dynamics: closed form
+//!
+//! For `A = I` (velocity-controlled points and joints, `x_{t+1} = x_t + B u_t`, the paper's
+//! point mass) with `G = B R⁻¹ B' = L L'` positive definite (`B` of full row rank), the DARE
+//! has a closed form, computed with one symmetric eigendecomposition instead of the doubling.
+//! With `A = I` the DARE reads `Q = P G (I + P G)⁻¹ P`; with `X = L' P L` this is
+//! `L' Q L = X² (I + X)⁻¹`, so `X` shares the eigenvectors `V` of `M = L' Q L = V diag(m) V'`
+//! and its eigenvalues solve `x² / (1 + x) = m`:
+//!
+//! ```text
+//! x_i = (m_i + sqrt(m_i² + 4 m_i)) / 2,     P = L⁻ᵀ V diag(x) V' L⁻¹,
+//! K = R⁻¹ B' L⁻ᵀ V diag(x / (1 + x)) V' L⁻¹,     R + B'PB = R + (B' L⁻ᵀ V) diag(x) (B' L⁻ᵀ V)',
+//! ```
+//!
+//! (using `(R + B'PB)⁻¹ B' = R⁻¹ B' (I + P G)⁻¹`), and for `c = 0` the feedforward is `K x*`.
+//! `L⁻¹`, `B' L⁻ᵀ` and `R⁻¹ B' L⁻ᵀ` are computed once. The tests check it against the
+//! doubling and against the crate's Riccati iteration.
 
 use nalgebra::{DMatrix, DVector};
 
@@ -112,6 +132,83 @@ pub struct ConservativePolicy {
     control_cost: DMatrix<f64>,
     /// `B R⁻¹ B'`.
     g: DMatrix<f64>,
+    /// The closed form for `A = I` and `G` positive definite, if it applies.
+    integrator: Option<IntegratorForm>,
+}
+
+/// Constant factors of the closed-form DARE solution for `A = I` (see the module docs), with
+/// `G = B R⁻¹ B' = L L'`.
+#[derive(Debug, Clone)]
+struct IntegratorForm {
+    /// `L'`.
+    l_t: DMatrix<f64>,
+    /// `L⁻¹`.
+    l_inv: DMatrix<f64>,
+    /// `B' L⁻ᵀ` (`m x n`).
+    f: DMatrix<f64>,
+    /// `R⁻¹ B' L⁻ᵀ` (`m x n`).
+    e: DMatrix<f64>,
+}
+
+impl IntegratorForm {
+    /// The factors if `A = I` exactly and `G` is well-conditioned positive definite.
+    fn new(
+        dynamics: &LinearDynamics,
+        g: &DMatrix<f64>,
+        r_chol: &nalgebra::Cholesky<f64, nalgebra::Dyn>,
+    ) -> Option<Self> {
+        let n = dynamics.state_dim();
+        if *dynamics.a() != DMatrix::<f64>::identity(n, n) {
+            return None;
+        }
+        let l = g.clone().cholesky()?.unpack();
+        let diag = l.diagonal();
+        // A nearly singular G (B close to rank deficient) is left to the doubling.
+        if diag.min() <= 1e-6 * diag.max() {
+            return None;
+        }
+        let l_inv = l.clone().try_inverse()?;
+        let f = dynamics.b().transpose() * l_inv.transpose();
+        let e = r_chol.solve(&f);
+        Some(Self {
+            l_t: l.transpose(),
+            l_inv,
+            f,
+            e,
+        })
+    }
+
+    /// `(P, K, R + B'PB)` for the state cost `Q` and the control cost `r`.
+    fn solve(
+        &self,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+    ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
+        let m = &self.l_t * q * self.l_t.transpose();
+        let m = (&m + m.transpose()) * 0.5;
+        let eig = m.symmetric_eigen();
+        let xs = eig.eigenvalues.map(|m| {
+            let m = m.max(0.0);
+            0.5 * (m + (m * m + 4.0 * m).sqrt())
+        });
+        let t = eig.eigenvectors.transpose() * &self.l_inv;
+        let mut ev = &self.e * &eig.eigenvectors;
+        let fv = &self.f * &eig.eigenvectors;
+        let mut fvx = fv.clone();
+        for (j, x) in xs.iter().enumerate() {
+            ev.column_mut(j).scale_mut(x / (1.0 + x));
+            fvx.column_mut(j).scale_mut(*x);
+        }
+        let gain = ev * &t;
+        let h = r + fvx * fv.transpose();
+        let h = (&h + h.transpose()) * 0.5;
+        let mut tx = t.clone();
+        for (i, x) in xs.iter().enumerate() {
+            tx.row_mut(i).scale_mut(*x);
+        }
+        let p = t.transpose() * tx;
+        (p, gain, h)
+    }
 }
 
 impl ConservativePolicy {
@@ -233,12 +330,14 @@ impl ConservativePolicy {
         let b = dynamics.b();
         let g = b * r_chol.solve(&b.transpose());
         let g = (&g + g.transpose()) * 0.5;
+        let integrator = IntegratorForm::new(&dynamics, &g, &r_chol);
         Ok(Self {
             density: state_density,
             components,
             dynamics,
             control_cost,
             g,
+            integrator,
         })
     }
 
@@ -330,8 +429,12 @@ impl ConservativePolicy {
             if f == 0.0 {
                 continue;
             }
-            q += &c.precision * f;
-            b += &c.eta * f;
+            for (qv, pv) in q.as_mut_slice().iter_mut().zip(c.precision.as_slice()) {
+                *qv += f * pv;
+            }
+            for (bv, ev) in b.iter_mut().zip(c.eta.iter()) {
+                *bv += f * ev;
+            }
         }
         let chol = q
             .clone()
@@ -402,6 +505,29 @@ pub(crate) fn solve_dare(
     })
 }
 
+impl ConservativePolicy {
+    /// `(P, K, R + B'PB)` of the infinite-horizon LQR with state cost `Q`: closed form for
+    /// integrator dynamics, doubling otherwise (see the [module docs](self)).
+    fn lqr(&self, q: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {
+        if let Some(form) = &self.integrator {
+            return Ok(form.solve(q, &self.control_cost));
+        }
+        let (a, b) = (self.dynamics.a(), self.dynamics.b());
+        let p = solve_dare(a, &self.g, q)?;
+        let h = &self.control_cost + b.transpose() * &p * b;
+        let h = (&h + h.transpose()) * 0.5;
+        let chol = h
+            .clone()
+            .cholesky()
+            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                context: "R + B'PB of the conservative policy".into(),
+                advice: "rescale the control cost R".into(),
+            })?;
+        let gain = chol.solve(&(b.transpose() * &p * a));
+        Ok((p, gain, h))
+    }
+}
+
 impl Policy for ConservativePolicy {
     fn state_dim(&self) -> usize {
         self.dynamics.state_dim()
@@ -413,19 +539,143 @@ impl Policy for ConservativePolicy {
 
     fn act(&mut self, _t: usize, x: &DVector<f64>) -> Result<Gaussian> {
         let (target, q) = self.quadratic_model(x)?;
-        let (a, b) = (self.dynamics.a(), self.dynamics.b());
-        let p = solve_dare(a, &self.g, &q)?;
-        let h = &self.control_cost + b.transpose() * &p * b;
-        let h = (&h + h.transpose()) * 0.5;
-        let chol = h
-            .clone()
-            .cholesky()
-            .ok_or_else(|| PolicyError::NotPositiveDefinite {
-                context: "R + B'PB of the conservative policy".into(),
-                advice: "rescale the control cost R".into(),
-            })?;
-        let gain = chol.solve(&(b.transpose() * &p * a));
-        let k = stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?;
+        let (p, gain, h) = self.lqr(&q)?;
+        let k = if self.integrator.is_some() && self.dynamics.c().iter().all(|v| *v == 0.0) {
+            &gain * &target
+        } else {
+            stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?
+        };
         Gaussian::from_precision(k - gain * x, h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_spd(n: usize, scale: f64, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
+        let a = DMatrix::from_fn(n, n, |_, _| rng.random_range(-1.0..1.0));
+        (&a * a.transpose() + DMatrix::identity(n, n) * 0.2) * scale
+    }
+
+    /// `Q + A'PA - A'PB (R + B'PB)⁻¹ B'PA - P`.
+    fn dare_residual(
+        a: &DMatrix<f64>,
+        b: &DMatrix<f64>,
+        q: &DMatrix<f64>,
+        r: &DMatrix<f64>,
+        p: &DMatrix<f64>,
+    ) -> DMatrix<f64> {
+        let h = r + b.transpose() * p * b;
+        let bpa = b.transpose() * p * a;
+        q + a.transpose() * p * a - bpa.transpose() * h.lu().solve(&bpa).unwrap() - p
+    }
+
+    #[test]
+    fn doubling_solves_the_dare() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        for (n, m) in [(2, 1), (4, 2), (7, 7)] {
+            let a = DMatrix::identity(n, n)
+                + DMatrix::from_fn(n, n, |_, _| rng.random_range(-0.05..0.05));
+            let b = DMatrix::from_fn(n, m, |_, _| rng.random_range(-0.1..0.1));
+            let q = random_spd(n, 1.0, &mut rng);
+            let r = random_spd(m, 0.1, &mut rng);
+            let g = &b * r.clone().cholesky().unwrap().solve(&b.transpose());
+            let p = solve_dare(&a, &g, &q).unwrap();
+            let res = dare_residual(&a, &b, &q, &r, &p).amax();
+            assert!(res < 1e-9 * p.amax(), "n = {n}, m = {m}: residual {res:e}");
+            assert!(p.clone().cholesky().is_some(), "P is positive definite");
+        }
+    }
+
+    #[test]
+    fn integrator_closed_form_equals_the_doubling() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        for n in [1, 2, 3, 7] {
+            let a = DMatrix::identity(n, n);
+            let b = DMatrix::identity(n, n) * 0.01
+                + DMatrix::from_fn(n, n, |_, _| rng.random_range(-0.003..0.003));
+            let dynamics = LinearDynamics::new(a.clone(), b.clone(), None).unwrap();
+            let r = random_spd(n, 0.5, &mut rng);
+            let r_chol = r.clone().cholesky().unwrap();
+            let g = &b * r_chol.solve(&b.transpose());
+            let form = IntegratorForm::new(&dynamics, &g, &r_chol).expect("closed form applies");
+            // From a tiny to a large state cost (far from and close to the data).
+            for scale in [1e-8, 1e-3, 1.0, 1e4] {
+                let q = random_spd(n, scale, &mut rng);
+                let (p, gain, h) = form.solve(&q, &r);
+                let p_sda = solve_dare(&a, &g, &q).unwrap();
+                let err = (&p - &p_sda).amax();
+                assert!(
+                    err < 1e-8 * p_sda.amax(),
+                    "n = {n}, Q scale {scale}: P error {err:e}"
+                );
+                let res = dare_residual(&a, &b, &q, &r, &p).amax();
+                assert!(res < 1e-9 * p.amax().max(q.amax()), "residual {res:e}");
+                let h_want = &r + b.transpose() * &p_sda * &b;
+                let k_want = h_want
+                    .clone()
+                    .lu()
+                    .solve(&(b.transpose() * &p_sda))
+                    .unwrap();
+                assert!((&h - &h_want).amax() < 1e-9 * h_want.amax());
+                assert!(
+                    (&gain - &k_want).amax() < 1e-7 * k_want.amax(),
+                    "gain at {scale}"
+                );
+            }
+        }
+        // Not for A != I or a rank-deficient B.
+        let r = DMatrix::identity(1, 1);
+        let r_chol = r.clone().cholesky().unwrap();
+        let b = DMatrix::from_row_slice(2, 1, &[0.0, 0.1]);
+        let g = &b * r_chol.solve(&b.transpose());
+        let dynamics = LinearDynamics::new(DMatrix::identity(2, 2), b, None).unwrap();
+        assert!(IntegratorForm::new(&dynamics, &g, &r_chol).is_none());
+    }
+
+    #[test]
+    fn integrator_with_an_offset_uses_the_stationary_feedforward() {
+        // x' = x + dt u + c: holding any state costs the command -c/dt; the law must match a
+        // long-horizon LQT of the same quadratic model.
+        let density = StudentTMixture {
+            weights: vec![1.0],
+            components: vec![
+                crate::StudentT::new(
+                    5.0,
+                    DVector::from_vec(vec![0.5, -0.5]),
+                    DMatrix::identity(2, 2) * 0.2,
+                )
+                .unwrap(),
+            ],
+        };
+        let c = DVector::from_vec(vec![0.002, -0.001]);
+        let dynamics = LinearDynamics::new(
+            DMatrix::identity(2, 2),
+            DMatrix::identity(2, 2) * 0.05,
+            Some(c),
+        )
+        .unwrap();
+        let r = DMatrix::identity(2, 2) * 0.1;
+        let mut policy = ConservativePolicy::new(density, dynamics.clone(), r.clone()).unwrap();
+        assert!(policy.integrator.is_some());
+        let x = DVector::from_vec(vec![1.0, 2.0]);
+        let (target, q) = policy.quadratic_model(&x).unwrap();
+        let horizon = 3000;
+        let cost =
+            crate::TrackingCost::new(vec![q; horizon + 1], vec![target; horizon + 1], r).unwrap();
+        let want = crate::Lqt::solve(&dynamics, &cost)
+            .unwrap()
+            .policy(0, &x)
+            .unwrap();
+        let got = policy.act(0, &x).unwrap();
+        assert!(
+            (got.mean() - want.mean()).amax() < 1e-8 * want.mean().amax(),
+            "{} vs {}",
+            got.mean(),
+            want.mean()
+        );
     }
 }
