@@ -112,8 +112,9 @@ struct Component {
     log_c: f64,
     nu: f64,
     mean: DVector<f64>,
-    /// Lower Cholesky factor of `S_k`.
-    chol: DMatrix<f64>,
+    /// Lower Cholesky factor of `S_k`, row-major (`d * d`, upper triangle zero), with its
+    /// diagonal replaced by the reciprocals of the pivots.
+    chol_rows: Vec<f64>,
     /// `S_k⁻¹`.
     precision: DMatrix<f64>,
     /// `S_k⁻¹ μ_k`.
@@ -140,6 +141,8 @@ pub struct ConservativePolicy {
 /// `G = B R⁻¹ B' = L L'`.
 #[derive(Debug, Clone)]
 struct IntegratorForm {
+    /// `L`.
+    l: DMatrix<f64>,
     /// `L'`.
     l_t: DMatrix<f64>,
     /// `L⁻¹`.
@@ -172,26 +175,24 @@ impl IntegratorForm {
         let e = r_chol.solve(&f);
         Some(Self {
             l_t: l.transpose(),
+            l,
             l_inv,
             f,
             e,
         })
     }
 
-    /// `(P, K, R + B'PB)` for the state cost `Q` and the control cost `r`.
-    fn solve(
-        &self,
-        q: &DMatrix<f64>,
-        r: &DMatrix<f64>,
-    ) -> (DMatrix<f64>, DMatrix<f64>, DMatrix<f64>) {
-        let m = &self.l_t * q * self.l_t.transpose();
+    /// The law for the state cost `Q` and the control cost `r`.
+    fn solve(&self, q: &DMatrix<f64>, r: &DMatrix<f64>) -> IntegratorLaw {
+        let m = &self.l_t * q * &self.l;
         let m = (&m + m.transpose()) * 0.5;
         let eig = m.symmetric_eigen();
         let xs = eig.eigenvalues.map(|m| {
             let m = m.max(0.0);
             0.5 * (m + (m * m + 4.0 * m).sqrt())
         });
-        let t = eig.eigenvectors.transpose() * &self.l_inv;
+        // T = V' L⁻¹, K = (E V) diag(x / (1 + x)) T, R + B'PB = R + (F V) diag(x) (F V)'.
+        let t = eig.eigenvectors.tr_mul(&self.l_inv);
         let mut ev = &self.e * &eig.eigenvectors;
         let fv = &self.f * &eig.eigenvectors;
         let mut fvx = fv.clone();
@@ -200,14 +201,38 @@ impl IntegratorForm {
             fvx.column_mut(j).scale_mut(*x);
         }
         let gain = ev * &t;
-        let h = r + fvx * fv.transpose();
-        let h = (&h + h.transpose()) * 0.5;
-        let mut tx = t.clone();
-        for (i, x) in xs.iter().enumerate() {
+        let mut h = fvx * fv.transpose() + r;
+        for i in 0..h.nrows() {
+            for j in 0..i {
+                let v = 0.5 * (h[(i, j)] + h[(j, i)]);
+                h[(i, j)] = v;
+                h[(j, i)] = v;
+            }
+        }
+        IntegratorLaw { gain, h, t, xs }
+    }
+}
+
+/// The closed-form LQR law for integrator dynamics.
+struct IntegratorLaw {
+    /// `K`.
+    gain: DMatrix<f64>,
+    /// `R + B'PB`.
+    h: DMatrix<f64>,
+    /// `T = V' L⁻¹`.
+    t: DMatrix<f64>,
+    /// The eigenvalues of `X = L' P L`.
+    xs: DVector<f64>,
+}
+
+impl IntegratorLaw {
+    /// `P = T' diag(x) T` (only needed for the feedforward when `c != 0`).
+    fn value_matrix(&self) -> DMatrix<f64> {
+        let mut tx = self.t.clone();
+        for (i, x) in self.xs.iter().enumerate() {
             tx.row_mut(i).scale_mut(*x);
         }
-        let p = t.transpose() * tx;
-        (p, gain, h)
+        self.t.tr_mul(&tx)
     }
 }
 
@@ -283,7 +308,12 @@ impl ConservativePolicy {
                 nu,
                 eta: &precision * t.mean(),
                 mean: t.mean().clone(),
-                chol: l,
+                chol_rows: (0..n)
+                    .flat_map(|i| {
+                        let l = &l;
+                        (0..n).map(move |j| if i == j { 1.0 / l[(i, i)] } else { l[(i, j)] })
+                    })
+                    .collect(),
                 precision,
             });
         }
@@ -400,18 +430,16 @@ impl ConservativePolicy {
         let mut diff = vec![0.0; n];
         let mut y = vec![0.0; n];
         for c in &self.components {
-            for i in 0..n {
-                diff[i] = x[i] - c.mean[i];
+            for (d, (xi, mi)) in diff.iter_mut().zip(x.iter().zip(c.mean.iter())) {
+                *d = xi - mi;
             }
+            // Forward substitution L y = x - μ_k, δ_k = |y|².
             let mut delta = 0.0;
-            for i in 0..n {
-                let s: f64 = y[..i]
-                    .iter()
-                    .enumerate()
-                    .map(|(j, yj)| c.chol[(i, j)] * yj)
-                    .sum();
-                y[i] = (diff[i] - s) / c.chol[(i, i)];
-                delta += y[i] * y[i];
+            for (i, row) in c.chol_rows.chunks_exact(n).enumerate() {
+                let s: f64 = row[..i].iter().zip(&y[..i]).map(|(l, yj)| l * yj).sum();
+                let yi = (diff[i] - s) * row[i];
+                y[i] = yi;
+                delta += yi * yi;
             }
             log_r.push(c.log_c - 0.5 * (c.nu + df) * (delta / c.nu).ln_1p());
             tw.push((c.nu + df) / (c.nu + delta));
@@ -422,11 +450,16 @@ impl ConservativePolicy {
             *v = (*v - max).exp();
             sum += *v;
         }
+        // f_k = r_k w_k; terms below 1e-17 of the largest change no entry of Q by more than
+        // a rounding error of it (near the data most components are that small).
+        for (v, w) in log_r.iter_mut().zip(&tw) {
+            *v *= w / sum;
+        }
+        let cutoff = 1e-17 * log_r.iter().copied().fold(0.0, f64::max);
         let mut q = DMatrix::<f64>::zeros(n, n);
         let mut b = DVector::<f64>::zeros(n);
-        for (c, (r, w)) in self.components.iter().zip(log_r.iter().zip(&tw)) {
-            let f = r / sum * w;
-            if f == 0.0 {
+        for (c, &f) in self.components.iter().zip(&log_r) {
+            if f <= cutoff {
                 continue;
             }
             for (qv, pv) in q.as_mut_slice().iter_mut().zip(c.precision.as_slice()) {
@@ -506,12 +539,9 @@ pub(crate) fn solve_dare(
 }
 
 impl ConservativePolicy {
-    /// `(P, K, R + B'PB)` of the infinite-horizon LQR with state cost `Q`: closed form for
-    /// integrator dynamics, doubling otherwise (see the [module docs](self)).
-    fn lqr(&self, q: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {
-        if let Some(form) = &self.integrator {
-            return Ok(form.solve(q, &self.control_cost));
-        }
+    /// `(P, K, R + B'PB)` of the infinite-horizon LQR with state cost `Q` by the doubling (see
+    /// the [module docs](self)).
+    fn general_lqr(&self, q: &DMatrix<f64>) -> Result<(DMatrix<f64>, DMatrix<f64>, DMatrix<f64>)> {
         let (a, b) = (self.dynamics.a(), self.dynamics.b());
         let p = solve_dare(a, &self.g, q)?;
         let h = &self.control_cost + b.transpose() * &p * b;
@@ -539,11 +569,23 @@ impl Policy for ConservativePolicy {
 
     fn act(&mut self, _t: usize, x: &DVector<f64>) -> Result<Gaussian> {
         let (target, q) = self.quadratic_model(x)?;
-        let (p, gain, h) = self.lqr(&q)?;
-        let k = if self.integrator.is_some() && self.dynamics.c().iter().all(|v| *v == 0.0) {
-            &gain * &target
-        } else {
-            stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?
+        let (gain, h, k) = match &self.integrator {
+            Some(form) => {
+                let law = form.solve(&q, &self.control_cost);
+                // With A = I and c = 0 every state is an equilibrium: k = K x*.
+                let k = if self.dynamics.c().iter().all(|v| *v == 0.0) {
+                    &law.gain * &target
+                } else {
+                    let p = law.value_matrix();
+                    stationary_feedforward(&self.dynamics, &q, &target, &p, &law.gain, &law.h)?
+                };
+                (law.gain, law.h, k)
+            }
+            None => {
+                let (p, gain, h) = self.general_lqr(&q)?;
+                let k = stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?;
+                (gain, h, k)
+            }
         };
         Gaussian::from_precision(k - gain * x, h)
     }
@@ -605,7 +647,8 @@ mod tests {
             // From a tiny to a large state cost (far from and close to the data).
             for scale in [1e-8, 1e-3, 1.0, 1e4] {
                 let q = random_spd(n, scale, &mut rng);
-                let (p, gain, h) = form.solve(&q, &r);
+                let law = form.solve(&q, &r);
+                let (p, gain, h) = (law.value_matrix(), law.gain, law.h);
                 let p_sda = solve_dare(&a, &g, &q).unwrap();
                 let err = (&p - &p_sda).amax();
                 assert!(

@@ -27,6 +27,10 @@
 //! [`ProductPolicy`] fuses any number of policies with [`fuse`]; [`fuse_mixtures`] is the
 //! mixture-level product for multimodal policies (paper Sec. IV, after Gales & Airey 2006).
 //!
+//! The maths of each policy is in its module's docs: [`imitation`], [`control`] and
+//! [`conservative`] (the quadratic model of `-log p(x)`, the doubling and closed-form Riccati
+//! solvers). Every type is re-exported here and at the crate root.
+//!
 //! ```
 //! use nalgebra::{DMatrix, DVector};
 //! use policy::policies::fuse;
@@ -40,9 +44,9 @@
 //! # Ok::<(), policy::PolicyError>(())
 //! ```
 
-mod conservative;
-mod control;
-mod imitation;
+pub mod conservative;
+pub mod control;
+pub mod imitation;
 
 use std::fmt::Debug;
 
