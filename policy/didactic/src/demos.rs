@@ -331,7 +331,8 @@ impl LimitCycle {
         rng: &mut R,
     ) -> Result<Vec<Trajectory>> {
         check_2d(pm)?;
-        if self.n_demos == 0 || !(self.loops > 0.0) || !(self.period_secs > 0.0) {
+        let positive = |v: f64| v > 0.0 && v.is_finite();
+        if self.n_demos == 0 || !positive(self.loops) || !positive(self.period_secs) {
             return invalid(
                 "limit cycle",
                 "give at least one demonstration, loops and period > 0",

@@ -23,7 +23,8 @@ pub struct Grid {
 impl Grid {
     /// Checks the grid (at least 2 x 2 cells, increasing ranges).
     pub fn check(&self) -> Result<()> {
-        if self.nx < 2 || self.ny < 2 || !(self.x.1 > self.x.0) || !(self.y.1 > self.y.0) {
+        let increasing = |(a, b): (f64, f64)| a < b && a.is_finite() && b.is_finite();
+        if self.nx < 2 || self.ny < 2 || !increasing(self.x) || !increasing(self.y) {
             return invalid("grid", "need at least 2 x 2 cells and increasing ranges");
         }
         Ok(())

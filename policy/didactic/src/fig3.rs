@@ -20,6 +20,9 @@ use crate::models::{BgmmSettings, fit_gmr};
 use crate::system::{PointMass, Trajectory, dataset};
 use crate::table::{Row, Table};
 
+/// A model's `x -> (E[u | x], std(u | x))`.
+type MeanStd<'a> = dyn Fn(f64) -> Result<(f64, f64)> + 'a;
+
 /// The setup of Fig. 3.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fig3Config {
@@ -123,7 +126,8 @@ pub struct Fig3 {
 
 /// Computes Fig. 3.
 pub fn compute(config: &Fig3Config) -> Result<Fig3> {
-    if config.n_queries < 2 || !(config.x_range.1 > config.x_range.0) {
+    let (a, b) = config.x_range;
+    if config.n_queries < 2 || !(a < b && a.is_finite() && b.is_finite()) {
         return invalid(
             "x_range/n_queries",
             "need two queries over an increasing range",
@@ -154,7 +158,7 @@ pub fn compute(config: &Fig3Config) -> Result<Fig3> {
         let g = gmr.condition_moment_matched(&DVector::from_element(1, x))?;
         Ok((g.mean()[0], g.cov()[(0, 0)].sqrt()))
     };
-    let models: [(&'static str, &dyn Fn(f64) -> Result<(f64, f64)>); 3] = [
+    let models: [(&'static str, &MeanStd); 3] = [
         ("Dirichlet process", &|x| bayes(&dp_cond, x)),
         ("Dirichlet distribution", &|x| bayes(&dd_cond, x)),
         ("GMM (no prior)", &non_bayes),

@@ -54,7 +54,7 @@ impl BgmmSettings {
     /// initialisation [`kbins`] (`components` must be `groups x bins`).
     pub fn fit_kbins(&self, demos: &[Trajectory], groups: &[usize]) -> Result<BayesianGmm> {
         let n_groups = groups.iter().max().map_or(0, |g| g + 1);
-        if n_groups == 0 || self.components % n_groups != 0 {
+        if n_groups == 0 || !self.components.is_multiple_of(n_groups) {
             return invalid(
                 "components",
                 format!(

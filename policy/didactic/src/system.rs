@@ -10,6 +10,7 @@
 
 use policy::LinearDynamics;
 use policy::nalgebra::{DMatrix, DVector};
+use policy::policies::Policy;
 
 use crate::error::{Result, invalid};
 
@@ -129,6 +130,16 @@ impl PointMass {
         Ok(Trajectory { states, commands })
     }
 
+    /// Runs `steps` steps of a policy's mean command `E[u | x_t, t]` from `x0`.
+    pub fn rollout_policy(
+        &self,
+        policy: &mut dyn Policy,
+        x0: &DVector<f64>,
+        steps: usize,
+    ) -> Result<Trajectory> {
+        self.rollout(x0, steps, |t, x| Ok(policy.act(t, x)?.mean().clone()))
+    }
+
     /// The trajectory that visits the given positions: `u_t = (x_{t+1} - x_t) / dt`, so that
     /// the point mass replays it exactly (used by the demonstration generators).
     pub fn trajectory_through(&self, positions: Vec<DVector<f64>>) -> Result<Trajectory> {
@@ -150,6 +161,26 @@ impl PointMass {
             commands,
         })
     }
+}
+
+/// The empirical covariance of the demonstrated commands (`ddof = 1`), e.g. for the control
+/// cost `R = Σ_u⁻¹` ("the negative log-likelihood of the distribution of control commands
+/// during the demonstrations", paper Sec. V-B).
+pub fn command_covariance(demos: &[Trajectory]) -> Result<DMatrix<f64>> {
+    let us: Vec<&DVector<f64>> = demos.iter().flat_map(|d| d.commands.iter()).collect();
+    if us.len() < 2 {
+        return invalid("demos", "need at least two commands for a covariance");
+    }
+    let n = us.len() as f64;
+    let mean = us.iter().fold(DVector::zeros(us[0].len()), |a, u| a + *u) / n;
+    let cov = us
+        .iter()
+        .fold(DMatrix::zeros(mean.len(), mean.len()), |a, u| {
+            let e = *u - &mean;
+            a + &e * e.transpose()
+        })
+        / (n - 1.0);
+    Ok(cov)
 }
 
 /// The dataset of a set of demonstrations: one row `[x_t, u_t]` per command (`2 dim` columns).
