@@ -10,6 +10,7 @@ use std::process::ExitCode;
 mod bgmm;
 mod demo;
 mod doctor;
+mod figures;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -30,6 +31,8 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Fit and query Bayesian GMMs
     Bgmm(bgmm::BgmmArgs),
+    /// Compute and draw the paper's didactic Figs. 1-5 (PNG) and print their numbers.
+    Figures(figures::FiguresArgs),
 }
 
 fn main() -> ExitCode {
@@ -44,6 +47,7 @@ fn main() -> ExitCode {
         }
         Command::Demo(args) => demo::run(args),
         Command::Bgmm(args) => bgmm::run(args),
+        Command::Figures(args) => figures::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
