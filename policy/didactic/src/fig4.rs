@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use crate::demos::Reaching;
 use crate::error::Result;
-use crate::field::{FlowField, Grid};
+use crate::field::{FlowField, Grid, distance_to_demos, median};
 use crate::models::BgmmSettings;
 use crate::system::{PointMass, Trajectory, command_covariance, dataset};
 use crate::table::{Row, Table};
@@ -81,6 +81,33 @@ pub struct Fig4Numbers {
     pub imitation_end_distance_max: f64,
     /// Number of starts.
     pub n_starts: usize,
+    /// The imitation's share of the fused precision, `tr Λ_imitation / tr Λ_product`, median
+    /// over the demonstrated states, at `t = 0`: how much the product follows the imitation
+    /// where it is certain.
+    pub imitation_share_data_first: f64,
+    /// The same share, median over the grid points at least [`FAR_FROM_DATA`] from every
+    /// demonstration, at `t = 0`.
+    pub imitation_share_far_first: f64,
+    /// The share over the demonstrated states at `t = T - 1`.
+    pub imitation_share_data_last: f64,
+    /// The share over the far grid points at `t = T - 1`.
+    pub imitation_share_far_last: f64,
+    /// Number of far grid points.
+    pub n_far: usize,
+}
+
+/// Distance (position units) from every demonstration beyond which a grid point is "far".
+pub const FAR_FROM_DATA: f64 = 1.0;
+
+/// Median over `points` of the imitation's share `tr Λ_0 / tr Λ_fused` of the product's
+/// precision at step `t` (the product's first expert is the imitation).
+fn imitation_share(product: &mut ProductPolicy, points: &[DVector<f64>], t: usize) -> Result<f64> {
+    let mut shares = Vec::with_capacity(points.len());
+    for x in points {
+        let (fused, experts) = product.act_experts(t, x)?;
+        shares.push(experts[0].precision_ref().trace() / fused.precision_ref().trace());
+    }
+    Ok(median(&shares))
 }
 
 /// Fig. 4: fields at the first and last steps, rollouts and numbers.
@@ -168,6 +195,17 @@ pub fn compute(config: &Fig4Config) -> Result<Fig4> {
         product_rollouts.push(pm.rollout_policy(&mut product, x0, config.horizon)?);
         imitation_rollouts.push(pm.rollout_policy(&mut imit, x0, config.horizon)?);
     }
+    let data_points: Vec<DVector<f64>> = demos
+        .iter()
+        .flat_map(|d| d.states.iter().step_by(5).cloned())
+        .collect();
+    let far_points: Vec<DVector<f64>> = config
+        .grid
+        .points()
+        .into_iter()
+        .filter(|p| distance_to_demos(p, &demos) >= FAR_FROM_DATA)
+        .map(|p| DVector::from_column_slice(&p))
+        .collect();
     let end_max = |rs: &[Trajectory]| {
         rs.iter()
             .map(|r| (r.last_state() - &goal).norm())
@@ -180,6 +218,11 @@ pub fn compute(config: &Fig4Config) -> Result<Fig4> {
         product_end_distance_max: end_max(&product_rollouts),
         imitation_end_distance_max: end_max(&imitation_rollouts),
         n_starts: starts.len(),
+        imitation_share_data_first: imitation_share(&mut product, &data_points, 0)?,
+        imitation_share_far_first: imitation_share(&mut product, &far_points, 0)?,
+        imitation_share_data_last: imitation_share(&mut product, &data_points, last)?,
+        imitation_share_far_last: imitation_share(&mut product, &far_points, last)?,
+        n_far: far_points.len(),
     };
     Ok(Fig4 {
         config: config.clone(),
@@ -225,6 +268,26 @@ impl Fig4 {
                 Row::new(
                     "imitation only: largest final distance to the target",
                     n.imitation_end_distance_max,
+                    "",
+                ),
+                Row::new(
+                    "imitation share of the precision, data, t = 0",
+                    n.imitation_share_data_first,
+                    "",
+                ),
+                Row::new(
+                    format!("imitation share of the precision, data, t = {t}"),
+                    n.imitation_share_data_last,
+                    "",
+                ),
+                Row::new(
+                    format!("imitation share, {} far points, t = 0", n.n_far),
+                    n.imitation_share_far_first,
+                    "",
+                ),
+                Row::new(
+                    format!("imitation share, {} far points, t = {t}", n.n_far),
+                    n.imitation_share_far_last,
                     "",
                 ),
             ],

@@ -130,6 +130,47 @@ fn fig4_product_reaches_the_target_and_lqt_precision_grows() {
     }
 }
 
+/// Fig. 4 (c), the caption's claim: the product is a time-dependent policy that "applies, at
+/// the beginning, the imitation policy in zones of high certainty, and is lightly converging
+/// outside; at the end it becomes more strongly converging all over the states". Measured as
+/// the imitation's share `tr Λ_imitation / tr Λ_product` of the fused precision: over the
+/// demonstrated states at `t = 0` it must exceed 0.9 (the product is the imitation there); at
+/// the grid points 1 unit or more from every demonstration it must be at least 0.3 lower (the
+/// LQT has a real say); and from `t = 0` to `t = T - 1` it must fall, by 0.1 or more far from
+/// the data (the LQT precision doubles while the imitation's stays put).
+#[test]
+fn fig4_product_follows_imitation_where_certain_and_the_lqt_elsewhere_and_at_the_end() {
+    for seed in SEEDS {
+        let n = fig4::compute(&fig4::Fig4Config::with_seed(seed))
+            .unwrap()
+            .numbers;
+        assert!(n.n_far >= 50, "seed {seed}: only {} far points", n.n_far);
+        assert!(
+            n.imitation_share_data_first > 0.9,
+            "seed {seed}: imitation share at the data {}",
+            n.imitation_share_data_first
+        );
+        assert!(
+            n.imitation_share_far_first < n.imitation_share_data_first - 0.3,
+            "seed {seed}: share far {} vs data {}",
+            n.imitation_share_far_first,
+            n.imitation_share_data_first
+        );
+        assert!(
+            n.imitation_share_far_last < n.imitation_share_far_first - 0.1,
+            "seed {seed}: share far t = 0 {} vs t = T - 1 {}",
+            n.imitation_share_far_first,
+            n.imitation_share_far_last
+        );
+        assert!(
+            n.imitation_share_data_last < n.imitation_share_data_first,
+            "seed {seed}: share at the data t = 0 {} vs t = T - 1 {}",
+            n.imitation_share_data_first,
+            n.imitation_share_data_last
+        );
+    }
+}
+
 /// Fig. 5. From 8 starts 0.7 inside or 0.8 outside the unit cycle, after 300 steps (3.75
 /// demonstrated turns): every product rollout ends within 0.25 (a quarter of the radius) of the
 /// cycle and turns at least 3 times (80 % of the demonstrated pace); no imitation-only rollout

@@ -232,9 +232,15 @@ pub(super) fn fig4(path: &Path, figs: &Figures) -> Result<()> {
         &root,
         &format!("Fig. 4: imitation x LQT with a final target only (horizon {})", f.config.horizon),
         &format!(
-            "LQT precision trace grows from {:.1} (t = 0) to {:.1} (t = {last}); the product's rollouts from {} starts \
-             end within {:.3} of the target.",
-            n.lqt_precision_first, n.lqt_precision_last, n.n_starts, n.product_end_distance_max
+            "LQT precision trace {:.1} (t = 0) -> {:.1} (t = {last}); imitation's share of the product's precision: \
+             {:.2} on the data, {:.2} -> {:.2} far from it; rollouts from {} starts end within {:.3} of the target.",
+            n.lqt_precision_first,
+            n.lqt_precision_last,
+            n.imitation_share_data_first,
+            n.imitation_share_far_first,
+            n.imitation_share_far_last,
+            n.n_starts,
+            n.product_end_distance_max
         ),
     )?;
     let panels = body.split_evenly((1, 3));
