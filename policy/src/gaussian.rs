@@ -20,6 +20,11 @@
 //!
 //! computed with one Cholesky factorisation of `Lambda_bar` (the result is in precision form).
 //!
+//! The components of a mixture product (see [`crate::mixture`]) keep their means and precision
+//! factors (packed lower triangles) in one buffer shared by all of them rather than in one
+//! allocation each; the mean is copied into a `DVector` only when [`Gaussian::mean`] asks for
+//! it.
+//!
 //! ```
 //! use nalgebra::{DMatrix, DVector};
 //! use policy::gaussian::{Gaussian, product_of_gaussians};
@@ -35,7 +40,7 @@
 
 use std::sync::{Arc, OnceLock};
 
-use nalgebra::{DMatrix, DMatrixView, DVector};
+use nalgebra::{DMatrix, DMatrixView, DVector, DVectorView};
 use rand::Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
@@ -45,31 +50,113 @@ use crate::error::{PolicyError, Result};
 /// `ln(2 pi)`.
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
-/// Which matrix the stored lower Cholesky factor belongs to.
-#[derive(Clone, Debug)]
-enum Factor {
-    /// `Sigma = L L^T`.
-    Cov(DMatrix<f64>),
-    /// `Lambda = L_p L_p^T`.
-    Precision(DMatrix<f64>),
-    /// `Lambda = L_p L_p^T` with `L_p` stored column-major (strict upper triangle zero) at
-    /// `buf[offset..offset + d * d]` of a buffer shared by many Gaussians: the components of a
-    /// mixture product share one allocation for all their factors.
-    SharedPrecision { buf: Arc<[f64]>, offset: usize },
+/// The stored mean and lower Cholesky factor.
+#[derive(Clone)]
+enum Repr {
+    /// Mean and factor owned; the factor is of the covariance (`Sigma = L L^T`) if `is_cov`,
+    /// else of the precision (`Lambda = L_p L_p^T`).
+    Owned {
+        mean: DVector<f64>,
+        factor: DMatrix<f64>,
+        is_cov: bool,
+    },
+    /// Mean and precision factor stored in a buffer shared by many Gaussians (the components of
+    /// a mixture product share one allocation), at `buf[offset..offset + shared_len(dim)]`: the
+    /// mean (`dim` entries), then `L_p` packed by rows (entry `(r, c)`, `c <= r`, at
+    /// `r (r + 1) / 2 + c`). The mean as a [`DVector`] is only built if asked for.
+    Shared {
+        buf: Arc<Vec<f64>>,
+        offset: usize,
+        dim: usize,
+        mean: OnceLock<DVector<f64>>,
+    },
 }
 
-impl Factor {
-    /// `(is the covariance factor, lower factor as a view)`.
-    fn view(&self, d: usize) -> (bool, DMatrixView<'_, f64>) {
+/// Number of `f64` a [`Gaussian`] of dimension `d` takes in a shared buffer (mean and packed
+/// lower factor).
+pub(crate) const fn shared_len(d: usize) -> usize {
+    d + d * (d + 1) / 2
+}
+
+impl std::fmt::Debug for Repr {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Factor::Cov(l) => (true, l.view((0, 0), (d, d))),
-            Factor::Precision(lp) => (false, lp.view((0, 0), (d, d))),
-            Factor::SharedPrecision { buf, offset } => (
-                false,
-                DMatrixView::from_slice(&buf[*offset..*offset + d * d], d, d),
-            ),
+            Repr::Owned {
+                mean,
+                factor,
+                is_cov,
+            } => f
+                .debug_struct("Owned")
+                .field("mean", mean)
+                .field("factor", factor)
+                .field("is_cov", is_cov)
+                .finish(),
+            // Only this Gaussian's part of the shared buffer.
+            Repr::Shared {
+                buf, offset, dim, ..
+            } => f
+                .debug_struct("Shared")
+                .field(
+                    "mean_and_packed_precision_factor",
+                    &&buf[*offset..][..shared_len(*dim)],
+                )
+                .finish(),
         }
     }
+}
+
+/// A borrowed lower Cholesky factor: of the covariance (`Sigma = L L^T`) or of the precision
+/// (`Lambda = L_p L_p^T`), dense (a `d x d` matrix with a zero strict upper triangle) or packed
+/// by rows (entry `(r, c)`, `c <= r`, at `r (r + 1) / 2 + c`; only precision factors are).
+#[derive(Clone, Copy, Debug)]
+pub(crate) enum FactorRef<'a> {
+    Cov(DMatrixView<'a, f64>),
+    Precision(DMatrixView<'a, f64>),
+    PackedPrecision(&'a [f64]),
+}
+
+impl FactorRef<'_> {
+    /// Whether this is the factor of the covariance (else of the precision).
+    pub(crate) fn is_cov(&self) -> bool {
+        matches!(self, FactorRef::Cov(_))
+    }
+
+    /// Entry `(r, c)` for `c <= r`.
+    pub(crate) fn at(&self, r: usize, c: usize) -> f64 {
+        debug_assert!(c <= r);
+        match self {
+            FactorRef::Cov(l) | FactorRef::Precision(l) => l[(r, c)],
+            FactorRef::PackedPrecision(p) => p[r * (r + 1) / 2 + c],
+        }
+    }
+}
+
+/// `L^T x` for `L` packed by rows (`x.len()` = `d`).
+fn packed_tr_mul(l: &[f64], x: &[f64]) -> DVector<f64> {
+    let d = x.len();
+    DVector::from_fn(d, |c, _| {
+        (c..d).map(|r| l[r * (r + 1) / 2 + c] * x[r]).sum()
+    })
+}
+
+/// `y` with `L^T y = z` for `L` packed by rows, by back substitution.
+fn packed_tr_solve(l: &[f64], z: &[f64]) -> DVector<f64> {
+    let d = z.len();
+    let mut y = DVector::zeros(d);
+    for r in (0..d).rev() {
+        let s: f64 = (r + 1..d).map(|k| l[k * (k + 1) / 2 + r] * y[k]).sum();
+        y[r] = (z[r] - s) / l[r * (r + 1) / 2 + r];
+    }
+    y
+}
+
+/// The dense `d x d` lower-triangular matrix of `L` packed by rows.
+fn unpack_lower(l: &[f64], d: usize) -> DMatrix<f64> {
+    DMatrix::from_fn(
+        d,
+        d,
+        |r, c| if c <= r { l[r * (r + 1) / 2 + c] } else { 0.0 },
+    )
 }
 
 /// A multivariate normal distribution `N(mu, Sigma)` with a cached Cholesky factor (see the
@@ -80,8 +167,7 @@ impl Factor {
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(try_from = "GaussianRepr", into = "GaussianRepr")]
 pub struct Gaussian {
-    mean: DVector<f64>,
-    factor: Factor,
+    repr: Repr,
     log_det_cov: f64,
     cov: OnceLock<DMatrix<f64>>,
     precision: OnceLock<DMatrix<f64>>,
@@ -124,7 +210,7 @@ impl From<Gaussian> for GaussianRepr {
     fn from(g: Gaussian) -> Self {
         let cov = g.cov();
         GaussianRepr {
-            mean: g.mean.iter().copied().collect(),
+            mean: g.mean_slice().to_vec(),
             cov: (0..cov.nrows())
                 .map(|i| cov.row(i).iter().copied().collect())
                 .collect(),
@@ -264,8 +350,11 @@ impl Gaussian {
         let cache = OnceLock::new();
         let _ = cache.set(cov);
         Ok(Self {
-            mean,
-            factor: Factor::Cov(l),
+            repr: Repr::Owned {
+                mean,
+                factor: l,
+                is_cov: true,
+            },
             log_det_cov,
             cov: cache,
             precision: OnceLock::new(),
@@ -280,8 +369,11 @@ impl Gaussian {
         let cache = OnceLock::new();
         let _ = cache.set(precision);
         Ok(Self {
-            mean,
-            factor: Factor::Precision(lp),
+            repr: Repr::Owned {
+                mean,
+                factor: lp,
+                is_cov: false,
+            },
             log_det_cov,
             cov: OnceLock::new(),
             precision: cache,
@@ -293,27 +385,35 @@ impl Gaussian {
     pub(crate) fn from_precision_cholesky(mean: DVector<f64>, lp: DMatrix<f64>) -> Self {
         let log_det_cov = -log_det_from_lower(&lp);
         Self {
-            mean,
-            factor: Factor::Precision(lp),
+            repr: Repr::Owned {
+                mean,
+                factor: lp,
+                is_cov: false,
+            },
             log_det_cov,
             cov: OnceLock::new(),
             precision: OnceLock::new(),
         }
     }
 
-    /// As [`Gaussian::from_precision_cholesky`] with `log|Sigma|` already known and `L_p`
-    /// stored column-major at `buf[offset..offset + d * d]` (`d = mean.len()`, strict upper
-    /// triangle zero), in a buffer that other Gaussians may share.
-    pub(crate) fn from_shared_precision_cholesky(
-        mean: DVector<f64>,
-        buf: Arc<[f64]>,
+    /// A Gaussian whose mean and packed precision factor are at
+    /// `buf[offset..offset + shared_len(dim)]` (layout in [`Repr::Shared`]; the factor's
+    /// diagonal positive, everything finite), with `log|Sigma|` already known. The buffer is
+    /// shared, not copied.
+    pub(crate) fn from_shared(
+        buf: Arc<Vec<f64>>,
         offset: usize,
+        dim: usize,
         log_det_cov: f64,
     ) -> Self {
-        debug_assert!(offset + mean.len() * mean.len() <= buf.len());
+        debug_assert!(offset + shared_len(dim) <= buf.len());
         Self {
-            mean,
-            factor: Factor::SharedPrecision { buf, offset },
+            repr: Repr::Shared {
+                buf,
+                offset,
+                dim,
+                mean: OnceLock::new(),
+            },
             log_det_cov,
             cov: OnceLock::new(),
             precision: OnceLock::new(),
@@ -325,10 +425,30 @@ impl Gaussian {
         self.precision.get()
     }
 
-    /// `(is the covariance factor, lower Cholesky factor)`: `Sigma = L L^T` if the flag is true,
-    /// else `Lambda = L_p L_p^T`.
-    pub(crate) fn factor_view(&self) -> (bool, DMatrixView<'_, f64>) {
-        self.factor.view(self.dim())
+    /// The lower Cholesky factor (of the covariance or of the precision).
+    pub(crate) fn factor_view(&self) -> FactorRef<'_> {
+        match &self.repr {
+            Repr::Owned {
+                factor,
+                is_cov: true,
+                ..
+            } => FactorRef::Cov(factor.as_view()),
+            Repr::Owned { factor, .. } => FactorRef::Precision(factor.as_view()),
+            Repr::Shared {
+                buf, offset, dim, ..
+            } => FactorRef::PackedPrecision(&buf[offset + dim..][..dim * (dim + 1) / 2]),
+        }
+    }
+
+    /// The mean as a slice (never allocates, unlike the first [`Gaussian::mean`] of a mixture
+    /// product's component).
+    pub(crate) fn mean_slice(&self) -> &[f64] {
+        match &self.repr {
+            Repr::Owned { mean, .. } => mean.as_slice(),
+            Repr::Shared {
+                buf, offset, dim, ..
+            } => &buf[*offset..][..*dim],
+        }
     }
 
     /// Caches a precision computed elsewhere (from [`Gaussian::factor_view`]) and borrows it;
@@ -340,20 +460,33 @@ impl Gaussian {
 
     /// The dimension `d`.
     pub fn dim(&self) -> usize {
-        self.mean.len()
+        match &self.repr {
+            Repr::Owned { mean, .. } => mean.len(),
+            Repr::Shared { dim, .. } => *dim,
+        }
     }
 
-    /// The mean `mu`.
+    /// The mean `mu`. (A component of a mixture product keeps its mean in a buffer shared with
+    /// the other components; its first call copies it into a cached vector.)
     pub fn mean(&self) -> &DVector<f64> {
-        &self.mean
+        match &self.repr {
+            Repr::Owned { mean, .. } => mean,
+            Repr::Shared { mean, .. } => {
+                mean.get_or_init(|| DVector::from_column_slice(self.mean_slice()))
+            }
+        }
     }
 
     /// The covariance `Sigma` (computed from the precision factor on first use if needed).
     pub fn cov(&self) -> &DMatrix<f64> {
         self.cov.get_or_init(|| match self.factor_view() {
-            (true, l) => l * l.transpose(),
-            (false, lp) => {
+            FactorRef::Cov(l) => l * l.transpose(),
+            FactorRef::Precision(lp) => {
                 let inv = lower_inverse(&lp);
+                inv.tr_mul(&inv)
+            }
+            FactorRef::PackedPrecision(lp) => {
+                let inv = lower_inverse(&unpack_lower(lp, self.dim()).as_view());
                 inv.tr_mul(&inv)
             }
         })
@@ -367,11 +500,15 @@ impl Gaussian {
     /// The precision `Lambda = Sigma^{-1}`, borrowed from the cache.
     pub fn precision_ref(&self) -> &DMatrix<f64> {
         self.precision.get_or_init(|| match self.factor_view() {
-            (true, l) => {
+            FactorRef::Cov(l) => {
                 let inv = lower_inverse(&l);
                 inv.tr_mul(&inv)
             }
-            (false, lp) => lp * lp.transpose(),
+            FactorRef::Precision(lp) => lp * lp.transpose(),
+            FactorRef::PackedPrecision(lp) => {
+                let lp = unpack_lower(lp, self.dim());
+                &lp * lp.transpose()
+            }
         })
     }
 
@@ -386,13 +523,15 @@ impl Gaussian {
         if x.len() != self.dim() {
             return f64::NAN;
         }
-        let diff = x - &self.mean;
+        let mu = self.mean_slice();
+        let diff = DVector::from_fn(x.len(), |r, _| x[r] - mu[r]);
         match self.factor_view() {
-            (true, l) => match l.solve_lower_triangular(&diff) {
+            FactorRef::Cov(l) => match l.solve_lower_triangular(&diff) {
                 Some(v) => v.norm_squared(),
                 None => f64::NAN,
             },
-            (false, lp) => lp.tr_mul(&diff).norm_squared(),
+            FactorRef::Precision(lp) => lp.tr_mul(&diff).norm_squared(),
+            FactorRef::PackedPrecision(lp) => packed_tr_mul(lp, diff.as_slice()).norm_squared(),
         }
     }
 
@@ -428,12 +567,14 @@ impl Gaussian {
     /// One sample: `mu + L z` (covariance factor) or `mu + L_p^{-T} z` (precision factor).
     pub fn sample<R: Rng + ?Sized>(&self, rng: &mut R) -> DVector<f64> {
         let z = DVector::from_fn(self.dim(), |_, _| rng.sample::<f64, _>(StandardNormal));
+        let mean = DVectorView::from_slice(self.mean_slice(), self.dim());
         match self.factor_view() {
-            (true, l) => &self.mean + l * z,
-            (false, lp) => {
+            FactorRef::Cov(l) => mean + l * z,
+            FactorRef::Precision(lp) => {
                 let y = lp.tr_solve_lower_triangular(&z).unwrap_or(z);
-                &self.mean + y
+                mean + y
             }
+            FactorRef::PackedPrecision(lp) => mean + packed_tr_solve(lp, z.as_slice()),
         }
     }
 
@@ -453,7 +594,7 @@ impl Gaussian {
         }
         let cov = self.cov();
         Gaussian::new(
-            DVector::from_fn(dims.len(), |i, _| self.mean[dims[i]]),
+            DVector::from_fn(dims.len(), |i, _| self.mean_slice()[dims[i]]),
             DMatrix::from_fn(dims.len(), dims.len(), |i, j| cov[(dims[i], dims[j])]),
         )
     }

@@ -26,7 +26,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PolicyError, Result};
-use crate::gaussian::{Gaussian, LN_2PI};
+use crate::gaussian::{Gaussian, LN_2PI, shared_len};
 
 /// A finite mixture of Gaussians with normalised weights. Immutable; `Send + Sync`.
 ///
@@ -337,8 +337,7 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
                 _ => g.precision_ref(),
             },
         };
-        let mu = g.mean();
-        let (lam, mu) = (lam.as_slice(), mu.as_slice());
+        let (lam, mu) = (lam.as_slice(), g.mean_slice());
         p.precision.extend_from_slice(lam);
         // eta = Lambda mu, column by column (each entry summed over c = 0..d in order).
         let e0 = p.eta.len();
@@ -359,11 +358,12 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
 /// `Lambda = L^{-T} L^{-1}` for a covariance factor `L`, `L_p L_p^T` for a precision factor.
 #[allow(clippy::needless_range_loop)]
 fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
-    let (is_cov, f) = g.factor_view();
+    let f = g.factor_view();
+    let is_cov = f.is_cov();
     let mut l = [[0.0; D]; D];
     for r in 0..D {
         for c in 0..=r {
-            l[r][c] = f[(r, c)];
+            l[r][c] = f.at(r, c);
         }
     }
     let mut lam = [[0.0; D]; D];
@@ -415,26 +415,26 @@ const MAX_FIXED_DIM: usize = 8;
 /// others (and pairs of lanes share SIMD instructions).
 const LANES: usize = 4;
 
-/// The output of the pair loop: everything the product mixture's components are built from.
+/// The output of the pair loop: everything the product mixture's components are built from,
+/// pushed pair after pair (output order `i * K2 + j`) into buffers allocated once and never
+/// zero-filled.
 struct PairsOut {
     /// Unnormalised log weight of each pair.
     log_w: Vec<f64>,
-    /// `mu_ij` of each pair, `n * d`.
-    means: Vec<f64>,
-    /// Lower Cholesky factor of `Lambda_ij`, column-major, `n * d * d`, strict upper triangle
-    /// zero; shared by all output components.
-    factors: Arc<[f64]>,
     /// `log |Lambda_ij|` of each pair.
     log_det_lam: Vec<f64>,
+    /// Per pair, [`shared_len`]`(d)` entries: `mu_ij`, then the lower Cholesky factor of
+    /// `Lambda_ij` packed by rows (entry `(r, c)`, `c <= r`, at `r (r + 1) / 2 + c`). The
+    /// layout a [`Gaussian`] reads from a shared buffer ([`Gaussian::from_shared`]).
+    data: Vec<f64>,
 }
 
 impl PairsOut {
-    fn new(n: usize, d: usize) -> Self {
+    fn with_capacity(n: usize, d: usize) -> Self {
         Self {
-            log_w: vec![0.0; n],
-            means: vec![0.0; n * d],
-            factors: std::iter::repeat_n(0.0, n * d * d).collect(),
-            log_det_lam: vec![0.0; n],
+            log_w: Vec::with_capacity(n),
+            log_det_lam: Vec::with_capacity(n),
+            data: Vec::with_capacity(n * shared_len(d)),
         }
     }
 }
@@ -524,7 +524,6 @@ fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut
     let mut w = vec![0.0; d];
     let mut inv = vec![0.0; d];
     let norm = -0.5 * d as f64 * LN_2PI;
-    let factors = Arc::get_mut(&mut out.factors).expect("freshly allocated, not shared");
     for i in 0..k1 {
         let (lam_i, eta_i) = (&left.precision[i * d * d..], &left.eta[i * d..]);
         for j in 0..k2 {
@@ -532,15 +531,13 @@ fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut
             let (log_det_lam, quad) =
                 pair_kernel(d, lam_i, lam_j, eta_i, eta_j, &mut a, &mut w, &mut inv)
                     .ok_or_else(|| not_pd(i, j))?;
-            let p = i * k2 + j;
-            out.log_w[p] = norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad;
-            out.log_det_lam[p] = log_det_lam;
-            out.means[p * d..(p + 1) * d].copy_from_slice(&w);
-            let f = &mut factors[p * d * d..][..d * d];
-            for c in 0..d {
-                for r in c..d {
-                    f[c * d + r] = a[r * d + c];
-                }
+            out.log_w
+                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det_lam + 0.5 * quad);
+            out.log_det_lam.push(log_det_lam);
+            out.data.extend_from_slice(&w);
+            // `a` is row-major: row `r`'s lower part is `a[r * d..=r * d + r]`.
+            for r in 0..d {
+                out.data.extend_from_slice(&a[r * d..=r * d + r]);
             }
         }
     }
@@ -644,8 +641,6 @@ fn batch_kernel<const D: usize>(
     (log_det, quad, ok)
 }
 
-/// Fixed-size loop over all pairs, `LANES` consecutive pairs (in output order `i * K2 + j`) at
-/// a time; the last batch is padded by repeating the last pair.
 /// Per-input-component blocks of a [`Prepared`] as fixed-size arrays.
 type Blocks<'a, const D: usize> = Vec<(&'a [[f64; D]; D], &'a [f64; D])>;
 
@@ -658,60 +653,29 @@ fn blocks<const D: usize>(p: &Prepared) -> Blocks<'_, D> {
         .collect()
 }
 
-/// The output slices of a contiguous range of pairs.
-struct RangeOut<'a> {
-    log_w: &'a mut [f64],
-    log_det_lam: &'a mut [f64],
-    means: &'a mut [f64],
-    factors: &'a mut [f64],
-}
-
-/// Fixed-size loop over all pairs (output order `i * K2 + j`).
+/// Fixed-size loop over all pairs (output order `i * K2 + j`), `LANES` consecutive pairs at a
+/// time, the last batch padded by repeating the last pair.
 fn all_pairs_fixed<const D: usize>(
     left: &Prepared,
     right: &Prepared,
     out: &mut PairsOut,
 ) -> Result<()> {
-    let n = left.offset.len() * right.offset.len();
-    let (lb, rb) = (blocks::<D>(left), blocks::<D>(right));
-    let factors = Arc::get_mut(&mut out.factors).expect("freshly allocated, not shared");
-    let all = RangeOut {
-        log_w: &mut out.log_w,
-        log_det_lam: &mut out.log_det_lam,
-        means: &mut out.means,
-        factors,
-    };
-    // Splitting the range in two halves over `rayon::join` was measured slower here (2 loaded
-    // cores; the allocation of the output components stays serial): one thread.
-    pairs_range::<D>((left, right, &lb[..], &rb[..]), 0, n, all)
-}
-
-/// Pairs `p0..p1` (`p0` a multiple of `LANES`), `LANES` at a time, the last batch padded by
-/// repeating the last pair; `out` holds the outputs of exactly these pairs.
-#[allow(clippy::type_complexity)]
-fn pairs_range<const D: usize>(
-    (left, right, lb, rb): (
-        &Prepared,
-        &Prepared,
-        &[(&[[f64; D]; D], &[f64; D])],
-        &[(&[[f64; D]; D], &[f64; D])],
-    ),
-    p0: usize,
-    p1: usize,
-    out: RangeOut<'_>,
-) -> Result<()> {
     let k2 = right.offset.len();
+    let n = left.offset.len() * k2;
+    let (lb, rb) = (blocks::<D>(left), blocks::<D>(right));
     let norm = -0.5 * D as f64 * LN_2PI;
     let mut fac = [[[0.0; LANES]; D]; D];
     let mut mu = [[0.0; LANES]; D];
+    // Splitting the pairs over two threads (`rayon::join`) was measured slower here (2 loaded
+    // cores; building the output components stays serial): one thread.
     // (i, j) of the next pair.
-    let (mut i, mut j) = (p0 / k2, p0 % k2);
-    let mut start = p0;
-    while start < p1 {
+    let (mut i, mut j) = (0, 0);
+    let mut start = 0;
+    while start < n {
         let mut ij = [(0, 0); LANES];
         for slot in ij.iter_mut() {
             *slot = (i, j);
-            if i * k2 + j + 1 < p1 {
+            if i * k2 + j + 1 < n {
                 j += 1;
                 if j == k2 {
                     (i, j) = (i + 1, 0);
@@ -728,27 +692,18 @@ fn pairs_range<const D: usize>(
             &mut fac,
             &mut mu,
         );
-        let live = LANES.min(p1 - start);
+        let live = LANES.min(n - start);
         if let Some(l) = ok[..live].iter().position(|&o| !o) {
             return Err(not_pd(ij[l].0, ij[l].1));
         }
         for l in 0..live {
             let (i, j) = ij[l];
-            let q = start - p0 + l;
-            out.log_w[q] =
-                norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l];
-            out.log_det_lam[q] = log_det[l];
-            for (m, v) in out.means[q * D..(q + 1) * D].iter_mut().zip(&mu) {
-                *m = v[l];
-            }
-            let f: &mut [[f64; D]] = out.factors[q * D * D..(q + 1) * D * D]
-                .as_chunks_mut::<D>()
-                .0;
-            let f: &mut [[f64; D]; D] = f.try_into().expect("D columns");
-            for c in 0..D {
-                for r in c..D {
-                    f[c][r] = fac[r][c][l];
-                }
+            out.log_w
+                .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l]);
+            out.log_det_lam.push(log_det[l]);
+            out.data.extend(mu.iter().map(|m| m[l]));
+            for (r, row) in fac.iter().enumerate() {
+                out.data.extend(row[..=r].iter().map(|f| f[l]));
             }
         }
         start += LANES;
@@ -758,7 +713,7 @@ fn pairs_range<const D: usize>(
 
 /// The pair loop, on the fixed-size kernel for `d <= MAX_FIXED_DIM` unless `generic`.
 fn all_pairs(left: &Prepared, right: &Prepared, d: usize, generic: bool) -> Result<PairsOut> {
-    let mut out = PairsOut::new(left.offset.len() * right.offset.len(), d);
+    let mut out = PairsOut::with_capacity(left.offset.len() * right.offset.len(), d);
     if generic || d > MAX_FIXED_DIM {
         all_pairs_dyn(d, left, right, &mut out)?;
         return Ok(out);
@@ -803,24 +758,22 @@ fn mixture_product_impl(
     let lp = prepare(&left.components, &left.log_weights);
     let rp = prepare(right, right_log_w);
     let out = all_pairs(&lp, &rp, d, generic)?;
-    if let Some(k) = out.means.iter().position(|v| !v.is_finite()) {
+    let len = shared_len(d);
+    if let Some(p) = out
+        .data
+        .chunks_exact(len)
+        .position(|c| c[..d].iter().any(|v| !v.is_finite()))
+    {
         return Err(PolicyError::NonFinite {
-            context: format!("mean of product component {}", k / d),
+            context: format!("mean of product component {p}"),
         });
     }
+    let data = Arc::new(out.data);
     let comps = out
-        .means
-        .chunks_exact(d)
-        .zip(&out.log_det_lam)
+        .log_det_lam
+        .iter()
         .enumerate()
-        .map(|(p, (m, ld))| {
-            Gaussian::from_shared_precision_cholesky(
-                DVector::from_column_slice(m),
-                Arc::clone(&out.factors),
-                p * d * d,
-                -ld,
-            )
-        })
+        .map(|(p, ld)| Gaussian::from_shared(Arc::clone(&data), p * len, d, -ld))
         .collect();
     GaussianMixture::from_log_weights(out.log_w, comps)
 }
@@ -913,6 +866,45 @@ mod tests {
                 assert_relative_eq!(f.mean(), last.mean(), epsilon = 1e-9);
                 assert_relative_eq!(f.cov(), last.cov(), epsilon = 1e-9);
             }
+        }
+    }
+
+    /// The components of a product keep their mean and packed precision factor in a shared
+    /// buffer; every method agrees with the same Gaussian built from its mean and precision.
+    #[test]
+    fn shared_components_behave_as_owned_gaussians() {
+        use rand::SeedableRng;
+        for d in [1, 3, 7, 9] {
+            let a = random_mixture(3, d, 300 + d as u64);
+            let b = random_mixture(2, d, 400 + d as u64);
+            let prod = a.product(&b).unwrap();
+            // A product of products reads packed factors in `prepare`.
+            let again = prod.product(&a).unwrap();
+            for c in prod.components().iter().chain(again.components()) {
+                let own = Gaussian::from_precision(c.mean().clone(), c.precision()).unwrap();
+                assert_eq!(c.dim(), d);
+                assert_eq!(c.mean_slice(), own.mean().as_slice());
+                assert_relative_eq!(c.log_det_cov(), own.log_det_cov(), epsilon = 1e-10);
+                assert_relative_eq!(c.cov(), own.cov(), epsilon = 1e-10);
+                let x = DVector::from_fn(d, |r, _| 0.2 * r as f64 - 0.4);
+                assert_relative_eq!(c.mahalanobis_sq(&x), own.mahalanobis_sq(&x), epsilon = 1e-9);
+                assert_relative_eq!(c.log_pdf(&x), own.log_pdf(&x), epsilon = 1e-9);
+                let mut r1 = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+                let mut r2 = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+                assert_relative_eq!(c.sample(&mut r1), own.sample(&mut r2), epsilon = 1e-9);
+                let dims: &[usize] = if d > 1 { &[d - 1, 0] } else { &[0] };
+                let (m, m_own) = (c.marginal(dims).unwrap(), own.marginal(dims).unwrap());
+                assert_relative_eq!(m.mean(), m_own.mean());
+                assert_relative_eq!(m.cov(), m_own.cov(), epsilon = 1e-10);
+                let json = serde_json::to_string(c).unwrap();
+                let back: Gaussian = serde_json::from_str(&json).unwrap();
+                assert_relative_eq!(back.mean(), c.mean());
+                assert_relative_eq!(back.cov(), c.cov(), epsilon = 1e-10);
+            }
+            // Debug shows a component's own entries, not the whole shared buffer.
+            let fresh = a.product(&b).unwrap();
+            let dbg = format!("{:?}", fresh.components()[1]);
+            assert!(dbg.matches(',').count() < shared_len(d) + 10, "{dbg}");
         }
     }
 
