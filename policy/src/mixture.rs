@@ -549,7 +549,8 @@ fn all_pairs_dyn(d: usize, left: &Prepared, right: &Prepared, out: &mut PairsOut
 /// `eta_a[l] + eta_b[l]`. Fills `fac[r][c][l]` (`c <= r`) with
 /// the lower Cholesky factor and `mu[r][l]` with the mean; returns per lane
 /// `(log|Lambda|, eta^T Lambda^{-1} eta, positive definite)`. Same operations, same order as
-/// [`pair_kernel`]; a lane that is not positive definite yields NaNs in its own lane only.
+/// [`pair_kernel`] (which stops at the first pivot that is not finite and positive; here such
+/// a lane runs to the end and yields NaNs or infinities in its own lane only).
 #[inline(always)]
 #[allow(clippy::needless_range_loop, clippy::type_complexity)]
 fn batch_kernel<const D: usize>(
@@ -562,7 +563,6 @@ fn batch_kernel<const D: usize>(
 ) -> ([f64; LANES], [f64; LANES], [bool; LANES]) {
     let mut inv = [[0.0; LANES]; D];
     let mut det = [1.0; LANES];
-    let mut ok = [true; LANES];
     for r in 0..D {
         for c in 0..r {
             let mut s = [0.0; LANES];
@@ -594,14 +594,6 @@ fn batch_kernel<const D: usize>(
             det[l] *= s[l];
         }
     }
-    // `s` was finite and positive at every step iff every `sqrt(s)` is finite and positive
-    // (the square root of a negative or NaN `s` is NaN, for which both tests are false).
-    for r in 0..D {
-        for l in 0..LANES {
-            let v = fac[r][r][l];
-            ok[l] &= (v > 0.0) & (v < f64::INFINITY);
-        }
-    }
     let mut log_det = [0.0; LANES];
     for l in 0..LANES {
         log_det[l] = if det[l].is_normal() {
@@ -610,6 +602,13 @@ fn batch_kernel<const D: usize>(
             (0..D).map(|r| 2.0 * fac[r][r][l].ln()).sum()
         };
     }
+    // Positive definite (every pivot `s` finite and positive) iff `log|Lambda|` is finite:
+    // - if so, `det` is positive and either normal (finite `ln`) or not, and then every
+    //   `2 ln L_rr` is finite;
+    // - a zero, infinite or NaN pivot makes `det` not normal and its `ln L_rr` non-finite;
+    // - a negative pivot makes `L_rr` NaN, hence every later pivot and `det` NaN, except in
+    //   the last row, where `det < 0` has a NaN `ln` (and a non-normal `det` a NaN `ln L_rr`).
+    let ok = log_det.map(f64::is_finite);
     let mut quad = [0.0; LANES];
     for r in 0..D {
         let mut s = [0.0; LANES];
@@ -655,6 +654,7 @@ fn blocks<const D: usize>(p: &Prepared) -> Blocks<'_, D> {
 
 /// Fixed-size loop over all pairs (output order `i * K2 + j`), `LANES` consecutive pairs at a
 /// time, the last batch padded by repeating the last pair.
+#[allow(clippy::needless_range_loop)]
 fn all_pairs_fixed<const D: usize>(
     left: &Prepared,
     right: &Prepared,
@@ -701,9 +701,19 @@ fn all_pairs_fixed<const D: usize>(
             out.log_w
                 .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l]);
             out.log_det_lam.push(log_det[l]);
-            out.data.extend(mu.iter().map(|m| m[l]));
-            for (r, row) in fac.iter().enumerate() {
-                out.data.extend(row[..=r].iter().map(|f| f[l]));
+        }
+        // Per live lane: the mean, then the factor packed by rows.
+        let len = shared_len(D);
+        let base = out.data.len();
+        out.data.resize(base + live * len, 0.0);
+        for (l, dst) in out.data[base..].chunks_exact_mut(len).enumerate() {
+            let (m, f) = dst.split_at_mut(D);
+            for r in 0..D {
+                m[r] = mu[r][l];
+                let row = &mut f[r * (r + 1) / 2..][..=r];
+                for c in 0..=r {
+                    row[c] = fac[r][c][l];
+                }
             }
         }
         start += LANES;
@@ -865,6 +875,42 @@ mod tests {
                 let f = &fast.components()[k1 * k2 - 1];
                 assert_relative_eq!(f.mean(), last.mean(), epsilon = 1e-9);
                 assert_relative_eq!(f.cov(), last.cov(), epsilon = 1e-9);
+            }
+        }
+    }
+
+    /// A sum of precisions that is numerically not positive definite (here: a pivot that
+    /// overflows to infinity, in the first or only in the last row) is a typed error naming the
+    /// first such pair, on both paths, for every lane position of the batched kernel.
+    #[test]
+    fn overflowing_precision_sums_are_errors_on_both_paths() {
+        for d in 1..=9 {
+            for row in [0, d - 1] {
+                let huge = DMatrix::from_fn(d, d, |r, c| match (r == c, r == row) {
+                    (true, true) => 1e308,
+                    (true, false) => 1.0,
+                    _ => 0.0,
+                });
+                let ok = || Gaussian::from_precision(DVector::zeros(d), DMatrix::identity(d, d));
+                let big = || Gaussian::from_precision(DVector::zeros(d), huge.clone());
+                for k in 1..=5 {
+                    // Only pair (k, 0) overflows: left component k and right component 0 are big.
+                    let left: Vec<_> = (0..=k)
+                        .map(|i| if i == k { big() } else { ok() }.unwrap())
+                        .collect();
+                    let right = vec![big().unwrap(), ok().unwrap()];
+                    let a = GaussianMixture::new(vec![1.0; k + 1], left).unwrap();
+                    for generic in [false, true] {
+                        let err = mixture_product_impl(&a, &right, &[0.0, 0.0], generic)
+                            .expect_err("1e308 + 1e308 overflows");
+                        let msg = err.to_string();
+                        assert!(
+                            matches!(err, PolicyError::NotPositiveDefinite { .. }),
+                            "{msg}"
+                        );
+                        assert!(msg.contains(&format!("components {k} and 0")), "{msg}");
+                    }
+                }
             }
         }
     }
