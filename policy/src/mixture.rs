@@ -416,8 +416,8 @@ const MAX_FIXED_DIM: usize = 8;
 const LANES: usize = 4;
 
 /// The output of the pair loop: everything the product mixture's components are built from,
-/// pushed pair after pair (output order `i * K2 + j`) into buffers allocated once and never
-/// zero-filled.
+/// appended pair after pair (output order `i * K2 + j`) to buffers allocated once at their
+/// final size (no output-sized zero fill).
 struct PairsOut {
     /// Unnormalised log weight of each pair.
     log_w: Vec<f64>,
@@ -702,7 +702,8 @@ fn all_pairs_fixed<const D: usize>(
                 .push(norm + left.offset[i] + right.offset[j] - 0.5 * log_det[l] + 0.5 * quad[l]);
             out.log_det_lam.push(log_det[l]);
         }
-        // Per live lane: the mean, then the factor packed by rows.
+        // Per live lane: the mean, then the factor packed by rows (the batch's few cache lines
+        // are zero-filled by `resize`, then overwritten).
         let len = shared_len(D);
         let base = out.data.len();
         out.data.resize(base + live * len, 0.0);
