@@ -139,6 +139,13 @@ macro_rules! parts {
         }
     };
 }
+/// The measured functions of one case.
+type Parts = (
+    fn(&mut ProductPolicy, &[DVector<f64>], usize),
+    fn(&mut ImitationPolicy, &[DVector<f64>], usize),
+    fn(&mut ConservativePolicy, &[DVector<f64>], usize),
+    fn(&[[Gaussian; 2]], usize),
+);
 parts!(steps_2d, imitation_2d, conservative_2d, fusion_2d);
 parts!(steps_7d, imitation_7d, conservative_7d, fusion_7d);
 
@@ -169,12 +176,7 @@ fn main() {
                 ]
             })
             .collect();
-        let (steps, imit, cons, fus): (
-            fn(&mut ProductPolicy, &[DVector<f64>], usize),
-            fn(&mut ImitationPolicy, &[DVector<f64>], usize),
-            fn(&mut ConservativePolicy, &[DVector<f64>], usize),
-            fn(&[[Gaussian; 2]], usize),
-        ) = if d == 2 {
+        let (steps, imit, cons, fus): Parts = if d == 2 {
             (steps_2d, imitation_2d, conservative_2d, fusion_2d)
         } else {
             (steps_7d, imitation_7d, conservative_7d, fusion_7d)
