@@ -15,6 +15,7 @@ pub mod kmeans;
 pub mod lqt;
 pub mod mixture;
 pub mod policies;
+mod small;
 pub mod student_t;
 
 pub use bgmm::{BayesianGmm, BgmmParams, Conditional, Conditioner, ValidBgmmParams, WeightPrior};

@@ -98,6 +98,7 @@ use crate::bgmm::special::ln_gamma;
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::lqt::LinearDynamics;
+use crate::small;
 use crate::student_t::StudentTMixture;
 
 /// Relative tolerance of the doubling iteration on the largest entry of the change of `H_j`.
@@ -111,6 +112,10 @@ struct Component {
     /// `ln π_k + ln Γ((ν+d)/2) - ln Γ(ν/2) - d/2 ln(νπ) - 1/2 ln|S|`.
     log_c: f64,
     nu: f64,
+    /// `ν + d` (the Student-t weight's numerator).
+    nu_d: f64,
+    /// `(ν + d) / 2` (the exponent of the Student-t kernel).
+    half_nu_d: f64,
     mean: DVector<f64>,
     /// Lower Cholesky factor of `S_k`, row-major (`d * d`, upper triangle zero), with its
     /// diagonal replaced by the reciprocals of the pivots.
@@ -135,6 +140,61 @@ pub struct ConservativePolicy {
     g: DMatrix<f64>,
     /// The closed form for `A = I` and `G` positive definite, if it applies.
     integrator: Option<IntegratorForm>,
+    /// Whether the dynamics' offset `c` is zero (then the feedforward is `K x*`).
+    no_offset: bool,
+    /// Buffers of [`Policy::act`], reused from call to call.
+    scratch: Scratch,
+}
+
+/// The buffers of one [`Policy::act`] call of a [`ConservativePolicy`], kept in the policy (it
+/// acts with `&mut self`) so that a control step allocates only the Gaussian it returns. Their
+/// contents between calls mean nothing; a clone of the policy gets its own.
+#[derive(Clone)]
+struct Scratch {
+    /// Per component, `ln π_k t_k(x)`, then `f_k = r_k w_k`.
+    f: Vec<f64>,
+    /// Per component, the Student-t weight `w_k`.
+    tw: Vec<f64>,
+    /// `L_k⁻¹ (x - μ_k)` (forward substitution).
+    y: Vec<f64>,
+    /// The curvature `Q`.
+    q: DMatrix<f64>,
+    /// The Cholesky factor of `Q`.
+    q_chol: DMatrix<f64>,
+    /// `Σ_k f_k S_k⁻¹ μ_k`, then the target `x* = Q⁻¹ Σ_k f_k S_k⁻¹ μ_k`.
+    target: DVector<f64>,
+    /// The closed-form law (integrator dynamics only).
+    law: Option<IntegratorLaw>,
+    /// `K x*` (`m`).
+    k_target: Vec<f64>,
+    /// `K x` (`m`).
+    k_x: Vec<f64>,
+}
+
+impl Scratch {
+    /// Buffers for `components` density components, a state of dimension `n` and, with the
+    /// closed form, a command of dimension `m`.
+    fn new(components: usize, n: usize, law: Option<usize>) -> Self {
+        let m = law.unwrap_or(0);
+        Self {
+            f: vec![0.0; components],
+            tw: vec![0.0; components],
+            y: vec![0.0; n],
+            q: DMatrix::zeros(n, n),
+            q_chol: DMatrix::zeros(n, n),
+            target: DVector::zeros(n),
+            law: law.map(|m| IntegratorLaw::new(n, m)),
+            k_target: vec![0.0; m],
+            k_x: vec![0.0; m],
+        }
+    }
+}
+
+impl std::fmt::Debug for Scratch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Working memory: no state worth printing.
+        f.debug_struct("Scratch").finish_non_exhaustive()
+    }
 }
 
 /// Constant factors of the closed-form DARE solution for `A = I` (see the module docs), with
@@ -182,26 +242,38 @@ impl IntegratorForm {
         })
     }
 
-    /// The law for the state cost `Q` and the control cost `r`.
-    fn solve(&self, q: &DMatrix<f64>, r: &DMatrix<f64>) -> IntegratorLaw {
-        let m = &self.l_t * q * &self.l;
-        let m = (&m + m.transpose()) * 0.5;
-        let eig = m.symmetric_eigen();
-        let xs = eig.eigenvalues.map(|m| {
-            let m = m.max(0.0);
-            0.5 * (m + (m * m + 4.0 * m).sqrt())
-        });
-        // T = V' L⁻¹, K = (E V) diag(x / (1 + x)) T, R + B'PB = R + (F V) diag(x) (F V)'.
-        let t = eig.eigenvectors.tr_mul(&self.l_inv);
-        let mut ev = &self.e * &eig.eigenvectors;
-        let fv = &self.f * &eig.eigenvectors;
-        let mut fvx = fv.clone();
-        for (j, x) in xs.iter().enumerate() {
-            ev.column_mut(j).scale_mut(x / (1.0 + x));
-            fvx.column_mut(j).scale_mut(*x);
+    /// The law for the state cost `Q` and the control cost `r`, into `law` (sized by
+    /// [`IntegratorLaw::new`]; no allocation).
+    fn solve_into(&self, q: &DMatrix<f64>, r: &DMatrix<f64>, law: &mut IntegratorLaw) {
+        // M = L' Q L, symmetrised.
+        small::mul_to(q, &self.l, &mut law.nn);
+        small::mul_to(&self.l_t, &law.nn, &mut law.m);
+        let m = &mut law.m;
+        for i in 0..m.nrows() {
+            for j in 0..i {
+                let v = (m[(i, j)] + m[(j, i)]) * 0.5;
+                m[(i, j)] = v;
+                m[(j, i)] = v;
+            }
         }
-        let gain = ev * &t;
-        let mut h = fvx * fv.transpose() + r;
+        small::symmetric_eigen_into(&law.m, &mut law.eigenvalues, &mut law.v);
+        for (x, &m) in law.xs.iter_mut().zip(law.eigenvalues.iter()) {
+            let m = m.max(0.0);
+            *x = 0.5 * (m + (m * m + 4.0 * m).sqrt());
+        }
+        // T = V' L⁻¹, K = (E V) diag(x / (1 + x)) T, R + B'PB = R + (F V) diag(x) (F V)'.
+        small::tr_mul_to(&law.v, &self.l_inv, &mut law.t);
+        small::mul_to(&self.e, &law.v, &mut law.ev);
+        small::mul_to(&self.f, &law.v, &mut law.fv);
+        law.fvx.copy_from(&law.fv);
+        for (j, x) in law.xs.iter().enumerate() {
+            law.ev.column_mut(j).scale_mut(x / (1.0 + x));
+            law.fvx.column_mut(j).scale_mut(*x);
+        }
+        small::mul_to(&law.ev, &law.t, &mut law.gain);
+        small::mul_tr_to(&law.fvx, &law.fv, &mut law.h);
+        let h = &mut law.h;
+        *h += r;
         for i in 0..h.nrows() {
             for j in 0..i {
                 let v = 0.5 * (h[(i, j)] + h[(j, i)]);
@@ -209,11 +281,21 @@ impl IntegratorForm {
                 h[(j, i)] = v;
             }
         }
-        IntegratorLaw { gain, h, t, xs }
+    }
+
+    /// The law for the state cost `Q` and the control cost `r` (allocating).
+    #[cfg(test)]
+    fn solve(&self, q: &DMatrix<f64>, r: &DMatrix<f64>) -> IntegratorLaw {
+        let mut law = IntegratorLaw::new(self.f.ncols(), self.f.nrows());
+        self.solve_into(q, r, &mut law);
+        law
     }
 }
 
-/// The closed-form LQR law for integrator dynamics.
+/// The closed-form LQR law for integrator dynamics, with the intermediate products of
+/// [`IntegratorForm::solve_into`]: the policy keeps one and overwrites it at every call, so the
+/// closed form allocates nothing.
+#[derive(Debug, Clone)]
 struct IntegratorLaw {
     /// `K`.
     gain: DMatrix<f64>,
@@ -223,9 +305,40 @@ struct IntegratorLaw {
     t: DMatrix<f64>,
     /// The eigenvalues of `X = L' P L`.
     xs: DVector<f64>,
+    /// `Q L` (`n x n`).
+    nn: DMatrix<f64>,
+    /// `M = L' Q L`.
+    m: DMatrix<f64>,
+    /// The eigenvalues `m_i` of `M`.
+    eigenvalues: DVector<f64>,
+    /// The eigenvectors `V` of `M`.
+    v: DMatrix<f64>,
+    /// `E V diag(x / (1 + x))` (`m x n`).
+    ev: DMatrix<f64>,
+    /// `F V` (`m x n`).
+    fv: DMatrix<f64>,
+    /// `F V diag(x)` (`m x n`).
+    fvx: DMatrix<f64>,
 }
 
 impl IntegratorLaw {
+    /// Buffers for a state of dimension `n` and a command of dimension `m`.
+    fn new(n: usize, m: usize) -> Self {
+        Self {
+            gain: DMatrix::zeros(m, n),
+            h: DMatrix::zeros(m, m),
+            t: DMatrix::zeros(n, n),
+            xs: DVector::zeros(n),
+            nn: DMatrix::zeros(n, n),
+            m: DMatrix::zeros(n, n),
+            eigenvalues: DVector::zeros(n),
+            v: DMatrix::zeros(n, n),
+            ev: DMatrix::zeros(m, n),
+            fv: DMatrix::zeros(m, n),
+            fvx: DMatrix::zeros(m, n),
+        }
+    }
+
     /// `P = T' diag(x) T` (only needed for the feedforward when `c != 0`).
     fn value_matrix(&self) -> DMatrix<f64> {
         let mut tx = self.t.clone();
@@ -306,6 +419,8 @@ impl ConservativePolicy {
                     - 0.5 * df * (nu * std::f64::consts::PI).ln()
                     - 0.5 * log_det,
                 nu,
+                nu_d: nu + df,
+                half_nu_d: 0.5 * (nu + df),
                 eta: &precision * t.mean(),
                 mean: t.mean().clone(),
                 chol_rows: (0..n)
@@ -361,13 +476,16 @@ impl ConservativePolicy {
         let g = b * r_chol.solve(&b.transpose());
         let g = (&g + g.transpose()) * 0.5;
         let integrator = IntegratorForm::new(&dynamics, &g, &r_chol);
+        let scratch = Scratch::new(components.len(), n, integrator.as_ref().map(|_| m));
         Ok(Self {
             density: state_density,
             components,
+            no_offset: dynamics.c().iter().all(|v| *v == 0.0),
             dynamics,
             control_cost,
             g,
             integrator,
+            scratch,
         })
     }
 
@@ -421,65 +539,119 @@ impl ConservativePolicy {
     /// (a state so far away that every `w_k` underflows, beyond about 1e150 standard
     /// deviations) ([`PolicyError::NotPositiveDefinite`]).
     pub fn quadratic_model(&self, x: &DVector<f64>) -> Result<(DVector<f64>, DMatrix<f64>)> {
+        let mut s = Scratch::new(self.components.len(), self.dynamics.state_dim(), None);
+        self.quadratic_model_into(x, &mut s)?;
+        Ok((s.target, s.q))
+    }
+
+    /// [`ConservativePolicy::quadratic_model`] into `s.target` and `s.q`, without allocating.
+    fn quadratic_model_into(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<()> {
         let n = self.dynamics.state_dim();
         check_state(x, n, "ConservativePolicy")?;
-        let df = n as f64;
-        let k_total = self.components.len();
-        let mut log_r = Vec::with_capacity(k_total);
-        let mut tw = Vec::with_capacity(k_total);
-        let mut diff = vec![0.0; n];
-        let mut y = vec![0.0; n];
-        for c in &self.components {
-            for (d, (xi, mi)) in diff.iter_mut().zip(x.iter().zip(c.mean.iter())) {
-                *d = xi - mi;
-            }
-            // Forward substitution L y = x - μ_k, δ_k = |y|².
-            let mut delta = 0.0;
-            for (i, row) in c.chol_rows.chunks_exact(n).enumerate() {
-                let s: f64 = row[..i].iter().zip(&y[..i]).map(|(l, yj)| l * yj).sum();
-                let yi = (diff[i] - s) * row[i];
-                y[i] = yi;
-                delta += yi * yi;
-            }
-            log_r.push(c.log_c - 0.5 * (c.nu + df) * (delta / c.nu).ln_1p());
-            tw.push((c.nu + df) / (c.nu + delta));
+        let (x, y) = (x.as_slice(), &mut s.y);
+        for ((c, f), tw) in self.components.iter().zip(&mut s.f).zip(&mut s.tw) {
+            let (l, mean) = (&c.chol_rows, c.mean.as_slice());
+            let delta = small::with_const_dim!(n, N => mahalanobis_sq_fixed::<N>(l, x, mean),
+                _ => mahalanobis_sq(l, x, mean, y));
+            *f = c.log_c - c.half_nu_d * (delta / c.nu).ln_1p();
+            *tw = c.nu_d / (c.nu + delta);
         }
-        let max = log_r.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let max = s.f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let mut sum = 0.0;
-        for v in &mut log_r {
+        for v in &mut s.f {
             *v = (*v - max).exp();
             sum += *v;
         }
         // f_k = r_k w_k; terms below 1e-17 of the largest change no entry of Q by more than
         // a rounding error of it (near the data most components are that small).
-        for (v, w) in log_r.iter_mut().zip(&tw) {
+        for (v, w) in s.f.iter_mut().zip(&s.tw) {
             *v *= w / sum;
         }
-        let cutoff = 1e-17 * log_r.iter().copied().fold(0.0, f64::max);
-        let mut q = DMatrix::<f64>::zeros(n, n);
-        let mut b = DVector::<f64>::zeros(n);
-        for (c, &f) in self.components.iter().zip(&log_r) {
+        let cutoff = 1e-17 * s.f.iter().copied().fold(0.0, f64::max);
+        s.q.fill(0.0);
+        s.target.fill(0.0);
+        for (c, &f) in self.components.iter().zip(&s.f) {
             if f <= cutoff {
                 continue;
             }
-            for (qv, pv) in q.as_mut_slice().iter_mut().zip(c.precision.as_slice()) {
+            for (qv, pv) in s.q.as_mut_slice().iter_mut().zip(c.precision.as_slice()) {
                 *qv += f * pv;
             }
-            for (bv, ev) in b.iter_mut().zip(c.eta.iter()) {
+            for (bv, ev) in s.target.iter_mut().zip(c.eta.iter()) {
                 *bv += f * ev;
             }
         }
-        let chol = q
-            .clone()
-            .cholesky()
-            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+        s.q_chol.copy_from(&s.q);
+        if !small::cholesky_in_place(&mut s.q_chol) {
+            return Err(PolicyError::NotPositiveDefinite {
                 context: "curvature Q of the conservative policy's quadratic model".into(),
                 advice: "the state is so far from the data that the density's curvature \
                          underflows; bring the state back or add a fallback expert"
                     .into(),
-            })?;
-        Ok((chol.solve(&b), q))
+            });
+        }
+        small::cholesky_solve_in_place(&s.q_chol, s.target.as_mut_slice());
+        Ok(())
     }
+
+    /// [`Policy::act`] with the buffers `s`.
+    fn act_with(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<Gaussian> {
+        self.quadratic_model_into(x, s)?;
+        if let (Some(form), Some(law)) = (&self.integrator, s.law.as_mut()) {
+            form.solve_into(&s.q, &self.control_cost, law);
+            if self.no_offset {
+                // With A = I and c = 0 every state is an equilibrium: k = K x*.
+                small::mul_vec_to(&law.gain, s.target.as_slice(), &mut s.k_target);
+            } else {
+                let p = law.value_matrix();
+                let k =
+                    stationary_feedforward(&self.dynamics, &s.q, &s.target, &p, &law.gain, &law.h)?;
+                s.k_target.copy_from_slice(k.as_slice());
+            }
+            small::mul_vec_to(&law.gain, x.as_slice(), &mut s.k_x);
+            let mean = DVector::from_iterator(
+                s.k_x.len(),
+                s.k_target.iter().zip(&s.k_x).map(|(k, kx)| k - kx),
+            );
+            return Gaussian::from_precision(mean, law.h.clone());
+        }
+        let (p, gain, h) = self.general_lqr(&s.q)?;
+        let k = stationary_feedforward(&self.dynamics, &s.q, &s.target, &p, &gain, &h)?;
+        Gaussian::from_precision(k - gain * x, h)
+    }
+}
+
+/// `δ = |y|²` with `L y = x - μ` by forward substitution, for `L` in the layout of
+/// `Component::chol_rows` (row-major, reciprocal diagonal); `y` is a buffer of length `d`.
+fn mahalanobis_sq(l: &[f64], x: &[f64], mean: &[f64], y: &mut [f64]) -> f64 {
+    let n = x.len();
+    let mut delta = 0.0;
+    for (i, row) in l.chunks_exact(n).enumerate() {
+        let dot: f64 = row[..i].iter().zip(&y[..i]).map(|(l, yj)| l * yj).sum();
+        let yi = ((x[i] - mean[i]) - dot) * row[i];
+        y[i] = yi;
+        delta += yi * yi;
+    }
+    delta
+}
+
+/// [`mahalanobis_sq`] for `N`-dimensional states (the same operations, unrolled).
+#[inline(always)]
+fn mahalanobis_sq_fixed<const N: usize>(l: &[f64], x: &[f64], mean: &[f64]) -> f64 {
+    let rows: &[[f64; N]; N] = l.as_chunks::<N>().0.try_into().expect("a d x d factor");
+    let (x, mean): (&[f64; N], &[f64; N]) = (
+        x.try_into().expect("a d-vector"),
+        mean.try_into().expect("a d-vector"),
+    );
+    let mut y = [0.0; N];
+    let mut delta = 0.0;
+    for i in 0..N {
+        let dot: f64 = rows[i][..i].iter().zip(&y[..i]).map(|(l, yj)| l * yj).sum();
+        let yi = ((x[i] - mean[i]) - dot) * rows[i][i];
+        y[i] = yi;
+        delta += yi * yi;
+    }
+    delta
 }
 
 /// The stabilising solution of the DARE `P = Q + A'PA - A'PB (R + B'PB)⁻¹ B'PA` by the
@@ -568,26 +740,12 @@ impl Policy for ConservativePolicy {
     }
 
     fn act(&mut self, _t: usize, x: &DVector<f64>) -> Result<Gaussian> {
-        let (target, q) = self.quadratic_model(x)?;
-        let (gain, h, k) = match &self.integrator {
-            Some(form) => {
-                let law = form.solve(&q, &self.control_cost);
-                // With A = I and c = 0 every state is an equilibrium: k = K x*.
-                let k = if self.dynamics.c().iter().all(|v| *v == 0.0) {
-                    &law.gain * &target
-                } else {
-                    let p = law.value_matrix();
-                    stationary_feedforward(&self.dynamics, &q, &target, &p, &law.gain, &law.h)?
-                };
-                (law.gain, law.h, k)
-            }
-            None => {
-                let (p, gain, h) = self.general_lqr(&q)?;
-                let k = stationary_feedforward(&self.dynamics, &q, &target, &p, &gain, &h)?;
-                (gain, h, k)
-            }
-        };
-        Gaussian::from_precision(k - gain * x, h)
+        // The buffers are moved out for the call (an empty `Scratch` allocates nothing) and
+        // put back whatever the outcome.
+        let mut s = std::mem::replace(&mut self.scratch, Scratch::new(0, 0, None));
+        let out = self.act_with(x, &mut s);
+        self.scratch = s;
+        out
     }
 }
 
