@@ -18,7 +18,10 @@ pub mod policies;
 mod small;
 pub mod student_t;
 
-pub use bgmm::{BayesianGmm, BgmmParams, Conditional, Conditioner, ValidBgmmParams, WeightPrior};
+pub use bgmm::{
+    BayesianGmm, BgmmParams, Conditional, ConditionalWorkspace, Conditioner, ValidBgmmParams,
+    WeightPrior,
+};
 pub use error::{PolicyError, Result};
 pub use gaussian::{Gaussian, product_of_gaussians};
 pub use gmm::{Gmm, GmmParams, Gmr, ValidGmmParams};

@@ -455,3 +455,91 @@ fn save_load_round_trip_and_corrupt_files() {
     ));
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A BGMM on `d`-dimensional data: `k` clusters of random centres and shapes.
+fn random_model(d: usize, k: usize, seed: u64) -> (BayesianGmm, Vec<f64>) {
+    use rand::Rng;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let centres: Vec<Vec<f64>> = (0..k)
+        .map(|_| (0..d).map(|_| rng.random_range(-3.0..3.0)).collect())
+        .collect();
+    let mix = DMatrix::from_fn(d, d, |_, _| rng.random_range(-0.5..0.5));
+    let n = 60 * k;
+    let data = DMatrix::from_fn(n, d, |i, j| {
+        let z: f64 = (0..d)
+            .map(|c| mix[(j, c)] * rng.random_range(-1.0..1.0))
+            .sum();
+        centres[i % k][j] + z + 0.1 * rng.random_range(-1.0..1.0)
+    });
+    let std = (0..d)
+        .map(|j| {
+            let col = data.column(j);
+            let m = col.mean();
+            (col.iter().map(|v| (v - m).powi(2)).sum::<f64>() / n as f64).sqrt()
+        })
+        .collect();
+    let model = BgmmParams::new(k + 2)
+        .max_iter(60)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
+    (model, std)
+}
+
+#[test]
+fn workspace_conditioning_equals_condition_near_and_far() {
+    use rand::Rng;
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    // Input and output counts on both sides of the fixed-size kernels' limit (8).
+    for (d, dx) in [(3, 1), (4, 2), (14, 7), (11, 9), (12, 3)] {
+        let (model, std) = random_model(d, 4, d as u64);
+        let inputs: Vec<usize> = (0..dx).collect();
+        let cond = model.conditioner(&inputs).unwrap();
+        // A workspace sized for another conditioner first: it is resized.
+        let mut ws = model
+            .conditioner(&[d - 1])
+            .unwrap()
+            .condition(&[0.0])
+            .unwrap()
+            .into_workspace();
+        for reach in [0.1, 1.0, 10.0, 1000.0] {
+            for _ in 0..5 {
+                let x: Vec<f64> = (0..dx)
+                    .map(|j| reach * std[j] * rng.random_range(-1.0..1.0))
+                    .collect();
+                let fresh = cond.condition(&x).unwrap();
+                let reused = cond.condition_with(&x, ws).unwrap();
+                let scale = fresh.covariance().amax();
+                assert_eq!(reused.log_px(), fresh.log_px());
+                assert_eq!(reused.weights(), fresh.weights());
+                for (a, b) in reused.mean().iter().zip(fresh.mean()) {
+                    assert!((a - b).abs() <= 1e-12 * (1.0 + b.abs()));
+                }
+                assert!((reused.covariance() - fresh.covariance()).amax() <= 1e-12 * scale);
+                // The moment match against its definition, from the components.
+                let mean = DVector::from_column_slice(fresh.mean());
+                let mut want = DMatrix::zeros(d - dx, d - dx);
+                for k in 0..fresh.n_components() {
+                    let w = fresh.weights()[k];
+                    let nu = fresh.component_nu(k);
+                    let f = if nu > 2.0 {
+                        (nu / (nu - 2.0)).min(MAX_T_VARIANCE_FACTOR)
+                    } else {
+                        MAX_T_VARIANCE_FACTOR
+                    };
+                    let dm = DVector::from_column_slice(fresh.component_mean(k)) - &mean;
+                    want += (fresh.component_scale(k) * f + &dm * dm.transpose()) * w;
+                }
+                let got = fresh.moment_match().unwrap();
+                let err = (got.cov() - &want).amax();
+                assert!(
+                    err <= 1e-12 * want.amax(),
+                    "d = {d}, dx = {dx}, reach {reach}: covariance error {err:e}"
+                );
+                assert_eq!(got.cov(), &got.cov().transpose());
+                ws = reused.into_workspace();
+            }
+        }
+    }
+}

@@ -187,30 +187,35 @@ impl Conditioner {
 
     /// Conditions on `x` (values of the input dimensions, in their order).
     pub fn condition(&self, x: &[f64]) -> Result<Conditional<'_>> {
-        let k = self.n_components();
+        self.condition_with(x, ConditionalWorkspace::default())
+    }
+
+    /// [`Conditioner::condition`] in the buffers of `workspace`, which are resized to this
+    /// conditioner if needed and otherwise not reallocated: with the workspace of a previous
+    /// query ([`Conditional::into_workspace`]) a query allocates nothing. The result is the
+    /// same as [`Conditioner::condition`]'s, bit for bit. On an error the workspace is
+    /// dropped.
+    pub fn condition_with(
+        &self,
+        x: &[f64],
+        mut workspace: ConditionalWorkspace,
+    ) -> Result<Conditional<'_>> {
+        workspace.fit(self.n_components(), self.dx, self.dy);
         let mut c = Conditional {
             cond: self,
-            x: vec![0.0; self.dx],
-            log_px: 0.0,
-            log_w: vec![0.0; k],
-            weights: vec![0.0; k],
-            means: vec![0.0; k * self.dy],
-            factor: vec![0.0; k],
-            sol: vec![0.0; k * self.dx],
-            delta: vec![0.0; k],
-            mean: vec![0.0; self.dy],
-            diff: vec![0.0; self.dx],
+            ws: workspace,
         };
         c.update(x)?;
         Ok(c)
     }
 }
 
-/// The conditional `p(y | x)` at one query `x`: a Student-t mixture, with its moment match,
-/// per-component Gaussians, `ln p(x)`, samples and the Jacobian of the mean.
-#[derive(Debug, Clone)]
-pub struct Conditional<'a> {
-    cond: &'a Conditioner,
+/// The buffers of a [`Conditional`]: one query's weights, component means, scale factors and
+/// forward-substitution solutions. A [`Conditional`] borrows its [`Conditioner`], so it cannot
+/// be kept next to it (in a policy, say); its workspace can, and
+/// [`Conditioner::condition_with`] turns it back into a conditional without allocating.
+#[derive(Clone, Default)]
+pub struct ConditionalWorkspace {
     x: Vec<f64>,
     log_px: f64,
     log_w: Vec<f64>,
@@ -221,6 +226,182 @@ pub struct Conditional<'a> {
     delta: Vec<f64>,
     mean: Vec<f64>,
     diff: Vec<f64>,
+}
+
+impl ConditionalWorkspace {
+    /// Sizes the buffers for `k` components, `dx` inputs and `dy` outputs (no-op if they
+    /// already are).
+    fn fit(&mut self, k: usize, dx: usize, dy: usize) {
+        self.x.resize(dx, 0.0);
+        self.log_w.resize(k, 0.0);
+        self.weights.resize(k, 0.0);
+        self.means.resize(k * dy, 0.0);
+        self.factor.resize(k, 0.0);
+        self.sol.resize(k * dx, 0.0);
+        self.delta.resize(k, 0.0);
+        self.mean.resize(dy, 0.0);
+        self.diff.resize(dx, 0.0);
+    }
+}
+
+impl std::fmt::Debug for ConditionalWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        // Working memory; the query's results are printed by `Conditional`.
+        f.debug_struct("ConditionalWorkspace")
+            .field("components", &self.weights.len())
+            .finish_non_exhaustive()
+    }
+}
+
+/// One component's part of [`Conditional::update`]: the forward substitution `L y = x - μ_x`
+/// into `sol` (`L` row-major, `dx x dx`), the location `μ_y + A (x - μ_x)` into `means` (`A`
+/// row-major, `dy x dx`), and `δ = |y|²` returned. `diff` is a buffer of length `dx`.
+#[allow(clippy::too_many_arguments)]
+fn component_update_dyn(
+    l: &[f64],
+    mux: &[f64],
+    a: &[f64],
+    muy: &[f64],
+    x: &[f64],
+    sol: &mut [f64],
+    means: &mut [f64],
+    diff: &mut [f64],
+) -> f64 {
+    let dx = x.len();
+    for ((d, xj), mj) in diff.iter_mut().zip(x).zip(mux) {
+        *d = xj - mj;
+    }
+    let mut delta = 0.0;
+    for (i, row) in l.chunks_exact(dx).enumerate() {
+        let mut s = diff[i];
+        for (lij, yj) in row[..i].iter().zip(&sol[..i]) {
+            s -= lij * yj;
+        }
+        let y = s / row[i];
+        sol[i] = y;
+        delta += y * y;
+    }
+    for ((m, row), mu) in means.iter_mut().zip(a.chunks_exact(dx)).zip(muy) {
+        let mut s = *mu;
+        for (aij, dj) in row.iter().zip(diff.iter()) {
+            s += aij * dj;
+        }
+        *m = s;
+    }
+    delta
+}
+
+/// [`component_update_dyn`] for `DX` inputs: the same operations in the same order, with the
+/// short loops unrolled.
+#[inline(always)]
+fn component_update<const DX: usize>(
+    l: &[f64],
+    mux: &[f64],
+    a: &[f64],
+    muy: &[f64],
+    x: &[f64],
+    sol: &mut [f64],
+    means: &mut [f64],
+) -> f64 {
+    let rows: &[[f64; DX]; DX] = l.as_chunks::<DX>().0.try_into().expect("a dx x dx factor");
+    let (x, mux): (&[f64; DX], &[f64; DX]) = (
+        x.try_into().expect("dx inputs"),
+        mux.try_into().expect("dx inputs"),
+    );
+    let sol: &mut [f64; DX] = sol.try_into().expect("dx inputs");
+    let mut diff = [0.0; DX];
+    for j in 0..DX {
+        diff[j] = x[j] - mux[j];
+    }
+    let mut delta = 0.0;
+    for i in 0..DX {
+        let mut s = diff[i];
+        for j in 0..i {
+            s -= rows[i][j] * sol[j];
+        }
+        let y = s / rows[i][i];
+        sol[i] = y;
+        delta += y * y;
+    }
+    for ((m, row), mu) in means.iter_mut().zip(a.as_chunks::<DX>().0).zip(muy) {
+        let mut s = *mu;
+        for j in 0..DX {
+            s += row[j] * diff[j];
+        }
+        *m = s;
+    }
+    delta
+}
+
+/// `out += f S + w d dᵀ` with `d = m - mean` (`S`, `out` row-major `dy x dy`): one component's
+/// term of [`Conditional::covariance_into`].
+fn add_component_cov_dyn(f: f64, s: &[f64], w: f64, m: &[f64], mean: &[f64], out: &mut [f64]) {
+    let dy = m.len();
+    for (i, (s_row, out_row)) in s.chunks_exact(dy).zip(out.chunks_exact_mut(dy)).enumerate() {
+        let wdi = w * (m[i] - mean[i]);
+        for ((o, sij), (mj, mean_j)) in out_row.iter_mut().zip(s_row).zip(m.iter().zip(mean)) {
+            *o += f * sij + wdi * (mj - mean_j);
+        }
+    }
+}
+
+/// [`add_component_cov_dyn`] for `DY` outputs: the same operations, unrolled.
+#[inline(always)]
+fn add_component_cov<const DY: usize>(
+    f: f64,
+    s: &[f64],
+    w: f64,
+    m: &[f64],
+    mean: &[f64],
+    out: &mut [f64],
+) {
+    let s: &[[f64; DY]; DY] = s.as_chunks::<DY>().0.try_into().expect("a dy x dy scale");
+    let out: &mut [[f64; DY]; DY] = out
+        .as_chunks_mut::<DY>()
+        .0
+        .try_into()
+        .expect("a dy x dy covariance");
+    let (m, mean): (&[f64; DY], &[f64; DY]) = (
+        m.try_into().expect("dy outputs"),
+        mean.try_into().expect("dy outputs"),
+    );
+    let mut d = [0.0; DY];
+    for i in 0..DY {
+        d[i] = m[i] - mean[i];
+    }
+    for i in 0..DY {
+        let wdi = w * d[i];
+        for j in 0..DY {
+            out[i][j] += f * s[i][j] + wdi * d[j];
+        }
+    }
+}
+
+/// The conditional `p(y | x)` at one query `x`: a Student-t mixture, with its moment match,
+/// per-component Gaussians, `ln p(x)`, samples and the Jacobian of the mean.
+#[derive(Clone)]
+pub struct Conditional<'a> {
+    cond: &'a Conditioner,
+    ws: ConditionalWorkspace,
+}
+
+impl std::fmt::Debug for Conditional<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ws = &self.ws;
+        f.debug_struct("Conditional")
+            .field("cond", &self.cond)
+            .field("x", &ws.x)
+            .field("log_px", &ws.log_px)
+            .field("log_w", &ws.log_w)
+            .field("weights", &ws.weights)
+            .field("means", &ws.means)
+            .field("factor", &ws.factor)
+            .field("sol", &ws.sol)
+            .field("delta", &ws.delta)
+            .field("mean", &ws.mean)
+            .field("diff", &ws.diff)
+            .finish()
+    }
 }
 
 impl Conditional<'_> {
@@ -240,76 +421,74 @@ impl Conditional<'_> {
                 context: format!("query input {j}"),
             });
         }
-        self.x.copy_from_slice(x);
+        self.ws.x.copy_from_slice(x);
         let dxf = dx as f64;
-        for k in 0..c.nu.len() {
-            let l = &c.lxx[k * dx * dx..(k + 1) * dx * dx];
-            let mux = &c.mux[k * dx..(k + 1) * dx];
-            for j in 0..dx {
-                self.diff[j] = x[j] - mux[j];
-            }
-            // Forward: L y = diff (y kept in sol for the Jacobian), δ = |y|².
-            let sol = &mut self.sol[k * dx..(k + 1) * dx];
-            let mut delta = 0.0;
-            for i in 0..dx {
-                let mut s = self.diff[i];
-                for j in 0..i {
-                    s -= l[i * dx + j] * sol[j];
-                }
-                let y = s / l[i * dx + i];
-                sol[i] = y;
-                delta += y * y;
-            }
+        let ws = &mut self.ws;
+        let per_component = c
+            .lxx
+            .chunks_exact(dx * dx)
+            .zip(c.mux.chunks_exact(dx))
+            .zip(c.a.chunks_exact(dy * dx).zip(c.muy.chunks_exact(dy)))
+            .zip(
+                ws.sol
+                    .chunks_exact_mut(dx)
+                    .zip(ws.means.chunks_exact_mut(dy)),
+            );
+        for (k, (((l, mux), (a, muy)), (sol, means))) in per_component.enumerate() {
+            // L y = x - μ_x (y kept in sol for the Jacobian), δ = |y|², μ_y + A (x - μ_x).
+            let delta = crate::small::with_const_dim!(dx, DX =>
+                component_update::<DX>(l, mux, a, muy, x, sol, means),
+                _ => component_update_dyn(l, mux, a, muy, x, sol, means, &mut ws.diff));
             let nu = c.nu[k];
-            self.delta[k] = delta;
-            self.factor[k] = (nu + delta) / (nu + dxf);
-            self.log_w[k] = c.log_w[k] + c.log_norm_x[k] - 0.5 * (nu + dxf) * (delta / nu).ln_1p();
-            let a = &c.a[k * dy * dx..(k + 1) * dy * dx];
-            let muy = &c.muy[k * dy..(k + 1) * dy];
-            let m = &mut self.means[k * dy..(k + 1) * dy];
-            for i in 0..dy {
-                let mut s = muy[i];
-                for j in 0..dx {
-                    s += a[i * dx + j] * self.diff[j];
-                }
-                m[i] = s;
-            }
+            ws.delta[k] = delta;
+            ws.factor[k] = (nu + delta) / (nu + dxf);
+            ws.log_w[k] = c.log_w[k] + c.log_norm_x[k] - 0.5 * (nu + dxf) * (delta / nu).ln_1p();
         }
         // Log-sum-exp and the weights with one exponential per component.
-        let m = self.log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let m = self
+            .ws
+            .log_w
+            .iter()
+            .copied()
+            .fold(f64::NEG_INFINITY, f64::max);
         let mut sum = 0.0;
-        for (w, lw) in self.weights.iter_mut().zip(&self.log_w) {
+        for (w, lw) in self.ws.weights.iter_mut().zip(&self.ws.log_w) {
             *w = (lw - m).exp();
             sum += *w;
         }
-        self.log_px = m + sum.ln();
+        self.ws.log_px = m + sum.ln();
         let inv = 1.0 / sum;
-        self.mean.fill(0.0);
+        self.ws.mean.fill(0.0);
         for k in 0..c.nu.len() {
-            self.weights[k] *= inv;
-            let w = self.weights[k];
+            self.ws.weights[k] *= inv;
+            let w = self.ws.weights[k];
             for i in 0..dy {
-                self.mean[i] += w * self.means[k * dy + i];
+                self.ws.mean[i] += w * self.ws.means[k * dy + i];
             }
         }
         Ok(())
     }
 
+    /// The buffers, for the next query ([`Conditioner::condition_with`]).
+    pub fn into_workspace(self) -> ConditionalWorkspace {
+        self.ws
+    }
+
     /// The query `x`.
     pub fn query(&self) -> &[f64] {
-        &self.x
+        &self.ws.x
     }
     /// `ln p(x)`, the marginal log density of the query (Σ_k π_k t_k(x)).
     pub fn log_px(&self) -> f64 {
-        self.log_px
+        self.ws.log_px
     }
     /// `p(k | x)` (eq. marginal_prob_k).
     pub fn weights(&self) -> &[f64] {
-        &self.weights
+        &self.ws.weights
     }
     /// Number of components.
     pub fn n_components(&self) -> usize {
-        self.weights.len()
+        self.ws.weights.len()
     }
     /// Degrees of freedom of conditional component `k`, `ν_k + d_x` (eq. mtd_condition_nu).
     pub fn component_nu(&self, k: usize) -> f64 {
@@ -317,13 +496,13 @@ impl Conditional<'_> {
     }
     /// Location of conditional component `k` (eq. mtd_condition_mean).
     pub fn component_mean(&self, k: usize) -> &[f64] {
-        &self.means[k * self.cond.dy..(k + 1) * self.cond.dy]
+        &self.ws.means[k * self.cond.dy..(k + 1) * self.cond.dy]
     }
     /// Scale of conditional component `k`, `c_k S_k` (eq. mtd_condition_scale).
     pub fn component_scale(&self, k: usize) -> DMatrix<f64> {
         let dy = self.cond.dy;
         DMatrix::from_row_slice(dy, dy, &self.cond.schur[k * dy * dy..(k + 1) * dy * dy])
-            * self.factor[k]
+            * self.ws.factor[k]
     }
     /// Conditional component `k` as a Student-t.
     pub fn component(&self, k: usize) -> Result<StudentT> {
@@ -339,7 +518,7 @@ impl Conditional<'_> {
             .map(|k| self.component(k))
             .collect::<Result<_>>()?;
         Ok(StudentTMixture {
-            weights: self.weights.clone(),
+            weights: self.ws.weights.clone(),
             components,
         })
     }
@@ -350,13 +529,13 @@ impl Conditional<'_> {
 
     /// The mean `E[y | x] = Σ_k p(k|x) μ_{y|x,k}` of the moment-matched Gaussian.
     pub fn mean(&self) -> &[f64] {
-        &self.mean
+        &self.ws.mean
     }
 
     /// Whether any component with non-zero weight needed the variance cap (`ν ≤ 20/9`).
     pub fn covariance_capped(&self) -> bool {
         (0..self.n_components())
-            .any(|k| self.weights[k] > 0.0 && variance_factor(self.component_nu(k)).1)
+            .any(|k| self.ws.weights[k] > 0.0 && variance_factor(self.component_nu(k)).1)
     }
 
     /// The moment-matched covariance
@@ -365,19 +544,26 @@ impl Conditional<'_> {
     pub fn covariance_into(&self, out: &mut [f64]) {
         let dy = self.cond.dy;
         out.fill(0.0);
-        for k in 0..self.n_components() {
-            let w = self.weights[k];
+        let per_component = self
+            .cond
+            .schur
+            .chunks_exact(dy * dy)
+            .zip(self.ws.means.chunks_exact(dy))
+            .zip(&self.ws.weights);
+        for (k, ((s, m), &w)) in per_component.enumerate() {
             if w == 0.0 {
                 continue;
             }
-            let f = variance_factor(self.component_nu(k)).0 * self.factor[k] * w;
-            let s = &self.cond.schur[k * dy * dy..(k + 1) * dy * dy];
-            let m = &self.means[k * dy..(k + 1) * dy];
-            for i in 0..dy {
-                let di = m[i] - self.mean[i];
-                for j in 0..dy {
-                    out[i * dy + j] += f * s[i * dy + j] + w * di * (m[j] - self.mean[j]);
-                }
+            let f = variance_factor(self.component_nu(k)).0 * self.ws.factor[k] * w;
+            let mean = &self.ws.mean;
+            crate::small::with_const_dim!(dy, DY => add_component_cov::<DY>(f, s, w, m, mean, out),
+                _ => add_component_cov_dyn(f, s, w, m, mean, out));
+        }
+        // The lower triangle mirrored: exactly symmetric. (The upper triangle's own sums
+        // differ from it by the rounding of (w d_j) d_i versus (w d_i) d_j.)
+        for i in 0..dy {
+            for j in 0..i {
+                out[j * dy + i] = out[i * dy + j];
             }
         }
     }
@@ -385,14 +571,15 @@ impl Conditional<'_> {
     /// The moment-matched covariance as a matrix.
     pub fn covariance(&self) -> DMatrix<f64> {
         let dy = self.cond.dy;
-        let mut v = vec![0.0; dy * dy];
-        self.covariance_into(&mut v);
-        DMatrix::from_row_slice(dy, dy, &v)
+        let mut cov = DMatrix::zeros(dy, dy);
+        // Symmetric: row-major and column-major are the same layout.
+        self.covariance_into(cov.as_mut_slice());
+        cov
     }
 
     /// The moment-matched single Gaussian.
     pub fn moment_match(&self) -> Result<Gaussian> {
-        Gaussian::new(DVector::from_column_slice(&self.mean), self.covariance())
+        Gaussian::new(DVector::from_column_slice(&self.ws.mean), self.covariance())
     }
 
     /// Entropy of the moment-matched Gaussian, `1/2 ln |2 π e Σ|`.
@@ -408,12 +595,12 @@ impl Conditional<'_> {
             .map(|k| {
                 let f = variance_factor(self.component_nu(k)).0;
                 Gaussian::new(
-                    DVector::from_column_slice(&self.means[k * dy..(k + 1) * dy]),
+                    DVector::from_column_slice(&self.ws.means[k * dy..(k + 1) * dy]),
                     self.component_scale(k) * f,
                 )
             })
             .collect::<Result<Vec<_>>>()?;
-        GaussianMixture::new(self.weights.clone(), comps)
+        GaussianMixture::new(self.ws.weights.clone(), comps)
     }
 
     /// One sample of `y ~ p(y | x)` (component by `p(k|x)`, then a Student-t draw).
@@ -421,7 +608,7 @@ impl Conditional<'_> {
         let u: f64 = rng.random();
         let mut acc = 0.0;
         let mut k = self.n_components() - 1;
-        for (i, w) in self.weights.iter().enumerate() {
+        for (i, w) in self.ws.weights.iter().enumerate() {
             acc += w;
             if u < acc {
                 k = i;
@@ -432,7 +619,7 @@ impl Conditional<'_> {
         let nu = self.component_nu(k);
         let g = DVector::from_fn(dy, |_, _| rng.sample::<f64, _>(StandardNormal));
         let chi = ChiSquared::new(nu).map(|c| c.sample(rng)).unwrap_or(nu);
-        let scale = (self.factor[k] / (chi / nu)).sqrt();
+        let scale = (self.ws.factor[k] / (chi / nu)).sqrt();
         DVector::from_column_slice(self.component_mean(k)) + (&self.cond.schur_chol[k] * g) * scale
     }
 
@@ -444,15 +631,15 @@ impl Conditional<'_> {
         let (dx, dy) = (c.dx, c.dy);
         let mut j = DMatrix::zeros(dy, dx);
         for k in 0..self.n_components() {
-            let w = self.weights[k];
+            let w = self.ws.weights[k];
             if w == 0.0 {
                 continue;
             }
-            let gk = -(c.nu[k] + dx as f64) / (c.nu[k] + self.delta[k]);
+            let gk = -(c.nu[k] + dx as f64) / (c.nu[k] + self.ws.delta[k]);
             let a = &c.a[k * dy * dx..(k + 1) * dy * dx];
             // Backward: Lᵀ s = y gives s = Σ_xx⁻¹ (x - μ_x).
             let l = &c.lxx[k * dx * dx..(k + 1) * dx * dx];
-            let mut sol = self.sol[k * dx..(k + 1) * dx].to_vec();
+            let mut sol = self.ws.sol[k * dx..(k + 1) * dx].to_vec();
             for i in (0..dx).rev() {
                 let mut s = sol[i];
                 for j in i + 1..dx {
@@ -461,7 +648,7 @@ impl Conditional<'_> {
                 sol[i] = s / l[i * dx + i];
             }
             for r in 0..dy {
-                let dm = self.means[k * dy + r] - self.mean[r];
+                let dm = self.ws.means[k * dy + r] - self.ws.mean[r];
                 for s in 0..dx {
                     j[(r, s)] += w * (a[r * dx + s] + dm * gk * sol[s]);
                 }

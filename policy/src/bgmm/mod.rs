@@ -26,7 +26,7 @@ use nalgebra::{DMatrix, DVector};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-pub use condition::{Conditional, Conditioner, MAX_T_VARIANCE_FACTOR};
+pub use condition::{Conditional, ConditionalWorkspace, Conditioner, MAX_T_VARIANCE_FACTOR};
 pub use params::{BgmmParams, CovPrior, DEFAULT_SEED, ValidBgmmParams, WeightPrior};
 
 use crate::error::{PolicyError, Result};

@@ -4,7 +4,7 @@
 use nalgebra::DVector;
 
 use super::{MixturePolicy, Policy, check_state};
-use crate::bgmm::{BayesianGmm, Conditioner};
+use crate::bgmm::{BayesianGmm, ConditionalWorkspace, Conditioner};
 use crate::error::Result;
 use crate::gaussian::Gaussian;
 use crate::gmm::{Gmm, Gmr};
@@ -22,9 +22,13 @@ use crate::mixture::GaussianMixture;
 /// `u` is the other columns, in increasing order. Far from the demonstrations the conditional
 /// scale grows with the Mahalanobis distance (eq. `mtd_condition_scale`), so the precision
 /// vanishes and a fused expert takes over.
+///
+/// The policy keeps the buffers of its last query (a [`ConditionalWorkspace`]), so that an
+/// `act` allocates only the Gaussian it returns.
 #[derive(Debug, Clone)]
 pub struct ImitationPolicy {
     conditioner: Conditioner,
+    workspace: ConditionalWorkspace,
 }
 
 impl ImitationPolicy {
@@ -35,6 +39,7 @@ impl ImitationPolicy {
     pub fn new(model: &BayesianGmm, state_dims: &[usize]) -> Result<Self> {
         Ok(Self {
             conditioner: model.conditioner(state_dims)?,
+            workspace: ConditionalWorkspace::default(),
         })
     }
 
@@ -55,7 +60,13 @@ impl Policy for ImitationPolicy {
 
     fn act(&mut self, _t: usize, x: &DVector<f64>) -> Result<Gaussian> {
         check_state(x, self.state_dim(), "ImitationPolicy")?;
-        self.conditioner.condition(x.as_slice())?.moment_match()
+        // The workspace is moved into the conditional and back (an empty one is allocated
+        // again at the next call only if conditioning failed, which check_state rules out).
+        let ws = std::mem::take(&mut self.workspace);
+        let cond = self.conditioner.condition_with(x.as_slice(), ws)?;
+        let out = cond.moment_match();
+        self.workspace = cond.into_workspace();
+        out
     }
 }
 
