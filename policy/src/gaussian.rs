@@ -254,27 +254,25 @@ fn check_mean_matrix(
         });
     }
     let scale = m.iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    // Check and symmetrise pair by pair, (M + M^T) / 2 in place (the diagonal is unchanged);
+    // a pair is checked before it is changed, so an error quotes the given entries.
+    let v = m.as_mut_slice();
     for i in 0..d {
         for j in 0..i {
-            if (m[(i, j)] - m[(j, i)]).abs() > 1e-8 * scale {
+            // Column-major: (i, j) at j d + i.
+            let (lo, up) = (v[j * d + i], v[i * d + j]);
+            if (lo - up).abs() > 1e-8 * scale {
                 return Err(PolicyError::InvalidParameter {
                     name: what,
                     reason: format!(
-                        "the matrix is not symmetric: entry ({i},{j}) = {} but ({j},{i}) = {}; \
-                         pass (M + M^T) / 2",
-                        m[(i, j)],
-                        m[(j, i)]
+                        "the matrix is not symmetric: entry ({i},{j}) = {lo} but ({j},{i}) = \
+                         {up}; pass (M + M^T) / 2"
                     ),
                 });
             }
-        }
-    }
-    // (M + M^T) / 2 in place (the diagonal is unchanged).
-    for i in 0..d {
-        for j in 0..i {
-            let v = (m[(i, j)] + m[(j, i)]) * 0.5;
-            m[(i, j)] = v;
-            m[(j, i)] = v;
+            let mid = (lo + up) * 0.5;
+            v[j * d + i] = mid;
+            v[i * d + j] = mid;
         }
     }
     Ok(m)
@@ -498,7 +496,17 @@ impl Gaussian {
     }
 
     /// The precision `Lambda = Sigma^{-1}`, borrowed from the cache.
+    ///
+    /// Up to `d = 8` it is computed on the stack from the factor (the kernel the mixture
+    /// products use, so both give the same matrix), larger ones with nalgebra.
     pub fn precision_ref(&self) -> &DMatrix<f64> {
+        let d = self.dim();
+        if d <= 8 {
+            return self.precision.get_or_init(|| {
+                crate::small::with_const_dim!(d, D => crate::mixture::precision_fixed::<D>(self),
+                    _ => unreachable!("d <= 8"))
+            });
+        }
         self.precision.get_or_init(|| match self.factor_view() {
             FactorRef::Cov(l) => {
                 let inv = lower_inverse(&l);

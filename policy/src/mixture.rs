@@ -357,7 +357,7 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
 /// The precision of a `D`-dimensional Gaussian from its Cholesky factor, on the stack:
 /// `Lambda = L^{-T} L^{-1}` for a covariance factor `L`, `L_p L_p^T` for a precision factor.
 #[allow(clippy::needless_range_loop)]
-fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
+pub(crate) fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
     let f = g.factor_view();
     let is_cov = f.is_cov();
     let mut l = [[0.0; D]; D];
