@@ -865,3 +865,83 @@ fn every_policy_is_send() {
     assert_send::<Box<dyn Policy>>();
     assert_send::<Box<dyn MixturePolicy>>();
 }
+
+#[test]
+fn imitation_policy_reusing_its_workspace_equals_a_fresh_conditional() {
+    let mut rng = ChaCha8Rng::seed_from_u64(5);
+    for d in [2, 7] {
+        let data = DMatrix::from_fn(400, 2 * d, |i, j| {
+            let th = i as f64 * 0.05 + j as f64;
+            th.sin() + 0.05 * rng.random_range(-1.0..1.0)
+        });
+        let model = BgmmParams::new(6)
+            .max_iter(50)
+            .check()
+            .unwrap()
+            .fit(&data)
+            .unwrap();
+        let dims: Vec<usize> = (0..d).collect();
+        let mut policy = ImitationPolicy::new(&model, &dims).unwrap();
+        let cond = model.conditioner(&dims).unwrap();
+        for reach in [0.0, 1.0, 30.0, 1000.0] {
+            for _ in 0..4 {
+                let x = DVector::from_fn(d, |_, _| reach * rng.random_range(-1.0..1.0));
+                let got = policy.act(0, &x).unwrap();
+                let want = cond
+                    .condition(x.as_slice())
+                    .unwrap()
+                    .moment_match()
+                    .unwrap();
+                assert_eq!(got.mean(), want.mean());
+                assert_eq!(got.cov(), want.cov());
+            }
+        }
+        // A failed call leaves the policy usable.
+        assert!(policy.act(0, &DVector::from_element(d, f64::NAN)).is_err());
+        let x = DVector::from_element(d, 0.3);
+        let want = cond
+            .condition(x.as_slice())
+            .unwrap()
+            .moment_match()
+            .unwrap();
+        assert_eq!(policy.act(0, &x).unwrap().mean(), want.mean());
+    }
+}
+
+#[test]
+fn conservative_policy_reusing_its_buffers_is_a_pure_function_of_the_state() {
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let d = 7;
+    let data = DMatrix::from_fn(400, d, |i, j| {
+        (i as f64 * 0.05 + j as f64).sin() + 0.05 * rng.random_range(-1.0..1.0)
+    });
+    let model = BgmmParams::new(6)
+        .max_iter(50)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
+    let dims: Vec<usize> = (0..d).collect();
+    let r = DMatrix::identity(d, d) * 0.1;
+    for a in [
+        DMatrix::identity(d, d),
+        DMatrix::identity(d, d)
+            + DMatrix::from_fn(d, d, |i, j| if i + 1 == j { 1e-3 } else { 0.0 }),
+    ] {
+        let dynamics = LinearDynamics::new(a, DMatrix::identity(d, d) * 0.001, None).unwrap();
+        let mut policy = ConservativePolicy::from_bgmm(&model, &dims, dynamics, r.clone()).unwrap();
+        let states: Vec<DVector<f64>> = [0.0, 1.0, 50.0]
+            .iter()
+            .map(|reach| DVector::from_fn(d, |_, _| reach * rng.random_range(-1.0..1.0)))
+            .collect();
+        let first: Vec<_> = states.iter().map(|x| policy.act(0, x).unwrap()).collect();
+        assert!(policy.act(0, &DVector::from_element(d, f64::NAN)).is_err());
+        let mut fresh = policy.clone();
+        for (x, want) in states.iter().zip(&first).rev() {
+            for got in [policy.act(0, x).unwrap(), fresh.act(0, x).unwrap()] {
+                assert_eq!(got.mean(), want.mean());
+                assert_eq!(got.precision_ref(), want.precision_ref());
+            }
+        }
+    }
+}
