@@ -16,7 +16,10 @@
 //!
 //! A [`Conditioner`] caches, per component, `A_k`, `S_k`, the Cholesky factors of `Σ_{xx,k}`
 //! and `S_k`, and the log normalisers; a [`Conditional`] holds one query's result and can be
-//! re-used for the next query without allocating ([`Conditional::update`]).
+//! re-used for the next query without allocating ([`Conditional::update`]). A conditional
+//! borrows its conditioner; to keep the buffers next to the conditioner instead (as
+//! [`crate::ImitationPolicy`] does), take them out with [`Conditional::into_workspace`] and
+//! pass them to [`Conditioner::condition_with`].
 //!
 //! **Variance of a Student-t component.** The covariance of `t_ν(μ, Σ)` is `ν/(ν-2) Σ` and does
 //! not exist for `ν ≤ 2`. For the moment-matched Gaussian and the per-component Gaussian
