@@ -14,7 +14,6 @@
 use std::hint::black_box;
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
 
 use nalgebra::{DMatrix, DVector};
 use policy::GaussianMixture;
@@ -22,6 +21,10 @@ use policy::gaussian::{Gaussian, product_of_gaussians};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::{Value, json};
+
+#[allow(dead_code)]
+mod common;
+use common::median_us;
 
 const D: usize = 7;
 const K: usize = 25;
@@ -76,33 +79,6 @@ impl Raw {
             .collect();
         json!({ "weights": self.weights, "means": means, "covs": covs })
     }
-}
-
-/// Median time per call in microseconds, over batches filling about 0.3 s.
-fn median_us(mut f: impl FnMut()) -> f64 {
-    let mut per_batch = 1usize;
-    loop {
-        let t = Instant::now();
-        for _ in 0..per_batch {
-            f();
-        }
-        if t.elapsed() > Duration::from_millis(10) {
-            break;
-        }
-        per_batch *= 2;
-    }
-    let mut samples = Vec::new();
-    let start = Instant::now();
-    while samples.len() < 5 || (start.elapsed() < Duration::from_millis(300) && samples.len() < 200)
-    {
-        let t = Instant::now();
-        for _ in 0..per_batch {
-            f();
-        }
-        samples.push(t.elapsed().as_secs_f64() * 1e6 / per_batch as f64);
-    }
-    samples.sort_by(f64::total_cmp);
-    samples[samples.len() / 2]
 }
 
 /// Runs the NumPy reference on `data`; `Err` explains why it could not.

@@ -28,25 +28,10 @@ use policy::{Gaussian, LinearDynamics};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// The bench's demonstrations (see `benches/policies.rs`).
-fn demonstrations(d: usize, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
-    let (demos, steps) = (8, 250);
-    let mut data = DMatrix::zeros(demos * steps, 2 * d);
-    for demo in 0..demos {
-        let phases: Vec<f64> = (0..d).map(|_| rng.random_range(-0.2..0.2)).collect();
-        let amplitude: Vec<f64> = (0..d).map(|_| rng.random_range(0.8..1.2)).collect();
-        for s in 0..steps {
-            let row = demo * steps + s;
-            let th = std::f64::consts::PI * s as f64 / steps as f64;
-            for j in 0..d {
-                let ph = th + j as f64 * std::f64::consts::FRAC_PI_2 + phases[j];
-                data[(row, j)] = amplitude[j] * ph.cos() + rng.random_range(-0.02..0.02);
-                data[(row, d + j)] = -0.5 * amplitude[j] * ph.sin() + rng.random_range(-0.02..0.02);
-            }
-        }
-    }
-    data
-}
+#[allow(dead_code)]
+#[path = "../benches/common/mod.rs"]
+mod common;
+use common::demonstrations;
 
 /// The bench's case: the fitted model, the dynamics, `R` and the 64 states. With a
 /// `model_dir`, the fitted model is loaded from (or saved to) `model_dir/step_<d>d.cbor`, which

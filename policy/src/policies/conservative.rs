@@ -92,7 +92,7 @@
 use nalgebra::{DMatrix, DVector};
 
 use super::control::stationary_feedforward;
-use super::{Policy, check_state};
+use super::{Policy, check_control_cost, check_state};
 use crate::bgmm::BayesianGmm;
 use crate::bgmm::special::ln_gamma;
 use crate::error::{PolicyError, Result};
@@ -432,21 +432,7 @@ impl ConservativePolicy {
                 precision,
             });
         }
-        if control_cost.shape() != (m, m) {
-            return Err(PolicyError::DimensionMismatch {
-                context: format!(
-                    "control cost R ({}x{}) vs the dynamics' command",
-                    control_cost.nrows(),
-                    control_cost.ncols()
-                ),
-                expected: m,
-                got: if control_cost.nrows() != m {
-                    control_cost.nrows()
-                } else {
-                    control_cost.ncols()
-                },
-            });
-        }
+        check_control_cost(&control_cost, m)?;
         if let Some(i) = control_cost.iter().position(|v| !v.is_finite()) {
             return Err(PolicyError::NonFinite {
                 context: format!("control cost R, entry ({}, {})", i % m, i / m),

@@ -5,7 +5,7 @@
 
 use nalgebra::{DMatrix, DVector};
 
-use super::{Policy, check_state};
+use super::{Policy, check_control_cost, check_state};
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::lqt::{LinearDynamics, Lqr, Lqt, TrackingCost};
@@ -75,21 +75,7 @@ pub fn optimal_control_policy(
         });
     }
     let m = dynamics.control_dim();
-    if control_cost.shape() != (m, m) {
-        return Err(PolicyError::DimensionMismatch {
-            context: format!(
-                "control cost R ({}x{}) vs the dynamics' command",
-                control_cost.nrows(),
-                control_cost.ncols()
-            ),
-            expected: m,
-            got: if control_cost.nrows() != m {
-                control_cost.nrows()
-            } else {
-                control_cost.ncols()
-            },
-        });
-    }
+    check_control_cost(&control_cost, m)?;
     let cost = TrackingCost::final_only(
         horizon,
         target.precision_ref().clone(),

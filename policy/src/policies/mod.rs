@@ -50,7 +50,7 @@ pub mod imitation;
 
 use std::fmt::Debug;
 
-use nalgebra::DVector;
+use nalgebra::{DMatrix, DVector};
 
 pub use conservative::ConservativePolicy;
 pub use control::{LqrPolicy, LqtPolicy, optimal_control_policy};
@@ -82,6 +82,26 @@ pub trait MixturePolicy: Policy {
     /// `p(u | x, t)` as a Gaussian mixture with normalised weights; same errors as
     /// [`Policy::act`].
     fn act_mixture(&mut self, t: usize, x: &DVector<f64>) -> Result<GaussianMixture>;
+}
+
+/// Checks that a control cost `R` is `m x m` (`m` the dynamics' command dimension).
+pub(crate) fn check_control_cost(control_cost: &DMatrix<f64>, m: usize) -> Result<()> {
+    if control_cost.shape() != (m, m) {
+        return Err(PolicyError::DimensionMismatch {
+            context: format!(
+                "control cost R ({}x{}) vs the dynamics' command",
+                control_cost.nrows(),
+                control_cost.ncols()
+            ),
+            expected: m,
+            got: if control_cost.nrows() != m {
+                control_cost.nrows()
+            } else {
+                control_cost.ncols()
+            },
+        });
+    }
+    Ok(())
 }
 
 /// Checks that a state has length `n` and finite entries; `who` names the policy in messages.
