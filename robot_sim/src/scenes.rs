@@ -32,6 +32,20 @@ pub const RECEPTACLE_BASE_METRES: f64 = 0.02;
 pub const BOARD_SURFACE_Z_METRES: f64 = 0.15;
 /// Wiping: centre of the whiteboard's surface in x and y (metres).
 pub const BOARD_CENTRE_XY_METRES: [f64; 2] = [0.45, 0.0];
+/// Wiping: sliding friction coefficient of every contact with the board (the board's geom has
+/// contact `priority`, so its friction, `solref` and `solimp` are used, not the arm's 0.8).
+pub const BOARD_FRICTION: f64 = 0.3;
+/// Wiping: `solref` of the board's contacts (time constant in seconds, damping ratio).
+pub const BOARD_SOLREF: [f64; 2] = [0.01, 1.0];
+/// Wiping: `solimp` of the board's contacts (`dmin`, `dmax`, width in metres): the constraint
+/// impedance rises from 0 at first touch to 0.9 at 1 cm of penetration, so the contact is
+/// compliant, like a felt eraser (about 1-1.5 mm of penetration at 5-10 N). With MuJoCo's default
+/// (0.9 at first touch) every touchdown is a nearly rigid impact; in force mode the tip's inverse
+/// inertia couples the board's normal and tangential directions (`J M^-1 J^T` at the wiping
+/// posture has `zz` 0.24 and `xz` 0.33 1/kg), so the impacts and the friction's stick-slip while
+/// sliding threw the tip off the board every few milliseconds and the force flickered between 0
+/// and 2-4 times the command (`examples/wiping_contact.rs`; `tests/wiping_contact.rs`).
+pub const BOARD_SOLIMP: [f64; 3] = [0.0, 0.9, 0.01];
 /// Obstacle navigation: where the peg tip must end (world, metres), above the object to grasp.
 pub const GRASP_TARGET_METRES: [f64; 3] = [0.45, -0.3, 0.12];
 
@@ -52,7 +66,9 @@ pub enum Scene {
     /// and `hole_bottom`; fixed cameras `cam1`, `cam2` on the side.
     PegInHole,
     /// The arm above a fixed whiteboard (geom `board`, surface at [`BOARD_SURFACE_Z_METRES`]) with
-    /// friction; touch sensor `board_touch` (normal force, newtons) over its surface.
+    /// friction [`BOARD_FRICTION`] and a compliant contact ([`BOARD_SOLIMP`]: the tip sinks about
+    /// 1-1.5 mm at 5-10 N and its normal force is steady from one 1 ms step to the next); touch
+    /// sensor `board_touch` (normal force, newtons) over its surface.
     Wiping,
 }
 
@@ -286,12 +302,17 @@ fn wiping_mjcf() -> String {
     let [bx, by] = BOARD_CENTRE_XY_METRES;
     let world = format!(
         r#"<body name="board" pos="{bx} {by} {zc}">
-      <geom name="board" type="box" size="0.2 0.3 0.01" rgba="0.97 0.97 0.97 1" friction="0.3 0.005 0.0001"/>
+      <geom name="board" type="box" size="0.2 0.3 0.01" rgba="0.97 0.97 0.97 1" priority="1" friction="{BOARD_FRICTION} 0.005 0.0001" solref="{sr0} {sr1}" solimp="{si0} {si1} {si2}"/>
       <geom name="board_stand" type="box" pos="0 0 -{stand_c}" size="0.15 0.25 {stand_h}" rgba="0.5 0.5 0.5 1"/>
       <site name="board_touch_zone" type="box" pos="0 0 0.01" size="0.2 0.3 0.004" rgba="0 0 0 0"/>
       <site name="board_centre" pos="0 0 0.01" size="0.004" rgba="0 0 1 1"/>
     </body>"#,
         zc = BOARD_SURFACE_Z_METRES - 0.01,
+        sr0 = BOARD_SOLREF[0],
+        sr1 = BOARD_SOLREF[1],
+        si0 = BOARD_SOLIMP[0],
+        si1 = BOARD_SOLIMP[1],
+        si2 = BOARD_SOLIMP[2],
         stand_h = 0.5 * (BOARD_SURFACE_Z_METRES - 0.02),
         stand_c = 0.01 + 0.5 * (BOARD_SURFACE_Z_METRES - 0.02),
     );
