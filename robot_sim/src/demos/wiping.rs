@@ -19,22 +19,26 @@
 //!   descending, then 4.5 s along it.
 //!
 //! State: tip position (metres) and velocity (metres per second); command: `F` (newtons).
-//! The force trace is the mean normal force on the board over each sample period (the flat
-//! peg tip's contact flickers between 1 ms physics steps). Success: that force above 3 N during at least 60 % of the last 2 s, and
-//! for the cyclic demonstration at least 90 % of the circle wiped.
+//! The force trace is the normal force on the board at each sample (the board's compliant
+//! contact keeps it steady between 1 ms physics steps, `tests/wiping_contact.rs`). Success: that
+//! force above 3 N in at least [`MIN_PRESSING_FRACTION`] of the samples of the last 2 s, and for
+//! the cyclic demonstration at least 90 % of the circle wiped.
 
 use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, min_jerk, with_retries};
 use crate::SimError;
 use crate::outcome::{WipingCriteria, WipingMonitor};
 use crate::panda::{Command, PandaSim, ee_pose, ik};
 use crate::postures::tip_down_rotation;
-use crate::scenes::{BOARD_SURFACE_Z_METRES, Scene, TIMESTEP_SECS};
+use crate::scenes::{BOARD_SURFACE_Z_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use std::f64::consts::TAU;
 
+/// Fraction of the last 2 s of samples whose normal force must exceed the wiping threshold: 99 %,
+/// at most one sample of 100 (pressing means pressing throughout).
+pub const MIN_PRESSING_FRACTION: f64 = 0.99;
 /// Recovery demonstrations (as in the paper, with one cyclic one).
 pub const N_RECOVERIES: usize = 7;
 
@@ -120,7 +124,6 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         u: Vec::new(),
     };
     let n = (total / SAMPLE_PERIOD_SECS).round() as usize;
-    let substeps = (SAMPLE_PERIOD_SECS / TIMESTEP_SECS).round() as usize;
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
         let obs = sim.observe();
@@ -156,18 +159,12 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         let mut x: Vec<f64> = p.iter().copied().collect();
         x.extend(v.iter());
         demo.push(t, x, f.iter().copied().collect());
-        // The contact of the peg's flat tip flickers between physics steps: the force trace is
-        // the mean normal force over the sample period, like a low-passed force sensor.
-        let mut force_sum = 0.0;
-        for _ in 0..substeps {
-            sim.step(TIMESTEP_SECS)?;
-            force_sum += sim.observe().board_normal_force_newtons.unwrap_or(0.0);
-        }
+        sim.step(SAMPLE_PERIOD_SECS)?;
         let obs = sim.observe();
         monitor.update(
             t + SAMPLE_PERIOD_SECS,
             obs.ee_pos_metres,
-            force_sum / substeps as f64,
+            obs.board_normal_force_newtons.unwrap_or(0.0),
         );
     }
     let last = (2.0 / SAMPLE_PERIOD_SECS) as usize;
@@ -185,9 +182,11 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         monitor.mean_pressing_force_newtons().unwrap_or(0.0),
         100.0 * wiped
     );
-    Ok(if pressing >= 0.6 && (!cyclic || wiped >= 0.9) {
-        Ok((demo, detail))
-    } else {
-        Err(detail)
-    })
+    Ok(
+        if pressing >= MIN_PRESSING_FRACTION && (!cyclic || wiped >= 0.9) {
+            Ok((demo, detail))
+        } else {
+            Err(detail)
+        },
+    )
 }
