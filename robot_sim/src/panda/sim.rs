@@ -16,11 +16,15 @@
 //!   Jacobian `J`, `x_r` integrating `v_d`; joints at a position limit that `dq` would push further
 //!   are removed from `J` and the solve repeated; `dq` is then scaled down uniformly to the velocity
 //!   limits (keeping its direction) and tracked by the joint velocity law.
-//! - **Cartesian force** `F` at the peg tip: `tau = J_p^T F + b(q, dq) + J_r^T (Kr log(R_r R^T)
-//!   - Dr w) - Dx J_p^T v + N (Kn (q_0 - q) - Dn dq)`: the commanded force with gravity and Coriolis
-//!   compensation, plus an orientation hold, a light translational damping (zero at rest, so the
-//!   static force is exactly `F`) and a posture term in the null space
-//!   `N = I - J^T (J J^T + lambda^2 I)^-1 J`.
+//! - **Cartesian force** `F` at the peg tip: `tau = J_p^T F + b(q, dq) + D dq + J_r^T (Kr
+//!   log(R_r R^T) - Dr w) - Dx J_p^T v + N (Kn (q_0 - q) - Dn dq)`: the commanded force with
+//!   gravity, Coriolis and joint damping compensation (as in the joint velocity law), plus an
+//!   orientation hold, a light translational damping (zero at rest, so the static force is
+//!   exactly `F`) and a posture term in the null space of `J`, with the exact orthogonal projector
+//!   `N = I - J^+ J` (pseudo-inverse from the SVD): `(J^T)^+ N = 0`, so the posture term adds no
+//!   static force at the tip however far the arm drifts from `q_0` (a damped least squares
+//!   projector `I - J^T (J J^T + lambda^2 I)^-1 J` leaks; with it and the joint damping
+//!   uncompensated, sliding 2 cm/s along +x on the wiping board lost 0.43 N of the pushed force).
 //!
 //! Non-finite commands are rejected ([`SimError::InvalidCommand`]) and the robot then holds its
 //! posture. `PandaSim` has no global state and is `Send`.
@@ -72,6 +76,8 @@ const DR_FORCE: f64 = 2.0;
 const DX_FORCE: f64 = 10.0;
 const KN_FORCE: f64 = 5.0;
 const DN_FORCE: f64 = 1.0;
+/// Singular values of the site Jacobian below this count as zero in the null-space projector.
+const NULL_SPACE_SV_MIN: f64 = 1e-6;
 
 /// What the arm is asked to do until the next command.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -747,17 +753,11 @@ impl PandaSim {
         let w = jr * dq;
         let torque_rot = self.orientation_error() * KR_FORCE - w * DR_FORCE;
         let posture = (self.refs.q_posture - self.q()) * KN_FORCE - dq * DN_FORCE;
-        let jjt = jac * jac.transpose() + SMatrix::<f64, 6, 6>::identity() * DLS_LAMBDA.powi(2);
-        let null = match jjt.cholesky() {
-            Some(ch) => {
-                SMatrix::<f64, N_JOINTS, N_JOINTS>::identity() - jac.transpose() * ch.solve(&jac)
-            }
-            None => SMatrix::<f64, N_JOINTS, N_JOINTS>::zeros(),
-        };
         jp.transpose() * (f - v * DX_FORCE)
             + jr.transpose() * torque_rot
             + self.bias()
-            + null * posture
+            + Vec7::from(JOINT_DAMPING).component_mul(&dq)
+            + null_space_projector(&jac) * posture
     }
 }
 
@@ -778,6 +778,22 @@ fn carrier_ids(model: &MjModel) -> Result<(usize, [usize; 2]), SimError> {
             })?;
     }
     Ok((body, actuators))
+}
+
+/// The orthogonal projector `I - J^+ J` onto the null space of `J` (pseudo-inverse from the
+/// SVD; singular values below [`NULL_SPACE_SV_MIN`] count as zero, so the projector stays exact
+/// near a singularity). A torque `N tau` has `(J^T)^+ N tau = 0`: no static wrench at the tip.
+fn null_space_projector(jac: &Jac6) -> SMatrix<f64, N_JOINTS, N_JOINTS> {
+    let svd = jac.transpose().svd(true, false);
+    let u = svd.u.expect("SVD computed with U");
+    let mut null = SMatrix::<f64, N_JOINTS, N_JOINTS>::identity();
+    for (i, sv) in svd.singular_values.iter().enumerate() {
+        if *sv > NULL_SPACE_SV_MIN {
+            let col = u.column(i);
+            null -= col * col.transpose();
+        }
+    }
+    null
 }
 
 /// Damped least squares: `J^T (J J^T + lambda^2 I)^-1 e` (zero if the system cannot be solved).
