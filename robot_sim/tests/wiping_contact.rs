@@ -3,7 +3,8 @@
 //!
 //! Before the board's compliant contact (`scenes::BOARD_SOLIMP`), the same run lost contact in
 //! 51 % (5 N) and 32 % (10 N) of the steps, with a standard deviation of 5.6 N and 7.7 N and peaks
-//! of 23 N and 34 N; after it, contact in every step, std about 0.1 N.
+//! of 23 N and 34 N; after it, contact in every step, std about 0.1 N (0.2 N at +x since the
+//! force mode compensates the joint damping).
 
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::scenes::{BOARD_FRICTION, BOARD_SURFACE_Z_METRES, Scene, TIMESTEP_SECS};
@@ -76,10 +77,11 @@ fn a_constant_push_while_sliding_gives_a_steady_normal_force_every_step() {
         );
         // Contact in every step (>= 99 %: the board stays touched while the tip slides).
         assert!(in_contact >= 0.99, "{in_contact}");
-        // Mean within 10 % of the command: sliding costs about 8 % at +x (measured 4.57 N at
-        // 5 N and 9.57 N at 10 N: the controller's posture and damping terms take a part of
-        // the commanded force); standing still it is within 1.5 %.
-        assert!((mean - force).abs() < 0.1 * force, "mean {mean} N");
+        // Mean within 4 % of the command: measured 5.10 N at 5 N (+2.0 %), 10.11 N at 10 N
+        // for seeds 7 and 3 (+1.1 %); standing still +1.3 % and +0.9 %. Before the force mode
+        // compensated the joint damping and projected its posture term exactly into the null
+        // space, sliding cost 0.43 N (4.57 N and 9.57 N).
+        assert!((mean - force).abs() < 0.04 * force, "mean {mean} N");
         // Steady: the standard deviation below 5 % of the command (measured 1-2 %), and no
         // jump between two 1 ms steps above 10 % of it (measured up to 5.6 %; before: from 0 to
         // 20 N at each touchdown).
