@@ -26,7 +26,7 @@ use rand_chacha::ChaCha8Rng;
 
 #[allow(dead_code)]
 mod common;
-use common::{demonstrations, median_us};
+use common::{control_step_setup, demonstrations, median_us};
 
 struct Case {
     name: String,
@@ -44,37 +44,7 @@ fn case(d: usize, dt_secs: f64, rng: &mut ChaCha8Rng) -> Case {
         .expect("valid parameters")
         .fit(&data)
         .expect("fit");
-    // R: the inverse variance of the demonstrated commands.
-    let control_cost = DMatrix::from_fn(d, d, |i, j| {
-        if i != j {
-            return 0.0;
-        }
-        let col = data.column(d + i);
-        let mean = col.mean();
-        1.0 / col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() * col.len() as f64
-    });
-    let dynamics = LinearDynamics::new(
-        DMatrix::identity(d, d),
-        DMatrix::identity(d, d) * dt_secs,
-        None,
-    )
-    .expect("dynamics");
-    let std: Vec<f64> = (0..d)
-        .map(|j| {
-            let col = data.column(j);
-            let m = col.mean();
-            (col.iter().map(|v| (v - m).powi(2)).sum::<f64>() / col.len() as f64).sqrt()
-        })
-        .collect();
-    let states = (0..64)
-        .map(|i| {
-            let row = rng.random_range(0..data.nrows());
-            let reach = if i % 2 == 0 { 0.05 } else { 5.0 };
-            DVector::from_fn(d, |j, _| {
-                data[(row, j)] + reach * std[j] * rng.random_range(-1.0..1.0)
-            })
-        })
-        .collect();
+    let (control_cost, dynamics, states) = control_step_setup(&data, d, dt_secs, rng);
     Case {
         name: format!("{d}-D (x {d}-D, u {d}-D, dt {dt_secs} s)"),
         model,

@@ -25,13 +25,13 @@ use policy::bgmm::{BayesianGmm, BgmmParams};
 use policy::io::{load_model, save_model};
 use policy::policies::{ConservativePolicy, ImitationPolicy, Policy, ProductPolicy, fuse};
 use policy::{Gaussian, LinearDynamics};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 #[allow(dead_code)]
 #[path = "../benches/common/mod.rs"]
 mod common;
-use common::demonstrations;
+use common::{control_step_setup, demonstrations};
 
 /// The bench's case: the fitted model, the dynamics, `R` and the 64 states. With a
 /// `model_dir`, the fitted model is loaded from (or saved to) `model_dir/step_<d>d.cbor`, which
@@ -60,32 +60,7 @@ fn case(
         }
         None => fit(),
     };
-    let r = DMatrix::from_fn(d, d, |i, j| {
-        if i != j {
-            return 0.0;
-        }
-        let col = data.column(d + i);
-        let mean = col.mean();
-        1.0 / col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() * col.len() as f64
-    });
-    let dynamics = LinearDynamics::new(DMatrix::identity(d, d), DMatrix::identity(d, d) * dt, None)
-        .expect("dynamics");
-    let std: Vec<f64> = (0..d)
-        .map(|j| {
-            let col = data.column(j);
-            let m = col.mean();
-            (col.iter().map(|v| (v - m).powi(2)).sum::<f64>() / col.len() as f64).sqrt()
-        })
-        .collect();
-    let states = (0..64)
-        .map(|i| {
-            let row = rng.random_range(0..data.nrows());
-            let reach = if i % 2 == 0 { 0.05 } else { 5.0 };
-            DVector::from_fn(d, |j, _| {
-                data[(row, j)] + reach * std[j] * rng.random_range(-1.0..1.0)
-            })
-        })
-        .collect();
+    let (r, dynamics, states) = control_step_setup(&data, d, dt, rng);
     (model, dynamics, r, states)
 }
 

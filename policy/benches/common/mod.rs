@@ -1,10 +1,11 @@
 //! Shared by the policy crate's bench binaries and profiling examples: the timing loop and the
-//! synthetic demonstrations of the control-step cases. Included with `#[path]`/`mod common;`,
+//! synthetic demonstrations of the control-step cases and the rest of their setup. Included with `#[path]`/`mod common;`,
 //! so each includer uses what it needs.
 
 use std::time::{Duration, Instant};
 
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
+use policy::LinearDynamics;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
@@ -55,4 +56,47 @@ pub fn demonstrations(d: usize, rng: &mut ChaCha8Rng) -> DMatrix<f64> {
         }
     }
     data
+}
+
+/// The rest of a control-step case for `data` from [`demonstrations`]: the control cost `R`
+/// (the inverse variance of the demonstrated commands), the integrator dynamics
+/// `x' = x + dt u`, and 64 query states, alternately near the data (0.05 std) and far from it
+/// (5 std), drawn from `rng`.
+pub fn control_step_setup(
+    data: &DMatrix<f64>,
+    d: usize,
+    dt_secs: f64,
+    rng: &mut ChaCha8Rng,
+) -> (DMatrix<f64>, LinearDynamics, Vec<DVector<f64>>) {
+    let control_cost = DMatrix::from_fn(d, d, |i, j| {
+        if i != j {
+            return 0.0;
+        }
+        let col = data.column(d + i);
+        let mean = col.mean();
+        1.0 / col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() * col.len() as f64
+    });
+    let dynamics = LinearDynamics::new(
+        DMatrix::identity(d, d),
+        DMatrix::identity(d, d) * dt_secs,
+        None,
+    )
+    .expect("dynamics");
+    let std: Vec<f64> = (0..d)
+        .map(|j| {
+            let col = data.column(j);
+            let m = col.mean();
+            (col.iter().map(|v| (v - m).powi(2)).sum::<f64>() / col.len() as f64).sqrt()
+        })
+        .collect();
+    let states = (0..64)
+        .map(|i| {
+            let row = rng.random_range(0..data.nrows());
+            let reach = if i % 2 == 0 { 0.05 } else { 5.0 };
+            DVector::from_fn(d, |j, _| {
+                data[(row, j)] + reach * std[j] * rng.random_range(-1.0..1.0)
+            })
+        })
+        .collect();
+    (control_cost, dynamics, states)
 }
