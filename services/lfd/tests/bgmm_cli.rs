@@ -21,6 +21,25 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
+/// `lfd bgmm predict --model MODEL --inputs INPUTS --query QUERY` (CSV on stdout).
+fn predict(model: &Path, inputs: &str, query: &Path) -> Output {
+    lfd(&[
+        "bgmm",
+        "predict",
+        "--model",
+        p(model),
+        "--inputs",
+        inputs,
+        "--query",
+        p(query),
+    ])
+}
+
+/// `lfd bgmm fit --data DATA --k K --out OUT` with the default priors.
+fn fit(data: &Path, k: &str, out: &Path) -> Output {
+    lfd(&["bgmm", "fit", "--data", p(data), "--k", k, "--out", p(out)])
+}
+
 /// Two clusters in 3-D: y (column 2) = x0 + x1 on the left, -(x0 + x1) on the right.
 fn training_csv(dir: &Path) -> PathBuf {
     let mut s = String::from("x0,x1,y\n");
@@ -56,16 +75,7 @@ fn fit_then_predict_csv_and_json() {
     let dir = tmp("ok");
     let data = training_csv(&dir);
     let model = dir.join("m.json");
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "4",
-        "--out",
-        p(&model),
-    ]);
+    let out = fit(&data, "4", &model);
     assert!(
         out.status.success(),
         "{}",
@@ -151,16 +161,7 @@ fn npy_data_cbor_model_and_stdout() {
         ),
     )
     .unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "predict",
-        "--model",
-        p(&model),
-        "--inputs",
-        "0",
-        "--query",
-        p(&q),
-    ]);
+    let out = predict(&model, "0", &q);
     assert!(
         out.status.success(),
         "{}",
@@ -182,16 +183,7 @@ fn nan_in_data_names_line_and_column() {
     let dir = tmp("nan");
     let data = dir.join("d.csv");
     std::fs::write(&data, "a,b\n1,2\n3,NaN\n5,6\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "1",
-        "--out",
-        p(&dir.join("m.json")),
-    ]);
+    let out = fit(&data, "1", &dir.join("m.json"));
     fails_with(&out, &["line 3 (data row 1), column 1 is NaN"]);
 }
 
@@ -200,16 +192,7 @@ fn ragged_rows_name_the_line() {
     let dir = tmp("ragged");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2,3\n4,5,6\n7,8\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "1",
-        "--out",
-        p(&dir.join("m.json")),
-    ]);
+    let out = fit(&data, "1", &dir.join("m.json"));
     fails_with(&out, &["ragged", "line 3 (data row 2) has 2 columns"]);
 }
 
@@ -218,16 +201,7 @@ fn unparsable_cell_names_line_and_column() {
     let dir = tmp("parse");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2\n3,x7\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "1",
-        "--out",
-        p(&dir.join("m.json")),
-    ]);
+    let out = fit(&data, "1", &dir.join("m.json"));
     fails_with(&out, &["line 2 (data row 1), column 1", "x7"]);
 }
 
@@ -235,16 +209,7 @@ fn unparsable_cell_names_line_and_column() {
 fn k_zero_is_refused() {
     let dir = tmp("k0");
     let data = training_csv(&dir);
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "0",
-        "--out",
-        p(&dir.join("m.json")),
-    ]);
+    let out = fit(&data, "0", &dir.join("m.json"));
     fails_with(&out, &["K = 0", "at least 1"]);
 }
 
@@ -253,16 +218,7 @@ fn fewer_points_than_dimensions_is_refused() {
     let dir = tmp("few");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2,3,4\n5,6,7,9\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "fit",
-        "--data",
-        p(&data),
-        "--k",
-        "1",
-        "--out",
-        p(&dir.join("m.json")),
-    ]);
+    let out = fit(&data, "1", &dir.join("m.json"));
     fails_with(
         &out,
         &["2 points in 4 dimensions", "fewer points than dimensions"],
@@ -274,56 +230,16 @@ fn wrong_query_column_count_is_refused() {
     let dir = tmp("cols");
     let data = training_csv(&dir);
     let model = dir.join("m.json");
-    assert!(
-        lfd(&[
-            "bgmm",
-            "fit",
-            "--data",
-            p(&data),
-            "--k",
-            "2",
-            "--out",
-            p(&model)
-        ])
-        .status
-        .success()
-    );
+    assert!(fit(&data, "2", &model).status.success());
     let q = dir.join("q.csv");
     std::fs::write(&q, "1,2,3\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "predict",
-        "--model",
-        p(&model),
-        "--inputs",
-        "0,1",
-        "--query",
-        p(&q),
-    ]);
+    let out = predict(&model, "0,1", &q);
     fails_with(&out, &["wrong column count", "3 columns", "lists 2"]);
     // An input column that the model does not have.
-    let out = lfd(&[
-        "bgmm",
-        "predict",
-        "--model",
-        p(&model),
-        "--inputs",
-        "0,5",
-        "--query",
-        p(&q),
-    ]);
+    let out = predict(&model, "0,5", &q);
     fails_with(&out, &["input column 5 does not exist"]);
     // A malformed --inputs.
-    let out = lfd(&[
-        "bgmm",
-        "predict",
-        "--model",
-        p(&model),
-        "--inputs",
-        "0;1",
-        "--query",
-        p(&q),
-    ]);
+    let out = predict(&model, "0;1", &q);
     fails_with(&out, &["--inputs", "0..4"]);
 }
 
@@ -332,33 +248,11 @@ fn corrupt_model_is_a_format_error() {
     let dir = tmp("corrupt");
     let data = training_csv(&dir);
     let model = dir.join("m.cbor");
-    assert!(
-        lfd(&[
-            "bgmm",
-            "fit",
-            "--data",
-            p(&data),
-            "--k",
-            "2",
-            "--out",
-            p(&model)
-        ])
-        .status
-        .success()
-    );
+    assert!(fit(&data, "2", &model).status.success());
     let bytes = std::fs::read(&model).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
     let q = dir.join("q.csv");
     std::fs::write(&q, "1,2\n").unwrap();
-    let out = lfd(&[
-        "bgmm",
-        "predict",
-        "--model",
-        p(&model),
-        "--inputs",
-        "0..2",
-        "--query",
-        p(&q),
-    ]);
+    let out = predict(&model, "0..2", &q);
     fails_with(&out, &["corrupt or truncated CBOR model"]);
 }
