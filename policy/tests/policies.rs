@@ -766,24 +766,24 @@ fn zero_experts_and_mismatched_expert_dimensions_are_typed_errors() {
     let target = Gaussian::new(v(&[1.0, 0.0]), DMatrix::identity(2, 2)).unwrap();
     let two = || optimal_control_policy(&point_mass(2), &target, 10, DMatrix::identity(2, 2));
     // Same command dimension, different state dimension.
-    let three_state = LqtPolicy::new(
-        Lqt::solve(
-            &LinearDynamics::new(
-                DMatrix::identity(3, 3),
-                DMatrix::from_row_slice(3, 2, &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0]),
-                None,
-            )
-            .unwrap(),
-            &TrackingCost::final_only(
-                5,
-                DMatrix::identity(3, 3),
-                v(&[0.0; 3]),
-                DMatrix::identity(2, 2),
-            )
-            .unwrap(),
+    // A 5-step final-cost LQT on x' = x + B u (state and command sizes from B's shape).
+    let lqt_with = |b: DMatrix<f64>| {
+        let (n, m) = b.shape();
+        let dynamics = LinearDynamics::new(DMatrix::identity(n, n), b, None).unwrap();
+        let cost = TrackingCost::final_only(
+            5,
+            DMatrix::identity(n, n),
+            DVector::zeros(n),
+            DMatrix::identity(m, m),
         )
-        .unwrap(),
-    );
+        .unwrap();
+        LqtPolicy::new(Lqt::solve(&dynamics, &cost).unwrap())
+    };
+    let three_state = lqt_with(DMatrix::from_row_slice(
+        3,
+        2,
+        &[1.0, 0.0, 0.0, 1.0, 0.0, 0.0],
+    ));
     match ProductPolicy::new(vec![Box::new(two().unwrap()), Box::new(three_state)]) {
         Err(PolicyError::DimensionMismatch {
             expected: 2,
@@ -793,24 +793,7 @@ fn zero_experts_and_mismatched_expert_dimensions_are_typed_errors() {
         other => panic!("mismatched state dims gave {other:?}"),
     }
     // Same state dimension, different command dimension.
-    let one_command = LqtPolicy::new(
-        Lqt::solve(
-            &LinearDynamics::new(
-                DMatrix::identity(2, 2),
-                DMatrix::from_row_slice(2, 1, &[1.0, 1.0]),
-                None,
-            )
-            .unwrap(),
-            &TrackingCost::final_only(
-                5,
-                DMatrix::identity(2, 2),
-                v(&[0.0; 2]),
-                DMatrix::identity(1, 1),
-            )
-            .unwrap(),
-        )
-        .unwrap(),
-    );
+    let one_command = lqt_with(DMatrix::from_row_slice(2, 1, &[1.0, 1.0]));
     match ProductPolicy::new(vec![Box::new(two().unwrap()), Box::new(one_command)]) {
         Err(PolicyError::DimensionMismatch {
             expected: 2,
