@@ -21,10 +21,11 @@
 //!   gravity, Coriolis and joint damping compensation (as in the joint velocity law), plus an
 //!   orientation hold, a light translational damping (zero at rest, so the static force is
 //!   exactly `F`) and a posture term in the null space of `J`, with the exact orthogonal projector
-//!   `N = I - J^+ J` (pseudo-inverse from the SVD): `(J^T)^+ N = 0`, so the posture term adds no
-//!   static force at the tip however far the arm drifts from `q_0` (a damped least squares
-//!   projector `I - J^T (J J^T + lambda^2 I)^-1 J` leaks; with it and the joint damping
-//!   uncompensated, sliding 2 cm/s along +x on the wiping board lost 0.43 N of the pushed force).
+//!   `N = I - J^+ J` (`J^+ = J^T (J J^T)^-1` by Cholesky away from singularities, the SVD near
+//!   them): `(J^T)^+ N = 0`, so the posture term adds no static force at the tip however far
+//!   the arm drifts from `q_0` (a damped least squares projector
+//!   `I - J^T (J J^T + lambda^2 I)^-1 J` leaks; with it and the joint damping uncompensated,
+//!   sliding 2 cm/s along +x on the wiping board lost 0.43 N of the pushed force).
 //!
 //! Non-finite commands are rejected ([`SimError::InvalidCommand`]) and the robot then holds its
 //! posture. `PandaSim` has no global state and is `Send`.
@@ -78,6 +79,10 @@ const KN_FORCE: f64 = 5.0;
 const DN_FORCE: f64 = 1.0;
 /// Singular values of the site Jacobian below this count as zero in the null-space projector.
 const NULL_SPACE_SV_MIN: f64 = 1e-6;
+/// Force mode: the null-space projector is solved through the Cholesky factor of `J J^T` while
+/// every diagonal entry of the factor exceeds this fraction of the largest (condition number of
+/// `J J^T` below about 1e6); otherwise through the SVD.
+const CHOLESKY_RATIO_MIN: f64 = 1e-3;
 
 /// What the arm is asked to do until the next command.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -780,13 +785,25 @@ fn carrier_ids(model: &MjModel) -> Result<(usize, [usize; 2]), SimError> {
     Ok((body, actuators))
 }
 
-/// The orthogonal projector `I - J^+ J` onto the null space of `J` (pseudo-inverse from the
-/// SVD; singular values below [`NULL_SPACE_SV_MIN`] count as zero, so the projector stays exact
-/// near a singularity). A torque `N tau` has `(J^T)^+ N tau = 0`: no static wrench at the tip.
+/// The orthogonal projector `I - J^+ J` onto the null space of `J`. A torque `N tau` has
+/// `(J^T)^+ N tau = 0`: no static wrench at the tip.
+///
+/// This runs at every physics step in force mode. Away from singularities, `J` has full row
+/// rank and `J^+ = J^T (J J^T)^-1`, solved with the Cholesky factor `L` of the (undamped)
+/// `J J^T`; when a diagonal entry of `L` falls below [`CHOLESKY_RATIO_MIN`] times the largest,
+/// `J J^T` is too ill-conditioned for that, and the projector comes from the SVD, whose
+/// singular values below [`NULL_SPACE_SV_MIN`] count as zero, so it stays exact there too.
 fn null_space_projector(jac: &Jac6) -> SMatrix<f64, N_JOINTS, N_JOINTS> {
+    let identity = SMatrix::<f64, N_JOINTS, N_JOINTS>::identity();
+    if let Some(ch) = (jac * jac.transpose()).cholesky() {
+        let l_diag = ch.l_dirty().diagonal();
+        if l_diag.min() > CHOLESKY_RATIO_MIN * l_diag.max() {
+            return identity - jac.transpose() * ch.solve(jac);
+        }
+    }
     let svd = jac.transpose().svd(true, false);
     let u = svd.u.expect("SVD computed with U");
-    let mut null = SMatrix::<f64, N_JOINTS, N_JOINTS>::identity();
+    let mut null = identity;
     for (i, sv) in svd.singular_values.iter().enumerate() {
         if *sv > NULL_SPACE_SV_MIN {
             let col = u.column(i);
