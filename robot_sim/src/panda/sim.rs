@@ -821,3 +821,52 @@ fn dls_solve(jac: &Jac6, task: &SVector<f64, 6>) -> Vec7 {
         None => Vec7::zeros(),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `I - U U^T` over the SVD's left singular vectors of `J^T` above the cut-off: the
+    /// reference projector.
+    fn svd_projector(jac: &Jac6) -> SMatrix<f64, N_JOINTS, N_JOINTS> {
+        let svd = jac.transpose().svd(true, false);
+        let u = svd.u.unwrap();
+        let mut null = SMatrix::<f64, N_JOINTS, N_JOINTS>::identity();
+        for (i, sv) in svd.singular_values.iter().enumerate() {
+            if *sv > NULL_SPACE_SV_MIN {
+                null -= u.column(i) * u.column(i).transpose();
+            }
+        }
+        null
+    }
+
+    fn check_projector(jac: &Jac6, what: &str) {
+        let n = null_space_projector(jac);
+        let reference = svd_projector(jac);
+        assert!(
+            (n - reference).amax() < 1e-9,
+            "{what}: differs from the SVD projector"
+        );
+        assert!((n * n - n).amax() < 1e-9, "{what}: not idempotent");
+        assert!((n - n.transpose()).amax() < 1e-12, "{what}: not symmetric");
+        assert!((jac * n).amax() < 1e-9, "{what}: J N != 0");
+    }
+
+    #[test]
+    fn null_space_projector_is_exact_at_full_rank_and_at_a_singularity() {
+        // A full-rank Jacobian (the Cholesky path).
+        let full =
+            Jac6::from_fn(|i, j| ((i * 7 + j) as f64 * 0.7).sin() + if i == j { 1.0 } else { 0.0 });
+        check_projector(&full, "full rank");
+        // Two equal rows: rank 5, J J^T singular (the SVD path).
+        let mut singular = full;
+        let row = singular.row(0).into_owned();
+        singular.set_row(1, &row);
+        check_projector(&singular, "rank 5");
+        let n = null_space_projector(&singular);
+        assert!(
+            (n.trace() - 2.0).abs() < 1e-9,
+            "rank 5 leaves a 2-D null space"
+        );
+    }
+}
