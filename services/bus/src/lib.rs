@@ -11,7 +11,7 @@
 //!
 //! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only ([`put`], [`decode_sample`]).
 
-use lfd_msg::codec::Validate;
+use lfd_msg::Validate;
 use serde::{Serialize, de::DeserializeOwned};
 use zenoh::Wait;
 use zenoh::qos::CongestionControl;
@@ -31,7 +31,8 @@ pub enum Mode {
 }
 
 impl Mode {
-    fn as_str(self) -> &'static str {
+    /// zenoh's name of the mode.
+    pub fn as_str(self) -> &'static str {
         match self {
             Mode::Peer => "peer",
             Mode::Client => "client",
@@ -43,9 +44,13 @@ impl Mode {
 /// The zenoh flags every lfd binary accepts.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BusArgs {
-    /// zenoh mode.
-    #[arg(long = "zenoh-mode", value_enum, default_value_t = Mode::Peer)]
-    pub mode: Mode,
+    /// zenoh mode (default: the config file's, else peer).
+    #[arg(long = "zenoh-mode", value_enum)]
+    pub mode: Option<Mode>,
+    /// A zenoh JSON5 configuration file; the other flags are applied on top of it. Multicast
+    /// scouting stays off whatever the file says.
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
     /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable). Default: loopback with
     /// an ephemeral port. Give an address other than loopback only on purpose.
     #[arg(long = "listen", value_name = "ENDPOINT")]
@@ -54,17 +59,18 @@ pub struct BusArgs {
     #[arg(long = "connect", value_name = "ENDPOINT")]
     pub connect: Vec<String>,
     /// Prefix of every key expression (several systems can share one network).
-    #[arg(long = "key-prefix", default_value = lfd_msg::keys::DEFAULT_PREFIX)]
+    #[arg(long = "key-prefix", default_value = lfd_msg::topics::DEFAULT_PREFIX)]
     pub prefix: String,
 }
 
 impl Default for BusArgs {
     fn default() -> Self {
         BusArgs {
-            mode: Mode::Peer,
+            mode: None,
+            zenoh_config: None,
             listen: Vec::new(),
             connect: Vec::new(),
-            prefix: lfd_msg::keys::DEFAULT_PREFIX.to_owned(),
+            prefix: lfd_msg::topics::DEFAULT_PREFIX.to_owned(),
         }
     }
 }
@@ -120,9 +126,35 @@ impl BusArgs {
         }
     }
 
-    /// The zenoh configuration these arguments describe.
+    /// The session mode these arguments give (the flag, else the file's, else peer).
+    pub fn effective_mode(&self, config: &zenoh::Config) -> Mode {
+        self.mode.unwrap_or_else(|| {
+            match config
+                .get_json("mode")
+                .ok()
+                .as_deref()
+                .map(|m| m.trim_matches('"'))
+            {
+                Some("client") => Mode::Client,
+                Some("router") => Mode::Router,
+                _ => Mode::Peer,
+            }
+        })
+    }
+
+    /// The zenoh configuration these arguments describe: the `--zenoh-config` file if given
+    /// (else zenoh's defaults), then the flags on top. Without a file, a peer listens on
+    /// loopback only ([`DEFAULT_LISTEN`]); multicast scouting is always off.
     pub fn config(&self) -> Result<zenoh::Config, BusError> {
-        let mut config = zenoh::Config::default();
+        let mut config = match &self.zenoh_config {
+            Some(path) => zenoh::Config::from_file(path).map_err(|e| BusError::Config {
+                what: format!("--zenoh-config {}", path.display()),
+                reason: e.to_string(),
+            })?,
+            None => zenoh::Config::default(),
+        };
+        let mode = self.effective_mode(&config);
+        let from_file = self.zenoh_config.is_some();
         let mut set = |key: &str, value: String| {
             config
                 .insert_json5(key, &value)
@@ -140,20 +172,26 @@ impl BusArgs {
                     .join(",")
             )
         };
-        set("mode", format!("{:?}", self.mode.as_str()))?;
+        set("mode", format!("{:?}", mode.as_str()))?;
         set("scouting/multicast/enabled", "false".into())?;
-        let listen = if self.listen.is_empty() {
-            vec![DEFAULT_LISTEN.to_owned()]
-        } else {
-            self.listen.clone()
-        };
-        // A client does not listen; peers and routers listen where told (loopback by default).
-        if self.mode != Mode::Client {
+        if !self.listen.is_empty() {
+            set("listen/endpoints", json_list(&self.listen))?;
+        } else if !from_file {
+            // A client does not listen; peers and routers listen on loopback by default.
+            let listen = if mode == Mode::Client {
+                Vec::new()
+            } else {
+                vec![DEFAULT_LISTEN.to_owned()]
+            };
             set("listen/endpoints", json_list(&listen))?;
         }
-        set("connect/endpoints", json_list(&self.connect))?;
-        set("transport/link/tx/lease", "1000".into())?;
-        set("transport/link/tx/keep_alive", "4".into())?;
+        if !self.connect.is_empty() || !from_file {
+            set("connect/endpoints", json_list(&self.connect))?;
+        }
+        if !from_file {
+            set("transport/link/tx/lease", "1000".into())?;
+            set("transport/link/tx/keep_alive", "4".into())?;
+        }
         Ok(config)
     }
 }
@@ -161,8 +199,21 @@ impl BusArgs {
 /// Opens a session with these arguments.
 pub fn open(args: &BusArgs) -> Result<zenoh::Session, BusError> {
     let config = args.config()?;
+    let mode = args.effective_mode(&config).as_str();
     zenoh::open(config).wait().map_err(|e| BusError::Open {
-        mode: args.mode.as_str(),
+        mode,
+        listen: args.listen.clone(),
+        connect: args.connect.clone(),
+        reason: e.to_string(),
+    })
+}
+
+/// Opens a session with these arguments, from async code.
+pub async fn open_async(args: &BusArgs) -> Result<zenoh::Session, BusError> {
+    let config = args.config()?;
+    let mode = args.effective_mode(&config).as_str();
+    zenoh::open(config).await.map_err(|e| BusError::Open {
+        mode,
         listen: args.listen.clone(),
         connect: args.connect.clone(),
         reason: e.to_string(),
@@ -171,7 +222,11 @@ pub fn open(args: &BusArgs) -> Result<zenoh::Session, BusError> {
 
 /// Encodes `value` and publishes it on `key`, reliably: when the transmission queue is full
 /// the call waits instead of dropping the message (zenoh's default for `put` is to drop).
-pub fn put<T: Serialize>(session: &zenoh::Session, key: &str, value: &T) -> Result<(), BusError> {
+pub fn put<T: Serialize + Validate>(
+    session: &zenoh::Session,
+    key: &str,
+    value: &T,
+) -> Result<(), BusError> {
     let bytes = lfd_msg::encode(value)?;
     session
         .put(key, bytes)

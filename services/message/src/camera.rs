@@ -1,7 +1,11 @@
 //! Camera frames.
 
-use crate::codec::{CodecError, Validate};
+use crate::codec::{CodecError, Message, Validate, check_key_name};
+use crate::header::Header;
 use serde::{Deserialize, Serialize};
+
+/// Largest accepted width or height (pixels).
+pub const MAX_IMAGE_SIDE_PX: u32 = 4096;
 
 /// Pixel layout of [`Frame::data`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -20,18 +24,17 @@ impl PixelEncoding {
     }
 }
 
-/// One image of one camera.
+/// One image of one camera. `header.seq` counts this camera's frames from 0; `header.stamp_ns`
+/// is the capture time (simulation time in simulation).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Frame {
+    /// Common header.
+    pub header: Header,
     /// Camera name (the MJCF camera name in simulation, a configured name for real cameras).
     pub camera: String,
-    /// Frame counter of this camera, starting at 0.
-    pub seq: u64,
-    /// Capture time in nanoseconds (simulation time in simulation, wall clock otherwise).
-    pub stamp_ns: u64,
-    /// Width in pixels.
+    /// Width in pixels (1 to [`MAX_IMAGE_SIDE_PX`]).
     pub width: u32,
-    /// Height in pixels.
+    /// Height in pixels (1 to [`MAX_IMAGE_SIDE_PX`]).
     pub height: u32,
     /// Pixel layout.
     pub encoding: PixelEncoding,
@@ -41,19 +44,17 @@ pub struct Frame {
 }
 
 impl Frame {
-    /// An RGB8 frame; checks that `data` has `width * height * 3` bytes.
+    /// An RGB8 frame; checks its size and names.
     pub fn rgb8(
+        header: Header,
         camera: impl Into<String>,
-        seq: u64,
-        stamp_ns: u64,
         width: u32,
         height: u32,
         data: Vec<u8>,
     ) -> Result<Self, CodecError> {
         let frame = Frame {
+            header,
             camera: camera.into(),
-            seq,
-            stamp_ns,
             width,
             height,
             encoding: PixelEncoding::Rgb8,
@@ -62,17 +63,31 @@ impl Frame {
         frame.validate()?;
         Ok(frame)
     }
+
+    /// The number of bytes a `width x height` image of `encoding` has, if the size is allowed.
+    pub fn expected_len(width: u32, height: u32, encoding: PixelEncoding) -> Option<usize> {
+        if width == 0 || height == 0 || width > MAX_IMAGE_SIDE_PX || height > MAX_IMAGE_SIDE_PX {
+            return None;
+        }
+        (width as usize)
+            .checked_mul(height as usize)?
+            .checked_mul(encoding.bytes_per_pixel())
+    }
 }
 
 impl Validate for Frame {
     fn validate(&self) -> Result<(), CodecError> {
-        let expected = self.width as usize * self.height as usize * self.encoding.bytes_per_pixel();
-        if self.width == 0 || self.height == 0 {
+        self.header.validate("Frame")?;
+        check_key_name("Frame", "camera", &self.camera)?;
+        let Some(expected) = Frame::expected_len(self.width, self.height, self.encoding) else {
             return Err(CodecError::Invalid {
                 type_name: "Frame",
-                reason: format!("empty image {}x{}", self.width, self.height),
+                reason: format!(
+                    "image size {}x{} is outside 1..={MAX_IMAGE_SIDE_PX} pixels per side",
+                    self.width, self.height
+                ),
             });
-        }
+        };
         if self.data.len() != expected {
             return Err(CodecError::Invalid {
                 type_name: "Frame",
@@ -86,5 +101,12 @@ impl Validate for Frame {
             });
         }
         Ok(())
+    }
+}
+
+impl Message for Frame {
+    const NAME: &'static str = "Frame";
+    fn header(&self) -> &Header {
+        &self.header
     }
 }

@@ -1,8 +1,9 @@
-//! Blob detections and ground truth in pixel coordinates.
+//! Blob detections, the two-camera pixel state, and ground truth in pixel coordinates.
 //!
 //! Pixel coordinates: `u` to the right, `v` down, origin at the centre of the top-left pixel.
 
-use crate::codec::{CodecError, Validate};
+use crate::codec::{CodecError, Message, Validate, check_finite, check_key_name};
+use crate::header::Header;
 use serde::{Deserialize, Serialize};
 
 /// One detected blob.
@@ -22,33 +23,72 @@ pub struct Blob {
     pub partial: bool,
 }
 
-/// What the tracker saw in one frame of one camera. A blob that was not seen is `None`,
-/// never a guess.
+/// What the tracker saw in one frame of one camera. A blob that was not seen is `None` (CBOR
+/// null), never a guess. `header.stamp_ns` is the frame's capture stamp.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BlobObservation {
+    /// Common header (stamp: the frame's).
+    pub header: Header,
     /// Camera name.
     pub camera: String,
-    /// `seq` of the frame this was computed from.
+    /// `header.seq` of the frame this was computed from.
     pub frame_seq: u64,
-    /// `stamp_ns` of that frame.
-    pub stamp_ns: u64,
     /// The red blob (the peg), if seen.
     pub red: Option<Blob>,
     /// The blue blob (the top of the tube), if seen.
     pub blue: Option<Blob>,
 }
 
+/// How one camera's part of the pixel state was obtained.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PixelStatus {
+    /// Measured in the camera's latest frame.
+    Fresh,
+    /// The latest frame had no valid pair of blobs; this is the last fresh value, held.
+    Held,
+    /// No valid value within the hold time (or never).
+    Invalid,
+}
+
+/// One camera's part of the pixel state.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CameraPixels {
+    /// `p_peg - p_hole` in this camera, `[du, dv]` (pixels); `None` when invalid.
+    pub displacement_px: Option<[f64; 2]>,
+    /// Fresh, held or invalid.
+    pub status: PixelStatus,
+    /// Stamp of the frame the value was measured in (nanoseconds, the frames' clock); 0 if never.
+    pub measured_ns: u64,
+}
+
+/// The peg-in-hole state `x = [du_1, dv_1, du_2, dv_2]` (pixels; paper Sec. V-B) from the two
+/// cameras, stamped with the newest frame it includes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PixelState {
+    /// Common header (stamp: the newest frame's).
+    pub header: Header,
+    /// Camera names, in state order.
+    pub cameras: [String; 2],
+    /// Per camera, in the same order.
+    pub pixels: [CameraPixels; 2],
+    /// `[du_1, dv_1, du_2, dv_2]` when both cameras are fresh or held, else `None`.
+    pub x_px: Option<[f64; 4]>,
+}
+
 /// Projected ground-truth pixels of the tracked objects (simulation only).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruthPixels {
+    /// Common header (stamp: the frame's).
+    pub header: Header,
     /// Camera name.
     pub camera: String,
-    /// `seq` of the frame this belongs to.
+    /// `header.seq` of the frame this belongs to.
     pub frame_seq: u64,
-    /// Projection of the red object's centre `[u, v]`.
-    pub red_px: [f64; 2],
-    /// Projection of the blue object's centre `[u, v]`.
-    pub blue_px: [f64; 2],
+    /// Projection of the red object's centre `[u, v]`; `None` when behind the camera.
+    pub red_px: Option<[f64; 2]>,
+    /// Projection of the blue object's centre `[u, v]`; `None` when behind the camera.
+    pub blue_px: Option<[f64; 2]>,
 }
 
 fn check_blob(which: &str, blob: &Option<Blob>) -> Result<(), CodecError> {
@@ -68,25 +108,86 @@ fn check_blob(which: &str, blob: &Option<Blob>) -> Result<(), CodecError> {
 
 impl Validate for BlobObservation {
     fn validate(&self) -> Result<(), CodecError> {
+        self.header.validate("BlobObservation")?;
+        check_key_name("BlobObservation", "camera", &self.camera)?;
         check_blob("red", &self.red)?;
         check_blob("blue", &self.blue)
     }
 }
 
+impl Validate for PixelState {
+    fn validate(&self) -> Result<(), CodecError> {
+        const T: &str = "PixelState";
+        self.header.validate(T)?;
+        for c in &self.cameras {
+            check_key_name(T, "cameras[]", c)?;
+        }
+        for (i, p) in self.pixels.iter().enumerate() {
+            if let Some(d) = &p.displacement_px {
+                check_finite(T, &format!("pixels[{i}].displacement_px"), d)?;
+            }
+            if (p.status == PixelStatus::Invalid) != p.displacement_px.is_none() {
+                return Err(CodecError::Invalid {
+                    type_name: T,
+                    reason: format!(
+                        "pixels[{i}]: status {:?} with displacement {:?} (invalid means no value)",
+                        p.status, p.displacement_px
+                    ),
+                });
+            }
+        }
+        let both = self.pixels.iter().all(|p| p.displacement_px.is_some());
+        match &self.x_px {
+            Some(x) => {
+                check_finite(T, "x_px", x)?;
+                if !both {
+                    return Err(CodecError::Invalid {
+                        type_name: T,
+                        reason: "x_px is set but a camera is invalid".into(),
+                    });
+                }
+            }
+            None if both => {
+                return Err(CodecError::Invalid {
+                    type_name: T,
+                    reason: "both cameras have values but x_px is null".into(),
+                });
+            }
+            None => {}
+        }
+        Ok(())
+    }
+}
+
 impl Validate for GroundTruthPixels {
     fn validate(&self) -> Result<(), CodecError> {
-        if self
-            .red_px
-            .iter()
-            .chain(&self.blue_px)
-            .all(|x| x.is_finite())
-        {
-            Ok(())
-        } else {
-            Err(CodecError::Invalid {
-                type_name: "GroundTruthPixels",
-                reason: "non-finite pixel coordinate".into(),
-            })
+        const T: &str = "GroundTruthPixels";
+        self.header.validate(T)?;
+        check_key_name(T, "camera", &self.camera)?;
+        for (name, p) in [("red_px", &self.red_px), ("blue_px", &self.blue_px)] {
+            if let Some(p) = p {
+                check_finite(T, name, p)?;
+            }
         }
+        Ok(())
+    }
+}
+
+impl Message for BlobObservation {
+    const NAME: &'static str = "BlobObservation";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+}
+impl Message for PixelState {
+    const NAME: &'static str = "PixelState";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+}
+impl Message for GroundTruthPixels {
+    const NAME: &'static str = "GroundTruthPixels";
+    fn header(&self) -> &Header {
+        &self.header
     }
 }

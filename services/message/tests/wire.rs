@@ -1,79 +1,323 @@
-//! Wire-format tests: golden bytes pin the CBOR layout (a change that breaks them is a protocol
-//! migration, made on purpose), round trips hold for arbitrary values, and malformed input is
-//! rejected with an error, never a panic.
+//! Wire-format tests: golden bytes pin the CBOR layout of every message type (a change that
+//! breaks them is a protocol migration, made on purpose, with `SCHEMA_VERSION` bumped), round
+//! trips hold for arbitrary values, and malformed input is rejected with an error, never a
+//! panic.
 
 use lfd_msg::camera::Frame;
-use lfd_msg::vision::{Blob, BlobObservation};
-use lfd_msg::{CodecError, decode, encode};
+use lfd_msg::health::{Health, Rejection, ServiceState};
+use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
+use lfd_msg::sim::{
+    EpisodeAction, EpisodePhase, EpisodeReply, EpisodeRequest, EpisodeStatus, OutcomeClass,
+    SceneTruth, SimClock,
+};
+use lfd_msg::vision::{
+    Blob, BlobObservation, CameraPixels, GroundTruthPixels, PixelState, PixelStatus,
+};
+use lfd_msg::{ClockKind, CodecError, Header, Message, decode, encode};
 use proptest::prelude::*;
+use std::collections::BTreeMap;
 
 fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
-#[test]
-fn frame_golden_bytes() {
-    let frame = Frame::rgb8("c", 1, 2, 1, 1, vec![255, 0, 7]).unwrap();
-    let bytes = encode(&frame).unwrap();
-    // {"camera": "c", "seq": 1, "stamp_ns": 2, "width": 1, "height": 1,
-    //  "encoding": "rgb8", "data": h'ff0007'}
+fn unhex(s: &str) -> Vec<u8> {
+    let s: String = s.split_whitespace().collect();
+    (0..s.len())
+        .step_by(2)
+        .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+        .collect()
+}
+
+fn h() -> Header {
+    Header::new("t", 1, 2, ClockKind::Sim)
+}
+
+/// Encodes `msg`, checks its bytes against `golden`, decodes the golden bytes back to `msg`.
+fn golden<T: Message + PartialEq + std::fmt::Debug>(msg: &T, golden: &str) {
+    let bytes = encode(msg).unwrap();
     assert_eq!(
         hex(&bytes),
-        "a76663616d657261616363736571016873746\
-         16d705f6e7302657769647468016668656967687401\
-         68656e636f64696e67647267623864646174614\
-         3ff0007"
-            .replace(char::is_whitespace, "")
+        golden.split_whitespace().collect::<String>(),
+        "{} bytes changed: a wire-format migration",
+        T::NAME
     );
+    let back: T = decode(&unhex(golden)).unwrap();
+    assert_eq!(&back, msg);
+}
+
+fn blob() -> Blob {
+    Blob {
+        u_px: 1.5,
+        v_px: 2.0,
+        area_px: 10.0,
+        confidence: 1.0,
+        partial: false,
+    }
+}
+
+fn robot_state() -> RobotState {
+    RobotState {
+        header: h(),
+        tick: 3,
+        mode: ControlMode::JointVelocity,
+        q_rad: [0.5; 7],
+        dq_rad_per_sec: [0.0; 7],
+        tau_newton_metres: [1.0; 7],
+        ee_pos_metres: [0.5, 0.0, 0.25],
+        ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+        ee_vel_metres_per_sec: [0.0; 3],
+        ee_angvel_rad_per_sec: [0.0; 3],
+        ee_force_newtons: [0.0, 0.0, 5.0],
+        ee_torque_newton_metres: [0.0; 3],
+        command_clamped: false,
+        torque_saturated: false,
+        at_position_limit: false,
+        watchdog_hold: true,
+    }
+}
+
+fn episode_status() -> EpisodeStatus {
+    EpisodeStatus {
+        header: h(),
+        episode: 1,
+        seed: 7,
+        scene: "peg_in_hole".into(),
+        phase: EpisodePhase::Ended,
+        ticks: 100,
+        time_secs: 2.0,
+        outcome: Some(OutcomeClass::SuccessTouch),
+        reason: "inserted".into(),
+        metrics: BTreeMap::from([("depth_metres".to_owned(), 0.25)]),
+    }
+}
+
+// The golden strings below were produced by this build's encoder and pinned on purpose.
+
+#[test]
+fn header_and_frame_golden_bytes() {
+    let frame = Frame::rgb8(h(), "c", 1, 1, vec![255, 0, 7]).unwrap();
+    golden(&frame, GOLDEN_FRAME);
 }
 
 #[test]
-fn observation_golden_bytes() {
+fn vision_golden_bytes() {
     let obs = BlobObservation {
+        header: h(),
         camera: "c".into(),
         frame_seq: 3,
-        stamp_ns: 4,
-        red: Some(Blob {
-            u_px: 1.5,
-            v_px: 2.0,
-            area_px: 10.0,
-            confidence: 1.0,
-            partial: false,
-        }),
+        red: Some(blob()),
         blue: None,
     };
-    let bytes = encode(&obs).unwrap();
-    let back: BlobObservation = decode(&bytes).unwrap();
-    assert_eq!(back, obs);
-    assert_eq!(
-        hex(&bytes),
-        "a566636\
-         16d6572616163696672616d655f73657103687374616d705f6e730463726564a5647\
-         55f7078f93e0064765f7078f940006761726561\
-         5f7078f949006a636f6e666964656e6365f93c00677061727469616cf464626c7565f6"
-            .replace(char::is_whitespace, "")
-    );
+    golden(&obs, GOLDEN_BLOBS);
+    let state = PixelState {
+        header: h(),
+        cameras: ["a".into(), "b".into()],
+        pixels: [
+            CameraPixels {
+                displacement_px: Some([1.0, -2.0]),
+                status: PixelStatus::Fresh,
+                measured_ns: 2,
+            },
+            CameraPixels {
+                displacement_px: Some([0.5, 0.0]),
+                status: PixelStatus::Held,
+                measured_ns: 1,
+            },
+        ],
+        x_px: Some([1.0, -2.0, 0.5, 0.0]),
+    };
+    golden(&state, GOLDEN_PIXEL_STATE);
+    let truth = GroundTruthPixels {
+        header: h(),
+        camera: "c".into(),
+        frame_seq: 3,
+        red_px: Some([1.0, 2.0]),
+        blue_px: None,
+    };
+    golden(&truth, GOLDEN_GROUND_TRUTH);
 }
 
 #[test]
-fn observations_without_the_partial_field_still_decode() {
-    // Bytes of the first wire version, before `Blob::partial` existed.
-    let old = "a56663616d6572616163696672616d655f73657103687374616d705f6e730463726564a4647\
-               55f7078f93e0064765f7078f940006761726561\
-               5f7078f949006a636f6e666964656e6365f93c0064626c7565f6"
-        .replace(char::is_whitespace, "");
-    let bytes: Vec<u8> = (0..old.len())
-        .step_by(2)
-        .map(|i| u8::from_str_radix(&old[i..i + 2], 16).unwrap())
-        .collect();
-    let obs: BlobObservation = decode(&bytes).unwrap();
-    let red = obs.red.unwrap();
-    assert_eq!((red.u_px, red.partial), (1.5, false));
+fn robot_golden_bytes() {
+    golden(&robot_state(), GOLDEN_ROBOT_STATE);
+    let cmd = RobotCommand {
+        header: h(),
+        tick: 3,
+        mode: ControlMode::CartesianVelocity,
+        values: vec![0.0, 0.5, -1.0],
+    };
+    golden(&cmd, GOLDEN_COMMAND);
+    golden(&RobotCommand::hold(h(), 4), GOLDEN_HOLD);
+}
+
+#[test]
+fn sim_golden_bytes() {
+    let clock = SimClock {
+        header: h(),
+        episode: 1,
+        tick: 3,
+        episode_time_ns: 60_000_000,
+        lockstep: true,
+        control_period_ns: 20_000_000,
+        camera_period_ns: 20_000_000,
+    };
+    golden(&clock, GOLDEN_CLOCK);
+    let truth = SceneTruth {
+        header: h(),
+        scene: "wiping".into(),
+        episode: 1,
+        tick: 3,
+        arm_collision: false,
+        rim_pos_metres: None,
+        rim_axis: None,
+        receptacle_pos_metres: None,
+        receptacle_quat_wxyz: None,
+        carrier_pos_metres: None,
+        peg_marker_metres: None,
+        tube_top_metres: None,
+        peg_touches_receptacle: None,
+        board_normal_force_newtons: Some(5.0),
+    };
+    golden(&truth, GOLDEN_TRUTH);
+    golden(&episode_status(), GOLDEN_EPISODE);
+    let mut req = EpisodeRequest::new(h(), EpisodeAction::Push);
+    req.force_newtons = Some([30.0, 0.0, 0.0]);
+    req.duration_secs = Some(0.25);
+    golden(&req, GOLDEN_REQUEST);
+    let reply = EpisodeReply {
+        header: h(),
+        status: episode_status(),
+    };
+    golden(&reply, GOLDEN_REPLY);
+}
+
+#[test]
+fn health_golden_bytes() {
+    let health = Health {
+        header: h(),
+        service: "sim".into(),
+        state: ServiceState::Running,
+        uptime_secs: 1.5,
+        received: 10,
+        rejected: 1,
+        published: 20,
+        rejected_by_key: BTreeMap::from([("lfd/robot/command".to_owned(), 1)]),
+        recent_rejections: vec![Rejection {
+            key: "lfd/robot/command".into(),
+            reason: "NaN".into(),
+            wall_ns: 5,
+        }],
+        counters: BTreeMap::from([("ticks".to_owned(), 100.0)]),
+    };
+    golden(&health, GOLDEN_HEALTH);
+}
+
+#[test]
+fn crafted_huge_frame_is_an_error_not_a_panic() {
+    // A 74-byte frame claiming u32::MAX x u32::MAX pixels used to overflow `w * h * 3`.
+    let mut frame = Frame::rgb8(h(), "c", 1, 1, vec![1, 2, 3]).unwrap();
+    frame.width = u32::MAX;
+    frame.height = u32::MAX;
+    let bytes = serde_cbor::to_vec(&frame).unwrap();
+    let err = decode::<Frame>(&bytes).unwrap_err();
+    assert!(err.to_string().contains("outside 1..=4096"), "{err}");
+    // and it cannot be sent either
+    assert!(encode(&frame).is_err());
+}
+
+#[test]
+fn another_schema_version_is_refused_by_name() {
+    let mut state = robot_state();
+    state.header.schema = 99;
+    let bytes = serde_cbor::to_vec(&state).unwrap();
+    let err = decode::<RobotState>(&bytes).unwrap_err();
+    assert!(
+        matches!(err, CodecError::Version { found: 99, .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("version 99"), "{err}");
+}
+
+#[test]
+fn commands_of_the_wrong_length_or_not_finite_are_invalid() {
+    let mut cmd = RobotCommand {
+        header: h(),
+        tick: 0,
+        mode: ControlMode::JointVelocity,
+        values: vec![0.0; 3],
+    };
+    let err = encode(&cmd).unwrap_err().to_string();
+    assert!(err.contains("joint_velocity takes 7 values"), "{err}");
+    cmd.values = vec![0.0, 0.0, 0.0, f64::NAN, 0.0, 0.0, 0.0];
+    let bytes = serde_cbor::to_vec(&cmd).unwrap();
+    let err = decode::<RobotCommand>(&bytes).unwrap_err().to_string();
+    assert!(err.contains("values[3] is NaN"), "{err}");
+    cmd.values = vec![f64::INFINITY; 7];
+    assert!(encode(&cmd).is_err());
+}
+
+#[test]
+fn non_finite_states_and_bad_names_are_invalid() {
+    let mut state = robot_state();
+    state.q_rad[2] = f64::NAN;
+    assert!(encode(&state).unwrap_err().to_string().contains("q_rad[2]"));
+    let mut state = robot_state();
+    state.ee_quat_wxyz = [2.0, 0.0, 0.0, 0.0];
+    assert!(encode(&state).is_err());
+    let mut state = robot_state();
+    state.header.source = "a/b".into();
+    assert!(encode(&state).is_err());
+    let obs = BlobObservation {
+        header: h(),
+        camera: "c*".into(),
+        frame_seq: 0,
+        red: None,
+        blue: None,
+    };
+    assert!(encode(&obs).is_err());
+}
+
+#[test]
+fn pixel_states_must_be_consistent() {
+    let invalid = CameraPixels {
+        displacement_px: None,
+        status: PixelStatus::Invalid,
+        measured_ns: 0,
+    };
+    let mut state = PixelState {
+        header: h(),
+        cameras: ["a".into(), "b".into()],
+        pixels: [invalid, invalid],
+        x_px: None,
+    };
+    assert!(encode(&state).is_ok());
+    state.x_px = Some([0.0; 4]);
+    assert!(encode(&state).is_err(), "x without both cameras");
+    state.x_px = None;
+    state.pixels[0].status = PixelStatus::Fresh;
+    assert!(encode(&state).is_err(), "fresh without a value");
+}
+
+#[test]
+fn episode_requests_need_their_fields() {
+    let req = EpisodeRequest::new(h(), EpisodeAction::Reset);
+    assert!(encode(&req).unwrap_err().to_string().contains("seed"));
+    let mut push = EpisodeRequest::new(h(), EpisodeAction::Push);
+    push.force_newtons = Some([1.0, 0.0, 0.0]);
+    push.duration_secs = Some(-1.0);
+    assert!(encode(&push).is_err());
+    let mut reset = EpisodeRequest::new(h(), EpisodeAction::Reset);
+    reset.seed = Some(3);
+    assert!(encode(&reset).is_ok());
+    let mut status = episode_status();
+    status.outcome = None;
+    assert!(encode(&status).is_err(), "ended without an outcome");
 }
 
 #[test]
 fn rejects_malformed_truncated_trailing_and_wrong_type() {
-    let frame = Frame::rgb8("cam1", 1, 2, 2, 2, vec![9; 12]).unwrap();
+    let frame = Frame::rgb8(h(), "cam1", 2, 2, vec![9; 12]).unwrap();
     let bytes = encode(&frame).unwrap();
     for bad in [&bytes[..bytes.len() - 3], &[][..], &[0xff, 0x00, 0x13][..]] {
         assert!(matches!(
@@ -87,63 +331,155 @@ fn rejects_malformed_truncated_trailing_and_wrong_type() {
         decode::<Frame>(&trailing),
         Err(CodecError::Decode { .. })
     ));
+    // A message of another type.
     assert!(matches!(
         decode::<BlobObservation>(&bytes),
         Err(CodecError::Decode { .. })
     ));
+    assert!(decode::<RobotCommand>(&encode(&robot_state()).unwrap()).is_err());
 }
 
 #[test]
 fn rejects_frames_whose_size_does_not_match() {
-    let mut frame = Frame::rgb8("cam1", 1, 2, 2, 2, vec![9; 12]).unwrap();
+    let mut frame = Frame::rgb8(h(), "cam1", 2, 2, vec![9; 12]).unwrap();
     frame.data.pop();
-    let bytes = encode(&frame).unwrap();
+    let bytes = serde_cbor::to_vec(&frame).unwrap();
     let err = decode::<Frame>(&bytes).unwrap_err();
     assert!(err.to_string().contains("needs 12 bytes, got 11"), "{err}");
-    assert!(Frame::rgb8("c", 0, 0, 0, 4, vec![]).is_err());
-}
-
-#[test]
-fn rejects_non_finite_blobs() {
-    let obs = BlobObservation {
-        camera: "c".into(),
-        frame_seq: 0,
-        stamp_ns: 0,
-        red: Some(Blob {
-            u_px: f64::NAN,
-            v_px: 0.0,
-            area_px: 1.0,
-            confidence: 0.5,
-            partial: false,
-        }),
-        blue: None,
-    };
-    let err = decode::<BlobObservation>(&encode(&obs).unwrap()).unwrap_err();
-    assert!(err.to_string().contains("red blob"), "{err}");
+    assert!(Frame::rgb8(h(), "c", 0, 4, vec![]).is_err());
 }
 
 proptest! {
     #[test]
     fn frame_round_trip(camera in "[a-z0-9_]{1,12}", seq: u64, stamp: u64,
                         w in 1u32..8, h in 1u32..8, fill: u8) {
-        let frame = Frame::rgb8(camera, seq, stamp, w, h, vec![fill; (w * h * 3) as usize]).unwrap();
+        let header = Header::new("cam", seq, stamp, ClockKind::Wall);
+        let frame = Frame::rgb8(header, camera, w, h, vec![fill; (w * h * 3) as usize]).unwrap();
         let back: Frame = decode(&encode(&frame).unwrap()).unwrap();
         prop_assert_eq!(back, frame);
+    }
+
+    #[test]
+    fn command_round_trip(tick: u64, v in proptest::collection::vec(-1e3f64..1e3, 3)) {
+        let cmd = RobotCommand { header: h(), tick, mode: ControlMode::CartesianForce, values: v };
+        let back: RobotCommand = decode(&encode(&cmd).unwrap()).unwrap();
+        prop_assert_eq!(back, cmd);
+    }
+
+    #[test]
+    fn state_round_trip(q in proptest::array::uniform7(-3f64..3.0), tick: u64) {
+        let mut s = robot_state();
+        s.q_rad = q;
+        s.tick = tick;
+        let back: RobotState = decode(&encode(&s).unwrap()).unwrap();
+        prop_assert_eq!(back, s);
     }
 
     #[test]
     fn observation_round_trip(u in -1e4f64..1e4, v in -1e4f64..1e4, a in 0f64..1e5,
                               c in 0f64..=1.0, seen: bool) {
         let blob = Blob { u_px: u, v_px: v, area_px: a, confidence: c, partial: !seen };
-        let obs = BlobObservation { camera: "cam2".into(), frame_seq: 1, stamp_ns: 2,
+        let obs = BlobObservation { header: h(), camera: "cam2".into(), frame_seq: 1,
                                     red: seen.then_some(blob), blue: Some(blob) };
         let back: BlobObservation = decode(&encode(&obs).unwrap()).unwrap();
         prop_assert_eq!(back, obs);
     }
 
     #[test]
-    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..64)) {
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..256)) {
         let _ = decode::<Frame>(&bytes);
         let _ = decode::<BlobObservation>(&bytes);
+        let _ = decode::<RobotState>(&bytes);
+        let _ = decode::<RobotCommand>(&bytes);
+        let _ = decode::<EpisodeRequest>(&bytes);
+        let _ = decode::<Health>(&bytes);
+    }
+
+    #[test]
+    fn mutated_messages_never_panic(i in 0usize..400, b: u8) {
+        let mut bytes = encode(&robot_state()).unwrap();
+        let i = i % bytes.len();
+        bytes[i] = b;
+        let _ = decode::<RobotState>(&bytes);
+        let mut bytes = encode(&episode_status()).unwrap();
+        let i = i % bytes.len();
+        bytes[i] = b;
+        let _ = decode::<EpisodeStatus>(&bytes);
     }
 }
+
+const GOLDEN_FRAME: &str = "
+    a666686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d6663616d657261616365776964746801666865696768740168656e636f64696e6764726762
+    38646461746143ff0007";
+const GOLDEN_BLOBS: &str = "
+    a566686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d6663616d6572616163696672616d655f7365710363726564a564755f7078f93e0064765f70
+    78f9400067617265615f7078f949006a636f6e666964656e6365f93c00677061727469616cf464626c7565f6";
+const GOLDEN_PIXEL_STATE: &str = "
+    a466686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d6763616d65726173826161616266706978656c7382a36f646973706c6163656d656e745f70
+    7882f93c00f9c000667374617475736566726573686b6d656173757265645f6e7302a36f646973706c616365
+    6d656e745f707882f93800f90000667374617475736468656c646b6d656173757265645f6e730164785f7078
+    84f93c00f9c000f93800f90000";
+const GOLDEN_GROUND_TRUTH: &str = "
+    a566686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d6663616d6572616163696672616d655f73657103667265645f707882f93c00f9400067626c
+    75655f7078f6";
+const GOLDEN_ROBOT_STATE: &str = "
+    b066686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d647469636b03646d6f64656e6a6f696e745f76656c6f6369747965715f72616487f93800f9
+    3800f93800f93800f93800f93800f938006e64715f7261645f7065725f73656387f90000f90000f90000f900
+    00f90000f90000f90000717461755f6e6577746f6e5f6d657472657387f93c00f93c00f93c00f93c00f93c00
+    f93c00f93c006d65655f706f735f6d657472657383f93800f90000f934006c65655f717561745f7778797a84
+    f93c00f90000f90000f900007565655f76656c5f6d65747265735f7065725f73656383f90000f90000f90000
+    7565655f616e6776656c5f7261645f7065725f73656383f90000f90000f900007065655f666f7263655f6e65
+    77746f6e7383f90000f90000f945007765655f746f727175655f6e6577746f6e5f6d657472657383f90000f9
+    0000f900006f636f6d6d616e645f636c616d706564f470746f727175655f736174757261746564f47161745f
+    706f736974696f6e5f6c696d6974f46d7761746368646f675f686f6c64f5";
+const GOLDEN_COMMAND: &str = "
+    a466686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d647469636b03646d6f64657263617274657369616e5f76656c6f636974796676616c756573
+    83f90000f93800f9bc00";
+const GOLDEN_HOLD: &str = "
+    a466686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d647469636b04646d6f646564686f6c646676616c75657380";
+const GOLDEN_CLOCK: &str = "
+    a766686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d67657069736f646501647469636b036f657069736f64655f74696d655f6e731a0393870068
+    6c6f636b73746570f571636f6e74726f6c5f706572696f645f6e731a01312d007063616d6572615f70657269
+    6f645f6e731a01312d00";
+const GOLDEN_TRUTH: &str = "
+    ae66686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d657363656e6566776970696e6767657069736f646501647469636b036d61726d5f636f6c6c
+    6973696f6ef46e72696d5f706f735f6d6574726573f66872696d5f61786973f67572656365707461636c655f
+    706f735f6d6574726573f67472656365707461636c655f717561745f7778797af672636172726965725f706f
+    735f6d6574726573f6717065675f6d61726b65725f6d6574726573f66f747562655f746f705f6d6574726573
+    f6767065675f746f75636865735f72656365707461636c65f6781a626f6172645f6e6f726d616c5f666f7263
+    655f6e6577746f6e73f94500";
+const GOLDEN_EPISODE: &str = "
+    aa66686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d67657069736f646501647365656407657363656e656b7065675f696e5f686f6c6565706861
+    736565656e646564657469636b7318646974696d655f73656373f94000676f7574636f6d656d737563636573
+    735f746f75636866726561736f6e68696e736572746564676d657472696373a16c64657074685f6d65747265
+    73f93400";
+const GOLDEN_REQUEST: &str = "
+    a966686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d66616374696f6e64707573686473656564f66b706f73747572655f726164f66f74696d655f
+    6c696d69745f73656373f6707461726765745f78795f6d6574726573f66d666f7263655f6e6577746f6e7383
+    f94f80f90000f9000074746f727175655f6e6577746f6e5f6d6574726573f66d6475726174696f6e5f736563
+    73f93400";
+const GOLDEN_REPLY: &str = "
+    a266686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d66737461747573aa66686561646572a566736368656d610166736f75726365617463736571
+    01687374616d705f6e730265636c6f636b6373696d67657069736f646501647365656407657363656e656b70
+    65675f696e5f686f6c6565706861736565656e646564657469636b7318646974696d655f73656373f9400067
+    6f7574636f6d656d737563636573735f746f75636866726561736f6e68696e736572746564676d6574726963
+    73a16c64657074685f6d6574726573f93400";
+const GOLDEN_HEALTH: &str = "
+    aa66686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d67736572766963656373696d6573746174656772756e6e696e676b757074696d655f736563
+    73f93e006872656365697665640a6872656a656374656401697075626c6973686564146f72656a6563746564
+    5f62795f6b6579a1716c66642f726f626f742f636f6d6d616e640171726563656e745f72656a656374696f6e
+    7381a3636b6579716c66642f726f626f742f636f6d6d616e6466726561736f6e634e614e6777616c6c5f6e73
+    0568636f756e74657273a1657469636b73f95640";

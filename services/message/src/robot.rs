@@ -1,0 +1,186 @@
+//! The robot's state and the commands that drive it: what a real Panda driver publishes and
+//! accepts, so the simulator and a real robot are interchangeable.
+//!
+//! Frames: `world` is the robot base frame (z up). Joint order: joint 1 (base) to joint 7.
+
+use crate::codec::{CodecError, Message, Validate, check_finite};
+use crate::header::Header;
+use serde::{Deserialize, Serialize};
+
+/// Number of arm joints.
+pub const N_JOINTS: usize = 7;
+
+/// A control mode of the arm, with the length and unit of its command values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControlMode {
+    /// Hold the current posture (no values). The safe command.
+    Hold,
+    /// Joint velocities, 7 values (radians per second).
+    JointVelocity,
+    /// Peg-tip linear velocity in the world frame, 3 values (metres per second); the
+    /// orientation is held.
+    CartesianVelocity,
+    /// Force at the peg tip in the world frame, 3 values (newtons); gravity and Coriolis are
+    /// compensated, the orientation is held.
+    CartesianForce,
+}
+
+impl ControlMode {
+    /// Number of command values.
+    pub fn len(self) -> usize {
+        match self {
+            ControlMode::Hold => 0,
+            ControlMode::JointVelocity => N_JOINTS,
+            ControlMode::CartesianVelocity | ControlMode::CartesianForce => 3,
+        }
+    }
+
+    /// Whether the mode takes no values (only [`ControlMode::Hold`]).
+    pub fn is_empty(self) -> bool {
+        self.len() == 0
+    }
+
+    /// The wire name (`joint_velocity`, ...).
+    pub fn name(self) -> &'static str {
+        match self {
+            ControlMode::Hold => "hold",
+            ControlMode::JointVelocity => "joint_velocity",
+            ControlMode::CartesianVelocity => "cartesian_velocity",
+            ControlMode::CartesianForce => "cartesian_force",
+        }
+    }
+
+    /// Unit of the values.
+    pub fn unit(self) -> &'static str {
+        match self {
+            ControlMode::Hold => "-",
+            ControlMode::JointVelocity => "rad/s",
+            ControlMode::CartesianVelocity => "m/s",
+            ControlMode::CartesianForce => "N",
+        }
+    }
+}
+
+/// The arm's state at one control tick.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotState {
+    /// Common header (stamp: when the state was measured).
+    pub header: Header,
+    /// Control tick of the driver: +1 per published state, from 0 at the driver's start (the
+    /// simulator also restarts it at 0 with each episode). Commands answer a tick.
+    pub tick: u64,
+    /// The mode of the command being applied.
+    pub mode: ControlMode,
+    /// Joint positions (radians).
+    pub q_rad: [f64; N_JOINTS],
+    /// Joint velocities (radians per second).
+    pub dq_rad_per_sec: [f64; N_JOINTS],
+    /// Motor torques applied over the last physics step (newton metres).
+    pub tau_newton_metres: [f64; N_JOINTS],
+    /// Peg-tip (end-effector) position, world frame (metres).
+    pub ee_pos_metres: [f64; 3],
+    /// Peg-tip orientation, world from end-effector, unit quaternion `w, x, y, z`.
+    pub ee_quat_wxyz: [f64; 4],
+    /// Peg-tip linear velocity, world frame (metres per second).
+    pub ee_vel_metres_per_sec: [f64; 3],
+    /// Peg-tip angular velocity, world frame (radians per second).
+    pub ee_angvel_rad_per_sec: [f64; 3],
+    /// External force at the tip, world frame (newtons): the force the environment exerts on
+    /// the robot (pressing down on a table reads `+z`).
+    pub ee_force_newtons: [f64; 3],
+    /// External torque about the tip, world frame (newton metres), same convention.
+    pub ee_torque_newton_metres: [f64; 3],
+    /// The last command was clamped to a velocity, acceleration or force limit.
+    pub command_clamped: bool,
+    /// A motor torque was clamped to its limit during the last tick.
+    pub torque_saturated: bool,
+    /// A joint was held at its position limit during the last tick.
+    pub at_position_limit: bool,
+    /// The arm is holding because no valid command arrived in time (watchdog or lockstep
+    /// timeout), not because it was asked to.
+    pub watchdog_hold: bool,
+}
+
+/// A command to the arm, valid until the next one (or until the driver's watchdog expires).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotCommand {
+    /// Common header (stamp: when the command was computed; `clock` of the state it answers).
+    pub header: Header,
+    /// The [`RobotState::tick`] this command answers. In lockstep the simulator applies a
+    /// command only to the tick it names; in real time it is informative (latency).
+    pub tick: u64,
+    /// Control mode.
+    pub mode: ControlMode,
+    /// Values in the mode's unit; exactly [`ControlMode::len`] of them, all finite.
+    pub values: Vec<f64>,
+}
+
+impl RobotCommand {
+    /// The safe command ([`ControlMode::Hold`]) for `tick`.
+    pub fn hold(header: Header, tick: u64) -> Self {
+        RobotCommand {
+            header,
+            tick,
+            mode: ControlMode::Hold,
+            values: Vec::new(),
+        }
+    }
+}
+
+impl Validate for RobotState {
+    fn validate(&self) -> Result<(), CodecError> {
+        const T: &str = "RobotState";
+        self.header.validate(T)?;
+        check_finite(T, "q_rad", &self.q_rad)?;
+        check_finite(T, "dq_rad_per_sec", &self.dq_rad_per_sec)?;
+        check_finite(T, "tau_newton_metres", &self.tau_newton_metres)?;
+        check_finite(T, "ee_pos_metres", &self.ee_pos_metres)?;
+        check_finite(T, "ee_quat_wxyz", &self.ee_quat_wxyz)?;
+        check_finite(T, "ee_vel_metres_per_sec", &self.ee_vel_metres_per_sec)?;
+        check_finite(T, "ee_angvel_rad_per_sec", &self.ee_angvel_rad_per_sec)?;
+        check_finite(T, "ee_force_newtons", &self.ee_force_newtons)?;
+        check_finite(T, "ee_torque_newton_metres", &self.ee_torque_newton_metres)?;
+        let norm = self.ee_quat_wxyz.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if (norm - 1.0).abs() > 1e-3 {
+            return Err(CodecError::Invalid {
+                type_name: T,
+                reason: format!("ee_quat_wxyz has norm {norm}, not a unit quaternion"),
+            });
+        }
+        Ok(())
+    }
+}
+
+impl Validate for RobotCommand {
+    fn validate(&self) -> Result<(), CodecError> {
+        const T: &str = "RobotCommand";
+        self.header.validate(T)?;
+        if self.values.len() != self.mode.len() {
+            return Err(CodecError::Invalid {
+                type_name: T,
+                reason: format!(
+                    "mode {} takes {} values ({}), got {}",
+                    self.mode.name(),
+                    self.mode.len(),
+                    self.mode.unit(),
+                    self.values.len()
+                ),
+            });
+        }
+        check_finite(T, "values", &self.values)
+    }
+}
+
+impl Message for RobotState {
+    const NAME: &'static str = "RobotState";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+}
+impl Message for RobotCommand {
+    const NAME: &'static str = "RobotCommand";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+}

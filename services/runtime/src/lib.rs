@@ -1,0 +1,676 @@
+//! # lfd_service: the one shape of every lfd service
+//!
+//! Every service binary (`lfd-sim`, `lfd-vision`, `lfd-expert`, ...) flattens [`ServiceArgs`]
+//! into its clap arguments and starts with [`Service::start`], which
+//!
+//! - sets up structured logs ([`init_logging`]: `text` or `json` lines on stderr, level from
+//!   `--log-level` or `RUST_LOG`);
+//! - opens the zenoh session from the common flags ([`lfd_bus::BusArgs`], including
+//!   `--zenoh-config FILE`, a zenoh JSON5 file with the flags applied on top);
+//! - declares the liveliness token `PREFIX/alive/NAME`, so that supervisors see the service
+//!   appear and disappear (a killed process's token vanishes within milliseconds, a frozen
+//!   one's after the transport lease);
+//! - publishes a [`lfd_msg::health::Health`] message on `PREFIX/health/NAME` every
+//!   `--health-period-ms` (messages received, rejected with the reason, published, and the
+//!   service's own counters), and once more when it stops;
+//! - turns SIGINT and SIGTERM into a shutdown request ([`Service::shutdown_requested`]);
+//!   [`Service::stop`] publishes the last health message, withdraws the token and closes the
+//!   session, so nothing is left half-sent.
+//!
+//! Typed endpoints ([`Service::publisher`], [`Service::subscriber`]) take a
+//! [`lfd_msg::topics::Topic`]: the key comes from the contract, the QoS from the topic, every
+//! outgoing message is validated and counted, and every incoming one is decoded and validated;
+//! a message that fails is counted as rejected with its reason (and logged), never passed on.
+//! The maths and the simulation stay out of this crate: services wrap libraries.
+
+use anyhow::{Context, Result, anyhow};
+use lfd_bus::BusArgs;
+use lfd_msg::health::{Health, Rejection, ServiceState, clip_reason};
+use lfd_msg::topics::{self, Qos, Topic};
+use lfd_msg::{ClockKind, Header, Message, wall_clock_ns};
+use std::collections::{BTreeMap, VecDeque};
+use std::marker::PhantomData;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::sync::watch;
+use zenoh::handlers::{FifoChannelHandler, RingChannelHandler};
+use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::Sample;
+
+pub use lfd_bus;
+pub use lfd_msg;
+pub use tracing;
+pub use zenoh;
+
+/// Log line format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines with `key=value` fields.
+    Text,
+    /// One JSON object per line (timestamp, level, target, message, fields).
+    Json,
+}
+
+/// The flags every service accepts.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServiceArgs {
+    /// zenoh session flags.
+    #[command(flatten)]
+    pub bus: BusArgs,
+    /// Name of this service instance (its health and liveliness keys); default: the service's.
+    #[arg(long = "name")]
+    pub name: Option<String>,
+    /// Log format on stderr.
+    #[arg(long = "log-format", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+    /// Log level (`error`, `warn`, `info`, `debug`, `trace`); `RUST_LOG` overrides it.
+    #[arg(long = "log-level", default_value = "info")]
+    pub log_level: String,
+    /// Period of the health messages (milliseconds).
+    #[arg(long = "health-period-ms", default_value_t = 1000)]
+    pub health_period_ms: u64,
+}
+
+impl ServiceArgs {
+    /// Arguments for tests and embedded use: peer mode on loopback.
+    pub fn loopback(listen: &[&str], connect: &[&str]) -> Self {
+        ServiceArgs {
+            bus: BusArgs::loopback(listen, connect),
+            name: None,
+            log_format: LogFormat::Text,
+            log_level: "info".into(),
+            health_period_ms: 1000,
+        }
+    }
+}
+
+/// Sets up the global logger once (later calls do nothing).
+pub fn init_logging(format: LogFormat, level: &str) {
+    use tracing_subscriber::EnvFilter;
+    // zenoh logs a lot at info; keep its noise at warn unless asked for.
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new(format!("{level},zenoh=warn,zenoh_transport=warn")));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false);
+    let _ = match format {
+        LogFormat::Text => builder.with_ansi(false).try_init(),
+        LogFormat::Json => builder.json().flatten_event(true).try_init(),
+    };
+}
+
+#[derive(Debug)]
+struct HealthState {
+    state: ServiceState,
+    received: u64,
+    rejected: u64,
+    published: u64,
+    rejected_by_key: BTreeMap<String, u64>,
+    recent: VecDeque<Rejection>,
+    counters: BTreeMap<String, f64>,
+}
+
+/// The counters behind a service's health messages, shared by its endpoints.
+#[derive(Debug, Clone)]
+pub struct HealthCounters {
+    inner: Arc<Mutex<HealthState>>,
+    started: Instant,
+}
+
+impl HealthCounters {
+    fn new() -> Self {
+        HealthCounters {
+            inner: Arc::new(Mutex::new(HealthState {
+                state: ServiceState::Starting,
+                received: 0,
+                rejected: 0,
+                published: 0,
+                rejected_by_key: BTreeMap::new(),
+                recent: VecDeque::new(),
+                counters: BTreeMap::new(),
+            })),
+            started: Instant::now(),
+        }
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, HealthState> {
+        // A panicking holder cannot leave the counters inconsistent: keep using them.
+        self.inner.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// One accepted message.
+    pub fn received(&self) {
+        self.lock().received += 1;
+    }
+
+    /// One published message.
+    pub fn published(&self) {
+        self.lock().published += 1;
+    }
+
+    /// One rejected input on `key`, with the reason (also logged as a warning).
+    pub fn reject(&self, key: &str, reason: &str) {
+        tracing::warn!(key, reason, "rejected");
+        let mut h = self.lock();
+        h.rejected += 1;
+        let n = h.rejected_by_key.len();
+        // Bound the map: a flood of distinct keys is folded into one entry.
+        let slot = if n < lfd_msg::health::MAX_COUNTERS - 1 || h.rejected_by_key.contains_key(key) {
+            key.to_owned()
+        } else {
+            "(other keys)".to_owned()
+        };
+        *h.rejected_by_key.entry(slot).or_insert(0) += 1;
+        if h.recent.len() == lfd_msg::health::MAX_RECENT_REJECTIONS {
+            h.recent.pop_front();
+        }
+        h.recent.push_back(Rejection {
+            key: clip_reason(key),
+            reason: clip_reason(reason),
+            wall_ns: wall_clock_ns(),
+        });
+    }
+
+    /// Sets a service-specific counter or gauge.
+    pub fn set(&self, name: &str, value: f64) {
+        let mut h = self.lock();
+        if h.counters.len() < lfd_msg::health::MAX_COUNTERS || h.counters.contains_key(name) {
+            h.counters
+                .insert(name.to_owned(), if value.is_finite() { value } else { 0.0 });
+        }
+    }
+
+    /// Adds `by` to a service-specific counter.
+    pub fn add(&self, name: &str, by: f64) {
+        let mut h = self.lock();
+        if h.counters.len() < lfd_msg::health::MAX_COUNTERS || h.counters.contains_key(name) {
+            *h.counters.entry(name.to_owned()).or_insert(0.0) += by;
+        }
+    }
+
+    /// Sets the life-cycle state.
+    pub fn set_state(&self, state: ServiceState) {
+        self.lock().state = state;
+    }
+
+    /// Messages rejected so far.
+    pub fn rejected_count(&self) -> u64 {
+        self.lock().rejected
+    }
+
+    /// The health message for `service` now.
+    pub fn snapshot(&self, header: Header, service: &str) -> Health {
+        let h = self.lock();
+        Health {
+            header,
+            service: service.to_owned(),
+            state: h.state,
+            uptime_secs: self.started.elapsed().as_secs_f64(),
+            received: h.received,
+            rejected: h.rejected,
+            published: h.published,
+            rejected_by_key: h.rejected_by_key.clone(),
+            recent_rejections: h.recent.iter().cloned().collect(),
+            counters: h.counters.clone(),
+        }
+    }
+}
+
+/// A running service: its session, health, liveliness token and shutdown signal.
+#[derive(Debug)]
+pub struct Service {
+    name: String,
+    prefix: String,
+    session: zenoh::Session,
+    health: HealthCounters,
+    health_pub: Publisher<Health>,
+    health_task: tokio::task::JoinHandle<()>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    shutdown: watch::Receiver<bool>,
+}
+
+impl Service {
+    /// Starts the service `default_name` (or `--name`): logs, session, liveliness, health,
+    /// signal handling. Must be called inside a tokio runtime.
+    pub async fn start(default_name: &str, args: &ServiceArgs) -> Result<Service> {
+        init_logging(args.log_format, &args.log_level);
+        let name = args.name.clone().unwrap_or_else(|| default_name.to_owned());
+        lfd_msg::check_name("--name", &name).map_err(|e| anyhow!(e))?;
+        let prefix = args.bus.prefix.clone();
+        topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
+        let session = lfd_bus::open_async(&args.bus).await?;
+        let health = HealthCounters::new();
+        let token_key = topics::ALIVE.key(&prefix, &[&name])?;
+        let token = session
+            .liveliness()
+            .declare_token(token_key.clone())
+            .await
+            .map_err(|e| anyhow!("declaring the liveliness token {token_key}: {e}"))?;
+        let health_pub =
+            Publisher::declare(&session, &name, &health, topics::HEALTH, &prefix, &[&name]).await?;
+        let (tx, shutdown) = watch::channel(false);
+        spawn_signal_handler(tx, name.clone());
+        let period = Duration::from_millis(args.health_period_ms.max(10));
+        let health_task = {
+            let health = health.clone();
+            let publisher = health_pub.clone_inner();
+            let name = name.clone();
+            tokio::spawn(async move {
+                let mut interval = tokio::time::interval(period);
+                interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                loop {
+                    interval.tick().await;
+                    let header = publisher.next_header(wall_clock_ns(), ClockKind::Wall);
+                    let msg = health.snapshot(header, &name);
+                    if let Err(e) = publisher.put_quiet(&msg).await {
+                        tracing::debug!(error = %e, "health publish failed");
+                    }
+                }
+            })
+        };
+        tracing::info!(service = %name, prefix = %prefix, zid = %session.zid(), "started");
+        Ok(Service {
+            name,
+            prefix,
+            session,
+            health,
+            health_pub,
+            health_task,
+            token: Some(token),
+            shutdown,
+        })
+    }
+
+    /// The service's instance name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The key prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// The zenoh session (for queryables and liveliness queries).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
+    /// The health counters.
+    pub fn health(&self) -> &HealthCounters {
+        &self.health
+    }
+
+    /// Sets the life-cycle state reported in the health messages.
+    pub fn set_state(&self, state: ServiceState) {
+        self.health.set_state(state);
+    }
+
+    /// A header from this service with no sequence (for replies and one-off messages).
+    pub fn header(&self, stamp_ns: u64, clock: ClockKind) -> Header {
+        Header::new(self.name.clone(), 0, stamp_ns, clock)
+    }
+
+    /// The full key of `topic` with `names` for its placeholders.
+    pub fn key<T>(&self, topic: Topic<T>, names: &[&str]) -> Result<String> {
+        Ok(topic.key(&self.prefix, names)?)
+    }
+
+    /// A typed publisher on `topic` (QoS from the topic).
+    pub async fn publisher<T: Message>(
+        &self,
+        topic: Topic<T>,
+        names: &[&str],
+    ) -> Result<Publisher<T>> {
+        Publisher::declare(
+            &self.session,
+            &self.name,
+            &self.health,
+            topic,
+            &self.prefix,
+            names,
+        )
+        .await
+    }
+
+    /// A typed publisher on `topic` with another QoS than the topic's default (e.g. frames
+    /// published reliably in lockstep).
+    pub async fn publisher_with_qos<T: Message>(
+        &self,
+        topic: Topic<T>,
+        names: &[&str],
+        qos: Qos,
+    ) -> Result<Publisher<T>> {
+        self.publisher(topic.with_qos(qos), names).await
+    }
+
+    /// A typed subscriber on `topic`: `Some(names)` for one instance, `None` for all of them
+    /// (placeholders as `*`). Topics of [`Qos::Latest`] keep only the newest `depth` samples.
+    pub async fn subscriber<T: Message>(
+        &self,
+        topic: Topic<T>,
+        names: Option<&[&str]>,
+    ) -> Result<Subscriber<T>> {
+        let key = match names {
+            Some(n) => topic.key(&self.prefix, n)?,
+            None => topic.wildcard(&self.prefix)?,
+        };
+        Subscriber::declare(&self.session, &self.health, key, topic.qos).await
+    }
+
+    /// A receiver that turns true when SIGINT or SIGTERM arrives (or [`Service::request_stop`]).
+    pub fn shutdown_signal(&self) -> watch::Receiver<bool> {
+        self.shutdown.clone()
+    }
+
+    /// Resolves when a shutdown was requested.
+    pub async fn shutdown_requested(&self) {
+        let mut rx = self.shutdown.clone();
+        let _ = rx.wait_for(|stop| *stop).await;
+    }
+
+    /// Whether a shutdown was requested.
+    pub fn is_shutting_down(&self) -> bool {
+        *self.shutdown.borrow()
+    }
+
+    /// Publishes the last health message (state `stopping`), withdraws the liveliness token and
+    /// closes the session.
+    pub async fn stop(mut self) -> Result<()> {
+        self.health.set_state(ServiceState::Stopping);
+        self.health_task.abort();
+        let header = self
+            .health_pub
+            .next_header(wall_clock_ns(), ClockKind::Wall);
+        let last = self.health.snapshot(header, &self.name);
+        let _ = self.health_pub.put(&last).await;
+        if let Some(token) = self.token.take() {
+            let _ = token.undeclare().await;
+        }
+        // Let the last messages leave before the transport closes.
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        self.session
+            .close()
+            .await
+            .map_err(|e| anyhow!("closing the zenoh session: {e}"))?;
+        tracing::info!(service = %self.name, "stopped");
+        Ok(())
+    }
+}
+
+fn spawn_signal_handler(tx: watch::Sender<bool>, name: String) {
+    tokio::spawn(async move {
+        #[cfg(unix)]
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            let (Ok(mut term), Ok(mut int)) = (
+                signal(SignalKind::terminate()),
+                signal(SignalKind::interrupt()),
+            ) else {
+                tracing::error!("cannot install the SIGINT/SIGTERM handlers");
+                return;
+            };
+            let which = tokio::select! {
+                _ = term.recv() => "SIGTERM",
+                _ = int.recv() => "SIGINT",
+            };
+            tracing::info!(service = %name, signal = which, "shutdown requested");
+        }
+        #[cfg(not(unix))]
+        {
+            let _ = tokio::signal::ctrl_c().await;
+            tracing::info!(service = %name, "shutdown requested");
+        }
+        let _ = tx.send(true);
+    });
+}
+
+fn qos_settings(qos: Qos) -> (CongestionControl, Priority, bool) {
+    match qos {
+        Qos::Latest => (CongestionControl::Drop, Priority::DataLow, false),
+        Qos::Reliable => (CongestionControl::Block, Priority::Data, false),
+        Qos::Command => (CongestionControl::Block, Priority::InteractiveHigh, true),
+    }
+}
+
+/// A typed publisher: validates, encodes, counts; numbers its headers.
+#[derive(Debug)]
+pub struct Publisher<T> {
+    inner: Arc<PublisherInner>,
+    _message: PhantomData<fn(T)>,
+}
+
+#[derive(Debug)]
+struct PublisherInner {
+    publisher: zenoh::pubsub::Publisher<'static>,
+    key: String,
+    source: String,
+    seq: AtomicU64,
+    health: HealthCounters,
+}
+
+impl<T: Message> Publisher<T> {
+    async fn declare(
+        session: &zenoh::Session,
+        source: &str,
+        health: &HealthCounters,
+        topic: Topic<T>,
+        prefix: &str,
+        names: &[&str],
+    ) -> Result<Self> {
+        let key = topic.key(prefix, names)?;
+        let (cc, priority, express) = qos_settings(topic.qos);
+        let publisher = session
+            .declare_publisher(key.clone())
+            .congestion_control(cc)
+            .priority(priority)
+            .express(express)
+            .await
+            .map_err(|e| anyhow!("declaring a publisher on {key}: {e}"))?;
+        Ok(Publisher {
+            inner: Arc::new(PublisherInner {
+                publisher,
+                key,
+                source: source.to_owned(),
+                seq: AtomicU64::new(0),
+                health: health.clone(),
+            }),
+            _message: PhantomData,
+        })
+    }
+
+    fn clone_inner(&self) -> Publisher<T> {
+        Publisher {
+            inner: self.inner.clone(),
+            _message: PhantomData,
+        }
+    }
+
+    /// The key it publishes on.
+    pub fn key(&self) -> &str {
+        &self.inner.key
+    }
+
+    /// The next header of this publisher: its source, the next sequence number, `stamp_ns` on
+    /// `clock`.
+    pub fn next_header(&self, stamp_ns: u64, clock: ClockKind) -> Header {
+        let seq = self.inner.seq.fetch_add(1, Ordering::Relaxed);
+        Header::new(self.inner.source.clone(), seq, stamp_ns, clock)
+    }
+
+    /// Validates, encodes and publishes `msg`; counted as published.
+    pub async fn put(&self, msg: &T) -> Result<()> {
+        self.put_quiet(msg).await?;
+        self.inner.health.published();
+        Ok(())
+    }
+
+    async fn put_quiet(&self, msg: &T) -> Result<()> {
+        let bytes =
+            lfd_msg::encode(msg).with_context(|| format!("publishing on {}", self.key()))?;
+        self.inner
+            .publisher
+            .put(bytes)
+            .await
+            .map_err(|e| anyhow!("publishing on {}: {e}", self.key()))
+    }
+
+    /// Waits up to `timeout` until a subscriber matches; returns whether one did.
+    pub async fn wait_for_subscriber(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if self
+                .inner
+                .publisher
+                .matching_status()
+                .await
+                .map(|s| s.matching())
+                .unwrap_or(false)
+            {
+                return true;
+            }
+            if Instant::now() >= deadline {
+                return false;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+}
+
+#[derive(Debug)]
+enum SubscriberHandle {
+    Fifo(zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>),
+    Ring(zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>),
+}
+
+/// A typed subscriber: decodes and validates; rejects (counts, logs) what fails.
+#[derive(Debug)]
+pub struct Subscriber<T> {
+    handle: SubscriberHandle,
+    key: String,
+    health: HealthCounters,
+    _message: PhantomData<fn() -> T>,
+}
+
+/// Depth of the subscriber queue of [`Qos::Latest`] topics.
+pub const LATEST_DEPTH: usize = 2;
+/// Depth of the subscriber queue of reliable topics (then the sender is slowed down).
+pub const RELIABLE_DEPTH: usize = 1024;
+
+impl<T: Message> Subscriber<T> {
+    async fn declare(
+        session: &zenoh::Session,
+        health: &HealthCounters,
+        key: String,
+        qos: Qos,
+    ) -> Result<Self> {
+        let err = |e| anyhow!("declaring a subscriber on {key}: {e}");
+        let handle = match qos {
+            Qos::Latest => SubscriberHandle::Ring(
+                session
+                    .declare_subscriber(key.clone())
+                    .with(zenoh::handlers::RingChannel::new(LATEST_DEPTH))
+                    .await
+                    .map_err(err)?,
+            ),
+            Qos::Reliable | Qos::Command => SubscriberHandle::Fifo(
+                session
+                    .declare_subscriber(key.clone())
+                    .with(zenoh::handlers::FifoChannel::new(RELIABLE_DEPTH))
+                    .await
+                    .map_err(err)?,
+            ),
+        };
+        Ok(Subscriber {
+            handle,
+            key,
+            health: health.clone(),
+            _message: PhantomData,
+        })
+    }
+
+    /// The key expression it subscribes to.
+    pub fn key(&self) -> &str {
+        &self.key
+    }
+
+    fn accept(&self, sample: Sample) -> Option<Received<T>> {
+        let key = sample.key_expr().as_str().to_owned();
+        match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
+            Ok(msg) => {
+                self.health.received();
+                Some(Received { key, msg })
+            }
+            Err(e) => {
+                self.health.reject(&key, &e.to_string());
+                None
+            }
+        }
+    }
+
+    /// The next valid message; invalid ones are rejected and skipped. `None` when the session
+    /// closed.
+    pub async fn recv(&self) -> Option<Received<T>> {
+        loop {
+            let sample = match &self.handle {
+                SubscriberHandle::Fifo(s) => s.recv_async().await.ok()?,
+                SubscriberHandle::Ring(s) => s.recv_async().await.ok()?,
+            };
+            if let Some(r) = self.accept(sample) {
+                return Some(r);
+            }
+        }
+    }
+
+    /// A valid message already received, if any (invalid ones are rejected and skipped).
+    pub fn try_recv(&self) -> Option<Received<T>> {
+        loop {
+            let sample = match &self.handle {
+                SubscriberHandle::Fifo(s) => s.try_recv().ok().flatten()?,
+                SubscriberHandle::Ring(s) => s.try_recv().ok().flatten()?,
+            };
+            if let Some(r) = self.accept(sample) {
+                return Some(r);
+            }
+        }
+    }
+}
+
+/// A received, valid message and the key it came on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Received<T> {
+    /// The sample's key.
+    pub key: String,
+    /// The message.
+    pub msg: T,
+}
+
+/// Runs `body` on a multi-threaded tokio runtime with 2 worker threads, printing an error chain
+/// and returning exit code 1 when it fails (the `main` of every service).
+pub fn run_main<F, Fut>(service: &str, body: F) -> std::process::ExitCode
+where
+    F: FnOnce() -> Fut,
+    Fut: std::future::Future<Output = Result<()>>,
+{
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+    {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("{service}: error: cannot start the async runtime: {e}");
+            return std::process::ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(body()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %format!("{e:#}"), "exiting");
+            eprintln!("{service}: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
