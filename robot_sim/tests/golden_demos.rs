@@ -1,0 +1,60 @@
+//! Golden test of the demonstrators: the datasets (and their summaries) for a fixed seed must
+//! stay bit-identical across refactorings. The JSON of each (floats printed in their shortest
+//! round-trip form, so equal JSON means bit-equal values) is hashed with 64-bit FNV-1a; the
+//! expected hashes were measured on the code before the step-wise experts were introduced.
+//! Set `ROBOT_SIM_GOLDEN_DIR` to a folder to also write the JSON files there.
+
+use robot_sim::demos::{self, Dataset, DemoSummary};
+
+fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325, |h, b| {
+        (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+fn json(dataset: &Dataset, summaries: &[DemoSummary]) -> String {
+    format!(
+        "{{\"dataset\":{},\"summaries\":{}}}",
+        dataset.to_json(),
+        serde_json::to_string(summaries).unwrap()
+    )
+}
+
+fn check(name: &str, text: &str, expected: u64) {
+    if let Ok(dir) = std::env::var("ROBOT_SIM_GOLDEN_DIR") {
+        std::fs::write(format!("{dir}/{name}.json"), text).unwrap();
+    }
+    let hash = fnv1a64(text.as_bytes());
+    println!("{name}: {hash:#018x} ({} bytes)", text.len());
+    assert_eq!(hash, expected, "{name}: the dataset changed");
+}
+
+#[test]
+fn fnv1a64_matches_the_reference_values() {
+    assert_eq!(fnv1a64(b""), 0xcbf2_9ce4_8422_2325);
+    assert_eq!(fnv1a64(b"a"), 0xaf63_dc4c_8601_ec8c);
+}
+
+#[test]
+fn peg_demonstrations_are_unchanged() {
+    let (d, s) = demos::peg::demonstrations_n(7, 3).unwrap();
+    check("peg_7_3", &json(&d, &s), 0x17c5_2666_6d46_0831);
+}
+
+#[test]
+fn jacobian_motion_is_unchanged() {
+    let d = demos::peg::jacobian_motion(7).unwrap();
+    check("jacobian_7", &json(&d, &[]), 0xec03_4af8_8206_cb5f);
+}
+
+#[test]
+fn obstacle_demonstrations_are_unchanged() {
+    let (d, s) = demos::obstacle::demonstrations_n(7, 2, 1).unwrap();
+    check("obstacle_7_2_1", &json(&d, &s), 0x2cf5_c3a3_0454_44f5);
+}
+
+#[test]
+fn wiping_demonstrations_are_unchanged() {
+    let (d, s) = demos::wiping::demonstrations_n(7, 1).unwrap();
+    check("wiping_7_1", &json(&d, &s), 0x2de7_bdc8_e852_474d);
+}
