@@ -53,12 +53,12 @@ fn main() {
             v_metres_per_sec: [0.0, 0.0, -0.15],
         })
         .unwrap();
-        while sim.observe().ee_pos_metres[2] > BOARD_SURFACE_Z_METRES + 0.01 {
+        while sim.robot_state().ee_pos_metres[2] > BOARD_SURFACE_Z_METRES + 0.01 {
             sim.step(0.005).unwrap();
         }
         sim.command(Command::Hold).unwrap();
         sim.step(0.2).unwrap();
-        let start = sim.observe().ee_pos_metres;
+        let start = sim.robot_state().ee_pos_metres;
         let mut q0 = V7::zeros();
         let mut rot_ref = UnitQuaternion::identity();
         let mut acc_dc = vec![SVector::<f64, 6>::zeros(); names.len()];
@@ -69,7 +69,7 @@ fn main() {
         let mut dq_mean = V7::zeros();
         for k in 0..2500 {
             let t = k as f64 * TIMESTEP_SECS;
-            let obs = sim.observe();
+            let obs = sim.robot_state();
             let (p, v) = (obs.ee_pos_metres, obs.ee_vel_metres_per_sec);
             let (dy, dx) = dir.sin_cos();
             let mut f = [0.0; 2];
@@ -149,7 +149,7 @@ fn main() {
                     acc_joint[i] += tau;
                 }
                 dq_mean += dq;
-                normal += sim.observe().board_normal_force_newtons.unwrap();
+                normal += sim.scene_truth().board_normal_force_newtons.unwrap();
                 n += 1.0;
             }
         }

@@ -52,21 +52,21 @@ fn main() {
         })
         .unwrap();
         for _ in 0..400 {
-            if sim.observe().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + 0.01 {
+            if sim.robot_state().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + 0.01 {
                 break;
             }
             sim.step(0.005).unwrap();
         }
         sim.command(Command::Hold).unwrap();
         sim.step(0.2).unwrap();
-        let start = sim.observe().ee_pos_metres;
+        let start = sim.robot_state().ee_pos_metres;
         let speed = 0.02;
         let transient_steps = 500;
         let steps = 2500;
         let (mut touch_f, mut contact_f, mut ncon, mut z) = (vec![], vec![], vec![], vec![]);
         for k in 0..steps {
             let t = k as f64 * TIMESTEP_SECS;
-            let obs = sim.observe();
+            let obs = sim.robot_state();
             let p = obs.ee_pos_metres;
             let v = obs.ee_vel_metres_per_sec;
             let (dy, dx) = direction_rad.sin_cos();
@@ -82,9 +82,9 @@ fn main() {
             .unwrap();
             sim.step(TIMESTEP_SECS).unwrap();
             if k >= transient_steps {
-                let obs = sim.observe();
+                let truth = sim.scene_truth();
                 touch_f.push(sim.data().sensordata()[adr]);
-                contact_f.push(obs.board_normal_force_newtons.unwrap());
+                contact_f.push(truth.board_normal_force_newtons.unwrap());
                 let board = robot_sim::scenes::geom_id(sim.model(), "board").unwrap();
                 ncon.push(
                     sim.arm_contacts()
@@ -120,7 +120,7 @@ fn main() {
             1e3 * (zmin - BOARD_SURFACE_Z_METRES),
             1e3 * (zmax - BOARD_SURFACE_Z_METRES),
             {
-                let end = sim.observe().ee_pos_metres;
+                let end = sim.robot_state().ee_pos_metres;
                 1e3 * ((end[0] - start[0]) * direction_rad.cos()
                     + (end[1] - start[1]) * direction_rad.sin())
             },

@@ -109,6 +109,17 @@ pub enum SimError {
         /// Why the last candidate was rejected.
         last_reason: String,
     },
+    /// An expert could not plan an episode from the given start.
+    #[error(
+        "the {task} expert cannot plan from this start: {reason}; start from another posture \
+         (e.g. episodes::start_posture) or seed, in the expert's scene"
+    )]
+    NoPlan {
+        /// Which expert.
+        task: &'static str,
+        /// Why.
+        reason: String,
+    },
     /// A scripted demonstration did not succeed.
     #[error("the {task} demonstrator failed on demonstration {index}: {reason}; try another seed")]
     DemoFailed {

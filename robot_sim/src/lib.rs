@@ -4,11 +4,18 @@
 //! middleware: services wrap it. This crate provides
 //!
 //! - [`panda`]: the Franka Panda: DH kinematics, its generated MJCF, and [`panda::PandaSim`]
-//!   with the joint velocity, Cartesian velocity and Cartesian force control modes;
+//!   with the joint velocity, Cartesian velocity and Cartesian force control modes
+//!   ([`panda::control`]), external pushes and episode resets; it reports a
+//!   [`panda::RobotState`] (what a real Panda's driver publishes) and a [`panda::SceneTruth`]
+//!   (privileged, simulation only);
 //! - [`outcome`]: episode outcomes of the peg-in-hole (inserted, touched, receptacle
 //!   displaced, timed out), obstacle (collided, reached the grasp pose) and wiping (force trace,
 //!   wiped fraction of the circle) tasks;
-//! - [`demos`]: scripted expert demonstrators (peg-in-hole, obstacle, wiping, pixel-Jacobian
+//! - [`experts`]: step-wise scripted experts (peg-in-hole, obstacle, wiping) planned from a
+//!   robot state and scene truth and asked for a command every tick, for a controller in another
+//!   process;
+//! - [`episodes`]: seeded episode start postures per scene;
+//! - [`demos`]: scripted expert demonstrators (running the [`experts`]) (peg-in-hole, obstacle, wiping, pixel-Jacobian
 //!   motion) producing [`demos::Dataset`]s shaped like the paper's, sampled at 50 Hz;
 //! - [`postures`]: seeded random initial postures for evaluation;
 //! - [`scenes`]: MJCF scenes (smoke, obstacle navigation, peg-in-hole, wiping), loaded into an `Arc<MjModel>` ([`scenes::Scene::load`]);
@@ -22,7 +29,9 @@
 
 pub mod camera;
 pub mod demos;
+pub mod episodes;
 pub mod error;
+pub mod experts;
 pub mod outcome;
 pub mod panda;
 pub mod postures;

@@ -215,7 +215,7 @@ impl PostureSampler {
         self.sim
             .set_posture(q_rad)
             .map_err(|e| format!("rejected by the simulator: {e}"))?;
-        let tip = self.sim.observe().ee_pos_metres;
+        let tip = self.sim.robot_state().ee_pos_metres;
         if !self.region.contains(&tip, 1e-3) {
             return Err(format!("tip {tip:?} outside the start region"));
         }

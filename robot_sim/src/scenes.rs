@@ -5,6 +5,7 @@
 //! [`TIMESTEP_SECS`] with the `implicitfast` integrator.
 
 use crate::SimError;
+use crate::panda::Command;
 use crate::panda::{self, mjcf};
 use mujoco_rs::prelude::*;
 use std::borrow::Cow;
@@ -94,6 +95,34 @@ impl Scene {
     /// Whether the scene contains the Panda.
     pub fn has_arm(self) -> bool {
         self != Scene::Smoke
+    }
+
+    /// Whether the scene's task allows the control mode of `command`, as in the paper:
+    ///
+    /// | scene | allowed modes |
+    /// | --- | --- |
+    /// | obstacle | joint velocity |
+    /// | peg-in-hole | Cartesian velocity, joint velocity |
+    /// | wiping | Cartesian force, Cartesian velocity |
+    /// | smoke (no arm) | none |
+    ///
+    /// [`Command::Hold`] is always allowed in a scene with the arm. The values of the command
+    /// are not checked ([`crate::panda::PandaSim::command`] does that), and `PandaSim` itself
+    /// does not enforce this: it is for the services that take commands from outside.
+    pub fn allows(self, command: &Command) -> bool {
+        match (self, command) {
+            (Scene::Smoke, _) => false,
+            (_, Command::Hold) => true,
+            (Scene::ObstacleNavigation, Command::JointVelocity { .. }) => true,
+            (
+                Scene::PegInHole,
+                Command::CartesianVelocity { .. } | Command::JointVelocity { .. },
+            ) => true,
+            (Scene::Wiping, Command::CartesianForce { .. } | Command::CartesianVelocity { .. }) => {
+                true
+            }
+            _ => false,
+        }
     }
 
     /// The scene's MJCF text.

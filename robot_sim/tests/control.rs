@@ -4,16 +4,16 @@ use nalgebra::{UnitQuaternion, Vector3};
 use robot_sim::SimError;
 use robot_sim::panda::sim::{CARTESIAN_SPEED_MAX_METRES_PER_SEC, FORCE_MAX_NEWTONS};
 use robot_sim::panda::{
-    Command, DQ_MAX_RAD_PER_SEC, N_JOINTS, Observation, PandaSim, Q_MAX_RAD, Q_MIN_RAD,
+    Command, DQ_MAX_RAD_PER_SEC, N_JOINTS, PandaSim, Q_MAX_RAD, Q_MIN_RAD, RobotState,
 };
 use robot_sim::scenes::{BOARD_SURFACE_Z_METRES, Scene};
 
-fn within_limits(obs: &Observation) -> bool {
+fn within_limits(obs: &RobotState) -> bool {
     (0..N_JOINTS)
         .all(|j| obs.q_rad[j] >= Q_MIN_RAD[j] - 1e-3 && obs.q_rad[j] <= Q_MAX_RAD[j] + 1e-3)
 }
 
-fn quat(obs: &Observation) -> UnitQuaternion<f64> {
+fn quat(obs: &RobotState) -> UnitQuaternion<f64> {
     let [w, x, y, z] = obs.ee_quat_wxyz;
     UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z))
 }
@@ -32,9 +32,9 @@ fn joint_velocity_is_tracked_within_two_percent() {
         .unwrap();
     let info = sim.step(0.3).unwrap();
     assert!(!info.command_clamped && !info.at_position_limit);
-    let q1 = sim.observe().q_rad;
+    let q1 = sim.robot_state().q_rad;
     sim.step(0.5).unwrap();
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     for j in 0..N_JOINTS {
         let mean = (obs.q_rad[j] - q1[j]) / 0.5;
         assert!(
@@ -60,9 +60,9 @@ fn joint_velocity_is_clamped_to_the_velocity_limits() {
         .unwrap();
     let info = sim.step(0.2).unwrap();
     assert!(info.command_clamped);
-    let q1 = sim.observe().q_rad[0];
+    let q1 = sim.robot_state().q_rad[0];
     sim.step(0.2).unwrap();
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     let mean = (obs.q_rad[0] - q1) / 0.2;
     assert!(
         (mean - DQ_MAX_RAD_PER_SEC[0]).abs() < 0.03 * DQ_MAX_RAD_PER_SEC[0],
@@ -85,9 +85,13 @@ fn joint_velocity_stops_at_the_position_limits() {
     let mut hit_limit = false;
     for _ in 0..20 {
         hit_limit |= sim.step(0.1).unwrap().at_position_limit;
-        assert!(within_limits(&sim.observe()), "{:?}", sim.observe().q_rad);
+        assert!(
+            within_limits(&sim.robot_state()),
+            "{:?}",
+            sim.robot_state().q_rad
+        );
     }
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     assert!(hit_limit);
     assert!(sim.self_contacts().is_empty(), "{:?}", sim.self_contacts());
     assert!(
@@ -136,9 +140,9 @@ fn a_nan_command_is_rejected_and_the_robot_holds_still() {
         assert_eq!(sim.current_command(), Command::Hold);
         // Let the motion from before the rejection decay, then the arm stays put.
         sim.step(0.3).unwrap();
-        let before = sim.observe();
+        let before = sim.robot_state();
         sim.step(0.5).unwrap();
-        let after = sim.observe();
+        let after = sim.robot_state();
         for j in 0..N_JOINTS {
             assert!((after.q_rad[j] - before.q_rad[j]).abs() < 1e-3, "joint {j}");
             assert!(after.q_rad[j].is_finite() && after.dq_rad_per_sec[j].abs() < 1e-2);
@@ -150,15 +154,15 @@ fn a_nan_command_is_rejected_and_the_robot_holds_still() {
 fn cartesian_velocity_is_tracked_with_the_orientation_held() {
     let mut sim = PandaSim::new(Scene::PegInHole, 5).unwrap();
     let v = Vector3::new(0.05, 0.03, -0.04);
-    let start = sim.observe();
+    let start = sim.robot_state();
     sim.command(Command::CartesianVelocity {
         v_metres_per_sec: v.into(),
     })
     .unwrap();
     sim.step(0.3).unwrap();
-    let p1 = Vector3::from(sim.observe().ee_pos_metres);
+    let p1 = Vector3::from(sim.robot_state().ee_pos_metres);
     sim.step(1.0).unwrap();
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     let mean = (Vector3::from(obs.ee_pos_metres) - p1) / 1.0;
     assert!(
         mean.normalize().dot(&v.normalize()) > 0.999,
@@ -186,7 +190,7 @@ fn cartesian_velocity_respects_speed_and_joint_limits() {
     for _ in 0..30 {
         let info = sim.step(0.1).unwrap();
         clamped |= info.command_clamped;
-        let obs = sim.observe();
+        let obs = sim.robot_state();
         assert!(within_limits(&obs), "{:?}", obs.q_rad);
         let speed = Vector3::from(obs.ee_vel_metres_per_sec).norm();
         assert!(
@@ -207,7 +211,7 @@ fn cartesian_velocity_respects_speed_and_joint_limits() {
         }
     }
     assert!(clamped);
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     assert!(obs.ee_pos_metres[2] > 0.7, "{:?}", obs.ee_pos_metres);
 }
 
@@ -218,21 +222,21 @@ fn lower_to_board(sim: &mut PandaSim, height_metres: f64) {
     })
     .unwrap();
     for _ in 0..400 {
-        if sim.observe().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + height_metres {
+        if sim.robot_state().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + height_metres {
             break;
         }
         sim.step(0.005).unwrap();
     }
     sim.command(Command::Hold).unwrap();
     sim.step(0.2).unwrap();
-    assert!(sim.observe().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + height_metres + 0.005);
+    assert!(sim.robot_state().ee_pos_metres[2] < BOARD_SURFACE_Z_METRES + height_metres + 0.005);
 }
 
 #[test]
 fn force_mode_presses_on_the_board_with_the_commanded_normal_force() {
     let mut sim = PandaSim::new(Scene::Wiping, 7).unwrap();
     lower_to_board(&mut sim, 0.01);
-    assert_eq!(sim.observe().board_normal_force_newtons, Some(0.0));
+    assert_eq!(sim.scene_truth().board_normal_force_newtons, Some(0.0));
     let touch = sim
         .model()
         .name_to_id(
@@ -251,7 +255,7 @@ fn force_mode_presses_on_the_board_with_the_commanded_normal_force() {
         let mut touch_sum = 0.0;
         for _ in 0..100 {
             sim.step(0.005).unwrap();
-            sum += sim.observe().board_normal_force_newtons.unwrap();
+            sum += sim.scene_truth().board_normal_force_newtons.unwrap();
             touch_sum += sim.data().sensordata()[adr];
         }
         let mean = sum / 100.0;
@@ -260,7 +264,7 @@ fn force_mode_presses_on_the_board_with_the_commanded_normal_force() {
             (touch_sum / 100.0 - force).abs() < 0.05 * force,
             "touch sensor {touch_sum}"
         );
-        let tip = sim.observe().ee_pos_metres[2];
+        let tip = sim.robot_state().ee_pos_metres[2];
         assert!(
             (tip - BOARD_SURFACE_Z_METRES).abs() < 0.003,
             "tip at {tip} m"
@@ -281,14 +285,14 @@ fn force_commands_are_clamped_and_the_arm_stays_finite() {
     let mut sum = 0.0;
     for _ in 0..100 {
         sim.step(0.005).unwrap();
-        sum += sim.observe().board_normal_force_newtons.unwrap();
+        sum += sim.scene_truth().board_normal_force_newtons.unwrap();
     }
     let mean = sum / 100.0;
     assert!(
         mean < FORCE_MAX_NEWTONS * 1.1 && mean > FORCE_MAX_NEWTONS * 0.8,
         "{mean} N"
     );
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     assert!(
         obs.q_rad
             .iter()
@@ -319,7 +323,7 @@ fn the_seed_determines_the_run() {
         })
         .unwrap();
         sim.step(0.1).unwrap();
-        sim.observe()
+        sim.robot_state()
     };
     assert_eq!(run(11), run(11));
     assert_ne!(run(11).q_rad, run(12).q_rad);
@@ -329,15 +333,15 @@ fn the_seed_determines_the_run() {
 fn the_carrier_moves_the_free_standing_receptacle() {
     let mut sim = PandaSim::new(Scene::PegInHole, 10).unwrap();
     sim.step(0.2).unwrap();
-    let start = Vector3::from(sim.observe().receptacle_pos_metres.unwrap());
+    let start = Vector3::from(sim.scene_truth().receptacle_pos_metres.unwrap());
     let target = [0.5, 0.1];
     sim.set_carrier_target(target).unwrap();
     sim.step(0.25).unwrap();
-    let midway = Vector3::from(sim.observe().receptacle_pos_metres.unwrap());
+    let midway = Vector3::from(sim.scene_truth().receptacle_pos_metres.unwrap());
     // Position control of a ramp lags by about v kv / kp = 0.2 * 170 / 3000 m.
     assert!((midway.y - start.y - 0.05).abs() < 0.015, "{midway}");
     sim.step(0.5).unwrap();
-    let end = Vector3::from(sim.observe().receptacle_pos_metres.unwrap());
+    let end = Vector3::from(sim.scene_truth().receptacle_pos_metres.unwrap());
     assert!((end.y - start.y - 0.1).abs() < 0.005, "{end}");
     assert!(
         (end.x - start.x).abs() < 0.002 && (end.z - start.z).abs() < 0.002,

@@ -178,7 +178,7 @@ fn both_cameras_see_the_peg_and_the_tube_top_at_home() {
     use robot_sim::camera::CameraModel;
     let sim = PandaSim::new(Scene::PegInHole, 0).unwrap();
     let model = sim.model();
-    let tip = nalgebra::Point3::from(Vector3::from(sim.observe().ee_pos_metres));
+    let tip = nalgebra::Point3::from(Vector3::from(sim.robot_state().ee_pos_metres));
     let rim_site = site_id(model, "hole_top").unwrap();
     let rim = nalgebra::Point3::from(Vector3::from(sim.data().site_xpos()[rim_site]));
     for cam in ["cam1", "cam2"] {

@@ -14,7 +14,7 @@ fn servo_to(
     max_secs: f64,
 ) -> PegInHoleStatus {
     for _ in 0..(max_secs / 0.005) as usize {
-        let tip = Vector3::from(sim.observe().ee_pos_metres);
+        let tip = Vector3::from(sim.robot_state().ee_pos_metres);
         let mut v = (target - tip) * 4.0;
         if v.norm() > 0.1 {
             v *= 0.1 / v.norm();
@@ -37,7 +37,7 @@ fn start() -> (PandaSim, PegInHoleMonitor, Vector3<f64>) {
     sim.set_posture(&Q_HOME_RAD).unwrap();
     sim.step(0.2).unwrap();
     let state = sim.peg_in_hole_state().unwrap();
-    let rim = Vector3::from(sim.observe().ee_pos_metres) - state.tip_in_rim_frame_metres;
+    let rim = Vector3::from(sim.robot_state().ee_pos_metres) - state.tip_in_rim_frame_metres;
     let monitor = PegInHoleMonitor::new(PegInHoleCriteria::default(), &state);
     (sim, monitor, rim)
 }

@@ -35,13 +35,13 @@ fn peg_in_hole_postures_are_deterministic_and_valid() {
         assert!(panda::within_limits(&p.q_rad));
         sim.set_posture(&p.q_rad).unwrap();
         assert!(sim.arm_contacts().is_empty(), "{p:?}");
-        let tip = sim.observe().ee_pos_metres;
+        let tip = sim.robot_state().ee_pos_metres;
         assert!((tip[0] - p.tip_metres[0]).abs() < 1e-9);
         let above = tip[2] - rim[2];
         assert!((0.045..=0.19).contains(&above), "{above} m above the rim");
         assert!((tip[0] - rim[0]).abs() < 0.11 && (tip[1] - rim[1]).abs() < 0.11);
         // The peg points down within the sampled tilt.
-        let q = sim.observe().ee_quat_wxyz;
+        let q = sim.robot_state().ee_quat_wxyz;
         let rot = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             q[0], q[1], q[2], q[3],
         ));
@@ -74,7 +74,7 @@ fn obstacle_far_postures_are_deterministic_and_valid() {
         assert!(panda::within_limits(&p.q_rad));
         sim.set_posture(&p.q_rad).unwrap();
         assert!(sim.arm_contacts().is_empty());
-        let tip = sim.observe().ee_pos_metres;
+        let tip = sim.robot_state().ee_pos_metres;
         assert!(region.contains(&tip, 1e-3), "{tip:?}");
         // The far side of the pillars (they stand at y = 0.02 and y = -0.1).
         assert!(tip[1] > 0.2);

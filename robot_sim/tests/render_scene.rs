@@ -32,7 +32,7 @@ fn both_cameras_render_the_peg_and_the_tube_top_at_their_projections() {
     let renderer = RenderThread::spawn(model.clone(), &["cam1", "cam2"], w, h).unwrap();
     let images = renderer.render(StateSnapshot::of(sim.data())).unwrap();
     // The centre of the peg's red part on its axis, and the centre of the blue top band.
-    let obs = sim.observe();
+    let obs = sim.robot_state();
     let q = obs.ee_quat_wxyz;
     let rot = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
         q[0], q[1], q[2], q[3],

@@ -26,17 +26,17 @@ fn press_and_slide(seed: u64, force: f64) -> Vec<f64> {
         v_metres_per_sec: [0.0, 0.0, -0.15],
     })
     .unwrap();
-    while sim.observe().ee_pos_metres[2] > BOARD_SURFACE_Z_METRES + 0.01 {
+    while sim.robot_state().ee_pos_metres[2] > BOARD_SURFACE_Z_METRES + 0.01 {
         sim.step(0.005).unwrap();
     }
     sim.command(Command::Hold).unwrap();
     sim.step(0.2).unwrap();
-    let start = sim.observe().ee_pos_metres;
+    let start = sim.robot_state().ee_pos_metres;
     let speed = 0.02;
     let mut forces = Vec::new();
     for k in 0..2500 {
         let t = k as f64 * TIMESTEP_SECS;
-        let obs = sim.observe();
+        let obs = sim.robot_state();
         let (p, v) = (obs.ee_pos_metres, obs.ee_vel_metres_per_sec);
         let fx =
             400.0 * (start[0] + speed * t - p[0]) + 40.0 * (speed - v[0]) + BOARD_FRICTION * force;
@@ -48,12 +48,12 @@ fn press_and_slide(seed: u64, force: f64) -> Vec<f64> {
         sim.step(TIMESTEP_SECS).unwrap();
         if k >= 500 {
             let touch = sim.data().sensordata()[adr];
-            let contacts = sim.observe().board_normal_force_newtons.unwrap();
+            let contacts = sim.scene_truth().board_normal_force_newtons.unwrap();
             assert!((touch - contacts).abs() < 1e-9, "{touch} vs {contacts}");
             forces.push(touch);
         }
     }
-    let slid = sim.observe().ee_pos_metres[0] - start[0];
+    let slid = sim.robot_state().ee_pos_metres[0] - start[0];
     assert!((slid - 0.05).abs() < 0.01, "slid {slid} m");
     forces
 }

@@ -32,7 +32,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         for target_dz in [0.1, dz.parse::<f64>()?] {
             let target = rim + Vector3::new(0.0, 0.0, target_dz);
             for _ in 0..800 {
-                let error = target - Vector3::from(sim.observe().ee_pos_metres);
+                let error = target - Vector3::from(sim.robot_state().ee_pos_metres);
                 let v = error * 4.0;
                 let v = if v.norm() > 0.25 {
                     v * (0.25 / v.norm())

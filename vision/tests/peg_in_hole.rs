@@ -17,7 +17,7 @@ const H: u32 = 240;
 /// Drives the peg tip to `target` (world, metres) with Cartesian velocity commands.
 fn drive_to(sim: &mut PandaSim, target: Vector3<f64>) {
     for _ in 0..800 {
-        let error = target - Vector3::from(sim.observe().ee_pos_metres);
+        let error = target - Vector3::from(sim.robot_state().ee_pos_metres);
         if error.norm() < 5e-4 {
             break;
         }

@@ -1,9 +1,11 @@
 //! Obstacle-navigation demonstrations in joint space.
 //!
-//! Expert: the peg tip follows a [`ViaPath`] from a random start to the grasp pose
+//! Expert ([`ObstacleExpert`]): the peg tip follows a [`super::ViaPath`] from a random start to
+//! the grasp pose
 //! ([`GraspPose::default`]) while its orientation turns from the start's to the grasp's by slerp
 //! with the same minimum-jerk phase; the joint reference `q_ref(t)` is the inverse kinematics of
-//! that pose at every sample, warm-started from the previous one ([`crate::panda::ik`]).
+//! that pose at every sample, warm-started from the previous one ([`crate::panda::ik`]), by
+//! steps of at most [`crate::experts::Q_REF_JUMP_MAX_RAD`].
 //!
 //! - 8 far demonstrations from [`StartRegion::obstacle_far`] (+y side of the pillars), 10-12.5 s:
 //!   start, a via-point passing the pillars on the base's side (x 0.22-0.28 m, y -0.04-0.04 m,
@@ -16,23 +18,20 @@
 //! Success: no arm contact at any sample and the grasp pose reached
 //! ([`ObstacleCriteria::default`]) at the end.
 
-use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, ViaPath, min_jerk, with_retries};
+use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, with_retries};
 use crate::SimError;
+use crate::experts::ObstacleExpert;
 use crate::outcome::{GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, ObstacleStatus};
-use crate::panda::{Command, N_JOINTS, PandaSim, ee_pose, ik};
+use crate::panda::{N_JOINTS, PandaSim};
 use crate::postures::{PostureSampler, StartRegion};
 use crate::scenes::Scene;
-use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// Far demonstrations (as in the paper).
 pub const N_FAR: usize = 8;
 /// Local demonstrations near the target (as in the paper).
 pub const N_LOCAL: usize = 5;
-/// Largest joint change of the reference between two samples (radians).
-const Q_REF_JUMP_MAX_RAD: f64 = 0.05;
 
 /// The 13 demonstrations, far ones first (see the module docs).
 pub fn demonstrations(seed: u64) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
@@ -84,63 +83,18 @@ fn one_demo(seed: u64, far: bool) -> Result<Result<(Demo, String), String>, SimE
     };
     let start = PostureSampler::obstacle(region, rng.random())?.sample()?;
     let goal = GraspPose::default();
-    let start_pose = ee_pose(&start.q_rad);
-    let total = if far {
-        rng.random_range(10.0..12.5)
-    } else {
-        rng.random_range(4.0..6.0)
-    };
-    let motion = total - 0.6;
-    let pre = goal.position_metres
-        + Vector3::new(
-            rng.random_range(-0.01..0.01),
-            rng.random_range(-0.01..0.01),
-            rng.random_range(0.06..0.1),
-        );
-    let t_last = motion * rng.random_range(0.18..0.25);
-    let path = if far {
-        let via = Vector3::new(
-            rng.random_range(0.22..0.28),
-            rng.random_range(-0.04..0.04),
-            rng.random_range(0.2..0.28),
-        );
-        let t1 = motion * rng.random_range(0.4..0.5);
-        ViaPath::new(
-            vec![
-                start_pose.translation.vector,
-                via,
-                pre,
-                goal.position_metres,
-            ],
-            vec![t1, motion - t1 - t_last, t_last],
-        )
-    } else {
-        ViaPath::new(
-            vec![start_pose.translation.vector, pre, goal.position_metres],
-            vec![motion - t_last, t_last],
-        )
-    };
-    // Joint reference by IK continuation.
-    let n = (total / SAMPLE_PERIOD_SECS).round() as usize;
-    let mut q_ref = vec![start.q_rad];
-    for k in 1..=n {
-        let t = k as f64 * SAMPLE_PERIOD_SECS;
-        let (p, _) = path.eval(t);
-        let (s, _) = min_jerk(t / motion);
-        let rot = start_pose.rotation.slerp(&goal.rotation, s);
-        let target = Isometry3::from_parts(Translation3::from(p), rot);
-        let prev = q_ref[k - 1];
-        let Some(q) = ik::solve(&target, &prev) else {
-            return Ok(Err(format!("no IK solution at t = {t:.2} s")));
-        };
-        if (0..N_JOINTS).any(|j| (q[j] - prev[j]).abs() > Q_REF_JUMP_MAX_RAD) {
-            return Ok(Err(format!("IK branch jump at t = {t:.2} s")));
-        }
-        q_ref.push(q);
-    }
-    let mut sim = PandaSim::new(Scene::ObstacleNavigation, rng.random())?;
+    // `set_posture` replaces the seeded jitter of `new`: the simulator's seed has no effect.
+    let mut sim = PandaSim::new(Scene::ObstacleNavigation, 0)?;
     sim.set_posture(&start.q_rad)?;
-    let noise = Normal::new(0.0, 0.005).expect("valid sigma");
+    let mut expert =
+        match ObstacleExpert::plan_with_rng(rng, far, &sim.robot_state(), &sim.scene_truth()) {
+            Ok(expert) => expert,
+            Err(SimError::NoPlan { reason, .. }) => return Ok(Err(reason)),
+            Err(e) => return Err(e),
+        };
+    // The draw that seeded the simulator when it was made after the plan: kept, so that the
+    // command noise (and the datasets) stay the same.
+    let _: u64 = expert.rng_mut().random();
     let mut monitor =
         ObstacleMonitor::new(ObstacleCriteria::default(), goal, &ObstacleState::of(&sim));
     let mut demo = Demo {
@@ -148,21 +102,13 @@ fn one_demo(seed: u64, far: bool) -> Result<Result<(Demo, String), String>, SimE
         x: Vec::new(),
         u: Vec::new(),
     };
+    let n = (expert.duration_secs() / SAMPLE_PERIOD_SECS).round() as usize;
     for k in 0..n {
-        let q = sim.observe().q_rad;
-        let dq: Vec<f64> = (0..N_JOINTS)
-            .map(|j| {
-                (q_ref[k + 1][j] - q_ref[k][j]) / SAMPLE_PERIOD_SECS
-                    + 2.0 * (q_ref[k][j] - q[j])
-                    + noise.sample(&mut rng)
-            })
-            .collect();
-        let mut dq_cmd = [0.0; N_JOINTS];
-        dq_cmd.copy_from_slice(&dq);
-        sim.command(Command::JointVelocity {
-            dq_rad_per_sec: dq_cmd,
-        })?;
-        demo.push(k as f64 * SAMPLE_PERIOD_SECS, q.to_vec(), dq);
+        let t = k as f64 * SAMPLE_PERIOD_SECS;
+        let robot = sim.robot_state();
+        let command = expert.command(t, &robot, &sim.scene_truth());
+        sim.command(command)?;
+        demo.push(t, robot.q_rad.to_vec(), command.values().to_vec());
         sim.step(SAMPLE_PERIOD_SECS)?;
         let state = ObstacleState::of(&sim);
         if let Some(geoms) = state.collision_geoms {

@@ -1,8 +1,8 @@
 //! Peg-in-hole demonstrations and the pixel-Jacobian motion.
 //!
-//! Expert: from a random start ([`PostureSampler::peg_in_hole`], tilt at most 0.02 rad; every
+//! Expert ([`PegExpert`]): from a random start ([`PostureSampler::peg_in_hole`], tilt at most 0.02 rad; every
 //! fifth demonstration is partial and starts 4.5-7.5 cm above the rim), the tip follows a
-//! [`ViaPath`] to a via-point 2-3.5 cm above the rim (within 1.5 mm of the axis), then 3 cm down
+//! [`super::ViaPath`] to a via-point 2-3.5 cm above the rim (within 1.5 mm of the axis), then 3 cm down
 //! into the tube, and rests there; the duration is uniform in 3.2-3.8 s and the via-point is
 //! reached after 50-62 % of it. Command (Cartesian velocity mode):
 //! `v = v_ref(t) + 3 (p_ref(t) - p) + n`, `n ~ N(0, (3 mm/s)^2)` per axis.
@@ -13,17 +13,17 @@
 //! the tube's blue top ([`PandaSim::tracked_points_metres`], what the blob tracker measures;
 //! [`PixelSource::ProjectedGroundTruth`]).
 
-use super::{Dataset, Demo, DemoSummary, PixelSource, SAMPLE_PERIOD_SECS, ViaPath, with_retries};
+use super::{Dataset, Demo, DemoSummary, PixelSource, SAMPLE_PERIOD_SECS, with_retries};
 use crate::SimError;
 use crate::camera::CameraModel;
+use crate::experts::PegExpert;
 use crate::outcome::{PegInHoleCriteria, PegInHoleMonitor, PegInHoleStatus};
 use crate::panda::{Command, PandaSim};
 use crate::postures::{PostureSampler, StartRegion};
-use crate::scenes::{self, Scene};
+use crate::scenes::Scene;
 use nalgebra::{Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 
 /// Number of peg-in-hole demonstrations (as in the paper).
 pub const N_DEMOS: usize = 19;
@@ -46,30 +46,20 @@ fn pixels(cameras: &[CameraModel], sim: &PandaSim) -> Vec<[f64; 4]> {
 struct PegScene {
     sim: PandaSim,
     cameras: Vec<CameraModel>,
-    rim_site: usize,
 }
 
 impl PegScene {
     fn new(seed: u64) -> Result<Self, SimError> {
         let sim = PandaSim::new(Scene::PegInHole, seed)?;
-        let rim_site = scenes::site_id(sim.model(), "hole_top")?;
         let cameras = ["cam1", "cam2"]
             .iter()
             .map(|c| CameraModel::from_mujoco(sim.model(), sim.data(), c, 320, 240))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(PegScene {
-            sim,
-            cameras,
-            rim_site,
-        })
+        Ok(PegScene { sim, cameras })
     }
 
     fn tip(&self) -> Vector3<f64> {
-        Vector3::from(self.sim.observe().ee_pos_metres)
-    }
-
-    fn rim(&self) -> Vector3<f64> {
-        Vector3::from(self.sim.data().site_xpos()[self.rim_site])
+        Vector3::from(self.sim.robot_state().ee_pos_metres)
     }
 }
 
@@ -116,20 +106,9 @@ fn one_demo(seed: u64, partial: bool) -> Result<Result<(Demo, String), String>, 
     let start = sampler.with_region(region).sample()?;
     let mut scene = PegScene::new(rng.random())?;
     scene.sim.set_posture(&start.q_rad)?;
-    let rim = scene.rim();
-    let total = rng.random_range(3.2..3.8);
-    let via = rim
-        + Vector3::new(
-            rng.random_range(-0.0015..0.0015),
-            rng.random_range(-0.0015..0.0015),
-            rng.random_range(0.02..0.035),
-        );
-    let t_via = total * rng.random_range(0.5..0.62);
-    let path = ViaPath::new(
-        vec![scene.tip(), via, rim - Vector3::new(0.0, 0.0, 0.03)],
-        vec![t_via, total - t_via - 0.25],
-    );
-    let noise = Normal::new(0.0, 0.003).expect("valid sigma");
+    let mut expert =
+        PegExpert::plan_with_rng(rng, &scene.sim.robot_state(), &scene.sim.scene_truth())?;
+    let total = expert.duration_secs();
     let state = scene
         .sim
         .peg_in_hole_state()
@@ -143,18 +122,14 @@ fn one_demo(seed: u64, partial: bool) -> Result<Result<(Demo, String), String>, 
     let n = (total / SAMPLE_PERIOD_SECS).round() as usize;
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
-        let tip = scene.tip();
         let px = pixels(&scene.cameras, &scene.sim);
         let x = px
             .iter()
             .flat_map(|p| [p[0] - p[2], p[1] - p[3]])
             .collect::<Vec<_>>();
-        let (p_ref, v_ref) = path.eval(t);
-        let v = v_ref + (p_ref - tip) * 3.0 + Vector3::from_fn(|_, _| noise.sample(&mut rng));
-        scene.sim.command(Command::CartesianVelocity {
-            v_metres_per_sec: v.into(),
-        })?;
-        demo.push(t, x, v.iter().copied().collect());
+        let command = expert.command(t, &scene.sim.robot_state(), &scene.sim.scene_truth());
+        scene.sim.command(command)?;
+        demo.push(t, x, command.values().to_vec());
         scene.sim.step(SAMPLE_PERIOD_SECS)?;
         monitor.update(&scene.sim.peg_in_hole_state().expect("peg-in-hole state"));
     }

@@ -1,6 +1,6 @@
 //! Board-wiping demonstrations in force mode.
 //!
-//! Expert: a reference `p_ref(t)` on the board's circle ([`WipingCriteria::default`]: centre
+//! Expert ([`WipingExpert`]): a reference `p_ref(t)` on the board's circle ([`WipingCriteria::default`]: centre
 //! [`crate::scenes::BOARD_CENTRE_XY_METRES`], radius 8 cm), counter-clockwise, and a tip force
 //!
 //! ```text
@@ -24,16 +24,16 @@
 //! force above 3 N in at least [`MIN_PRESSING_FRACTION`] of the samples of the last 2 s, and for
 //! the cyclic demonstration at least 90 % of the circle wiped.
 
-use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, min_jerk, with_retries};
+use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, with_retries};
 use crate::SimError;
+use crate::experts::{WipingExpert, WipingPlan};
 use crate::outcome::{WipingCriteria, WipingMonitor};
-use crate::panda::{Command, PandaSim, ee_pose, ik};
+use crate::panda::{PandaSim, ik};
 use crate::postures::tip_down_rotation;
 use crate::scenes::{BOARD_SURFACE_Z_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use std::f64::consts::TAU;
 
 /// Fraction of the last 2 s of samples whose normal force must exceed the wiping threshold: 99 %,
@@ -98,8 +98,6 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         );
         (start, 2.0, rng.random_range(6.5..7.5), 4.5)
     };
-    let angle0 = (start.y - cy).atan2(start.x - cx);
-    let on_circle = |angle: f64| Vector3::new(cx + r * angle.cos(), cy + r * angle.sin(), surface);
     let Some(q0) = ik::solve(
         &Isometry3::from_parts(Translation3::from(start), tip_down_rotation()),
         &crate::panda::Q_HOME_RAD,
@@ -111,60 +109,34 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
     if !sim.arm_contacts().is_empty() {
         return Ok(Err("the start touches the scene".into()));
     }
-    let f_press = rng.random_range(8.0..12.0);
-    let noise = Normal::new(0.0, 0.3).expect("valid sigma");
-    let omega = TAU / period_secs;
-    let total = approach_secs + follow_secs;
-    let start_xy = ee_pose(&q0).translation.vector;
-    let z_low = surface - 0.02;
+    let plan = WipingPlan {
+        start_angle_rad: (start.y - cy).atan2(start.x - cx),
+        approach_secs,
+        period_secs,
+        follow_secs,
+    };
+    let mut expert = WipingExpert::with_plan(rng, plan, &sim.robot_state(), &sim.scene_truth())?;
+    let f_press = expert.pressing_force_newtons();
     let mut monitor = WipingMonitor::new(criteria);
     let mut demo = Demo {
         t_secs: Vec::new(),
         x: Vec::new(),
         u: Vec::new(),
     };
-    let n = (total / SAMPLE_PERIOD_SECS).round() as usize;
+    let n = (expert.duration_secs() / SAMPLE_PERIOD_SECS).round() as usize;
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
-        let obs = sim.observe();
-        let p = Vector3::from(obs.ee_pos_metres);
-        let v = Vector3::from(obs.ee_vel_metres_per_sec);
-        let (p_ref, v_ref, z_ref) = if t < approach_secs {
-            let (s, ds) = min_jerk(t / approach_secs);
-            let target = on_circle(angle0);
-            let delta = target - start_xy;
-            (
-                start_xy + delta * s,
-                delta * (ds / approach_secs),
-                start_xy.z + (z_low - start_xy.z) * s,
-            )
-        } else {
-            let a = angle0 + omega * (t - approach_secs);
-            let v = Vector3::new(-a.sin(), a.cos(), 0.0) * (r * omega);
-            (on_circle(a), v, z_low)
-        };
-        let mut f = Vector3::zeros();
-        for i in 0..2 {
-            f[i] = 400.0 * (p_ref[i] - p[i]) + 40.0 * (v_ref[i] - v[i]) + noise.sample(&mut rng);
-        }
-        let speed = v_ref.xy().norm();
-        if speed > 1e-6 && t >= approach_secs {
-            f[0] += 0.3 * f_press * v_ref.x / speed;
-            f[1] += 0.3 * f_press * v_ref.y / speed;
-        }
-        f[2] = (600.0 * (z_ref - p.z)).clamp(-f_press, 15.0) - 20.0 * v.z;
-        sim.command(Command::CartesianForce {
-            force_newtons: f.into(),
-        })?;
-        let mut x: Vec<f64> = p.iter().copied().collect();
-        x.extend(v.iter());
-        demo.push(t, x, f.iter().copied().collect());
+        let robot = sim.robot_state();
+        let command = expert.command(t, &robot, &sim.scene_truth());
+        sim.command(command)?;
+        let mut x = robot.ee_pos_metres.to_vec();
+        x.extend(robot.ee_vel_metres_per_sec);
+        demo.push(t, x, command.values().to_vec());
         sim.step(SAMPLE_PERIOD_SECS)?;
-        let obs = sim.observe();
         monitor.update(
             t + SAMPLE_PERIOD_SECS,
-            obs.ee_pos_metres,
-            obs.board_normal_force_newtons.unwrap_or(0.0),
+            sim.robot_state().ee_pos_metres,
+            sim.scene_truth().board_normal_force_newtons.unwrap_or(0.0),
         );
     }
     let last = (2.0 / SAMPLE_PERIOD_SECS) as usize;

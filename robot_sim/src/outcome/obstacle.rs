@@ -5,7 +5,7 @@
 //! peg tip is within `position_tol` of the target position and the angle of
 //! `R_target R_tip^T` is below `orientation_tol`. It **times out** at `timeout`.
 
-use crate::panda::PandaSim;
+use crate::panda::{PandaSim, RobotState, SceneTruth};
 use crate::postures::tip_down_rotation;
 use crate::scenes::GRASP_TARGET_METRES;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -68,13 +68,19 @@ pub struct ObstacleState {
 impl ObstacleState {
     /// Reads the state of a simulation (any arm contact counts as a collision).
     pub fn of(sim: &PandaSim) -> Self {
-        let obs = sim.observe();
-        let q = obs.ee_quat_wxyz;
+        Self::from_state(&sim.robot_state(), &sim.scene_truth())
+    }
+
+    /// The state from what a remote evaluator receives: the tip's pose from the robot state,
+    /// the collision from [`SceneTruth::arm_collision_geoms`] (in the obstacle scene, any arm
+    /// contact).
+    pub fn from_state(robot: &RobotState, truth: &SceneTruth) -> Self {
+        let q = robot.ee_quat_wxyz;
         ObstacleState {
-            time_secs: obs.time_secs,
-            tip_metres: Vector3::from(obs.ee_pos_metres),
+            time_secs: robot.time_secs,
+            tip_metres: Vector3::from(robot.ee_pos_metres),
             tip_rotation: UnitQuaternion::from_quaternion(Quaternion::new(q[0], q[1], q[2], q[3])),
-            collision_geoms: sim.arm_contacts().first().map(|c| c.geoms),
+            collision_geoms: truth.arm_collision_geoms,
         }
     }
 }

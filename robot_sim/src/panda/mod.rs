@@ -16,13 +16,21 @@
 //!   the published tables;
 //! - [`forward_kinematics`]: pure-Rust (nalgebra) DH forward kinematics;
 //! - [`mjcf`]: the MJCF of the arm, generated from the same table, with a hand holding a peg;
-//! - [`sim`]: [`PandaSim`], the arm in a scene with its control modes.
+//! - [`ik`]: numerical inverse kinematics of the peg tip;
+//! - [`sim`]: [`PandaSim`], the arm in a scene: construction, reset, commands, pushes, steps;
+//! - [`control`]: its control laws (joint velocity, differential IK, force with a null-space
+//!   posture), pure functions of the arm's state;
+//! - [`state`]: what it reports, [`RobotState`] (what a real Panda's driver publishes) and
+//!   [`SceneTruth`] (privileged, simulation only).
 
+pub mod control;
 pub mod ik;
 pub mod mjcf;
 pub mod sim;
+pub mod state;
 
-pub use sim::{Command, Observation, PandaSim, StepInfo};
+pub use sim::{Command, PandaSim, StepInfo};
+pub use state::{ContactInfo, RobotState, SceneTruth};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::f64::consts::FRAC_PI_2;

@@ -1,0 +1,70 @@
+//! Episode starts for evaluation and service episodes, deterministic in a seed.
+//!
+//! [`start_posture`] gives the arm's start for a scene:
+//!
+//! - peg-in-hole: [`PostureSampler::peg_in_hole`] (the peg tip and the tube's top visible in
+//!   `cam1` and `cam2`, the tip in [`StartRegion::peg_in_hole`]);
+//! - obstacle navigation: [`StartRegion::obstacle_far`] (the far side of the pillars);
+//! - wiping: a recovery start like the wiping demonstrator's: the tip 5-12 cm above the board,
+//!   within 15 cm of its centre (uniform angle and distance), peg pointing down
+//!   ([`tip_down_rotation`]), by inverse kinematics from [`Q_HOME_RAD`], not touching anything.
+//!
+//! [`crate::panda::PandaSim::reset`] uses it when no posture is given.
+
+use crate::SimError;
+use crate::panda::{N_JOINTS, PandaSim, Q_HOME_RAD, ik};
+use crate::postures::{PostureSampler, StartRegion, tip_down_rotation};
+use crate::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, Scene};
+use nalgebra::{Isometry3, Translation3, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use std::f64::consts::TAU;
+
+/// Draws of a wiping start before [`start_posture`] gives up.
+pub const WIPING_START_ATTEMPTS: usize = 100;
+/// Wiping starts: the tip's height above the board (metres).
+pub const WIPING_START_HEIGHT_METRES: std::ops::Range<f64> = 0.05..0.12;
+/// Wiping starts: the largest horizontal distance of the tip from the board's centre (metres).
+pub const WIPING_START_RADIUS_METRES: f64 = 0.15;
+
+/// The start posture (radians) of an episode of `scene` for `seed` (see the module docs).
+pub fn start_posture(scene: Scene, seed: u64) -> Result<[f64; N_JOINTS], SimError> {
+    match scene {
+        Scene::PegInHole => Ok(PostureSampler::peg_in_hole(seed)?.sample()?.q_rad),
+        Scene::ObstacleNavigation => {
+            Ok(PostureSampler::obstacle(StartRegion::obstacle_far(), seed)?
+                .sample()?
+                .q_rad)
+        }
+        Scene::Wiping => wiping_start(seed),
+        other => Err(SimError::NoArm(other.name())),
+    }
+}
+
+fn wiping_start(seed: u64) -> Result<[f64; N_JOINTS], SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut sim = PandaSim::new(Scene::Wiping, seed)?;
+    let [cx, cy] = BOARD_CENTRE_XY_METRES;
+    let mut last_reason = String::new();
+    for _ in 0..WIPING_START_ATTEMPTS {
+        let a = rng.random_range(0.0..TAU);
+        let d = rng.random_range(0.0..WIPING_START_RADIUS_METRES);
+        let z = BOARD_SURFACE_Z_METRES + rng.random_range(WIPING_START_HEIGHT_METRES);
+        let tip = Vector3::new(cx + d * a.cos(), cy + d * a.sin(), z);
+        let target = Isometry3::from_parts(Translation3::from(tip), tip_down_rotation());
+        let Some(q) = ik::solve(&target, &Q_HOME_RAD) else {
+            last_reason = format!("no IK solution for the tip at {tip:?}");
+            continue;
+        };
+        sim.set_posture(&q)?;
+        match sim.arm_contacts().first() {
+            Some(c) => last_reason = format!("arm contact between geoms {:?}", c.geoms),
+            None => return Ok(q),
+        }
+    }
+    Err(SimError::NoPosture {
+        task: "wiping",
+        attempts: WIPING_START_ATTEMPTS,
+        last_reason,
+    })
+}
