@@ -431,6 +431,7 @@ impl PandaSim {
             }
             self.apply_push();
             self.data.step2();
+            self.expire_push();
             if !self.state_is_finite() {
                 let time_secs = self.data.time();
                 self.reset_to_keyframe()?;
@@ -495,19 +496,20 @@ impl PandaSim {
         self.refs = Refs::hold(self.q(), self.dq(), x, &rot);
     }
 
-    /// Sets `xfrc_applied` of the hand for this physics step: the active push, or zero.
+    /// Sets `xfrc_applied` of the hand for this physics step from the active push, if any.
     fn apply_push(&mut self) {
-        let wrench = match &mut self.push {
-            Some(push) => {
-                push.substeps_left -= 1;
-                push.wrench
-            }
-            None => [0.0; 6],
-        };
+        if let Some(push) = &mut self.push {
+            push.substeps_left -= 1;
+            self.data.xfrc_applied_mut()[self.hand_body] = push.wrench;
+        }
+    }
+
+    /// After a physics step: ends a push whose time is up (zeroing `xfrc_applied`).
+    fn expire_push(&mut self) {
         if self.push.is_some_and(|p| p.substeps_left == 0) {
             self.push = None;
+            self.data.xfrc_applied_mut()[self.hand_body] = [0.0; 6];
         }
-        self.data.xfrc_applied_mut()[self.hand_body] = wrench;
     }
 
     fn move_carrier(&mut self, dt_secs: f64) {
