@@ -28,7 +28,7 @@
 //!   `I - J^T (J J^T + lambda^2 I)^-1 J` leaks; with it and the joint damping uncompensated,
 //!   sliding 2 cm/s along +x on the wiping board lost 0.43 N of the pushed force).
 //!
-//! The MuJoCo quantities (`M`, `b`, `J`, the tip pose) are passed in ([`ArmState`]); the laws'
+//! The MuJoCo quantities (`M`, `b`, `J`, the tip pose) are passed in as arguments; the laws'
 //! internal references live in [`Refs`].
 
 use super::mjcf::JOINT_DAMPING;
@@ -240,9 +240,9 @@ pub fn force_torque(
 ///
 /// This runs at every physics step in force mode. Away from singularities, `J` has full row
 /// rank and `J^+ = J^T (J J^T)^-1`, solved with the Cholesky factor `L` of the (undamped)
-/// `J J^T`; when a diagonal entry of `L` falls below [`CHOLESKY_RATIO_MIN`] times the largest,
+/// `J J^T`; when a diagonal entry of `L` falls below `CHOLESKY_RATIO_MIN` (1e-3) times the largest,
 /// `J J^T` is too ill-conditioned for that, and the projector comes from the SVD, whose
-/// singular values below [`NULL_SPACE_SV_MIN`] count as zero, so it stays exact there too.
+/// singular values below `NULL_SPACE_SV_MIN` (1e-6) count as zero, so it stays exact there too.
 pub fn null_space_projector(jac: &Jac6) -> Mat7 {
     let identity = Mat7::identity();
     if let Some(ch) = (jac * jac.transpose()).cholesky() {
