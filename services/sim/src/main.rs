@@ -1,187 +1,124 @@
 //! `lfd-sim`: the simulator service.
 //!
-//! It steps a MuJoCo scene, renders its cameras headless on a render thread and publishes each
-//! frame ([`lfd_msg::camera::Frame`] on `PREFIX/camera/CAM/frame`) with the projected ground
-//! truth of the tracked objects ([`lfd_msg::vision::GroundTruthPixels`] on
-//! `PREFIX/sim/CAM/ground_truth`), exactly what a real camera driver would publish plus the
-//! privileged ground truth a real system does not have.
+//! It steps a MuJoCo scene (robot_sim's `PandaSim`) at the control rate and publishes what a
+//! real Panda driver and real cameras would (robot state, camera frames), plus, on keys of
+//! their own marked simulation-only, the clock, the scene truth, the ground-truth pixels and
+//! the episode status. It takes commands on `PREFIX/robot/command` in the three control modes
+//! and serves episode control (reset, move the receptacle, push the arm, end) on the
+//! queryable `PREFIX/sim/episode/control`. `deploy/CONTRACT.md` is the contract.
+//!
+//! Two clocks:
+//! - **real time** (`--realtime`, the default): one control tick per control period of wall
+//!   time; the latest valid command is applied; with no valid command for `--watchdog-ms` the
+//!   arm holds still;
+//! - **lockstep** (`--lockstep`): tick `k` is simulated when the command answering state `k`
+//!   arrives, or after `--lockstep-timeout-ms` with the safe command (hold). Runs with the same
+//!   seed and the same controller give bit-identical state streams.
 
-use anyhow::{Context, Result, bail};
+mod convert;
+mod episode;
+mod smoke;
+mod world;
+
+use anyhow::{Result, bail};
 use clap::Parser;
-use lfd_bus::BusArgs;
-use lfd_msg::camera::Frame;
-use lfd_msg::keys;
-use lfd_msg::vision::GroundTruthPixels;
-use nalgebra::Point3;
-use robot_sim::camera::CameraModel;
-use robot_sim::mujoco_rs::prelude::*;
-use robot_sim::render::{RenderThread, StateSnapshot};
-use robot_sim::scenes::{Scene, body_id};
-use std::time::{Duration, Instant};
-use zenoh::Wait;
+use lfd_service::{ServiceArgs, run_main};
+use robot_sim::scenes::Scene;
 
+/// The scenes, as named on the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneArg {
+    /// A red ball and a blue disc moving on a table, two cameras; no arm (frames only).
+    Smoke,
+    /// Obstacle navigation in joint space (joint velocity control).
+    Obstacle,
+    /// Vision-based peg-in-hole with two cameras (Cartesian velocity control).
+    PegInHole,
+    /// Force-based board wiping (Cartesian force control).
+    Wiping,
+}
+
+impl SceneArg {
+    /// The robot_sim scene.
+    pub fn scene(self) -> Scene {
+        match self {
+            SceneArg::Smoke => Scene::Smoke,
+            SceneArg::Obstacle => Scene::ObstacleNavigation,
+            SceneArg::PegInHole => Scene::PegInHole,
+            SceneArg::Wiping => Scene::Wiping,
+        }
+    }
+}
+
+/// `lfd-sim` arguments.
 #[derive(Debug, Parser)]
 #[command(name = "lfd-sim", version, about = "The MuJoCo simulator service")]
-struct Cli {
+pub struct Cli {
     #[command(flatten)]
-    bus: BusArgs,
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Debug, clap::Subcommand)]
-enum Command {
-    /// Smoke scene: move a red ball and a blue disc, render `cam1` and `cam2`, publish frames
-    /// and ground truth.
-    Smoke(SmokeArgs),
-}
-
-#[derive(Debug, clap::Args)]
-struct SmokeArgs {
-    /// Number of frames per camera (0: run until stopped).
-    #[arg(long, default_value_t = 10)]
-    frames: u64,
-    /// Frames per second.
-    #[arg(long, default_value_t = 10.0)]
-    rate_hz: f64,
+    pub service: ServiceArgs,
+    /// Scene to simulate.
+    #[arg(long, value_enum)]
+    pub scene: SceneArg,
+    /// Lockstep clock: a tick advances when its command arrives (or after the timeout).
+    #[arg(long, conflicts_with = "realtime")]
+    pub lockstep: bool,
+    /// Real-time clock (the default).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Control rate (ticks per second of simulated time).
+    #[arg(long, default_value_t = 50.0)]
+    pub control_hz: f64,
+    /// Camera rate (frames per second of simulated time; a divisor of the control rate).
+    /// Default: the control rate in peg-in-hole and smoke, no cameras elsewhere.
+    #[arg(long)]
+    pub camera_hz: Option<f64>,
     /// Image width (pixels).
     #[arg(long, default_value_t = 320)]
-    width: u32,
+    pub width: u32,
     /// Image height (pixels).
     #[arg(long, default_value_t = 240)]
-    height: u32,
-    /// How long to wait for a subscriber of the frames before publishing anyway (seconds).
-    #[arg(long, default_value_t = 10.0)]
-    wait_subscriber_secs: f64,
+    pub height: u32,
+    /// Real time: hold the arm when no valid command arrived for this long (milliseconds).
+    #[arg(long, default_value_t = 200)]
+    pub watchdog_ms: u64,
+    /// Lockstep: apply the safe command when a tick's command has not arrived after this long
+    /// (milliseconds of wall time).
+    #[arg(long, default_value_t = 2000)]
+    pub lockstep_timeout_ms: u64,
+    /// Start a first episode with this seed at start-up (otherwise wait for a reset request).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Smoke scene only: stop after this many frames per camera (0: run until stopped).
+    #[arg(long, default_value_t = 0)]
+    pub frames: u64,
 }
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Smoke(args) => run_smoke(&cli.bus, &args),
-    };
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("lfd-sim: error: {e:#}");
-            std::process::ExitCode::FAILURE
+    run_main("lfd-sim", || async move {
+        check(&cli)?;
+        if cli.scene == SceneArg::Smoke {
+            smoke::run(&cli).await
+        } else {
+            world::run(&cli).await
         }
-    }
+    })
 }
 
-/// Where the smoke scene's objects are at time `t` (seconds): slow circles on the table.
-fn smoke_object_positions(t: f64) -> ([f64; 3], [f64; 3]) {
-    let w = 0.8;
-    let red = [
-        0.08 + 0.06 * (w * t).cos(),
-        -0.05 + 0.06 * (w * t).sin(),
-        0.12,
-    ];
-    let blue = [
-        -0.06 + 0.05 * (w * t).sin(),
-        0.07 - 0.05 * (w * t).cos(),
-        0.05,
-    ];
-    (red, blue)
-}
-
-fn run_smoke(bus: &BusArgs, args: &SmokeArgs) -> Result<()> {
-    if !(args.rate_hz > 0.0 && args.rate_hz.is_finite()) {
-        bail!("--rate-hz must be a positive number, got {}", args.rate_hz);
+fn check(cli: &Cli) -> Result<()> {
+    if !(cli.control_hz.is_finite() && cli.control_hz > 0.0 && cli.control_hz <= 1000.0) {
+        bail!(
+            "--control-hz must be in (0, 1000] (the physics runs at 1 kHz), got {}",
+            cli.control_hz
+        );
     }
-    let scene = Scene::Smoke;
-    let model = scene.load()?;
-    let cameras = ["cam1", "cam2"];
-    let renderer = RenderThread::spawn(model.clone(), &cameras, args.width, args.height)
-        .context("starting the offscreen renderer")?;
-    let red_body = body_id(&model, "red_peg")?;
-    let blue_body = body_id(&model, "blue_top")?;
-    let red_mocap = model.body_mocapid()[red_body] as usize;
-    let blue_mocap = model.body_mocapid()[blue_body] as usize;
-    let mut data = MjData::new(model.clone());
-
-    let session = lfd_bus::open(bus)?;
-    let frame_keys: Vec<String> = cameras
-        .iter()
-        .map(|c| keys::camera_frame(&bus.prefix, c))
-        .collect();
-    let publishers = frame_keys
-        .iter()
-        .map(|k| {
-            session
-                .declare_publisher(k.clone())
-                .congestion_control(zenoh::qos::CongestionControl::Block)
-                .wait()
-        })
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow::anyhow!("declaring the frame publishers: {e}"))?;
-    let wait = Duration::from_secs_f64(args.wait_subscriber_secs.max(0.0));
-    for (publisher, key) in publishers.iter().zip(&frame_keys) {
-        if !lfd_bus::wait_for_subscriber(publisher, wait) {
-            eprintln!("lfd-sim: no subscriber on {key} after {wait:?}; publishing anyway");
-        }
+    if let Some(hz) = cli.camera_hz
+        && !(hz.is_finite() && hz >= 0.0 && hz <= cli.control_hz)
+    {
+        bail!(
+            "--camera-hz must be between 0 and the control rate {}, got {hz}",
+            cli.control_hz
+        );
     }
-
-    let period = Duration::from_secs_f64(1.0 / args.rate_hz);
-    let dt = model.opt().timestep;
-    let start = Instant::now();
-    let mut seq = 0u64;
-    while args.frames == 0 || seq < args.frames {
-        // Advance the physics to the frame's time.
-        let frame_time = seq as f64 / args.rate_hz;
-        while data.time() + 0.5 * dt < frame_time {
-            let (red, blue) = smoke_object_positions(data.time());
-            data.mocap_pos_mut()[red_mocap] = red;
-            data.mocap_pos_mut()[blue_mocap] = blue;
-            data.step();
-        }
-        let (red, blue) = smoke_object_positions(data.time());
-        data.mocap_pos_mut()[red_mocap] = red;
-        data.mocap_pos_mut()[blue_mocap] = blue;
-        data.forward();
-        let images = renderer.render(StateSnapshot::of(&data))?;
-        let stamp_ns = (data.time() * 1e9).round() as u64;
-        for ((image, publisher), camera) in images.into_iter().zip(&publishers).zip(&cameras) {
-            let cam = CameraModel::from_mujoco(&model, &data, camera, args.width, args.height)?;
-            let project = |p: [f64; 3]| {
-                cam.project(&Point3::new(p[0], p[1], p[2]))
-                    .unwrap_or([f64::NAN, f64::NAN])
-            };
-            let truth = GroundTruthPixels {
-                camera: (*camera).to_owned(),
-                frame_seq: seq,
-                red_px: project(data.xpos()[red_body]),
-                blue_px: project(data.xpos()[blue_body]),
-            };
-            lfd_bus::put(
-                &session,
-                &keys::camera_ground_truth(&bus.prefix, camera),
-                &truth,
-            )?;
-            let frame = Frame::rgb8(
-                image.camera,
-                seq,
-                stamp_ns,
-                image.width,
-                image.height,
-                image.rgb,
-            )?;
-            publisher
-                .put(lfd_msg::encode(&frame)?)
-                .wait()
-                .map_err(|e| anyhow::anyhow!("publishing a frame of {camera}: {e}"))?;
-        }
-        seq += 1;
-        let next = start + period * seq as u32;
-        if let Some(sleep) = next.checked_duration_since(Instant::now()) {
-            std::thread::sleep(sleep);
-        }
-    }
-    // Give the last messages time to leave before the session closes.
-    std::thread::sleep(Duration::from_millis(200));
-    session
-        .close()
-        .wait()
-        .map_err(|e| anyhow::anyhow!("closing the session: {e}"))?;
     Ok(())
 }
