@@ -27,101 +27,15 @@ use crate::SimError;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
-/// Sampling period of every dataset (seconds).
-pub const SAMPLE_PERIOD_SECS: f64 = 0.02;
+/// Sampling period of every dataset (seconds): [`lfd_data::DEFAULT_SAMPLE_PERIOD_SECS`], the
+/// period [`Dataset::new`] sets.
+pub const SAMPLE_PERIOD_SECS: f64 = lfd_data::DEFAULT_SAMPLE_PERIOD_SECS;
 /// Attempts per demonstration before the generator gives up.
 pub const MAX_ATTEMPTS: usize = 4;
 
-/// Where pixel coordinates in a dataset come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum PixelSource {
-    /// Ground-truth 3-D points projected with [`crate::camera::CameraModel`] (no image, no
-    /// tracker): a stand-in until the vision tracker provides the pixels.
-    ProjectedGroundTruth,
-}
-
-/// One demonstration: states and commands sampled together.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Demo {
-    /// Sample times from the start of the demonstration (seconds).
-    pub t_secs: Vec<f64>,
-    /// States, one row per sample.
-    pub x: Vec<Vec<f64>>,
-    /// Commands, one row per sample (applied after the state was read).
-    pub u: Vec<Vec<f64>>,
-}
-
-impl Demo {
-    /// Duration covered (samples times the sampling period, seconds).
-    pub fn duration_secs(&self) -> f64 {
-        self.t_secs.len() as f64 * SAMPLE_PERIOD_SECS
-    }
-
-    fn push(&mut self, t_secs: f64, x: Vec<f64>, u: Vec<f64>) {
-        self.t_secs.push(t_secs);
-        self.x.push(x);
-        self.u.push(u);
-    }
-}
-
-/// A set of demonstrations of one task.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Dataset {
-    /// Task name.
-    pub name: String,
-    /// Sampling period (seconds).
-    pub sample_period_secs: f64,
-    /// Where pixel states come from, for datasets with pixels.
-    pub pixel_source: Option<PixelSource>,
-    /// Names (with units) of the state's components.
-    pub state_names: Vec<String>,
-    /// Names (with units) of the command's components.
-    pub command_names: Vec<String>,
-    /// The demonstrations.
-    pub demos: Vec<Demo>,
-}
-
-impl Dataset {
-    fn new(name: &str, pixel_source: Option<PixelSource>, x: &[&str], u: &[&str]) -> Self {
-        Dataset {
-            name: name.to_owned(),
-            sample_period_secs: SAMPLE_PERIOD_SECS,
-            pixel_source,
-            state_names: x.iter().map(|s| (*s).to_owned()).collect(),
-            command_names: u.iter().map(|s| (*s).to_owned()).collect(),
-            demos: Vec::new(),
-        }
-    }
-
-    /// Total duration of all demonstrations (seconds).
-    pub fn total_duration_secs(&self) -> f64 {
-        self.demos.iter().map(Demo::duration_secs).sum()
-    }
-
-    /// All samples as an `N x (dx + du)` matrix of rows `[x, u]`, for fitting a joint density.
-    pub fn to_rows(&self) -> Vec<Vec<f64>> {
-        self.demos
-            .iter()
-            .flat_map(|d| {
-                d.x.iter().zip(&d.u).map(|(x, u)| {
-                    let mut row = x.clone();
-                    row.extend_from_slice(u);
-                    row
-                })
-            })
-            .collect()
-    }
-
-    /// The dataset as JSON.
-    pub fn to_json(&self) -> String {
-        serde_json::to_string(self).expect("a dataset of finite numbers serialises")
-    }
-
-    /// Parses [`Dataset::to_json`]'s output.
-    pub fn from_json(text: &str) -> Result<Self, SimError> {
-        serde_json::from_str(text).map_err(|e| SimError::Dataset(e.to_string()))
-    }
-}
+// The data types live in `lfd_data` (no MuJoCo), so that reading demonstrations does not
+// link the simulator; they are re-exported here for the demonstrators and their callers.
+pub use lfd_data::{Dataset, Demo, PixelSource};
 
 /// How one demonstration went.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
