@@ -22,7 +22,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{DMatrix, DVector};
 use policy::bgmm::{BayesianGmm, BgmmParams};
-use policy::io::{load_model, save_model};
+use lfd_data::{FileKind, load_file, save_file};
 use policy::policies::{ConservativePolicy, ImitationPolicy, Policy, ProductPolicy, fuse};
 use policy::{Gaussian, LinearDynamics};
 use rand::SeedableRng;
@@ -34,7 +34,7 @@ mod common;
 use common::{control_step_setup, demonstrations};
 
 /// The bench's case: the fitted model, the dynamics, `R` and the 64 states. With a
-/// `model_dir`, the fitted model is loaded from (or saved to) `model_dir/step_<d>d.cbor`, which
+/// `model_dir`, the fitted model is loaded from (or saved to) `model_dir/step_<d>d.lfd`, which
 /// saves the fit's minutes under valgrind.
 fn case(
     d: usize,
@@ -51,11 +51,16 @@ fn case(
             .fit(&data)
             .expect("fit")
     };
-    let model = match model_dir.map(|dir| dir.join(format!("step_{d}d.cbor"))) {
-        Some(path) if path.exists() => load_model(&path).expect("cached model"),
+    let model = match model_dir.map(|dir| dir.join(format!("step_{d}d.lfd"))) {
+        Some(path) if path.exists() => {
+            let model: BayesianGmm =
+                load_file(&path, FileKind::BgmmModel).expect("cached model");
+            model.validate().expect("a consistent cached model");
+            model
+        }
         Some(path) => {
             let model = fit();
-            save_model(&model, &path).expect("save the model");
+            save_file(&path, FileKind::BgmmModel, &model).expect("save the model");
             model
         }
         None => fit(),

@@ -1,6 +1,9 @@
 //! Reading data (CSV with an optional header row, or `.npy` 2-D little-endian float64 in C or
-//! Fortran order) and saving/loading fitted models (CBOR or JSON, chosen by the file extension,
-//! with a format name and version).
+//! Fortran order), the inputs of `lfd bgmm fit` and `predict`.
+//!
+//! Fitted models are not written here: [`crate::BayesianGmm`] is serde, and model files go
+//! through the one file codec of the `lfd_data` crate (`lfd_data::FileKind::BgmmModel`), which
+//! records the format inside the file; call [`crate::BayesianGmm::validate`] after decoding.
 //!
 //! Data errors name the place: `line 18 (data row 16), column 3 is NaN` (lines count from 1 as
 //! in an editor, data rows and columns from 0 as in `--inputs`).
@@ -8,15 +11,8 @@
 use std::path::Path;
 
 use nalgebra::DMatrix;
-use serde::{Deserialize, Serialize};
 
-use crate::bgmm::BayesianGmm;
 use crate::error::{PolicyError, Result};
-
-/// The `format` field of saved models.
-pub const MODEL_FORMAT: &str = "lfd-policy-bgmm";
-/// The current model file format version.
-pub const MODEL_FORMAT_VERSION: u32 = 1;
 
 fn fmt_err(path: &str, reason: impl Into<String>) -> PolicyError {
     PolicyError::Format {
@@ -261,98 +257,6 @@ pub fn to_csv(header: &[String], m: &DMatrix<f64>) -> String {
         s.push('\n');
     }
     s
-}
-
-#[derive(Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct ModelFile {
-    format: String,
-    format_version: u32,
-    model: BayesianGmm,
-}
-
-#[derive(Serialize)]
-struct ModelFileRef<'a> {
-    format: &'a str,
-    format_version: u32,
-    model: &'a BayesianGmm,
-}
-
-enum Codec {
-    Json,
-    Cbor,
-}
-
-fn codec(path: &Path) -> Result<Codec> {
-    match extension(path).as_str() {
-        "json" => Ok(Codec::Json),
-        "cbor" => Ok(Codec::Cbor),
-        other => Err(PolicyError::InvalidParameter {
-            name: "model path",
-            reason: format!(
-                "{}: unknown model extension {other:?}; use .cbor or .json",
-                path.display()
-            ),
-        }),
-    }
-}
-
-/// Encodes a model for `path`'s extension (`.cbor` or `.json`).
-pub fn encode_model(model: &BayesianGmm, path: &Path) -> Result<Vec<u8>> {
-    let file = ModelFileRef {
-        format: MODEL_FORMAT,
-        format_version: MODEL_FORMAT_VERSION,
-        model,
-    };
-    let name = path.display().to_string();
-    match codec(path)? {
-        Codec::Json => serde_json::to_vec_pretty(&file).map_err(|e| fmt_err(&name, e.to_string())),
-        Codec::Cbor => serde_cbor::to_vec(&file).map_err(|e| fmt_err(&name, e.to_string())),
-    }
-}
-
-/// Decodes and validates a model; trailing bytes, a wrong format name or version, and an
-/// inconsistent model are [`PolicyError::Format`] errors.
-pub fn decode_model(bytes: &[u8], path: &Path) -> Result<BayesianGmm> {
-    let name = path.display().to_string();
-    let file: ModelFile = match codec(path)? {
-        Codec::Json => serde_json::from_slice(bytes)
-            .map_err(|e| fmt_err(&name, format!("corrupt or truncated JSON model: {e}")))?,
-        Codec::Cbor => serde_cbor::from_slice(bytes)
-            .map_err(|e| fmt_err(&name, format!("corrupt or truncated CBOR model: {e}")))?,
-    };
-    if file.format != MODEL_FORMAT {
-        return Err(fmt_err(
-            &name,
-            format!("not a BGMM model file (format {:?})", file.format),
-        ));
-    }
-    if file.format_version != MODEL_FORMAT_VERSION {
-        return Err(fmt_err(
-            &name,
-            format!(
-                "model format version {} is not supported (this build reads version {})",
-                file.format_version, MODEL_FORMAT_VERSION
-            ),
-        ));
-    }
-    file.model
-        .validate()
-        .map_err(|e| fmt_err(&name, e.to_string()))?;
-    Ok(file.model)
-}
-
-/// Saves a model as CBOR or JSON by the extension of `path`.
-pub fn save_model(model: &BayesianGmm, path: &Path) -> Result<()> {
-    let bytes = encode_model(model, path)?;
-    std::fs::write(path, bytes).map_err(|e| io_err(path, e))
-}
-
-/// Loads a model saved by [`save_model`].
-pub fn load_model(path: &Path) -> Result<BayesianGmm> {
-    codec(path)?;
-    let bytes = std::fs::read(path).map_err(|e| io_err(path, e))?;
-    decode_model(&bytes, path)
 }
 
 #[cfg(test)]

@@ -1,18 +1,17 @@
 //! Student-t densities and conditioning against SciPy/NumPy references
 //! (`fixtures/bgmm_sklearn.json`, scipy 1.17.1 `multivariate_t`), closed-form identities,
 //! Monte Carlo moment checks (fixed seeds), the Dirichlet-process reversion to the prior far
-//! from the data, the Jacobian against finite differences, and model save/load.
+//! from the data, the Jacobian against finite differences, and model files (through `lfd_data`).
 
 use nalgebra::{DMatrix, DVector};
 use policy::bgmm::{
     BayesianGmm, BgmmParams, Conditioner, CovPrior, MAX_T_VARIANCE_FACTOR, WeightPrior,
 };
-use policy::io::{decode_model, encode_model, load_model, save_model};
+use lfd_data::{FileKind, decode_file, encode_file, load_file, save_file};
 use policy::{PolicyError, StudentT};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
-use std::path::Path;
 
 fn fixtures() -> Value {
     let p = concat!(
@@ -395,64 +394,43 @@ fn heavy_tails_are_capped_and_flagged() {
 }
 
 #[test]
-fn save_load_round_trip_and_corrupt_files() {
+fn model_file_round_trip_and_inconsistent_models() {
+    // Model files go through lfd_data's codec (the envelope's corruption errors are tested
+    // there); here: the model survives it bit for bit, and `validate` catches a payload that
+    // decodes but is not a consistent model.
     let fx = fixtures();
     let (m, _) = fixture_model(&fx, 2);
     let dir = std::env::temp_dir().join(format!("policy-io-test-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    for ext in ["cbor", "json"] {
-        let path = dir.join(format!("model.{ext}"));
-        save_model(&m, &path).unwrap();
-        let back = load_model(&path).unwrap();
-        let (a, b) = (
-            m.conditioner(&[0, 1]).unwrap(),
-            back.conditioner(&[0, 1]).unwrap(),
-        );
-        let (ca, cb) = (
-            a.condition(&[1.0, 2.0]).unwrap(),
-            b.condition(&[1.0, 2.0]).unwrap(),
-        );
-        assert_eq!(ca.mean(), cb.mean());
-        assert_eq!(ca.log_px(), cb.log_px());
-        assert_eq!(m.lower_bound(), back.lower_bound());
-        let bytes = encode_model(&m, &path).unwrap();
-        // Truncated.
-        let e = decode_model(&bytes[..bytes.len() / 2], &path).unwrap_err();
-        assert!(
-            matches!(e, PolicyError::Format { .. }),
-            "{ext} truncated: {e}"
-        );
-        // Corrupted in the middle.
-        let mut bad = bytes.clone();
-        let mid = bad.len() / 3;
-        for b in &mut bad[mid..mid + 16] {
-            *b = 0xff;
-        }
-        let e = decode_model(&bad, &path).unwrap_err();
-        assert!(
-            matches!(e, PolicyError::Format { .. }),
-            "{ext} corrupt: {e}"
-        );
-        // Trailing garbage.
-        let mut long = bytes.clone();
-        long.extend_from_slice(b"xx");
-        assert!(matches!(
-            decode_model(&long, &path),
-            Err(PolicyError::Format { .. })
-        ));
-    }
-    // A wrong version is refused with a message naming it.
-    let path = dir.join("model.json");
-    let text = String::from_utf8(encode_model(&m, &path).unwrap()).unwrap();
-    let text = text.replacen("\"format_version\": 1", "\"format_version\": 99", 1);
-    let e = decode_model(text.as_bytes(), &path)
-        .unwrap_err()
-        .to_string();
-    assert!(e.contains("version 99"), "{e}");
-    assert!(matches!(
-        save_model(&m, Path::new("model.txt")),
-        Err(PolicyError::InvalidParameter { .. })
-    ));
+    let path = dir.join("model.lfd");
+    save_file(&path, FileKind::BgmmModel, &m).unwrap();
+    let back: BayesianGmm = load_file(&path, FileKind::BgmmModel).unwrap();
+    back.validate().unwrap();
+    let (a, b) = (
+        m.conditioner(&[0, 1]).unwrap(),
+        back.conditioner(&[0, 1]).unwrap(),
+    );
+    let (ca, cb) = (
+        a.condition(&[1.0, 2.0]).unwrap(),
+        b.condition(&[1.0, 2.0]).unwrap(),
+    );
+    assert_eq!(ca.mean(), cb.mean());
+    assert_eq!(ca.log_px(), cb.log_px());
+    assert_eq!(m.lower_bound(), back.lower_bound());
+    assert_eq!(m.weights(), back.weights());
+    // A model whose fields disagree (one mean too short) decodes but does not validate. (A
+    // `DVector` is serialised as `[data, nrows, ncols]`.)
+    let mut v: serde_json::Value = serde_json::to_value(&m).unwrap();
+    v["means"][0][0].as_array_mut().unwrap().pop();
+    v["means"][0][1] = (m.dim() - 1).into();
+    let bytes = encode_file(FileKind::BgmmModel, &v);
+    let bad: BayesianGmm = decode_file(FileKind::BgmmModel, &bytes, "bad.lfd").unwrap();
+    let e = bad.validate().unwrap_err();
+    assert!(
+        matches!(e, PolicyError::InvalidParameter { name: "model", .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("inconsistent model"), "{e}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

@@ -6,7 +6,10 @@
 //! lfd bgmm predict --model MODEL --inputs COLS --query FILE [--out FILE]
 //! ```
 //!
-//! FILE is CSV (optional header row) or `.npy` (2-D float64); MODEL is `.cbor` or `.json`.
+//! FILE is CSV (optional header row) or `.npy` (2-D float64). MODEL is an lfd file written
+//! and read through `lfd_data`'s codec ([`FileKind::BgmmModel`]: a CBOR envelope with format,
+//! version and checksum, written atomically), whatever its extension; the `.json`/`.cbor`
+//! model files of earlier versions are superseded and refused with a message saying so.
 //! `predict` writes CSV: `mean_0..mean_{m-1}`, `cov_i_j` (row-major, the moment-matched
 //! conditional), `log_px`. The maths is in `policy::bgmm`; this module parses and adapts.
 
@@ -16,7 +19,9 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 use policy::bgmm::{BgmmParams, CovPrior, DEFAULT_SEED, WeightPrior};
-use policy::io::{load_model, read_matrix, save_model, to_csv};
+use lfd_data::{FileKind, load_file, save_file};
+use policy::bgmm::BayesianGmm;
+use policy::io::{read_matrix, to_csv};
 use policy::nalgebra::DMatrix;
 
 /// Fit and query Bayesian GMMs.
@@ -75,7 +80,7 @@ struct FitArgs {
     /// Seed of the k-means++ initialisation.
     #[arg(long, default_value_t = DEFAULT_SEED)]
     seed: u64,
-    /// Output model file: .cbor or .json.
+    /// Output model file (an lfd model file, e.g. model.lfd; written atomically).
     #[arg(long)]
     out: PathBuf,
 }
@@ -168,7 +173,8 @@ fn fit(a: FitArgs) -> Result<()> {
             data.ncols()
         )
     })?;
-    save_model(&model, &a.out).with_context(|| format!("writing --out {}", a.out.display()))?;
+    save_file(&a.out, FileKind::BgmmModel, &model)
+        .with_context(|| format!("writing --out {}", a.out.display()))?;
     let used = model.weights().iter().filter(|w| **w > 0.01).count();
     eprintln!(
         "fitted {} points x {} columns: {} of {} components above 1% weight, {} iterations{}, \
@@ -189,9 +195,19 @@ fn fit(a: FitArgs) -> Result<()> {
     Ok(())
 }
 
+/// Reads and checks a model file written by `lfd bgmm fit`.
+fn load_model(path: &std::path::Path) -> Result<BayesianGmm> {
+    let context = || format!("reading --model {}", path.display());
+    let model: BayesianGmm = load_file(path, FileKind::BgmmModel).with_context(context)?;
+    model
+        .validate()
+        .with_context(|| format!("{}: the model is inconsistent; fit it again", path.display()))
+        .with_context(context)?;
+    Ok(model)
+}
+
 fn predict(a: PredictArgs) -> Result<()> {
-    let model =
-        load_model(&a.model).with_context(|| format!("reading --model {}", a.model.display()))?;
+    let model = load_model(&a.model)?;
     let cols = parse_cols(&a.inputs)?;
     let cond = model.conditioner(&cols).with_context(|| {
         format!(

@@ -1,5 +1,6 @@
 //! `lfd bgmm fit|predict` end to end, through the built binary, including every bad input of
-//! issue 3 (NaN, ragged rows, wrong column count, K = 0, fewer points than dimensions).
+//! issue 3 (NaN, ragged rows, wrong column count, K = 0, fewer points than dimensions) and the
+//! model files through `lfd_data`'s codec (truncated, wrong kind, old format, missing).
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -71,10 +72,10 @@ fn fails_with(out: &Output, needles: &[&str]) {
 }
 
 #[test]
-fn fit_then_predict_csv_and_json() {
+fn fit_then_predict_csv() {
     let dir = tmp("ok");
     let data = training_csv(&dir);
-    let model = dir.join("m.json");
+    let model = dir.join("m.lfd");
     let out = fit(&data, "4", &model);
     assert!(
         out.status.success(),
@@ -117,7 +118,7 @@ fn fit_then_predict_csv_and_json() {
 }
 
 #[test]
-fn npy_data_cbor_model_and_stdout() {
+fn npy_data_and_stdout() {
     let dir = tmp("npy");
     // 2-D points on two clusters, as a C-order '<f8' .npy.
     let n = 120;
@@ -130,7 +131,7 @@ fn npy_data_cbor_model_and_stdout() {
     let m = policy::nalgebra::DMatrix::from_row_slice(n, 2, &vals);
     let data = dir.join("d.npy");
     std::fs::write(&data, policy::io::write_npy(&m, false)).unwrap();
-    let model = dir.join("m.cbor");
+    let model = dir.join("m.lfd");
     let out = lfd(&[
         "bgmm",
         "fit",
@@ -183,7 +184,7 @@ fn nan_in_data_names_line_and_column() {
     let dir = tmp("nan");
     let data = dir.join("d.csv");
     std::fs::write(&data, "a,b\n1,2\n3,NaN\n5,6\n").unwrap();
-    let out = fit(&data, "1", &dir.join("m.json"));
+    let out = fit(&data, "1", &dir.join("m.lfd"));
     fails_with(&out, &["line 3 (data row 1), column 1 is NaN"]);
 }
 
@@ -192,7 +193,7 @@ fn ragged_rows_name_the_line() {
     let dir = tmp("ragged");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2,3\n4,5,6\n7,8\n").unwrap();
-    let out = fit(&data, "1", &dir.join("m.json"));
+    let out = fit(&data, "1", &dir.join("m.lfd"));
     fails_with(&out, &["ragged", "line 3 (data row 2) has 2 columns"]);
 }
 
@@ -201,7 +202,7 @@ fn unparsable_cell_names_line_and_column() {
     let dir = tmp("parse");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2\n3,x7\n").unwrap();
-    let out = fit(&data, "1", &dir.join("m.json"));
+    let out = fit(&data, "1", &dir.join("m.lfd"));
     fails_with(&out, &["line 2 (data row 1), column 1", "x7"]);
 }
 
@@ -209,7 +210,7 @@ fn unparsable_cell_names_line_and_column() {
 fn k_zero_is_refused() {
     let dir = tmp("k0");
     let data = training_csv(&dir);
-    let out = fit(&data, "0", &dir.join("m.json"));
+    let out = fit(&data, "0", &dir.join("m.lfd"));
     fails_with(&out, &["K = 0", "at least 1"]);
 }
 
@@ -218,7 +219,7 @@ fn fewer_points_than_dimensions_is_refused() {
     let dir = tmp("few");
     let data = dir.join("d.csv");
     std::fs::write(&data, "1,2,3,4\n5,6,7,9\n").unwrap();
-    let out = fit(&data, "1", &dir.join("m.json"));
+    let out = fit(&data, "1", &dir.join("m.lfd"));
     fails_with(
         &out,
         &["2 points in 4 dimensions", "fewer points than dimensions"],
@@ -229,7 +230,7 @@ fn fewer_points_than_dimensions_is_refused() {
 fn wrong_query_column_count_is_refused() {
     let dir = tmp("cols");
     let data = training_csv(&dir);
-    let model = dir.join("m.json");
+    let model = dir.join("m.lfd");
     assert!(fit(&data, "2", &model).status.success());
     let q = dir.join("q.csv");
     std::fs::write(&q, "1,2,3\n").unwrap();
@@ -243,16 +244,96 @@ fn wrong_query_column_count_is_refused() {
     fails_with(&out, &["--inputs", "0..4"]);
 }
 
+/// A fitted model in `dir/m.lfd` and a query of two input columns.
+fn fitted(dir: &Path) -> (PathBuf, PathBuf) {
+    let data = training_csv(dir);
+    let model = dir.join("m.lfd");
+    assert!(fit(&data, "2", &model).status.success());
+    let q = dir.join("q.csv");
+    std::fs::write(&q, "1,2\n").unwrap();
+    (model, q)
+}
+
+#[test]
+fn the_model_file_is_an_lfd_envelope_whatever_its_extension() {
+    let dir = tmp("envelope");
+    let data = training_csv(&dir);
+    // The extension chooses nothing: `.json` gets the same envelope.
+    let model = dir.join("m.json");
+    assert!(fit(&data, "2", &model).status.success());
+    let bytes = std::fs::read(&model).unwrap();
+    let m: policy::BayesianGmm =
+        lfd_data::decode_file(lfd_data::FileKind::BgmmModel, &bytes, "m.json").unwrap();
+    m.validate().unwrap();
+    assert_eq!(m.dim(), 3);
+    // A failed fit leaves the previous model file as it was.
+    assert!(!fit(&data, "0", &model).status.success());
+    assert_eq!(std::fs::read(&model).unwrap(), bytes);
+}
+
 #[test]
 fn corrupt_model_is_a_format_error() {
     let dir = tmp("corrupt");
-    let data = training_csv(&dir);
-    let model = dir.join("m.cbor");
-    assert!(fit(&data, "2", &model).status.success());
+    let (model, q) = fitted(&dir);
     let bytes = std::fs::read(&model).unwrap();
     std::fs::write(&model, &bytes[..bytes.len() / 2]).unwrap();
-    let q = dir.join("q.csv");
-    std::fs::write(&q, "1,2\n").unwrap();
     let out = predict(&model, "0..2", &q);
-    fails_with(&out, &["corrupt or truncated CBOR model"]);
+    fails_with(&out, &["--model", "m.lfd: truncated", "write it again"]);
+    // A flipped payload byte.
+    let mut bad = bytes.clone();
+    let i = bad.len() - 5;
+    bad[i] ^= 0x01;
+    std::fs::write(&model, &bad).unwrap();
+    let out = predict(&model, "0..2", &q);
+    fails_with(&out, &["m.lfd: checksum mismatch"]);
+}
+
+#[test]
+fn a_dataset_is_not_a_model() {
+    let dir = tmp("dataset");
+    let (_, q) = fitted(&dir);
+    let mut d = lfd_data::Dataset::new("t", None, &["a"], &["b"]);
+    let mut demo = lfd_data::Demo::default();
+    demo.push(0.0, vec![1.0], vec![2.0]);
+    d.demos.push(demo);
+    let path = dir.join("demos.lfd");
+    d.save(&path).unwrap();
+    let out = predict(&path, "0..2", &q);
+    fails_with(
+        &out,
+        &[
+            "demos.lfd: wrong kind of file",
+            "expected a Bayesian GMM model",
+            "a demonstration dataset",
+        ],
+    );
+}
+
+#[test]
+fn an_old_format_model_file_says_to_refit() {
+    let dir = tmp("old");
+    let (_, q) = fitted(&dir);
+    // The head of a model file `lfd bgmm fit` wrote before the envelope (JSON).
+    let old = dir.join("old.json");
+    std::fs::write(
+        &old,
+        r#"{"format": "lfd-policy-bgmm", "format_version": 1, "model": {}}"#,
+    )
+    .unwrap();
+    let out = predict(&old, "0..2", &q);
+    fails_with(
+        &out,
+        &[
+            "old.json: this looks like an lfd model file of the old format",
+            "lfd bgmm fit",
+        ],
+    );
+}
+
+#[test]
+fn a_missing_model_names_the_path() {
+    let dir = tmp("missing");
+    let (_, q) = fitted(&dir);
+    let out = predict(&dir.join("nope.lfd"), "0..2", &q);
+    fails_with(&out, &["--model", "nope.lfd: no such file"]);
 }
