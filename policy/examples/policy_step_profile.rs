@@ -20,9 +20,9 @@
 use std::hint::black_box;
 use std::path::{Path, PathBuf};
 
+use lfd_data::{FileKind, load_file, save_file};
 use nalgebra::{DMatrix, DVector};
 use policy::bgmm::{BayesianGmm, BgmmParams};
-use lfd_data::{FileKind, load_file, save_file};
 use policy::policies::{ConservativePolicy, ImitationPolicy, Policy, ProductPolicy, fuse};
 use policy::{Gaussian, LinearDynamics};
 use rand::SeedableRng;
@@ -53,8 +53,7 @@ fn case(
     };
     let model = match model_dir.map(|dir| dir.join(format!("step_{d}d.lfd"))) {
         Some(path) if path.exists() => {
-            let model: BayesianGmm =
-                load_file(&path, FileKind::BgmmModel).expect("cached model");
+            let model: BayesianGmm = load_file(&path, FileKind::BgmmModel).expect("cached model");
             model.validate().expect("a consistent cached model");
             model
         }

@@ -3,11 +3,11 @@
 //! Monte Carlo moment checks (fixed seeds), the Dirichlet-process reversion to the prior far
 //! from the data, the Jacobian against finite differences, and model files (through `lfd_data`).
 
+use lfd_data::{FileKind, decode_file, encode_file, load_file, save_file};
 use nalgebra::{DMatrix, DVector};
 use policy::bgmm::{
     BayesianGmm, BgmmParams, Conditioner, CovPrior, MAX_T_VARIANCE_FACTOR, WeightPrior,
 };
-use lfd_data::{FileKind, decode_file, encode_file, load_file, save_file};
 use policy::{PolicyError, StudentT};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;

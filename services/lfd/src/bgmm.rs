@@ -18,9 +18,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
-use policy::bgmm::{BgmmParams, CovPrior, DEFAULT_SEED, WeightPrior};
 use lfd_data::{FileKind, load_file, save_file};
 use policy::bgmm::BayesianGmm;
+use policy::bgmm::{BgmmParams, CovPrior, DEFAULT_SEED, WeightPrior};
 use policy::io::{read_matrix, to_csv};
 use policy::nalgebra::DMatrix;
 
@@ -201,7 +201,12 @@ fn load_model(path: &std::path::Path) -> Result<BayesianGmm> {
     let model: BayesianGmm = load_file(path, FileKind::BgmmModel).with_context(context)?;
     model
         .validate()
-        .with_context(|| format!("{}: the model is inconsistent; fit it again", path.display()))
+        .with_context(|| {
+            format!(
+                "{}: the model is inconsistent; fit it again",
+                path.display()
+            )
+        })
         .with_context(context)?;
     Ok(model)
 }
