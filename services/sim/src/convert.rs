@@ -100,3 +100,37 @@ pub fn scene_truth(
         board_normal_force_newtons: t.board_normal_force_newtons,
     }
 }
+
+/// A wire robot state as robot_sim's (for controllers that run robot_sim's experts).
+pub fn robot_state_of(s: &RobotState) -> panda::RobotState {
+    panda::RobotState {
+        time_secs: s.header.stamp_ns as f64 * 1e-9,
+        q_rad: s.q_rad,
+        dq_rad_per_sec: s.dq_rad_per_sec,
+        tau_newton_metres: s.tau_newton_metres,
+        ee_pos_metres: s.ee_pos_metres,
+        ee_quat_wxyz: s.ee_quat_wxyz,
+        ee_vel_metres_per_sec: s.ee_vel_metres_per_sec,
+        ee_angvel_rad_per_sec: s.ee_angvel_rad_per_sec,
+        ee_force_newtons: s.ee_force_newtons,
+        ee_torque_newton_metres: s.ee_torque_newton_metres,
+    }
+}
+
+/// A wire scene truth as robot_sim's. The wire carries whether the arm collides, not which
+/// geoms: a collision comes back as geoms `[0, 0]`.
+pub fn scene_truth_of(t: &SceneTruth) -> panda::SceneTruth {
+    panda::SceneTruth {
+        time_secs: t.header.stamp_ns as f64 * 1e-9,
+        board_normal_force_newtons: t.board_normal_force_newtons,
+        receptacle_pos_metres: t.receptacle_pos_metres,
+        receptacle_quat_wxyz: t.receptacle_quat_wxyz,
+        carrier_pos_metres: t.carrier_pos_metres,
+        rim_pos_metres: t.rim_pos_metres,
+        rim_axis: t.rim_axis,
+        peg_marker_metres: t.peg_marker_metres,
+        tube_top_metres: t.tube_top_metres,
+        peg_touches_receptacle: t.peg_touches_receptacle,
+        arm_collision_geoms: t.arm_collision.then_some([0, 0]),
+    }
+}

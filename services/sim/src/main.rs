@@ -15,8 +15,6 @@
 //!   arrives, or after `--lockstep-timeout-ms` with the safe command (hold). Runs with the same
 //!   seed and the same controller give bit-identical state streams.
 
-mod convert;
-mod episode;
 mod smoke;
 mod world;
 

@@ -8,8 +8,6 @@
 //! applied for one control period.
 
 use crate::Cli;
-use crate::convert::{self, TickFlags};
-use crate::episode::{Judge, Verdict, default_time_limit_secs};
 use anyhow::{Context, Result, anyhow};
 use lfd_msg::camera::Frame;
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState as WireState};
@@ -21,6 +19,8 @@ use lfd_msg::topics::{self, Qos};
 use lfd_msg::vision::GroundTruthPixels;
 use lfd_msg::{ClockKind, Header, wall_clock_ns};
 use lfd_service::{HealthCounters, Publisher, Service};
+use lfd_sim::convert::{self, TickFlags};
+use lfd_sim::episode::{Judge, Verdict, default_time_limit_secs};
 use nalgebra::Point3;
 use robot_sim::camera::CameraModel;
 use robot_sim::panda::{
