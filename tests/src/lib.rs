@@ -1,1 +1,345 @@
-//! Integration tests live in `tests/`; this library is empty on purpose.
+//! # lfd_tests: the harness of the distributed tests
+//!
+//! Tests in `tests/tests` run the services as separate OS processes talking zenoh on loopback,
+//! as users deploy them. This library gives them
+//!
+//! - [`Endpoints`]: `tcp/127.0.0.1:PORT` endpoints that no other test of this process is given
+//!   (a per-process port block, each port checked free before it is handed out);
+//! - [`ChildProcess`]: a service started from its binary in `target/release` ([`bin_path`])
+//!   with its stderr kept in a log file; dropping it kills it (`SIGKILL`) and reaps it, so a
+//!   failing test leaves no process behind; every wait is bounded ([`ChildProcess::wait_timeout`]);
+//! - [`TestBus`]: the test's own zenoh peer session, listening on an endpoint the services
+//!   connect to, with typed subscriptions, liveliness waits and episode-control queries, each
+//!   with a timeout.
+//!
+//! The binaries are built by `cargo build --release --workspace --bins` (the README's test
+//! command does it before `cargo test`).
+
+use lfd_bus::BusArgs;
+use lfd_msg::sim::{EpisodeAction, EpisodeReply, EpisodeRequest};
+use lfd_msg::topics::{self, Topic};
+use lfd_msg::{ClockKind, Header, Message};
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU16, Ordering};
+use std::time::{Duration, Instant};
+
+/// The default bound of every wait in the tests.
+pub const TIMEOUT: Duration = Duration::from_secs(60);
+
+/// Where the workspace's release binaries are (next to the test executable's `deps/`).
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test executable's path");
+    let deps = exe.parent().expect("deps/");
+    if deps.file_name().is_some_and(|n| n == "deps") {
+        deps.parent().expect("target/release").to_path_buf()
+    } else {
+        deps.to_path_buf()
+    }
+}
+
+/// The path of the workspace binary `name` (e.g. `lfd-sim`); panics with the fix when it is
+/// missing.
+pub fn bin_path(name: &str) -> PathBuf {
+    let p = bin_dir().join(name);
+    assert!(
+        p.exists(),
+        "{} does not exist: build the services first with `cargo build --release --workspace --bins`",
+        p.display()
+    );
+    p
+}
+
+/// Loopback endpoints unique within this test process.
+#[derive(Debug)]
+pub struct Endpoints;
+
+static NEXT_PORT: AtomicU16 = AtomicU16::new(0);
+
+impl Endpoints {
+    /// A fresh `tcp/127.0.0.1:PORT`. Ports come from a 400-port block chosen by the process
+    /// id (so concurrently running test binaries use different blocks) and are checked free
+    /// by binding them first.
+    pub fn next() -> String {
+        let base = 20_000 + (std::process::id() % 100) as u16 * 400;
+        loop {
+            let i = NEXT_PORT.fetch_add(1, Ordering::Relaxed);
+            assert!(i < 400, "more than 400 endpoints in one test process");
+            let port = base + i;
+            if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+                return format!("tcp/127.0.0.1:{port}");
+            }
+        }
+    }
+}
+
+/// A key prefix unique to one test (so tests never see each other's messages).
+pub fn unique_prefix(test: &str) -> String {
+    static N: AtomicU16 = AtomicU16::new(0);
+    let n = N.fetch_add(1, Ordering::Relaxed);
+    let clean: String = test
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+        .collect();
+    format!("t{}_{n}_{clean}", std::process::id())
+}
+
+/// A service process; killed and reaped on drop.
+#[derive(Debug)]
+pub struct ChildProcess {
+    /// A name for messages.
+    pub name: String,
+    child: std::process::Child,
+    log: PathBuf,
+}
+
+impl ChildProcess {
+    /// Starts `bin` (a workspace binary name or a path) with `args`; stdout and stderr go to a
+    /// log file in the system's temporary directory.
+    pub fn spawn(name: &str, bin: &str, args: &[String]) -> ChildProcess {
+        let path = if Path::new(bin).is_absolute() {
+            PathBuf::from(bin)
+        } else {
+            bin_path(bin)
+        };
+        let log = std::env::temp_dir().join(format!(
+            "lfd-test-{}-{}-{name}.log",
+            std::process::id(),
+            NEXT_PORT.load(Ordering::Relaxed)
+        ));
+        let out = std::fs::File::create(&log).expect("a log file in the temporary directory");
+        let err = out.try_clone().expect("clone the log file");
+        let child = Command::new(&path)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .unwrap_or_else(|e| panic!("starting {}: {e}", path.display()));
+        ChildProcess {
+            name: name.to_owned(),
+            child,
+            log,
+        }
+    }
+
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// What it printed so far.
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// Whether it is still running.
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Sends a signal (`libc`-free: through `kill(1)`).
+    pub fn signal(&self, signal: &str) {
+        let _ = Command::new("kill")
+            .args([&format!("-{signal}"), &self.child.id().to_string()])
+            .status();
+    }
+
+    /// Waits for it to exit, at most `timeout`.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// Kills it now (`SIGKILL`) and reaps it.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Drop for ChildProcess {
+    fn drop(&mut self) {
+        if self.is_running() {
+            self.kill();
+        }
+        if std::thread::panicking() {
+            eprintln!("---- log of {} ----\n{}", self.name, self.log());
+        }
+    }
+}
+
+/// The test's zenoh peer session, listening on `endpoint` for the services to connect to.
+#[derive(Debug)]
+pub struct TestBus {
+    /// The session.
+    pub session: zenoh::Session,
+    /// The key prefix of this test.
+    pub prefix: String,
+    /// Where the session listens.
+    pub endpoint: String,
+}
+
+impl TestBus {
+    /// Opens the test's session on a fresh endpoint with a unique prefix.
+    pub async fn open(test: &str) -> TestBus {
+        let endpoint = Endpoints::next();
+        let args = BusArgs::loopback(&[&endpoint], &[]);
+        let session = lfd_bus::open_async(&args)
+            .await
+            .expect("opening the test's zenoh session");
+        TestBus {
+            session,
+            prefix: unique_prefix(test),
+            endpoint,
+        }
+    }
+
+    /// The service flags that connect a service to this bus.
+    pub fn service_args(&self) -> Vec<String> {
+        vec![
+            "--connect".into(),
+            self.endpoint.clone(),
+            "--key-prefix".into(),
+            self.prefix.clone(),
+            "--health-period-ms".into(),
+            "200".into(),
+        ]
+    }
+
+    /// The key of `topic` under this test's prefix.
+    pub fn key<T>(&self, topic: Topic<T>, names: &[&str]) -> String {
+        topic.key(&self.prefix, names).expect("a valid key")
+    }
+
+    /// Waits until the service `name`'s liveliness token is seen.
+    pub async fn wait_alive(&self, name: &str, timeout: Duration) -> bool {
+        let key = self.key(topics::ALIVE, &[name]);
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Ok(replies) = self.session.liveliness().get(key.clone()).await {
+                while let Ok(reply) = replies.recv_async().await {
+                    if reply.result().is_ok() {
+                        return true;
+                    }
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        false
+    }
+
+    /// Waits until the service `name`'s liveliness token is gone.
+    pub async fn wait_gone(&self, name: &str, timeout: Duration) -> bool {
+        let key = self.key(topics::ALIVE, &[name]);
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            let mut alive = false;
+            if let Ok(replies) = self.session.liveliness().get(key.clone()).await {
+                while let Ok(reply) = replies.recv_async().await {
+                    alive |= reply.result().is_ok();
+                }
+            }
+            if !alive {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        false
+    }
+
+    /// A raw subscriber on `key` (decode with [`decode_all`] or [`next_msg`]).
+    pub async fn subscribe(
+        &self,
+        key: &str,
+    ) -> zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>> {
+        self.session
+            .declare_subscriber(key.to_owned())
+            .with(zenoh::handlers::FifoChannel::new(100_000))
+            .await
+            .expect("declaring a subscriber")
+    }
+
+    /// Publishes raw bytes on `key` (reliably).
+    pub async fn put_bytes(&self, key: &str, bytes: Vec<u8>) {
+        self.session
+            .put(key.to_owned(), bytes)
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("a put");
+    }
+
+    /// Sends an episode-control request; `Ok(reply)` or `Err(the simulator's reason)`.
+    pub async fn episode(&self, req: &EpisodeRequest) -> Result<EpisodeReply, String> {
+        let key = self.key(topics::SIM_EPISODE_CONTROL, &[]);
+        let payload = lfd_msg::encode(req).map_err(|e| e.to_string())?;
+        self.episode_raw(&key, payload).await
+    }
+
+    /// Sends raw bytes to the episode-control queryable.
+    pub async fn episode_raw(&self, key: &str, payload: Vec<u8>) -> Result<EpisodeReply, String> {
+        let replies = self
+            .session
+            .get(key.to_owned())
+            .payload(payload)
+            .timeout(Duration::from_secs(20))
+            .await
+            .map_err(|e| e.to_string())?;
+        match replies.recv_async().await {
+            Ok(reply) => match reply.result() {
+                Ok(sample) => {
+                    lfd_msg::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            },
+            Err(_) => Err(format!("no reply from {key}")),
+        }
+    }
+
+    /// A reset request for `seed`.
+    pub fn reset(&self, seed: u64) -> EpisodeRequest {
+        let mut req = EpisodeRequest::new(self.header(), EpisodeAction::Reset);
+        req.seed = Some(seed);
+        req
+    }
+
+    /// A header from the test.
+    pub fn header(&self) -> Header {
+        Header::new("test", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall)
+    }
+}
+
+/// The next message of type `T` on a raw subscriber, at most `timeout` away; undecodable
+/// samples are an error naming the key.
+pub async fn next_msg<T: Message>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    timeout: Duration,
+) -> Option<T> {
+    let sample = tokio::time::timeout(timeout, sub.recv_async())
+        .await
+        .ok()?
+        .ok()?;
+    match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
+        Ok(m) => Some(m),
+        Err(e) => panic!("{}: {e}", sample.key_expr()),
+    }
+}
+
+/// Every message already received on a raw subscriber.
+pub fn decode_all<T: Message>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+) -> Vec<T> {
+    let mut out = Vec::new();
+    while let Ok(Some(sample)) = sub.try_recv() {
+        out.push(lfd_msg::decode::<T>(&sample.payload().to_bytes()).expect("a valid message"));
+    }
+    out
+}

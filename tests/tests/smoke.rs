@@ -5,7 +5,9 @@
 
 use lfd_bus::BusArgs;
 use lfd_msg::camera::Frame;
+use lfd_msg::topics::{CAMERA_FRAME, VISION_BLOBS};
 use lfd_msg::vision::{Blob, BlobObservation};
+use lfd_msg::{ClockKind, Header};
 use nalgebra::Point3;
 use robot_sim::camera::CameraModel;
 use robot_sim::mujoco_rs::prelude::*;
@@ -126,14 +128,6 @@ fn a_render_size_beyond_the_offscreen_buffer_is_an_error() {
     assert!(err.to_string().contains("cam1, cam2"), "{err}");
 }
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     let r = render_smoke(320, 240, [0.08, -0.05, 0.12], [-0.06, 0.07, 0.05]);
@@ -147,23 +141,22 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
         partial: d.partial,
     };
     let frame = Frame::rgb8(
+        Header::new("test", 0, 0, ClockKind::Sim),
         &image.camera,
-        0,
-        0,
         image.width,
         image.height,
         image.rgb.clone(),
     )
     .unwrap();
     let obs = BlobObservation {
+        header: Header::new("test", 0, 0, ClockKind::Sim),
         camera: image.camera.clone(),
         frame_seq: 0,
-        stamp_ns: 0,
         red: seen.red.map(to_blob),
         blue: seen.blue.map(to_blob),
     };
 
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = lfd_tests::Endpoints::next();
     let a_args = BusArgs::loopback(&[&endpoint], &[]);
     let b_args = BusArgs::loopback(&["tcp/127.0.0.1:0"], &[&endpoint]);
     let json = format!("{}", a_args.config().unwrap());
@@ -179,8 +172,8 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
     let a = zenoh::open(a_args.config().unwrap()).await.unwrap();
     let b = zenoh::open(b_args.config().unwrap()).await.unwrap();
 
-    let frame_key = lfd_msg::keys::camera_frame("test", &image.camera);
-    let blobs_key = lfd_msg::keys::camera_blobs("test", &image.camera);
+    let frame_key = CAMERA_FRAME.key("test", &[&image.camera]).unwrap();
+    let blobs_key = VISION_BLOBS.key("test", &[&image.camera]).unwrap();
     let frames = a.declare_subscriber(&frame_key).await.unwrap();
     let blobs = a.declare_subscriber(&blobs_key).await.unwrap();
     let frame_pub = b.declare_publisher(&frame_key).await.unwrap();
