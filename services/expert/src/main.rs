@@ -224,7 +224,7 @@ async fn query_status(service: &Service) -> Result<EpisodeStatus> {
         .timeout(Duration::from_secs(2))
         .await
         .map_err(|e| anyhow::anyhow!("querying {key}: {e}"))?;
-    while let Ok(reply) = replies.recv_async().await {
+    if let Ok(reply) = replies.recv_async().await {
         match reply.result() {
             Ok(sample) => {
                 let r: EpisodeReply = lfd_msg::decode(&sample.payload().to_bytes())?;

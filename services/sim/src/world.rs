@@ -330,8 +330,7 @@ impl World {
         let period = Duration::from_secs_f64(self.cfg.control_period_secs);
         let mut next_tick = Instant::now();
         while !*shutdown.borrow() {
-            let running = self.episode.as_ref().is_some_and(|e| e.ended.is_none());
-            if self.cfg.lockstep && !running {
+            if self.cfg.lockstep && !self.running() {
                 // Idle in lockstep: nothing moves until a reset.
                 match rx.recv_timeout(Duration::from_millis(50)) {
                     Ok(input) => {
@@ -363,11 +362,11 @@ impl World {
                         Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
                     }
                     // A reset or end request during the wait re-starts the tick.
-                    if !self.episode.as_ref().is_some_and(|e| e.ended.is_none()) {
+                    if !self.running() {
                         break;
                     }
                 }
-                if !self.episode.as_ref().is_some_and(|e| e.ended.is_none()) {
+                if !self.running() {
                     continue;
                 }
                 match got {
@@ -426,6 +425,11 @@ impl World {
         Ok(())
     }
 
+    /// An episode is running (started and not ended).
+    fn running(&self) -> bool {
+        self.episode.as_ref().is_some_and(|e| e.ended.is_none())
+    }
+
     fn reply_header(&self) -> Header {
         Header::new(self.cfg.source.clone(), 0, wall_clock_ns(), ClockKind::Wall)
     }
@@ -465,7 +469,7 @@ impl World {
                 cmd.tick
             ));
         }
-        if !self.episode.as_ref().is_some_and(|e| e.ended.is_none()) && self.cfg.lockstep {
+        if !self.running() && self.cfg.lockstep {
             return Err("no episode is running".into());
         }
         let command = convert::command_of(cmd.mode, &cmd.values);
@@ -513,7 +517,7 @@ impl World {
             Err(e) => {
                 tracing::error!(error = %e, "the physics diverged: the scene was reset to home");
                 self.health.add("diverged", 1.0);
-                if self.episode.as_ref().is_some_and(|e| e.ended.is_none()) {
+                if self.running() {
                     self.end_episode(Verdict {
                         class: OutcomeClass::Failure,
                         reason: format!("the simulation diverged: {e}"),
@@ -548,7 +552,7 @@ impl World {
             .episode
             .as_ref()
             .map_or((0, 0.0), |e| (e.number, e.start_time_secs));
-        if self.cfg.camera_every > 0 && self.tick % self.cfg.camera_every == 0 {
+        if self.cfg.camera_every > 0 && self.tick.is_multiple_of(self.cfg.camera_every) {
             self.publish_frames()?;
         }
         let truth = self.sim.scene_truth();
@@ -615,11 +619,11 @@ impl World {
         Ok(())
     }
 
-    fn status(&self, phase: EpisodePhase) -> EpisodeStatus {
+    fn status(&self, phase: EpisodePhase, header: Header) -> EpisodeStatus {
         let now = self.sim.data().time();
         match &self.episode {
             Some(ep) => EpisodeStatus {
-                header: self.header(&self.pubs.episode),
+                header,
                 episode: ep.number,
                 seed: ep.seed,
                 scene: self.cfg.scene.name().to_owned(),
@@ -639,7 +643,7 @@ impl World {
                     .unwrap_or_default(),
             },
             None => EpisodeStatus {
-                header: self.header(&self.pubs.episode),
+                header,
                 episode: 0,
                 seed: 0,
                 scene: self.cfg.scene.name().to_owned(),
@@ -669,13 +673,13 @@ impl World {
         );
         ep.ended = Some(verdict);
         self.health.add("episodes_ended", 1.0);
-        let status = self.status(EpisodePhase::Ended);
+        let status = self.status(EpisodePhase::Ended, self.header(&self.pubs.episode));
         self.rt.block_on(self.pubs.episode.put(&status))?;
         Ok(())
     }
 
     fn handle_request(&mut self, req: &EpisodeRequest) -> Result<EpisodeReply, String> {
-        let running = self.episode.as_ref().is_some_and(|e| e.ended.is_none());
+        let running = self.running();
         match req.action {
             EpisodeAction::Reset => {
                 if running {
@@ -706,7 +710,7 @@ impl World {
                     ended: None,
                 });
                 tracing::info!(episode = self.episodes_started, seed, "episode started");
-                let status = self.status(EpisodePhase::Started);
+                let status = self.status(EpisodePhase::Started, self.header(&self.pubs.episode));
                 self.rt
                     .block_on(self.pubs.episode.put(&status))
                     .map_err(|e| e.to_string())?;
@@ -750,7 +754,8 @@ impl World {
         } else {
             EpisodePhase::Started
         };
-        self.reply(self.status(phase))
+        let header = Header::new(self.cfg.source.clone(), 0, (self.sim.data().time() * 1e9).round() as u64, ClockKind::Sim);
+        self.reply(self.status(phase, header))
     }
 
     fn reply(&self, status: EpisodeStatus) -> EpisodeReply {
