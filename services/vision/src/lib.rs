@@ -348,11 +348,12 @@ async fn serve(
                 tracing::error!(camera = %cameras[camera], seq = frame.header.seq, error = %e,
                     "tracker error");
             }
-            Outcome::Tracked {
-                mut blobs,
-                state,
-                tracking,
-            } => {
+            Outcome::Tracked(t) => {
+                let pipeline::Tracked {
+                    mut blobs,
+                    state,
+                    tracking,
+                } = *t;
                 tracked += 1;
                 tracking_ms_sum += tracking.as_secs_f64() * 1e3;
                 health.add("frames_tracked", 1.0);

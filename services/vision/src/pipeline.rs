@@ -67,15 +67,18 @@ pub enum Outcome {
     /// The tracker failed on it (counted and logged; the service goes on).
     TrackerError(vision::VisionError),
     /// Tracked.
-    Tracked {
-        /// The blob message (header `seq` 0: the publisher numbers it).
-        blobs: BlobObservation,
-        /// The pixel state after this frame, when the service has two cameras (header `seq`
-        /// 0).
-        state: Option<PixelState>,
-        /// Time spent in the tracker.
-        tracking: Duration,
-    },
+    Tracked(Box<Tracked>),
+}
+
+/// What one tracked frame gives.
+#[derive(Debug)]
+pub struct Tracked {
+    /// The blob message (header `seq` 0: the publisher numbers it).
+    pub blobs: BlobObservation,
+    /// The pixel state after this frame, when the service has two cameras (header `seq` 0).
+    pub state: Option<PixelState>,
+    /// Time spent in the tracker.
+    pub tracking: Duration,
 }
 
 /// The state of the service between frames: one tracker, and the two-camera state.
@@ -175,11 +178,11 @@ impl Pipeline {
             let cameras = [self.cameras[0].clone(), self.cameras[1].clone()];
             pixel_state(header, cameras, &builder.state(now))
         });
-        Outcome::Tracked {
+        Outcome::Tracked(Box::new(Tracked {
             blobs,
             state,
             tracking,
-        }
+        }))
     }
 }
 
@@ -273,6 +276,13 @@ mod tests {
         .unwrap()
     }
 
+    fn tracked(o: Outcome) -> Tracked {
+        match o {
+            Outcome::Tracked(t) => *t,
+            other => panic!("not tracked: {other:?}"),
+        }
+    }
+
     fn pipeline() -> Pipeline {
         Pipeline::new(
             "vision",
@@ -286,24 +296,15 @@ mod tests {
     #[test]
     fn two_frames_of_a_stamp_give_both_cameras_fresh_at_that_stamp() {
         let mut p = pipeline();
-        let Outcome::Tracked {
-            state: Some(s1), ..
-        } = p.process(0, &frame("cam1", 10, Some((20, 20)), Some((40, 30))))
-        else {
-            panic!("not tracked")
-        };
+        let s1 = tracked(p.process(0, &frame("cam1", 10, Some((20, 20)), Some((40, 30)))))
+            .state
+            .unwrap();
         assert_eq!(s1.pixels[0].status, PixelStatus::Fresh);
         assert_eq!(s1.pixels[1].status, PixelStatus::Invalid);
         assert_eq!(s1.x_px, None);
         s1.validate().unwrap();
-        let Outcome::Tracked {
-            state: Some(s2),
-            blobs,
-            ..
-        } = p.process(1, &frame("cam2", 10, Some((30, 10)), Some((10, 20))))
-        else {
-            panic!("not tracked")
-        };
+        let t = tracked(p.process(1, &frame("cam2", 10, Some((30, 10)), Some((10, 20)))));
+        let (blobs, s2) = (t.blobs, t.state.unwrap());
         blobs.validate().unwrap();
         s2.validate().unwrap();
         assert_eq!(s2.header.stamp_ns, 10);
@@ -324,7 +325,7 @@ mod tests {
         let mut p = pipeline();
         assert!(matches!(
             p.process(0, &frame("cam1", 10, None, None)),
-            Outcome::Tracked { .. }
+            Outcome::Tracked(_)
         ));
         assert!(matches!(
             p.process(0, &frame("cam1", 9, None, None)),
@@ -343,7 +344,7 @@ mod tests {
         // The same stamp again is not older: accepted.
         assert!(matches!(
             p.process(0, &frame("cam1", 10, None, None)),
-            Outcome::Tracked { .. }
+            Outcome::Tracked(_)
         ));
     }
 
@@ -352,9 +353,7 @@ mod tests {
         let mut p =
             Pipeline::new("vision", vec!["cam1".into()], TrackerConfig::default(), 0).unwrap();
         assert!(!p.has_state());
-        assert!(matches!(
-            p.process(0, &frame("cam1", 1, Some((20, 20)), None)),
-            Outcome::Tracked { state: None, .. }
-        ));
+        let t = tracked(p.process(0, &frame("cam1", 1, Some((20, 20)), None)));
+        assert!(t.state.is_none());
     }
 }
