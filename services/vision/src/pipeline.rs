@@ -349,6 +349,25 @@ mod tests {
     }
 
     #[test]
+    fn interleaved_stamps_are_stamped_with_the_newest_frame_included() {
+        let mut p = pipeline();
+        let seen = (Some((20, 20)), Some((40, 30)));
+        tracked(p.process(0, &frame("cam1", 10, seen.0, seen.1)));
+        tracked(p.process(1, &frame("cam2", 10, seen.0, seen.1)));
+        // cam1's frame of 20 arrives before cam2's.
+        let s = tracked(p.process(0, &frame("cam1", 20, seen.0, seen.1)))
+            .state
+            .unwrap();
+        assert_eq!(s.header.stamp_ns, 20);
+        assert_eq!([s.pixels[0].measured_ns, s.pixels[1].measured_ns], [20, 10]);
+        let s = tracked(p.process(1, &frame("cam2", 20, seen.0, seen.1)))
+            .state
+            .unwrap();
+        assert_eq!(s.header.stamp_ns, 20);
+        assert_eq!([s.pixels[0].measured_ns, s.pixels[1].measured_ns], [20, 20]);
+    }
+
+    #[test]
     fn one_camera_publishes_no_state() {
         let mut p =
             Pipeline::new("vision", vec!["cam1".into()], TrackerConfig::default(), 0).unwrap();

@@ -265,3 +265,29 @@ fn a_missing_source_is_an_error_naming_it() {
     std::io::Read::read_to_string(service.child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
     assert!(stderr.contains("/nonexistent/frames"), "{stderr}");
 }
+
+#[test]
+fn a_bad_tracker_configuration_is_an_error_naming_the_file() {
+    let path = std::env::temp_dir().join(format!("lfd-vision-bad-{}.toml", std::process::id()));
+    std::fs::write(&path, "open_kernel_px = 4\n").unwrap();
+    let mut service = ServiceProcess::start_piped(
+        "vt-badconfig",
+        &["--tracker-config", path.to_str().unwrap()],
+    );
+    let deadline = std::time::Instant::now() + TIMEOUT;
+    let status = loop {
+        if let Some(status) = service.child.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "lfd-vision did not exit"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(status.code(), Some(1));
+    let mut stderr = String::new();
+    std::io::Read::read_to_string(service.child.stderr.as_mut().unwrap(), &mut stderr).unwrap();
+    assert!(stderr.contains(path.to_str().unwrap()), "{stderr}");
+}
