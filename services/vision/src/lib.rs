@@ -53,8 +53,10 @@
 //! the camera of their key, and (by the typed subscriber) undecodable bytes and frames of the
 //! wrong size or encoding. A tracker error on a frame is counted (`tracker_errors`) and logged.
 //!
-//! In real time the frame topic keeps only the newest frames of each camera (QoS `latest`), so
-//! a slow tracker skips frames rather than falling behind.
+//! Frames are processed one at a time, in arrival order within a camera; when frames of both
+//! cameras are waiting, the first camera's (state order) goes first. In real time the frame
+//! topic keeps only the newest frames of each camera (QoS `latest`, a queue of 2), so a slow
+//! tracker skips frames rather than falling behind.
 //!
 //! ## Examples
 //!
@@ -86,7 +88,7 @@ use lfd_msg::camera::Frame;
 use lfd_msg::health::ServiceState;
 use lfd_msg::topics;
 use lfd_msg::{ClockKind, Header};
-use lfd_service::{Publisher, Service, ServiceArgs, tracing};
+use lfd_service::{Publisher, Service, ServiceArgs, Subscriber, tracing};
 use pipeline::{FrameRejected, Outcome, Pipeline};
 use std::path::PathBuf;
 use tokio::sync::mpsc;
@@ -250,29 +252,19 @@ async fn serve(
         health.set(name, value);
     }
 
-    let (tx, mut rx) = mpsc::channel::<Input>(4);
-    let mut tasks = Vec::new();
+    // One subscriber per subscribed camera, polled in camera order (`biased`): zenoh hands
+    // the samples of one link over in order, so when both cameras' frames of a tick are
+    // waiting, the first camera's is processed first.
+    let mut subs: Vec<Option<Subscriber<Frame>>> = Vec::new();
     for (i, input) in inputs.iter().enumerate() {
-        if let CameraInput::Subscribed = input {
-            let sub = service
-                .subscriber(topics::CAMERA_FRAME, Some(&[&cameras[i]]))
-                .await?;
-            let tx = tx.clone();
-            tasks.push(tokio::spawn(async move {
-                while let Some(r) = sub.recv().await {
-                    if tx
-                        .send(Input::Wire {
-                            camera: i,
-                            frame: r.msg,
-                        })
-                        .await
-                        .is_err()
-                    {
-                        break;
-                    }
-                }
-            }));
-        }
+        subs.push(match input {
+            CameraInput::Subscribed => Some(
+                service
+                    .subscriber(topics::CAMERA_FRAME, Some(&[&cameras[i]]))
+                    .await?,
+            ),
+            CameraInput::Source(_) => None,
+        });
     }
     let (source_tx, mut source_rx) = mpsc::channel::<SourceEvent>(4);
     let mut live_sources = opened.len();
@@ -284,7 +276,7 @@ async fn serve(
         );
         input::spawn(i, spec, source, period, cli.source_loop, source_tx.clone())?;
     }
-    drop((tx, source_tx));
+    drop(source_tx);
     let subscribed = inputs.iter().any(|i| matches!(i, CameraInput::Subscribed));
 
     service.set_state(ServiceState::Running);
@@ -295,12 +287,19 @@ async fn serve(
     );
     let mut tracked: u64 = 0;
     let mut tracking_ms_sum = 0.0;
-    let result = loop {
+    loop {
         let input = tokio::select! {
+            biased;
             _ = service.shutdown_requested() => break Ok(()),
-            Some(input) = rx.recv() => input,
+            f = next_wire_frame(subs.first()) => match f {
+                Some(frame) => Input::Wire { camera: 0, frame },
+                None => break Ok(()),
+            },
+            f = next_wire_frame(subs.get(1)) => match f {
+                Some(frame) => Input::Wire { camera: 1, frame },
+                None => break Ok(()),
+            },
             Some(event) = source_rx.recv() => Input::Source(event),
-            else => break Ok(()),
         };
         let (camera, frame) = match input {
             Input::Wire { camera, frame } => (camera, frame),
@@ -368,11 +367,16 @@ async fn serve(
                 }
             }
         }
-    };
-    for t in tasks {
-        t.abort();
     }
-    result
+}
+
+/// The next valid frame of a subscribed camera; never resolves for a camera read in-process.
+/// `None` when the session closed. Cancel-safe (a frame is taken only when it resolves).
+async fn next_wire_frame(sub: Option<&Option<Subscriber<Frame>>>) -> Option<Frame> {
+    match sub {
+        Some(Some(s)) => s.recv().await.map(|r| r.msg),
+        _ => std::future::pending().await,
+    }
 }
 
 fn renumber<T: lfd_msg::Message>(p: &Publisher<T>, h: &Header) -> Header {
