@@ -107,6 +107,7 @@ async fn run(cli: Cli) -> Result<()> {
     let mut started: Option<(u64, u64)> = None;
     let mut plan: Option<Plan> = None;
     let mut ended: u64 = 0;
+    let mut failed_episode: Option<u64> = None;
     loop {
         let state = tokio::select! {
             r = states.recv() => match r { Some(r) => r, None => break },
@@ -165,27 +166,23 @@ async fn run(cli: Cli) -> Result<()> {
         }
         let rs = convert::robot_state_of(&state);
         let st = convert::scene_truth_of(&truth);
+        if failed_episode == Some(episode) {
+            let hold = RobotCommand::hold(commands.next_header(stamp, ClockKind::Sim), state.tick);
+            commands.put(&hold).await?;
+            continue;
+        }
         if plan.as_ref().is_none_or(|p| p.episode != episode) {
-            match TaskExpert::plan(scene, seed, &rs, &st) {
-                Ok(expert) => {
-                    tracing::info!(
-                        episode,
-                        seed,
-                        duration_secs = expert.duration_secs(),
-                        "planned"
-                    );
-                    plan = Some(Plan {
-                        episode,
-                        start_ns: stamp,
-                        expert,
-                    });
+            match plan_with_retries(scene, seed, &rs, &st) {
+                Ok((expert, attempts)) => {
+                    tracing::info!(episode, seed, attempts, duration_secs = expert.duration_secs(), "planned");
+                    plan = Some(Plan { episode, start_ns: stamp, expert });
                     service.health().add("plans", 1.0);
                 }
                 Err(e) => {
-                    tracing::error!(episode, error = %e, "cannot plan this episode: answering hold");
+                    tracing::error!(episode, error = %e, "cannot plan this episode: answering hold until it ends");
                     service.health().add("plan_failures", 1.0);
-                    let hold =
-                        RobotCommand::hold(commands.next_header(stamp, ClockKind::Sim), state.tick);
+                    failed_episode = Some(episode);
+                    let hold = RobotCommand::hold(commands.next_header(stamp, ClockKind::Sim), state.tick);
                     commands.put(&hold).await?;
                     continue;
                 }
@@ -208,6 +205,28 @@ async fn run(cli: Cli) -> Result<()> {
         pixels_at.retain(|s, _| *s >= stamp);
     }
     service.stop().await
+}
+
+/// Plans attempts per episode: like a human demonstrator, the expert draws another plan (via
+/// points, durations) from the episode's seed when one is not feasible (an IK failure along a
+/// random via path), as robot_sim's demonstrators redo a failed demonstration.
+const PLAN_ATTEMPTS: u64 = 8;
+
+fn plan_with_retries(
+    scene: Scene,
+    seed: u64,
+    rs: &robot_sim::panda::RobotState,
+    st: &robot_sim::panda::SceneTruth,
+) -> Result<(TaskExpert, u64), robot_sim::SimError> {
+    let mut last = None;
+    for attempt in 0..PLAN_ATTEMPTS {
+        let s = seed.wrapping_add(attempt.wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        match TaskExpert::plan(scene, s, rs, st) {
+            Ok(e) => return Ok((e, attempt + 1)),
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.expect("at least one attempt"))
 }
 
 /// The simulator's current episode status, through its episode-control queryable.
