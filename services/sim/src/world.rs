@@ -261,6 +261,7 @@ struct World {
     renderer: Option<RenderThread>,
     camera_models: Vec<CameraModel>,
     tick: u64,
+    time_offset_ns: u64,
     episode: Option<Episode>,
     episodes_started: u64,
     command: Command,
@@ -301,6 +302,7 @@ impl World {
             renderer,
             camera_models,
             tick: 0,
+            time_offset_ns: 0,
             episode: None,
             episodes_started: 0,
             command: Command::Hold,
@@ -311,10 +313,7 @@ impl World {
     }
 
     fn header(&self, seq_from: &impl HeaderSource) -> Header {
-        seq_from.next(
-            (self.sim.data().time() * 1e9).round() as u64,
-            ClockKind::Sim,
-        )
+        seq_from.next(self.sim_time_ns(), ClockKind::Sim)
     }
 
     fn run(
@@ -423,6 +422,12 @@ impl World {
             })?;
         }
         Ok(())
+    }
+
+    /// The simulation clock of the stamps: MuJoCo's time plus the time of the episodes before
+    /// (a reset sets MuJoCo's time back to 0; the published clock never goes back).
+    fn sim_time_ns(&self) -> u64 {
+        self.time_offset_ns + (self.sim.data().time() * 1e9).round() as u64
     }
 
     /// An episode is running (started and not ended).
@@ -690,9 +695,13 @@ impl World {
                     .map_err(|e| e.to_string())?;
                 }
                 let seed = req.seed.unwrap_or(0);
+                let resume_ns =
+                    self.sim_time_ns() + (self.cfg.control_period_secs * 1e9).round() as u64;
                 self.sim
                     .reset(seed, req.posture_rad)
                     .map_err(|e| format!("reset failed: {e}"))?;
+                let mujoco_ns = (self.sim.data().time() * 1e9).round() as u64;
+                self.time_offset_ns = resume_ns.saturating_sub(mujoco_ns);
                 self.command = Command::Hold;
                 self.flags = TickFlags::default();
                 self.tick = 0;
@@ -754,7 +763,7 @@ impl World {
         } else {
             EpisodePhase::Started
         };
-        let header = Header::new(self.cfg.source.clone(), 0, (self.sim.data().time() * 1e9).round() as u64, ClockKind::Sim);
+        let header = Header::new(self.cfg.source.clone(), 0, self.sim_time_ns(), ClockKind::Sim);
         self.reply(self.status(phase, header))
     }
 
