@@ -156,8 +156,9 @@ async fn run(cli: Cli) -> Result<()> {
             continue; // between episodes
         }
         if let Some(px) = &pixels {
-            drain(px, &mut pixels_at, |p| p.header.stamp_ns);
-            if wait_for(px, &mut pixels_at, stamp, timeout, |p| p.header.stamp_ns)
+            // A pixel state counts for stamp T once both cameras' frames of T are in it.
+            drain(px, &mut pixels_at, complete_stamp);
+            if wait_for(px, &mut pixels_at, stamp, timeout, complete_stamp)
                 .await
                 .is_none()
             {
@@ -174,15 +175,26 @@ async fn run(cli: Cli) -> Result<()> {
         if plan.as_ref().is_none_or(|p| p.episode != episode) {
             match plan_with_retries(scene, seed, &rs, &st) {
                 Ok((expert, attempts)) => {
-                    tracing::info!(episode, seed, attempts, duration_secs = expert.duration_secs(), "planned");
-                    plan = Some(Plan { episode, start_ns: stamp, expert });
+                    tracing::info!(
+                        episode,
+                        seed,
+                        attempts,
+                        duration_secs = expert.duration_secs(),
+                        "planned"
+                    );
+                    plan = Some(Plan {
+                        episode,
+                        start_ns: stamp,
+                        expert,
+                    });
                     service.health().add("plans", 1.0);
                 }
                 Err(e) => {
                     tracing::error!(episode, error = %e, "cannot plan this episode: answering hold until it ends");
                     service.health().add("plan_failures", 1.0);
                     failed_episode = Some(episode);
-                    let hold = RobotCommand::hold(commands.next_header(stamp, ClockKind::Sim), state.tick);
+                    let hold =
+                        RobotCommand::hold(commands.next_header(stamp, ClockKind::Sim), state.tick);
                     commands.put(&hold).await?;
                     continue;
                 }
@@ -268,6 +280,15 @@ fn drain_episodes(
             EpisodePhase::Started => *started = Some((r.msg.episode, r.msg.seed)),
             EpisodePhase::Ended => *ended = (*ended).max(r.msg.episode),
         }
+    }
+}
+
+/// The stamp a pixel state is complete for (both cameras' newest frames at its stamp), or 0.
+fn complete_stamp(p: &PixelState) -> u64 {
+    if p.pixels.iter().all(|c| c.frame_ns == p.header.stamp_ns) {
+        p.header.stamp_ns
+    } else {
+        0
     }
 }
 

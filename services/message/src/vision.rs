@@ -60,6 +60,10 @@ pub struct CameraPixels {
     pub status: PixelStatus,
     /// Stamp of the frame the value was measured in (nanoseconds, the frames' clock); 0 if never.
     pub measured_ns: u64,
+    /// Stamp of this camera's newest frame that the state includes, measured or not (0: none
+    /// yet). A consumer that needs both cameras at stamp `T` waits for a state whose cameras
+    /// both have `frame_ns == T`; `measured_ns < frame_ns` then means the value is held.
+    pub frame_ns: u64,
 }
 
 /// The peg-in-hole state `x = [du_1, dv_1, du_2, dv_2]` (pixels; paper Sec. V-B) from the two

@@ -763,7 +763,12 @@ impl World {
         } else {
             EpisodePhase::Started
         };
-        let header = Header::new(self.cfg.source.clone(), 0, self.sim_time_ns(), ClockKind::Sim);
+        let header = Header::new(
+            self.cfg.source.clone(),
+            0,
+            self.sim_time_ns(),
+            ClockKind::Sim,
+        );
         self.reply(self.status(phase, header))
     }
 

@@ -176,7 +176,11 @@ impl Pipeline {
                 .unwrap_or(stamp_ns);
             let header = Header::new(self.source.clone(), 0, now, clock);
             let cameras = [self.cameras[0].clone(), self.cameras[1].clone()];
-            pixel_state(header, cameras, &builder.state(now))
+            let frame_ns = [
+                self.latest_ns[0].unwrap_or(0),
+                self.latest_ns.get(1).copied().flatten().unwrap_or(0),
+            ];
+            pixel_state(header, cameras, &builder.state(now), frame_ns)
         });
         Outcome::Tracked(Box::new(Tracked {
             blobs,
@@ -212,7 +216,7 @@ pub fn blob_observation(
     }
 }
 
-fn camera_pixels(c: &CameraDisplacement) -> CameraPixels {
+fn camera_pixels(c: &CameraDisplacement, frame_ns: u64) -> CameraPixels {
     let status = match c.status {
         CameraStatus::Fresh => PixelStatus::Fresh,
         CameraStatus::Held { .. } => PixelStatus::Held,
@@ -222,13 +226,22 @@ fn camera_pixels(c: &CameraDisplacement) -> CameraPixels {
         displacement_px: (status != PixelStatus::Invalid).then_some(c.displacement_px),
         status,
         measured_ns: c.measured_ns,
+        frame_ns,
     }
 }
 
 /// The wire message of the `vision` crate's state: an invalid camera has no displacement,
 /// and `x_px` is set only when both cameras have one.
-pub fn pixel_state(header: Header, cameras: [String; 2], s: &vision::PixelState) -> PixelState {
-    let pixels = [camera_pixels(&s.cameras[0]), camera_pixels(&s.cameras[1])];
+pub fn pixel_state(
+    header: Header,
+    cameras: [String; 2],
+    s: &vision::PixelState,
+    frame_ns: [u64; 2],
+) -> PixelState {
+    let pixels = [
+        camera_pixels(&s.cameras[0], frame_ns[0]),
+        camera_pixels(&s.cameras[1], frame_ns[1]),
+    ];
     let x_px = match (pixels[0].displacement_px, pixels[1].displacement_px) {
         (Some(a), Some(b)) => Some([a[0], a[1], b[0], b[1]]),
         _ => None,
