@@ -204,19 +204,74 @@ fn open_egl_context() -> Result<String, String> {
     }
 }
 
+/// OpenCV is not linked into `lfd` (only `lfd-vision` links it): load `libopencv_core` at run
+/// time and ask it for its version (`cv::getVersionMajor/Minor/Revision`, plain `int()`
+/// functions), else ask `lfd-vision --version` next to this executable.
 fn check_opencv() -> Check {
     const NAME: &str = "OpenCV";
-    let version = vision::opencv_version();
-    match version
-        .split('.')
-        .next()
-        .and_then(|m| m.parse::<u32>().ok())
+    const FIX: &str = "apt-get install libopencv-dev (or run deploy/setup.sh)";
+    let mut errors = Vec::new();
+    for file in [
+        "libopencv_core.so",
+        "libopencv_core.so.406",
+        "libopencv_core.so.4.6.0",
+    ] {
+        match opencv_version_of(file) {
+            Ok((major, minor, rev)) if major >= 4 => {
+                return Check::ok(NAME, format!("{major}.{minor}.{rev} ({file})"));
+            }
+            Ok((major, minor, rev)) => {
+                return Check::fail(
+                    NAME,
+                    format!("{file} is {major}.{minor}.{rev}, need 4.x: {FIX}"),
+                );
+            }
+            Err(e) => errors.push(format!("{file}: {e}")),
+        }
+    }
+    if let Some(vision) = std::env::current_exe()
+        .ok()
+        .map(|e| e.with_file_name("lfd-vision"))
+        .filter(|p| p.exists())
     {
-        Some(major) if major >= 4 => Check::ok(NAME, version),
-        _ => Check::fail(
-            NAME,
-            format!("version {version}, need 4.x: apt-get install libopencv-dev"),
-        ),
+        match std::process::Command::new(&vision)
+            .arg("--version")
+            .output()
+        {
+            Ok(out) if out.status.success() => {
+                return Check::ok(
+                    NAME,
+                    format!(
+                        "{} runs ({})",
+                        vision.display(),
+                        String::from_utf8_lossy(&out.stdout).trim()
+                    ),
+                );
+            }
+            Ok(out) => errors.push(format!("{} --version: {}", vision.display(), out.status)),
+            Err(e) => errors.push(format!("{}: {e}", vision.display())),
+        }
+    }
+    Check::fail(NAME, format!("{}: {FIX}", errors.join("; ")))
+}
+
+fn opencv_version_of(file: &str) -> Result<(i32, i32, i32), String> {
+    // SAFETY: loading libopencv_core runs its static initialisers, which have no
+    // preconditions; the three symbols are `int cv::getVersionMajor()` (and Minor, Revision)
+    // of opencv2/core/utility.hpp, mangled by the Itanium C++ ABI, taking nothing and
+    // returning an int.
+    unsafe {
+        let lib = libloading::Library::new(file).map_err(|e| e.to_string())?;
+        let get = |sym: &[u8]| -> Result<i32, String> {
+            let f: libloading::Symbol<unsafe extern "C" fn() -> i32> =
+                lib.get(sym).map_err(|e| e.to_string())?;
+            Ok(f())
+        };
+        Ok((
+            get(b"_ZN2cv15getVersionMajorEv")?,
+            get(b"_ZN2cv15getVersionMinorEv")?,
+            get(b"_ZN2cv18getVersionRevisionEv")?,
+        ))
     }
 }
 

@@ -1,16 +1,19 @@
 //! `lfd`: the command line of the Bayesian policy imitation system.
 //!
-//! It does not link MuJoCo (the simulator lives in the `lfd-sim` service binary), so that
-//! `lfd doctor` can run, and say what to do, on a machine where MuJoCo is missing.
+//! It links neither MuJoCo nor OpenCV (the simulator and the tracker live in the `lfd-sim` and
+//! `lfd-vision` service binaries), so that `lfd doctor` can run, and say what to do, on a
+//! machine where they are missing. `lfd run` starts and supervises the services; `lfd topic`
+//! inspects the wire.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod bgmm;
-mod demo;
 mod doctor;
 mod figures;
+mod run;
+mod topic;
 
 #[derive(Debug, Parser)]
 #[command(
@@ -27,8 +30,20 @@ struct Cli {
 enum Command {
     /// Check the environment: MuJoCo, headless EGL, OpenCV, zenoh on loopback.
     Doctor,
-    /// Run the demo: the simulator renders, this process tracks, publishes and prints.
-    Demo(demo::DemoArgs),
+    /// Run a task's services as separate processes and supervise them: episodes, outcomes,
+    /// health.
+    Run(run::RunArgs),
+    /// The topic contract and what is on the wire: `list`, `echo`, `hz`.
+    Topic {
+        #[command(subcommand)]
+        command: topic::TopicCommand,
+    },
+    /// The smoke demo: an alias of `lfd run smoke` (same flags).
+    Demo {
+        /// Flags of `lfd run smoke`.
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Fit and query Bayesian GMMs
     Bgmm(bgmm::BgmmArgs),
     /// Compute and draw the paper's didactic Figs. 1-5 (PNG) and print their numbers.
@@ -45,7 +60,18 @@ fn main() -> ExitCode {
                 return ExitCode::FAILURE;
             }
         }
-        Command::Demo(args) => demo::run(args),
+        Command::Run(args) => return exit_code(run::run(args)),
+        Command::Demo { args } => {
+            let argv = ["lfd", "run", "smoke"]
+                .into_iter()
+                .map(String::from)
+                .chain(args);
+            match Cli::parse_from(argv).command {
+                Command::Run(args) => return exit_code(run::run(args)),
+                _ => unreachable!("parsed as `lfd run`"),
+            }
+        }
+        Command::Topic { command } => topic::run(command),
         Command::Bgmm(args) => bgmm::run(args),
         Command::Figures(args) => figures::run(args),
     };
@@ -57,4 +83,11 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn exit_code(result: Result<ExitCode>) -> ExitCode {
+    result.unwrap_or_else(|e| {
+        eprintln!("lfd: error: {e:#}");
+        ExitCode::FAILURE
+    })
 }
