@@ -102,10 +102,11 @@ impl ChildProcess {
         } else {
             bin_path(bin)
         };
+        static LOG_N: AtomicU16 = AtomicU16::new(0);
         let log = std::env::temp_dir().join(format!(
             "lfd-test-{}-{}-{name}.log",
             std::process::id(),
-            NEXT_PORT.load(Ordering::Relaxed)
+            LOG_N.fetch_add(1, Ordering::Relaxed)
         ));
         let out = std::fs::File::create(&log).expect("a log file in the temporary directory");
         let err = out.try_clone().expect("clone the log file");
@@ -201,6 +202,53 @@ impl TestBus {
             prefix: unique_prefix(test),
             endpoint,
         }
+    }
+
+    /// A session that connects to `endpoint` (e.g. an `lfd run --listen` started elsewhere),
+    /// with the key prefix `prefix`.
+    pub async fn connect(endpoint: &str, prefix: &str) -> TestBus {
+        let args = BusArgs::loopback(&[], &[endpoint]);
+        let session = lfd_bus::open_async(&args)
+            .await
+            .expect("opening the test's zenoh session");
+        TestBus {
+            session,
+            prefix: prefix.to_owned(),
+            endpoint: endpoint.to_owned(),
+        }
+    }
+
+    /// Waits until the service `name` publishes a health message saying `running` (its
+    /// subscribers are declared), at most `timeout`.
+    pub async fn wait_running(&self, name: &str, timeout: Duration) -> bool {
+        let sub = self.subscribe(&self.key(topics::HEALTH, &[name])).await;
+        let deadline = Instant::now() + timeout;
+        while let Some(h) = next_msg::<lfd_msg::health::Health>(
+            &sub,
+            deadline.saturating_duration_since(Instant::now()),
+        )
+        .await
+        {
+            if h.state == lfd_msg::health::ServiceState::Running {
+                return true;
+            }
+        }
+        false
+    }
+
+    /// Starts the service binary `bin` (health name `name`) connected to this bus with `args`,
+    /// and waits until it is alive and running.
+    pub async fn start(&self, name: &str, bin: &str, args: &[&str]) -> ChildProcess {
+        let mut all: Vec<String> = args.iter().map(|s| (*s).to_owned()).collect();
+        all.extend(self.service_args());
+        let mut child = ChildProcess::spawn(name, bin, &all);
+        let ok = self.wait_alive(name, TIMEOUT).await && self.wait_running(name, TIMEOUT).await;
+        assert!(
+            ok && child.is_running(),
+            "{bin} did not come alive and running; log:\n{}",
+            child.log()
+        );
+        child
     }
 
     /// The service flags that connect a service to this bus.
@@ -342,4 +390,38 @@ pub fn decode_all<T: Message>(
         out.push(lfd_msg::decode::<T>(&sample.payload().to_bytes()).expect("a valid message"));
     }
     out
+}
+
+/// Runs the `lfd` CLI with `args` to its end (at most `timeout`); its exit status (`None`:
+/// timed out and killed) and its output (stdout and stderr).
+pub fn run_lfd(args: &[&str], timeout: Duration) -> (Option<ExitStatus>, String) {
+    let args: Vec<String> = args.iter().map(|s| (*s).to_owned()).collect();
+    let mut child = ChildProcess::spawn("lfd", "lfd", &args);
+    let status = child.wait_timeout(timeout);
+    (status, child.log())
+}
+
+/// Polls `f` every 50 ms until it returns `Some`, at most `timeout`.
+pub fn poll<T>(timeout: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        if let Some(v) = f() {
+            return Some(v);
+        }
+        if Instant::now() >= deadline {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Whether a process with this pid exists (and is not a zombie).
+pub fn process_exists(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => !stat
+            .rsplit(')')
+            .next()
+            .is_some_and(|rest| rest.trim_start().starts_with('Z')),
+        Err(_) => false,
+    }
 }

@@ -1,0 +1,215 @@
+//! The `lfd` command line as users run it: `lfd run` with its children, a killed child, an
+//! outside tool joining its bus, and `lfd topic`.
+
+use lfd_msg::topics;
+use lfd_tests::{ChildProcess, Endpoints, TestBus, poll, process_exists, run_lfd, unique_prefix};
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+/// The pid `lfd run` printed for the service `name`.
+fn pid_of(log: &str, name: &str) -> Option<u32> {
+    let marker = format!("started {name} as ");
+    let line = log.lines().find(|l| l.contains(&marker))?;
+    let rest = line.split(" pid ").nth(1)?;
+    rest.split_whitespace().next()?.parse().ok()
+}
+
+#[test]
+fn lfd_run_obstacle_one_episode_succeeds_and_exits_0() {
+    let prefix = unique_prefix("run_obstacle");
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "obstacle",
+            "--episodes",
+            "1",
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(180),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+    assert!(out.contains("episode 1 (seed 1): Success"), "{out}");
+    assert!(out.contains("1 Success"), "{out}");
+    for name in ["sim", "expert"] {
+        let pid = pid_of(&out, name).expect("a printed pid");
+        assert!(!process_exists(pid), "{name} (pid {pid}) is still running");
+    }
+}
+
+#[test]
+fn a_killed_child_is_reported_and_the_rest_stopped() {
+    let prefix = unique_prefix("run_killed");
+    let args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--episodes",
+        "0",
+        "--key-prefix",
+        &prefix,
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    // Both started and episodes running.
+    let (sim, expert) = poll(Duration::from_secs(90), || {
+        let log = lfd.log();
+        let ok = log.contains("episode 1 (seed 1)");
+        ok.then(|| (pid_of(&log, "sim"), pid_of(&log, "expert")))
+    })
+    .unwrap_or_else(|| panic!("no episode ran:\n{}", lfd.log()));
+    let (sim, expert) = (sim.expect("sim pid"), expert.expect("expert pid"));
+    std::process::Command::new("kill")
+        .args(["-9", &expert.to_string()])
+        .status()
+        .expect("kill -9");
+    let status = lfd
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("lfd run did not exit:\n{}", lfd.log()));
+    let log = lfd.log();
+    assert!(!status.success(), "{status:?}\n{log}");
+    assert!(log.contains("a service died: expert"), "{log}");
+    assert!(
+        log.contains("signal: 9") || log.contains("SIGKILL") || log.contains("lost its liveliness"),
+        "{log}"
+    );
+    assert!(
+        !process_exists(sim),
+        "lfd-sim (pid {sim}) was left behind\n{log}"
+    );
+    assert!(!process_exists(expert));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_tool_joining_lfd_run_listen_sees_every_topic_and_topic_echo_and_hz_decode_them() {
+    let prefix = unique_prefix("run_listen");
+    let endpoint = Endpoints::next();
+    let args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--episodes",
+        "0",
+        "--realtime",
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    poll(Duration::from_secs(90), || {
+        lfd.log().contains("sim is alive").then_some(())
+    })
+    .unwrap_or_else(|| panic!("lfd run did not start its services:\n{}", lfd.log()));
+    let sim = pid_of(&lfd.log(), "sim").expect("sim pid");
+
+    let bus = TestBus::connect(&endpoint, &prefix).await;
+    let sub = bus.subscribe(&format!("{prefix}/**")).await;
+    let mut keys = BTreeSet::new();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    let want: Vec<String> = [
+        bus.key(topics::ROBOT_STATE, &[]),
+        bus.key(topics::ROBOT_COMMAND, &[]),
+        bus.key(topics::SIM_CLOCK, &[]),
+        bus.key(topics::SIM_TRUTH, &[]),
+        bus.key(topics::HEALTH, &["sim"]),
+        bus.key(topics::HEALTH, &["expert"]),
+    ]
+    .into();
+    while Instant::now() < deadline && !want.iter().all(|k| keys.contains(k)) {
+        if let Ok(Ok(s)) = tokio::time::timeout(Duration::from_secs(1), sub.recv_async()).await {
+            keys.insert(s.key_expr().as_str().to_owned());
+        }
+    }
+    for k in &want {
+        assert!(keys.contains(k), "{k} not seen; seen {keys:?}");
+    }
+
+    let (status, out) = run_lfd(
+        &[
+            "topic",
+            "echo",
+            &format!("{prefix}/**"),
+            "--count",
+            "20",
+            "--duration-secs",
+            "20",
+            "--connect",
+            &endpoint,
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(40),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(out.contains("RobotState: {"), "{out}");
+    assert!(!out.contains("UNDECODABLE"), "{out}");
+    let (status, out) = run_lfd(
+        &[
+            "topic",
+            "hz",
+            &bus.key(topics::ROBOT_STATE, &[]),
+            "--window",
+            "1",
+            "--duration-secs",
+            "3",
+            "--connect",
+            &endpoint,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(out.contains(" Hz ("), "{out}");
+    let (status, out) = run_lfd(
+        &[
+            "topic",
+            "list",
+            "--connect",
+            &endpoint,
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    let state_row = out
+        .lines()
+        .find(|l| l.starts_with(&bus.key(topics::ROBOT_STATE, &[])))
+        .expect("the robot state row");
+    assert!(
+        state_row.ends_with(&bus.key(topics::ROBOT_STATE, &[])),
+        "{state_row}"
+    );
+
+    // SIGTERM stops lfd run and its children.
+    lfd.signal("TERM");
+    let status = lfd
+        .wait_timeout(Duration::from_secs(30))
+        .unwrap_or_else(|| panic!("lfd run did not stop on SIGTERM:\n{}", lfd.log()));
+    assert!(
+        lfd.log().contains("SIGTERM: stopping"),
+        "{status:?}\n{}",
+        lfd.log()
+    );
+    assert!(!process_exists(sim), "lfd-sim (pid {sim}) was left behind");
+}
+
+#[test]
+fn topic_list_shows_every_pattern_of_the_contract() {
+    let (status, out) = run_lfd(
+        &["topic", "list", "--key-prefix", "pfx"],
+        Duration::from_secs(30),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    for t in topics::all() {
+        let key = format!("pfx/{}", t.pattern);
+        assert!(
+            out.lines().any(|l| l.starts_with(&format!("{key} "))),
+            "{key} missing:\n{out}"
+        );
+        assert!(out.contains(t.message), "{} missing", t.message);
+    }
+}
