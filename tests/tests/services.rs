@@ -68,11 +68,13 @@ async fn lockstep_obstacle_episode_succeeds() {
         lockstep_episode("obstacle_success", &OBSTACLE, 1, Duration::from_secs(120)).await;
     assert_eq!(end.outcome, Some(OutcomeClass::Success), "{end:?}");
     assert!(end.ticks > 100, "{end:?}");
+    // The episode ends in the step after the last published state: states 0..ticks-1.
     assert_eq!(
         states.len() as u64,
-        end.ticks + 1,
-        "one state per tick 0..=end"
+        end.ticks,
+        "one state per tick 0..ticks"
     );
+    assert!(states.iter().enumerate().all(|(i, s)| s.tick == i as u64));
 }
 
 /// The fields of a state that the simulation determines (not the header's source and seq).
