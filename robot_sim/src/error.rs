@@ -55,8 +55,9 @@ pub enum SimError {
         /// Given length.
         got: usize,
     },
-    /// A command with a non-finite value; the robot holds its posture instead.
-    #[error("rejected command {command}: {reason}; the robot now holds its posture")]
+    /// A command or request with an invalid value; nothing of it was applied (a rejected arm
+    /// command switches the arm to hold).
+    #[error("rejected {command}: {reason}")]
     InvalidCommand {
         /// The command's kind.
         command: &'static str,

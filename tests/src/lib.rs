@@ -236,6 +236,25 @@ impl TestBus {
         false
     }
 
+    /// Waits until the service `name`'s health reports its publisher on `key` (below the
+    /// prefix, e.g. `robot/command`) matched by a subscriber.
+    pub async fn wait_matched(&self, name: &str, key: &str, timeout: Duration) -> bool {
+        let sub = self.subscribe(&self.key(topics::HEALTH, &[name])).await;
+        let counter = lfd_msg::health::matched_counter(key);
+        let deadline = Instant::now() + timeout;
+        while let Some(h) = next_msg::<lfd_msg::health::Health>(
+            &sub,
+            deadline.saturating_duration_since(Instant::now()),
+        )
+        .await
+        {
+            if h.counters.get(&counter) == Some(&1.0) {
+                return true;
+            }
+        }
+        false
+    }
+
     /// Starts the service binary `bin` (health name `name`) connected to this bus with `args`,
     /// and waits until it is alive and running.
     pub async fn start(&self, name: &str, bin: &str, args: &[&str]) -> ChildProcess {

@@ -27,8 +27,14 @@ async fn lockstep_episode(
     for (name, bin, args) in services {
         children.push(bus.start(name, bin, args).await);
     }
-    // Let the services' sessions find each other (gossip) before the first state.
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Start only once the controller knows the simulator's command subscriber (its command
+    // publisher is matched): messages sent before a subscriber is known are lost.
+    if services.iter().any(|(name, _, _)| *name == "expert") {
+        assert!(
+            bus.wait_matched("expert", "robot/command", TIMEOUT).await,
+            "the expert never saw the simulator's command subscriber"
+        );
+    }
     let reply = bus.reset(seed);
     let reply = bus.episode(&reply).await.expect("a reset reply");
     let number = reply.status.episode;

@@ -161,6 +161,20 @@ struct Running {
     exited: Option<ExitStatus>,
 }
 
+/// The (service, key below the prefix) publishers that must have a subscriber before an
+/// episode starts.
+fn required_edges(task: Task) -> Vec<(&'static str, &'static str)> {
+    let mut edges = vec![("sim", "robot/state"), ("expert", "robot/command")];
+    if task == Task::PegInHole {
+        edges.extend([
+            ("sim", "camera/cam1/frame"),
+            ("sim", "camera/cam2/frame"),
+            ("vision", "vision/pixel_state"),
+        ]);
+    }
+    edges
+}
+
 /// The children; every one still running is SIGKILLed (its process group) on drop.
 #[derive(Debug, Default)]
 struct Children(Vec<Running>);
@@ -791,6 +805,21 @@ async fn supervise(
     if args.task == Task::Smoke {
         return run_smoke(sup, args).await;
     }
+    // Messages published before a subscriber is known are lost: start the first episode only
+    // once every edge of the pipeline reports a matching subscriber.
+    let edges = required_edges(args.task);
+    sup.pump_until(
+        Some(start_timeout),
+        "the services to connect to each other",
+        |sup| {
+            edges.iter().all(|(service, key)| {
+                sup.health.get(*service).is_some_and(|h| {
+                    h.counters.get(&lfd_msg::health::matched_counter(key)) == Some(&1.0)
+                })
+            })
+        },
+    )
+    .await?;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =

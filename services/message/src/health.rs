@@ -104,6 +104,13 @@ impl Message for Health {
     }
 }
 
+/// Name of the health counter that says whether a service's publisher on `key` (below the
+/// prefix, e.g. `robot/state`) has a matching subscriber (1) or not (0):
+/// `matched/robot/state`. Every service reports one per publisher it declared.
+pub fn matched_counter(key: &str) -> String {
+    format!("matched/{key}")
+}
+
 /// Cuts `reason` to at most [`MAX_REASON_BYTES`] on a character boundary.
 pub fn clip_reason(reason: &str) -> String {
     if reason.len() <= MAX_REASON_BYTES {

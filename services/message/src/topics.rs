@@ -23,7 +23,8 @@ pub enum Qos {
     /// Latest value matters: when the link is congested older samples are dropped
     /// (zenoh `CongestionControl::Drop`, priority `DataLow`). Real-time camera frames.
     Latest,
-    /// Every message matters: the publisher blocks rather than drop (`Block`, priority `Data`).
+    /// Every message matters: the publisher blocks rather than drop (`Block`, priority `Data`,
+    /// express: sent at once, not batched).
     Reliable,
     /// Commands: never dropped, sent ahead of data (`Block`, priority `InteractiveHigh`,
     /// express: no batching delay).
@@ -35,7 +36,7 @@ impl Qos {
     pub fn name(self) -> &'static str {
         match self {
             Qos::Latest => "latest (drop when congested, low priority)",
-            Qos::Reliable => "reliable (block, data priority)",
+            Qos::Reliable => "reliable (block, data priority, express)",
             Qos::Command => "command (block, interactive-high priority, express)",
         }
     }

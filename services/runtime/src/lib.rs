@@ -13,6 +13,10 @@
 //! - publishes a [`lfd_msg::health::Health`] message on `PREFIX/health/NAME` every
 //!   `--health-period-ms` (messages received, rejected with the reason, published, and the
 //!   service's own counters), and once more when it stops;
+//! - reports, for each of its publishers, whether a subscriber matches (health counters
+//!   `matched/KEY`, KEY below the prefix, e.g. `matched/robot/state`): a supervisor starts an
+//!   episode only once the edges it needs are connected, since messages published before a
+//!   subscriber is known are lost;
 //! - turns SIGINT and SIGTERM into a shutdown request ([`Service::shutdown_requested`]);
 //!   [`Service::stop`] publishes the last health message, withdraws the token and closes the
 //!   session, so nothing is left half-sent.
@@ -117,11 +121,18 @@ struct HealthState {
 pub struct HealthCounters {
     inner: Arc<Mutex<HealthState>>,
     started: Instant,
+    /// The service's publishers, whose matching status the health messages report.
+    publishers: Arc<Mutex<Vec<std::sync::Weak<PublisherInner>>>>,
+    prefix_len: usize,
 }
 
+pub use lfd_msg::health::matched_counter;
+
 impl HealthCounters {
-    fn new() -> Self {
+    fn new(prefix: &str) -> Self {
         HealthCounters {
+            publishers: Arc::new(Mutex::new(Vec::new())),
+            prefix_len: prefix.len() + 1,
             inner: Arc::new(Mutex::new(HealthState {
                 state: ServiceState::Starting,
                 received: 0,
@@ -190,6 +201,27 @@ impl HealthCounters {
         }
     }
 
+    /// Refreshes the `matched/KEY` counters from the publishers' matching status.
+    async fn update_matching(&self) {
+        let publishers: Vec<Arc<PublisherInner>> = {
+            let mut list = self.publishers.lock().unwrap_or_else(|p| p.into_inner());
+            list.retain(|w| w.strong_count() > 0);
+            list.iter().filter_map(|w| w.upgrade()).collect()
+        };
+        for p in publishers {
+            let matched = p
+                .publisher
+                .matching_status()
+                .await
+                .map(|s| s.matching())
+                .unwrap_or(false);
+            let below = p.key.get(self.prefix_len..).unwrap_or(&p.key);
+            if !below.starts_with("health/") {
+                self.set(&matched_counter(below), f64::from(u8::from(matched)));
+            }
+        }
+    }
+
     /// Sets the life-cycle state.
     pub fn set_state(&self, state: ServiceState) {
         self.lock().state = state;
@@ -241,7 +273,7 @@ impl Service {
         let prefix = args.bus.prefix.clone();
         topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
         let session = lfd_bus::open_async(&args.bus).await?;
-        let health = HealthCounters::new();
+        let health = HealthCounters::new(&prefix);
         let token_key = topics::ALIVE.key(&prefix, &[&name])?;
         let token = session
             .liveliness()
@@ -262,6 +294,7 @@ impl Service {
                 interval.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
                 loop {
                     interval.tick().await;
+                    health.update_matching().await;
                     let header = publisher.next_header(wall_clock_ns(), ClockKind::Wall);
                     let msg = health.snapshot(header, &name);
                     if let Err(e) = publisher.put_quiet(&msg).await {
@@ -360,6 +393,45 @@ impl Service {
         Subscriber::declare(&self.session, &self.health, key, topic.qos).await
     }
 
+    /// A typed subscriber that calls `on_message` on zenoh's receiving thread for each valid
+    /// message (invalid ones are rejected and counted), with no hop through the async runtime:
+    /// for a control loop waiting on a thread of its own. Keep the returned handle alive.
+    pub async fn subscribe_callback<T, F>(
+        &self,
+        topic: Topic<T>,
+        names: Option<&[&str]>,
+        on_message: F,
+    ) -> Result<CallbackSubscriber>
+    where
+        T: Message,
+        F: Fn(Received<T>) + Send + Sync + 'static,
+    {
+        let key = match names {
+            Some(n) => topic.key(&self.prefix, n)?,
+            None => topic.wildcard(&self.prefix)?,
+        };
+        let health = self.health.clone();
+        let subscriber = self
+            .session
+            .declare_subscriber(key.clone())
+            .callback(move |sample: Sample| {
+                let k = sample.key_expr().as_str().to_owned();
+                match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
+                    Ok(msg) => {
+                        health.received();
+                        on_message(Received { key: k, msg });
+                    }
+                    Err(e) => health.reject(&k, &e.to_string()),
+                }
+            })
+            .await
+            .map_err(|e| anyhow!("declaring a subscriber on {key}: {e}"))?;
+        Ok(CallbackSubscriber {
+            _subscriber: subscriber,
+            key,
+        })
+    }
+
     /// A receiver that turns true when SIGINT or SIGTERM arrives (or [`Service::request_stop`]).
     pub fn shutdown_signal(&self) -> watch::Receiver<bool> {
         self.shutdown.clone()
@@ -430,7 +502,9 @@ fn spawn_signal_handler(tx: watch::Sender<bool>, name: String) {
 fn qos_settings(qos: Qos) -> (CongestionControl, Priority, bool) {
     match qos {
         Qos::Latest => (CongestionControl::Drop, Priority::DataLow, false),
-        Qos::Reliable => (CongestionControl::Block, Priority::Data, false),
+        // Express (no batching delay): these are the control loop's messages; throughput-heavy
+        // streams (real-time frames) are `Latest`.
+        Qos::Reliable => (CongestionControl::Block, Priority::Data, true),
         Qos::Command => (CongestionControl::Block, Priority::InteractiveHigh, true),
     }
 }
@@ -469,14 +543,20 @@ impl<T: Message> Publisher<T> {
             .express(express)
             .await
             .map_err(|e| anyhow!("declaring a publisher on {key}: {e}"))?;
+        let inner = Arc::new(PublisherInner {
+            publisher,
+            key,
+            source: source.to_owned(),
+            seq: AtomicU64::new(0),
+            health: health.clone(),
+        });
+        health
+            .publishers
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .push(Arc::downgrade(&inner));
         Ok(Publisher {
-            inner: Arc::new(PublisherInner {
-                publisher,
-                key,
-                source: source.to_owned(),
-                seq: AtomicU64::new(0),
-                health: health.clone(),
-            }),
+            inner,
             _message: PhantomData,
         })
     }
@@ -635,6 +715,20 @@ impl<T: Message> Subscriber<T> {
                 return Some(r);
             }
         }
+    }
+}
+
+/// A subscriber declared with [`Service::subscribe_callback`]; undeclared when dropped.
+#[derive(Debug)]
+pub struct CallbackSubscriber {
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+    key: String,
+}
+
+impl CallbackSubscriber {
+    /// The key expression it subscribes to.
+    pub fn key(&self) -> &str {
+        &self.key
     }
 }
 

@@ -98,22 +98,18 @@ pub async fn run(cli: &Cli) -> Result<()> {
     };
 
     let (tx, rx) = mpsc::channel::<Input>();
-    // Commands.
-    let commands = service.subscriber(topics::ROBOT_COMMAND, Some(&[])).await?;
-    let cmd_tx = tx.clone();
-    let cmd_task = tokio::spawn(async move {
-        while let Some(r) = commands.recv().await {
-            if cmd_tx
-                .send(Input::Command {
-                    key: r.key,
-                    cmd: r.msg,
-                })
-                .is_err()
-            {
-                break;
-            }
-        }
-    });
+    // Commands go straight from zenoh's receiving thread to the tick loop (no async hop: the
+    // lockstep loop waits on them).
+    let cmd_tx = std::sync::Mutex::new(tx.clone());
+    let _commands = service
+        .subscribe_callback(topics::ROBOT_COMMAND, Some(&[]), move |r| {
+            let tx = cmd_tx.lock().unwrap_or_else(|p| p.into_inner());
+            let _ = tx.send(Input::Command {
+                key: r.key,
+                cmd: r.msg,
+            });
+        })
+        .await?;
     // Episode control.
     let control_key = service.key(topics::SIM_EPISODE_CONTROL, &[])?;
     let queryable = service
@@ -200,7 +196,6 @@ pub async fn run(cli: &Cli) -> Result<()> {
         .await
         .map_err(|e| anyhow!("the simulation thread: {e}"))?
         .map_err(|_| anyhow!("the simulation thread panicked"))?;
-    cmd_task.abort();
     query_task.abort();
     service.stop().await?;
     result
@@ -344,6 +339,7 @@ impl World {
             self.publish_tick()?;
             if self.cfg.lockstep {
                 let deadline = Instant::now() + self.cfg.lockstep_timeout;
+                let waiting_in = self.episodes_started;
                 let mut got = None;
                 while got.is_none() && !*shutdown.borrow() {
                     let left = deadline.saturating_duration_since(Instant::now());
@@ -360,12 +356,13 @@ impl World {
                         Err(mpsc::RecvTimeoutError::Timeout) => {}
                         Err(mpsc::RecvTimeoutError::Disconnected) => return Ok(()),
                     }
-                    // A reset or end request during the wait re-starts the tick.
-                    if !self.running() {
+                    // A reset or end request during the wait re-starts the tick: a new
+                    // episode's tick 0 is published before its command is awaited.
+                    if !self.running() || self.episodes_started != waiting_in {
                         break;
                     }
                 }
-                if !self.running() {
+                if !self.running() || self.episodes_started != waiting_in {
                     continue;
                 }
                 match got {
@@ -381,12 +378,18 @@ impl World {
                 }
             } else {
                 // Real time: apply the newest valid command received until the tick's time.
+                let episodes_before = self.episodes_started;
                 while let Ok(input) = rx.try_recv() {
                     if let Some(cmd) = self.handle_input(input, None) {
                         self.apply(cmd);
                         self.last_command_at = Instant::now();
                         self.flags.watchdog_hold = false;
                     }
+                }
+                if self.episodes_started != episodes_before {
+                    // A reset: publish the new episode's tick 0 before stepping.
+                    next_tick = Instant::now();
+                    continue;
                 }
                 if self.last_command_at.elapsed() > self.cfg.watchdog
                     && self.command != Command::Hold
@@ -598,9 +601,11 @@ impl World {
         };
         let images = renderer.render(StateSnapshot::of(self.sim.data()))?;
         let truth = self.sim.scene_truth();
-        let frame_seq = self.tick / self.cfg.camera_every.max(1);
         for (i, image) in images.into_iter().enumerate() {
             let cam = &self.camera_models[i];
+            // The frame's header first: the ground truth names its sequence number.
+            let frame_header = self.header(&self.pubs.frames[i]);
+            let frame_seq = frame_header.seq;
             let project =
                 |p: Option<[f64; 3]>| p.and_then(|p| cam.project(&Point3::new(p[0], p[1], p[2])));
             let gt = GroundTruthPixels {
@@ -612,7 +617,7 @@ impl World {
             };
             self.rt.block_on(self.pubs.ground_truth[i].put(&gt))?;
             let frame = Frame::rgb8(
-                self.header(&self.pubs.frames[i]),
+                frame_header,
                 image.camera,
                 image.width,
                 image.height,
