@@ -1,0 +1,470 @@
+//! The distributed pipeline's latencies and rates, every row in one run:
+//! `cargo bench -p lfd_tests --bench pipeline` (needs `cargo build --release --workspace --bins`
+//! first for `lfd-sim`, and `lfd-vision` for row c).
+//!
+//! - **a** raw zenoh round trip between two processes on loopback: this bench and a copy of
+//!   itself started with the role `echo` (a 90-byte CBOR `RobotCommand`; ping with the state's
+//!   QoS, pong with the command's), p50 and p99 over [`ROUND_TRIPS`];
+//! - **b** robot state -> command -> next state: this process is a trivial controller answering
+//!   every `RobotState` with a hold naming its tick, against `lfd-sim --scene obstacle
+//!   --lockstep`; the interval between consecutive states as the controller sees them over
+//!   [`CONTROL_TICKS`], and the same minus the physics time of one control period (measured
+//!   here in-process: `PandaSim::step(0.02)` holding, on the obstacle scene);
+//! - **c** frame pair -> pixel state through `lfd-vision`: a synthetic 320x240 RGB frame pair
+//!   (a red and a blue disc) published on `camera/cam1/frame` and `camera/cam2/frame`, timed
+//!   until the pixel state stamped like the pair with both cameras measured at that stamp
+//!   arrives; skipped when `target/release/lfd-vision` is not built;
+//! - **d** lockstep peg-in-hole ticks per second with both cameras rendered (`lfd-sim --scene
+//!   peg-in-hole --lockstep`, this process answering hold), beside the render time of the two
+//!   cameras alone (`RenderThread` on the peg-in-hole scene at 320x240, in this process, as
+//!   many renders as ticks).
+//!
+//! Targets are printed next to the figures; nothing is asserted (timings depend on the
+//! machine and its load).
+
+use lfd_msg::camera::Frame;
+use lfd_msg::robot::{RobotCommand, RobotState};
+use lfd_msg::topics;
+use lfd_msg::vision::{PixelState, PixelStatus};
+use lfd_msg::{ClockKind, Header};
+use lfd_tests::{ChildProcess, TestBus, bin_dir};
+use robot_sim::panda::{Command, PandaSim};
+use robot_sim::render::{RenderThread, StateSnapshot};
+use robot_sim::scenes::Scene;
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+use zenoh::qos::{CongestionControl, Priority};
+
+/// Round trips of row a (after [`WARMUP`]).
+const ROUND_TRIPS: usize = 2000;
+/// Control ticks of row b (after [`WARMUP`]).
+const CONTROL_TICKS: usize = 1000;
+/// Frame pairs of row c (after [`WARMUP`]).
+const FRAME_PAIRS: usize = 300;
+/// Ticks of row d (after [`WARMUP`]) and renders of its reference.
+const RENDER_TICKS: usize = 300;
+/// Untimed iterations before each measurement.
+const WARMUP: usize = 20;
+/// The simulator's default control period (seconds).
+const CONTROL_PERIOD_SECS: f64 = 0.02;
+const WAIT: Duration = Duration::from_secs(60);
+
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    // `cargo bench` passes `--bench`; a role is the first argument that is not a flag.
+    if let Some(i) = args.iter().position(|a| a == "echo") {
+        echo(&args[i + 1], &args[i + 2]);
+        return;
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("a tokio runtime");
+    rt.block_on(run());
+}
+
+/// Statistics of a sample in microseconds.
+#[derive(Debug, Clone, Copy)]
+struct Stats {
+    p50: f64,
+    p99: f64,
+    n: usize,
+}
+
+fn stats(mut us: Vec<f64>) -> Stats {
+    us.sort_by(|a, b| a.total_cmp(b));
+    let at = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
+    Stats {
+        p50: at(0.5),
+        p99: at(0.99),
+        n: us.len(),
+    }
+}
+
+fn us(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e6
+}
+
+fn fmt_us(v: f64) -> String {
+    if v >= 10_000.0 {
+        format!("{:.1} ms", v / 1000.0)
+    } else {
+        format!("{v:.0} us")
+    }
+}
+
+struct Row {
+    name: &'static str,
+    figures: String,
+    target: String,
+}
+
+async fn run() {
+    let mut rows = Vec::new();
+    let rtt = raw_round_trip().await;
+    rows.push(Row {
+        name: "a. zenoh round trip, 2 processes, loopback, 90-byte CBOR",
+        figures: format!(
+            "p50 {}  p99 {}  (n={})",
+            fmt_us(rtt.p50),
+            fmt_us(rtt.p99),
+            rtt.n
+        ),
+        target: "reference of row b".into(),
+    });
+
+    let physics_us = physics_step_us(Scene::ObstacleNavigation);
+    let hop = control_hop().await;
+    let hop_net = hop.p50 - physics_us;
+    rows.push(Row {
+        name: "b. state -> hold command -> next state, lfd-sim obstacle lockstep",
+        figures: format!(
+            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {}",
+            fmt_us(hop.p50),
+            fmt_us(hop.p99),
+            hop.n,
+            fmt_us(physics_us),
+            fmt_us(hop_net)
+        ),
+        target: format!(
+            "<= 2 x round trip = {}: {:.2} x ({})",
+            fmt_us(2.0 * rtt.p50),
+            hop_net / rtt.p50,
+            if hop_net <= 2.0 * rtt.p50 {
+                "met"
+            } else {
+                "missed"
+            }
+        ),
+    });
+
+    rows.push(Row {
+        name: "c. 320x240 frame pair -> pixel state, lfd-vision",
+        figures: match vision_latency().await {
+            Some(Ok(v)) => format!("p50 {}  p99 {}  (n={})", fmt_us(v.p50), fmt_us(v.p99), v.n),
+            Some(Err(e)) => format!("failed: {e}"),
+            None => "skipped: lfd-vision not built".into(),
+        },
+        target: "-".into(),
+    });
+
+    let (tick_us, ticks_per_sec) = peg_lockstep().await;
+    let render = render_alone(RENDER_TICKS);
+    let ratio = tick_us / render.p50;
+    rows.push(Row {
+        name: "d. peg-in-hole lockstep, 2 cameras rendered, hold controller",
+        figures: format!(
+            "{ticks_per_sec:.1} ticks/s ({} per tick); render 2 cameras alone p50 {} p99 {} \
+             (n={}); ratio {ratio:.2}",
+            fmt_us(tick_us),
+            fmt_us(render.p50),
+            fmt_us(render.p99),
+            render.n
+        ),
+        target: format!(
+            "tick <= 1.25 x render: {}",
+            if ratio <= 1.25 { "met" } else { "missed" }
+        ),
+    });
+
+    println!();
+    println!("pipeline benchmark ({} cores)", num_cpus());
+    let w = rows.iter().map(|r| r.name.len()).max().unwrap_or(0);
+    let f = rows.iter().map(|r| r.figures.len()).max().unwrap_or(0);
+    println!("| {:w$} | {:f$} | target", "row", "measured");
+    println!("|-{}-|-{}-|-------", "-".repeat(w), "-".repeat(f));
+    for r in &rows {
+        println!("| {:w$} | {:f$} | {}", r.name, r.figures, r.target);
+    }
+}
+
+fn num_cpus() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// The child of row a: echoes every sample of `PREFIX/bench/ping` on `PREFIX/bench/pong`.
+fn echo(endpoint: &str, prefix: &str) {
+    let args = lfd_bus::BusArgs::loopback(&[], &[endpoint]);
+    let session = lfd_bus::open(&args).expect("the echo's zenoh session");
+    let ping = session
+        .declare_subscriber(format!("{prefix}/bench/ping"))
+        .wait()
+        .expect("the ping subscriber");
+    let pong = session
+        .declare_publisher(format!("{prefix}/bench/pong"))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::InteractiveHigh)
+        .express(true)
+        .wait()
+        .expect("the pong publisher");
+    lfd_bus::wait_for_subscriber(&pong, WAIT);
+    let _token = session
+        .liveliness()
+        .declare_token(format!("{prefix}/alive/echo"))
+        .wait()
+        .expect("the echo's token");
+    while let Ok(sample) = ping.recv() {
+        if pong.put(sample.payload().clone()).wait().is_err() {
+            break;
+        }
+    }
+}
+
+fn small_message() -> Vec<u8> {
+    let cmd = RobotCommand::hold(Header::new("bench", 0, 0, ClockKind::Sim), 12_345);
+    lfd_msg::encode(&cmd).expect("a hold command")
+}
+
+async fn raw_round_trip() -> Stats {
+    let bus = TestBus::open("bench_rtt").await;
+    let pong = bus.subscribe(&format!("{}/bench/pong", bus.prefix)).await;
+    let exe = std::env::current_exe().expect("this bench's path");
+    let _child = ChildProcess::spawn(
+        "echo",
+        exe.to_str().expect("a UTF-8 path"),
+        &["echo".into(), bus.endpoint.clone(), bus.prefix.clone()],
+    );
+    assert!(
+        bus.wait_alive("echo", WAIT).await,
+        "the echo process did not start"
+    );
+    let ping = bus
+        .session
+        .declare_publisher(format!("{}/bench/ping", bus.prefix))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::Data)
+        .await
+        .expect("the ping publisher");
+    assert!(lfd_bus::wait_for_subscriber(&ping, WAIT));
+    let payload = small_message();
+    let mut out = Vec::with_capacity(ROUND_TRIPS);
+    for i in 0..WARMUP + ROUND_TRIPS {
+        let t0 = Instant::now();
+        ping.put(payload.clone()).await.expect("a ping");
+        tokio::time::timeout(WAIT, pong.recv_async())
+            .await
+            .expect("a pong within the timeout")
+            .expect("the pong subscriber");
+        if i >= WARMUP {
+            out.push(us(t0.elapsed()));
+        }
+    }
+    stats(out)
+}
+
+/// Microseconds of physics per control period on `scene`, holding (in this process).
+fn physics_step_us(scene: Scene) -> f64 {
+    let mut sim = PandaSim::new(scene, 1).expect("the scene");
+    sim.command(Command::Hold).expect("hold");
+    let mut out = Vec::new();
+    for i in 0..WARMUP + 200 {
+        let t0 = Instant::now();
+        sim.step(CONTROL_PERIOD_SECS).expect("a step");
+        if i >= WARMUP {
+            out.push(us(t0.elapsed()));
+        }
+    }
+    stats(out).p50
+}
+
+/// `lfd-sim` in lockstep on `scene` with one episode running (reset by query, a long time
+/// limit), a state subscriber and a command publisher ready.
+struct LockstepSim {
+    _bus: TestBus,
+    _sim: ChildProcess,
+    states: Sub,
+    commands: zenoh::pubsub::Publisher<'static>,
+}
+
+async fn lockstep_sim(test: &str, scene: &str) -> LockstepSim {
+    let bus = TestBus::open(test).await;
+    let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
+    let mut args = bus.service_args();
+    args.extend(["--scene".into(), scene.into(), "--lockstep".into()]);
+    let sim = ChildProcess::spawn("lfd-sim", "lfd-sim", &args);
+    assert!(bus.wait_alive("sim", WAIT).await, "lfd-sim did not start");
+    let commands = bus
+        .session
+        .declare_publisher(bus.key(topics::ROBOT_COMMAND, &[]))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::InteractiveHigh)
+        .express(true)
+        .await
+        .expect("the command publisher");
+    assert!(lfd_bus::wait_for_subscriber(&commands, WAIT));
+    let mut reset = bus.reset(1);
+    reset.time_limit_secs = Some(3600.0);
+    bus.episode(&reset).await.expect("a reset");
+    LockstepSim {
+        _bus: bus,
+        _sim: sim,
+        states,
+        commands,
+    }
+}
+
+impl LockstepSim {
+    /// Answers `n` states with hold; returns the arrival instant of each state.
+    async fn hold_for(&self, n: usize) -> Vec<Instant> {
+        let mut arrivals = Vec::with_capacity(n);
+        for _ in 0..n {
+            let sample = tokio::time::timeout(WAIT, self.states.recv_async())
+                .await
+                .expect("a robot state within the timeout")
+                .expect("the state subscriber");
+            arrivals.push(Instant::now());
+            let state: RobotState =
+                lfd_msg::decode(&sample.payload().to_bytes()).expect("a valid robot state");
+            let cmd = RobotCommand::hold(
+                Header::new("bench", state.tick, state.header.stamp_ns, ClockKind::Sim),
+                state.tick,
+            );
+            self.commands
+                .put(lfd_msg::encode(&cmd).expect("a hold"))
+                .await
+                .expect("a command");
+        }
+        arrivals
+    }
+}
+
+fn intervals_us(arrivals: &[Instant]) -> Vec<f64> {
+    arrivals.windows(2).map(|w| us(w[1] - w[0])).collect()
+}
+
+async fn control_hop() -> Stats {
+    let sim = lockstep_sim("bench_hop", "obstacle").await;
+    let arrivals = sim.hold_for(WARMUP + CONTROL_TICKS + 1).await;
+    stats(intervals_us(&arrivals[WARMUP..]))
+}
+
+/// Returns (microseconds per tick, ticks per second) over [`RENDER_TICKS`].
+async fn peg_lockstep() -> (f64, f64) {
+    let sim = lockstep_sim("bench_peg", "peg-in-hole").await;
+    let arrivals = sim.hold_for(WARMUP + RENDER_TICKS + 1).await;
+    let span = arrivals[WARMUP + RENDER_TICKS] - arrivals[WARMUP];
+    let per_tick = us(span) / RENDER_TICKS as f64;
+    (per_tick, 1e6 / per_tick)
+}
+
+/// Two-camera render time on the peg-in-hole scene, 320x240, in this process.
+fn render_alone(n: usize) -> Stats {
+    let mut sim = PandaSim::new(Scene::PegInHole, 1).expect("the peg-in-hole scene");
+    let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], 320, 240)
+        .expect("the offscreen renderer");
+    sim.command(Command::Hold).expect("hold");
+    let mut out = Vec::with_capacity(n);
+    for i in 0..WARMUP + n {
+        sim.step(CONTROL_PERIOD_SECS).expect("a step");
+        let snapshot = StateSnapshot::of(sim.data());
+        let t0 = Instant::now();
+        let images = renderer.render(snapshot).expect("a render");
+        if i >= WARMUP {
+            out.push(us(t0.elapsed()));
+        }
+        assert_eq!(images.len(), 2);
+    }
+    stats(out)
+}
+
+/// A 320x240 RGB frame on a grey background with a red disc at `red` and a blue one at `blue`.
+fn synthetic_rgb(red: (f64, f64), blue: (f64, f64)) -> Vec<u8> {
+    let (w, h) = (320usize, 240usize);
+    let mut rgb = vec![128u8; w * h * 3];
+    for v in 0..h {
+        for u in 0..w {
+            let d = |c: (f64, f64)| ((u as f64 - c.0).powi(2) + (v as f64 - c.1).powi(2)).sqrt();
+            let px = &mut rgb[(v * w + u) * 3..(v * w + u) * 3 + 3];
+            if d(red) <= 12.0 {
+                px.copy_from_slice(&[230, 20, 20]);
+            } else if d(blue) <= 12.0 {
+                px.copy_from_slice(&[20, 20, 230]);
+            }
+        }
+    }
+    rgb
+}
+
+/// `None` when `lfd-vision` is not built; `Err` when it never reports both cameras fresh.
+async fn vision_latency() -> Option<Result<Stats, String>> {
+    if !bin_dir().join("lfd-vision").exists() {
+        return None;
+    }
+    let bus = TestBus::open("bench_vision").await;
+    let pixels = bus
+        .subscribe(&bus.key(topics::VISION_PIXEL_STATE, &[]))
+        .await;
+    let _vision = ChildProcess::spawn("lfd-vision", "lfd-vision", &bus.service_args());
+    assert!(
+        bus.wait_alive("vision", WAIT).await,
+        "lfd-vision did not start"
+    );
+    let mut pubs = Vec::new();
+    for cam in ["cam1", "cam2"] {
+        let p = bus
+            .session
+            .declare_publisher(bus.key(topics::CAMERA_FRAME, &[cam]))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::Data)
+            .await
+            .expect("a frame publisher");
+        assert!(lfd_bus::wait_for_subscriber(&p, WAIT));
+        pubs.push(p);
+    }
+    let images = [
+        synthetic_rgb((100.0, 120.0), (160.0, 130.0)),
+        synthetic_rgb((200.0, 100.0), (150.0, 90.0)),
+    ];
+    let mut out = Vec::with_capacity(FRAME_PAIRS);
+    for i in 0..WARMUP + FRAME_PAIRS {
+        let stamp_ns = (i as u64 + 1) * 20_000_000;
+        let payloads: Vec<Vec<u8>> = ["cam1", "cam2"]
+            .iter()
+            .zip(&images)
+            .map(|(cam, rgb)| {
+                let header = Header::new("bench", i as u64, stamp_ns, ClockKind::Sim);
+                let frame = Frame::rgb8(header, *cam, 320, 240, rgb.clone()).expect("a frame");
+                lfd_msg::encode(&frame).expect("an encoded frame")
+            })
+            .collect();
+        let t0 = Instant::now();
+        for (p, bytes) in pubs.iter().zip(payloads) {
+            p.put(bytes).await.expect("a frame put");
+        }
+        // lfd-vision publishes one pixel state per frame: the second one stamped like the pair
+        // has both cameras measured at that stamp, unless a disc was not seen.
+        let mut seen = 0;
+        loop {
+            let sample = tokio::time::timeout(WAIT, pixels.recv_async())
+                .await
+                .expect("a pixel state within the timeout")
+                .expect("the pixel-state subscriber");
+            let state: PixelState =
+                lfd_msg::decode(&sample.payload().to_bytes()).expect("a valid pixel state");
+            let complete = state.header.stamp_ns == stamp_ns
+                && state
+                    .pixels
+                    .iter()
+                    .all(|p| p.measured_ns == stamp_ns && p.status == PixelStatus::Fresh);
+            if complete {
+                break;
+            }
+            if state.header.stamp_ns >= stamp_ns {
+                seen += 1;
+                if seen == 2 {
+                    return Some(Err(format!(
+                        "pixel state stamped {stamp_ns} ns without both cameras fresh: {:?}",
+                        state.pixels
+                    )));
+                }
+            }
+        }
+        if i >= WARMUP {
+            out.push(us(t0.elapsed()));
+        }
+    }
+    Some(Ok(stats(out)))
+}
