@@ -17,7 +17,7 @@
 //! - **d** lockstep peg-in-hole ticks per second with both cameras rendered (`lfd-sim --scene
 //!   peg-in-hole --lockstep`, this process answering hold), beside the render time of the two
 //!   cameras alone (`RenderThread` on the peg-in-hole scene at 320x240, in this process, as
-//!   many renders as ticks).
+//!   many renders as ticks, half before and half after the lockstep run).
 //!
 //! Targets are printed next to the figures; nothing is asserted (timings depend on the
 //! machine and its load).
@@ -116,18 +116,20 @@ async fn run() {
         target: "reference of row b".into(),
     });
 
-    let physics_us = physics_step_us(Scene::ObstacleNavigation);
+    let (physics_us, readout_us) = physics_step_us(Scene::ObstacleNavigation);
     let hop = control_hop().await;
     let hop_net = hop.p50 - physics_us;
     rows.push(Row {
         name: "b. state -> hold command -> next state, lfd-sim obstacle lockstep",
         figures: format!(
-            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {}",
+            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {}  (physics + state/truth \
+             readout {})",
             fmt_us(hop.p50),
             fmt_us(hop.p99),
             hop.n,
             fmt_us(physics_us),
-            fmt_us(hop_net)
+            fmt_us(hop_net),
+            fmt_us(readout_us)
         ),
         target: format!(
             "<= 2 x round trip = {}: {:.2} x ({})",
@@ -151,8 +153,12 @@ async fn run() {
         target: "-".into(),
     });
 
+    // The render reference is measured half before and half after the lockstep run, so that
+    // a change of the machine's load affects both alike.
+    let mut render_us = render_alone(RENDER_TICKS / 2);
     let (tick_us, ticks_per_sec) = peg_lockstep().await;
-    let render = render_alone(RENDER_TICKS);
+    render_us.extend(render_alone(RENDER_TICKS - RENDER_TICKS / 2));
+    let render = stats(render_us);
     let ratio = tick_us / render.p50;
     rows.push(Row {
         name: "d. peg-in-hole lockstep, 2 cameras rendered, hold controller",
@@ -255,19 +261,24 @@ async fn raw_round_trip() -> Stats {
     stats(out)
 }
 
-/// Microseconds of physics per control period on `scene`, holding (in this process).
-fn physics_step_us(scene: Scene) -> f64 {
+/// Median microseconds per control period on `scene`, holding, in this process: the physics
+/// (`PandaSim::step`) alone, and the physics with what the simulator reads out per tick
+/// (robot state, scene truth).
+fn physics_step_us(scene: Scene) -> (f64, f64) {
     let mut sim = PandaSim::new(scene, 1).expect("the scene");
     sim.command(Command::Hold).expect("hold");
-    let mut out = Vec::new();
+    let (mut physics, mut with_readout) = (Vec::new(), Vec::new());
     for i in 0..WARMUP + 200 {
         let t0 = Instant::now();
         sim.step(CONTROL_PERIOD_SECS).expect("a step");
+        let t1 = Instant::now();
+        std::hint::black_box((sim.robot_state(), sim.scene_truth()));
         if i >= WARMUP {
-            out.push(us(t0.elapsed()));
+            physics.push(us(t1 - t0));
+            with_readout.push(us(t0.elapsed()));
         }
     }
-    stats(out).p50
+    (stats(physics).p50, stats(with_readout).p50)
 }
 
 /// `lfd-sim` in lockstep on `scene` with one episode running (reset by query, a long time
@@ -350,8 +361,8 @@ async fn peg_lockstep() -> (f64, f64) {
     (per_tick, 1e6 / per_tick)
 }
 
-/// Two-camera render time on the peg-in-hole scene, 320x240, in this process.
-fn render_alone(n: usize) -> Stats {
+/// Two-camera render times on the peg-in-hole scene, 320x240, in this process (microseconds).
+fn render_alone(n: usize) -> Vec<f64> {
     let mut sim = PandaSim::new(Scene::PegInHole, 1).expect("the peg-in-hole scene");
     let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], 320, 240)
         .expect("the offscreen renderer");
@@ -367,7 +378,7 @@ fn render_alone(n: usize) -> Stats {
         }
         assert_eq!(images.len(), 2);
     }
-    stats(out)
+    out
 }
 
 /// A 320x240 RGB frame on a grey background with a red disc at `red` and a blue one at `blue`.
