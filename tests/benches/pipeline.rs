@@ -9,7 +9,9 @@
 //!   every `RobotState` with a hold naming its tick, against `lfd-sim --scene obstacle
 //!   --lockstep`; the interval between consecutive states as the controller sees them over
 //!   [`CONTROL_TICKS`], and the same minus the physics time of one control period (measured
-//!   here in-process: `PandaSim::step(0.02)` holding, on the obstacle scene);
+//!   here in-process: `PandaSim::step(0.02)` holding, on the obstacle scene), and minus the
+//!   simulator's whole work of a tick without the transport (physics, episode judge, read-outs,
+//!   conversion and encoding of the tick's three messages, also in-process);
 //! - **c** frame pair -> pixel state through `lfd-vision`: a synthetic 320x240 RGB frame pair
 //!   (a red and a blue disc) published on `camera/cam1/frame` and `camera/cam2/frame`, timed
 //!   until the pixel state stamped like the pair with both cameras measured at that stamp
@@ -24,9 +26,12 @@
 
 use lfd_msg::camera::Frame;
 use lfd_msg::robot::{RobotCommand, RobotState};
+use lfd_msg::sim::SimClock;
 use lfd_msg::topics;
 use lfd_msg::vision::{PixelState, PixelStatus};
 use lfd_msg::{ClockKind, Header};
+use lfd_sim::convert::{self, TickFlags};
+use lfd_sim::episode::Judge;
 use lfd_tests::{ChildProcess, TestBus, bin_dir};
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::{RenderThread, StateSnapshot};
@@ -116,20 +121,21 @@ async fn run() {
         target: "reference of row b".into(),
     });
 
-    let (physics_us, readout_us) = physics_step_us(Scene::ObstacleNavigation);
+    let (physics_us, tick_work_us) = physics_step_us();
     let hop = control_hop().await;
     let hop_net = hop.p50 - physics_us;
     rows.push(Row {
         name: "b. state -> hold command -> next state, lfd-sim obstacle lockstep",
         figures: format!(
-            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {}  (physics + state/truth \
-             readout {})",
+            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {};  minus the whole tick's work \
+             in-process {} = p50 {}",
             fmt_us(hop.p50),
             fmt_us(hop.p99),
             hop.n,
             fmt_us(physics_us),
             fmt_us(hop_net),
-            fmt_us(readout_us)
+            fmt_us(tick_work_us),
+            fmt_us(hop.p50 - tick_work_us)
         ),
         target: format!(
             "<= 2 x round trip = {}: {:.2} x ({})",
@@ -261,24 +267,52 @@ async fn raw_round_trip() -> Stats {
     stats(out)
 }
 
-/// Median microseconds per control period on `scene`, holding, in this process: the physics
-/// (`PandaSim::step`) alone, and the physics with what the simulator reads out per tick
-/// (robot state, scene truth).
-fn physics_step_us(scene: Scene) -> (f64, f64) {
-    let mut sim = PandaSim::new(scene, 1).expect("the scene");
+/// Median microseconds per control period on the obstacle scene, holding, in this process:
+/// the physics (`PandaSim::step`) alone, and the simulator's whole work of a tick without the
+/// transport (the physics, the episode judge, the state and truth read-outs, their conversion
+/// to wire messages with the clock, and the three encodings).
+fn physics_step_us() -> (f64, f64) {
+    let mut sim = PandaSim::new(Scene::ObstacleNavigation, 1).expect("the scene");
+    sim.reset(1, None).expect("an episode start");
+    let mut judge = Judge::new(&sim, 3600.0).expect("the obstacle judge");
     sim.command(Command::Hold).expect("hold");
-    let (mut physics, mut with_readout) = (Vec::new(), Vec::new());
+    let (mut physics, mut tick_work) = (Vec::new(), Vec::new());
     for i in 0..WARMUP + 200 {
         let t0 = Instant::now();
         sim.step(CONTROL_PERIOD_SECS).expect("a step");
         let t1 = Instant::now();
-        std::hint::black_box((sim.robot_state(), sim.scene_truth()));
+        let t = sim.data().time();
+        std::hint::black_box(judge.update(&sim, t, 3600.0));
+        let stamp = (t * 1e9).round() as u64;
+        let header = || Header::new("sim", i as u64, stamp, ClockKind::Sim);
+        let truth = convert::scene_truth(header(), "obstacle", 1, i as u64, &sim.scene_truth());
+        let clock = SimClock {
+            header: header(),
+            episode: 1,
+            tick: i as u64,
+            episode_time_ns: stamp,
+            lockstep: true,
+            control_period_ns: 20_000_000,
+            camera_period_ns: 0,
+        };
+        let state = convert::robot_state(
+            header(),
+            i as u64,
+            &Command::Hold,
+            &sim.robot_state(),
+            TickFlags::default(),
+        );
+        std::hint::black_box((
+            lfd_msg::encode(&truth).expect("truth"),
+            lfd_msg::encode(&clock).expect("clock"),
+            lfd_msg::encode(&state).expect("state"),
+        ));
         if i >= WARMUP {
             physics.push(us(t1 - t0));
-            with_readout.push(us(t0.elapsed()));
+            tick_work.push(us(t0.elapsed()));
         }
     }
-    (stats(physics).p50, stats(with_readout).p50)
+    (stats(physics).p50, stats(tick_work).p50)
 }
 
 /// `lfd-sim` in lockstep on `scene` with one episode running (reset by query, a long time
