@@ -171,6 +171,7 @@ fn samples() -> Vec<(&'static str, Value)> {
         displacement_px: Some([1.0, -2.0]),
         status: PixelStatus::Fresh,
         measured_ns: 2,
+        frame_ns: 2,
     };
     let mut request = EpisodeRequest::new(h(), EpisodeAction::Push);
     request.force_newtons = Some([30.0, 0.0, 0.0]);
