@@ -7,7 +7,7 @@ use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
 use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
 use lfd_msg::topics;
 use lfd_msg::{ClockKind, Header};
-use lfd_tests::{ChildProcess, TIMEOUT, TestBus, bin_dir, decode_all, next_msg};
+use lfd_tests::{ChildProcess, TIMEOUT, TestBus, decode_all, next_msg};
 use serde_cbor::Value;
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -326,14 +326,6 @@ async fn invalid_commands_are_rejected_counted_and_do_not_move_the_arm() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lockstep_peg_in_hole_episode_through_lfd_vision() {
-    if !bin_dir().join("lfd-vision").exists() {
-        eprintln!(
-            "SKIPPED: {} does not exist (lfd-vision is being written on another branch; this \
-             test runs once it is merged and built)",
-            bin_dir().join("lfd-vision").display()
-        );
-        return;
-    }
     let services: [(&str, &str, &[&str]); 3] = [
         ("vision", "lfd-vision", &["--cameras", "cam1,cam2"]),
         (

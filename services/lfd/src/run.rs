@@ -96,8 +96,6 @@ pub struct RunArgs {
 }
 
 const CAMERAS: &str = "cam1,cam2";
-const VISION_WORK_IN_PROGRESS: &str = "lfd-vision (services/vision) is being written on another \
-     branch and is not in this build yet; the smoke and peg-in-hole tasks need it";
 
 /// One service to start.
 #[derive(Debug, Clone)]
@@ -641,13 +639,6 @@ async fn run_async(args: RunArgs) -> Result<std::process::ExitCode> {
     for s in &specs {
         let path = dir.join(s.bin);
         if !path.exists() {
-            if s.bin == "lfd-vision" {
-                bail!(
-                    "{} does not exist: {VISION_WORK_IN_PROGRESS}. `lfd run obstacle` and \
-                     `lfd run wiping` work without it.",
-                    path.display()
-                );
-            }
             bail!(
                 "{} does not exist: build the services with `cargo build --release --workspace \
                  --bins`, or pass --bin-dir",

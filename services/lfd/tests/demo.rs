@@ -13,13 +13,10 @@ fn bin_dir() -> PathBuf {
 
 #[test]
 fn demo_tracks_every_frame_and_prints_errors_against_ground_truth() {
-    if !bin_dir().join("lfd-vision").exists() {
-        eprintln!(
-            "SKIPPED: lfd-vision is not built (it is being written on another branch); \
-             `lfd demo` (= `lfd run smoke`) needs it"
-        );
-        return;
-    }
+    assert!(
+        bin_dir().join("lfd-vision").exists(),
+        "build the services first: cargo build --release --workspace --bins"
+    );
     let out = Command::new(env!("CARGO_BIN_EXE_lfd"))
         .args(["demo", "--frames", "3", "--key-prefix", "demotest"])
         .output()
