@@ -8,15 +8,15 @@ use lfd_msg::camera::Frame;
 use lfd_msg::health::{Health, Rejection, ServiceState};
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
 use lfd_msg::sim::{
-    EpisodeAction, EpisodePhase, EpisodeReply, EpisodeRequest, EpisodeStatus, OutcomeClass,
-    SceneTruth, SimClock,
+    EpisodeAction, EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock,
 };
 use lfd_msg::topics::{self, Kind};
-use lfd_msg::vision::{
-    Blob, BlobObservation, CameraPixels, GroundTruthPixels, PixelState, PixelStatus,
-};
-use lfd_msg::{ClockKind, Header, Message, decode, encode};
+use lfd_msg::vision::{BlobObservation, CameraPixels, GroundTruthPixels, PixelState, PixelStatus};
+use lfd_msg::{ClockKind, Message, decode, encode};
 use serde_cbor::Value;
+
+mod common;
+use common::{blob, episode_status, h, robot_state};
 use std::collections::{BTreeMap, BTreeSet};
 
 fn contract() -> String {
@@ -102,62 +102,12 @@ fn the_key_table_is_the_registry() {
     }
 }
 
-fn h() -> Header {
-    Header::new("t", 1, 2, ClockKind::Sim)
-}
-
-fn blob() -> Blob {
-    Blob {
-        u_px: 1.5,
-        v_px: 2.0,
-        area_px: 10.0,
-        confidence: 1.0,
-        partial: false,
-    }
-}
-
-fn robot_state() -> RobotState {
-    RobotState {
-        header: h(),
-        tick: 3,
-        mode: ControlMode::JointVelocity,
-        q_rad: [0.5; 7],
-        dq_rad_per_sec: [0.0; 7],
-        tau_newton_metres: [1.0; 7],
-        ee_pos_metres: [0.5, 0.0, 0.25],
-        ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
-        ee_vel_metres_per_sec: [0.0; 3],
-        ee_angvel_rad_per_sec: [0.0; 3],
-        ee_force_newtons: [0.0, 0.0, 5.0],
-        ee_torque_newton_metres: [0.0; 3],
-        command_clamped: false,
-        torque_saturated: false,
-        at_position_limit: false,
-        watchdog_hold: true,
-    }
-}
-
 fn golden_command() -> RobotCommand {
     RobotCommand {
         header: h(),
         tick: 3,
         mode: ControlMode::CartesianVelocity,
         values: vec![0.0, 0.5, -1.0],
-    }
-}
-
-fn episode_status() -> EpisodeStatus {
-    EpisodeStatus {
-        header: h(),
-        episode: 1,
-        seed: 7,
-        scene: "peg_in_hole".into(),
-        phase: EpisodePhase::Ended,
-        ticks: 100,
-        time_secs: 2.0,
-        outcome: Some(OutcomeClass::SuccessTouch),
-        reason: "inserted".into(),
-        metrics: BTreeMap::from([("depth_metres".to_owned(), 0.25)]),
     }
 }
 
