@@ -5,7 +5,10 @@
 //! A camera's displacement is *fresh* when both its blobs are valid in its latest frame. When
 //! they are not (a blob lost, or partial, as when the peg enters the tube and hides part of the
 //! blue top), the last fresh value is *held* for at most `max_hold_ns`; after that the camera is
-//! *invalid*. The state is valid only when both cameras are fresh or held.
+//! *invalid*. A camera whose newest frame is older than `max_hold_ns` at the state's time is
+//! *invalid* too, whatever that frame showed: a camera that stopped sending (unplugged, its
+//! driver dead) is not reported fresh forever. The state is valid only when both cameras are
+//! fresh or held.
 
 use crate::tracker::Detections;
 
@@ -102,7 +105,16 @@ impl StateBuilder {
 
     /// The state at time `now_ns` (usually the latest frame's time).
     pub fn state(&self, now_ns: u64) -> PixelState {
+        let silent = |mem: &CameraMemory| {
+            mem.latest_frame_ns
+                .is_some_and(|f| now_ns.saturating_sub(f) > self.max_hold_ns)
+        };
         let camera = |mem: &CameraMemory| match mem.last_fresh {
+            _ if silent(mem) => CameraDisplacement {
+                displacement_px: [f64::NAN; 2],
+                measured_ns: mem.last_fresh.map_or(0, |(_, t)| t),
+                status: CameraStatus::Invalid,
+            },
             Some((d, t)) if mem.latest_fresh && Some(t) == mem.latest_frame_ns => {
                 CameraDisplacement {
                     displacement_px: d,
@@ -130,5 +142,60 @@ impl StateBuilder {
             stamp_ns: now_ns,
             cameras,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tracker::BlobDetection;
+
+    fn blob(u: f64, v: f64) -> BlobDetection {
+        BlobDetection {
+            u_px: u,
+            v_px: v,
+            area_px: 100.0,
+            solidity: 1.0,
+            touches_border: false,
+            touches_other: false,
+            confidence: 1.0,
+            partial: false,
+        }
+    }
+
+    fn seen(du: f64) -> Detections {
+        Detections {
+            red: Some(blob(10.0 + du, 20.0)),
+            blue: Some(blob(10.0, 20.0)),
+        }
+    }
+
+    #[test]
+    fn a_camera_that_stops_sending_becomes_invalid_after_the_hold_time() {
+        let hold = 100;
+        let mut b = StateBuilder::new(hold);
+        b.update(0, 0, &seen(1.0));
+        b.update(1, 0, &seen(2.0));
+        let s = b.state(0);
+        assert!(s.is_valid());
+        assert_eq!(s.x, [1.0, 0.0, 2.0, 0.0]);
+        // Camera 0 goes on, camera 1 falls silent.
+        b.update(0, 50, &seen(1.5));
+        assert_eq!(b.state(50).cameras[1].status, CameraStatus::Fresh);
+        b.update(0, 150, &seen(1.5));
+        let s = b.state(150);
+        assert_eq!(s.cameras[0].status, CameraStatus::Fresh);
+        assert_eq!(
+            s.cameras[1].status,
+            CameraStatus::Invalid,
+            "silent for 150 > 100"
+        );
+        assert!(!s.is_valid());
+        assert!(s.x[2].is_nan());
+        // It comes back.
+        b.update(1, 160, &seen(3.0));
+        let s = b.state(160);
+        assert!(s.is_valid());
+        assert_eq!(s.x[2], 3.0);
     }
 }

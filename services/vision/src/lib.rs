@@ -29,8 +29,9 @@
 //!   (`--cameras cam1` and `--cameras cam2`) publishes each camera's blobs and no pixel state.
 //!   A camera is `fresh` when both blobs are valid in its latest frame, `held` (the last fresh
 //!   value, for at most `--max-hold-ms` of the frames' clock) when they are not, `invalid`
-//!   (no displacement) after that or before its first valid frame; `x_px` is set only when
-//!   both cameras have a displacement.
+//!   (no displacement) after that, before its first valid frame, or when the camera has sent
+//!   no frame for longer than the hold time; `x_px` is set only when both cameras have a
+//!   displacement.
 //! - The skeleton's `PREFIX/health/{name}` (counters `frames_tracked`,
 //!   `frames_tracked.CAMERA`, `frames_out_of_order`, `tracker_errors`, the gauge
 //!   `tracking_ms_mean`) and the liveliness token `PREFIX/alive/{name}` (name `vision` unless

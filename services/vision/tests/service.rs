@@ -124,12 +124,17 @@ async fn blobs_and_the_pixel_state_follow_the_frames_of_each_stamp_then_hold_the
     assert_eq!(lost.pixels[0].status, PixelStatus::Invalid);
     assert_eq!(lost.pixels[0].displacement_px, None);
     assert_eq!(lost.x_px, None);
-    // cam2's frame of 40 ms is 360 ms old but fresh in its latest frame.
-    assert_eq!(lost.pixels[1].status, PixelStatus::Fresh);
-    // Both blobs back: fresh again.
+    // cam2 has sent nothing since 40 ms: 360 ms of silence is longer than the hold, so it is
+    // invalid too (a camera that stopped is not reported fresh forever).
+    assert_eq!(lost.pixels[1].status, PixelStatus::Invalid);
+    assert_eq!(lost.pixels[1].frame_ns, 40 * MS);
+    // Both cameras back with both blobs: fresh again.
     put(&cam1, &frame("cam1", 4, 420 * MS, Some(r1), Some(b1))).await;
+    let _: PixelState = state.next().await;
+    put(&cam2, &frame("cam2", 4, 420 * MS, Some(r2), Some(b2))).await;
     let back: PixelState = state.next().await;
     assert_eq!(back.pixels[0].status, PixelStatus::Fresh);
+    assert_eq!(back.pixels[1].status, PixelStatus::Fresh);
     assert_x(&back, want);
 }
 
