@@ -198,7 +198,7 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
         .await
         .expect("no frame within 10 s")
         .unwrap();
-    let got_frame: Frame = lfd_bus::decode_sample(&got_frame).unwrap();
+    let got_frame: Frame = lfd_msg::decode(&got_frame.payload().to_bytes()).unwrap();
     assert_eq!(got_frame, frame);
     // The received pixels still show the blobs where they were.
     assert_eq!(track(image), {
@@ -211,7 +211,7 @@ async fn frame_and_detections_cross_zenoh_between_two_sessions() {
         .await
         .expect("no detections within 10 s")
         .unwrap();
-    let got_obs: BlobObservation = lfd_bus::decode_sample(&got_obs).unwrap();
+    let got_obs: BlobObservation = lfd_msg::decode(&got_obs.payload().to_bytes()).unwrap();
     assert_eq!(got_obs, obs);
     let red = got_obs.red.expect("red blob");
     assert_near(

@@ -103,6 +103,23 @@ impl WipingMonitor {
             .collect();
         (!pressing.is_empty()).then(|| pressing.iter().sum::<f64>() / pressing.len() as f64)
     }
+
+    /// Fraction of the samples of the last `window_secs` (up to the newest sample) whose normal
+    /// force exceeds the threshold; 0 with no samples.
+    pub fn pressing_fraction(&self, window_secs: f64) -> f64 {
+        let Some(last) = self.trace.last() else {
+            return 0.0;
+        };
+        let recent = self
+            .trace
+            .iter()
+            .filter(|s| s.time_secs > last.time_secs - window_secs);
+        let (n, pressing) = recent.fold((0usize, 0usize), |(n, p), s| {
+            let pressed = s.normal_force_newtons > self.criteria.force_threshold_newtons;
+            (n + 1, p + usize::from(pressed))
+        });
+        pressing as f64 / n.max(1) as f64
+    }
 }
 
 #[cfg(test)]

@@ -9,12 +9,10 @@
 //! - `--connect` lists the peers or the router to reach; `--mode client` for a router set-up;
 //! - a short transport lease so a frozen peer is noticed in about a second.
 //!
-//! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only ([`put`], [`decode_sample`]).
+//! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only (services do it through
+//! `lfd_service`'s typed endpoints).
 
-use lfd_msg::Validate;
-use serde::{Serialize, de::DeserializeOwned};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 
 /// The default listening endpoint: loopback, a port chosen by the OS.
 pub const DEFAULT_LISTEN: &str = "tcp/127.0.0.1:0";
@@ -218,32 +216,6 @@ pub async fn open_async(args: &BusArgs) -> Result<zenoh::Session, BusError> {
         connect: args.connect.clone(),
         reason: e.to_string(),
     })
-}
-
-/// Encodes `value` and publishes it on `key`, reliably: when the transmission queue is full
-/// the call waits instead of dropping the message (zenoh's default for `put` is to drop).
-pub fn put<T: Serialize + Validate>(
-    session: &zenoh::Session,
-    key: &str,
-    value: &T,
-) -> Result<(), BusError> {
-    let bytes = lfd_msg::encode(value)?;
-    session
-        .put(key, bytes)
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(|e| BusError::Zenoh {
-            op: "put",
-            key: key.to_owned(),
-            reason: e.to_string(),
-        })
-}
-
-/// Decodes a received sample's payload.
-pub fn decode_sample<T: DeserializeOwned + Validate>(
-    sample: &zenoh::sample::Sample,
-) -> Result<T, BusError> {
-    Ok(lfd_msg::decode(&sample.payload().to_bytes())?)
 }
 
 /// A `tcp/127.0.0.1:PORT` endpoint on a port that was free a moment ago (the OS picks it), for

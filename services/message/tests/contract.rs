@@ -16,7 +16,7 @@ use lfd_msg::{ClockKind, Message, decode, encode};
 use serde_cbor::Value;
 
 mod common;
-use common::{blob, episode_status, h, robot_state};
+use common::{blob, episode_status, h, robot_state, scene_truth};
 use std::collections::{BTreeMap, BTreeSet};
 
 fn contract() -> String {
@@ -164,25 +164,7 @@ fn samples() -> Vec<(&'static str, Value)> {
                 camera_period_ns: 20_000_000,
             }),
         ),
-        (
-            SceneTruth::NAME,
-            to_value(&SceneTruth {
-                header: h(),
-                scene: "wiping".into(),
-                episode: 1,
-                tick: 3,
-                arm_collision: false,
-                rim_pos_metres: None,
-                rim_axis: None,
-                receptacle_pos_metres: None,
-                receptacle_quat_wxyz: None,
-                carrier_pos_metres: None,
-                peg_marker_metres: None,
-                tube_top_metres: None,
-                peg_touches_receptacle: None,
-                board_normal_force_newtons: Some(5.0),
-            }),
-        ),
+        (SceneTruth::NAME, to_value(&scene_truth())),
         (
             GroundTruthPixels::NAME,
             to_value(&GroundTruthPixels {

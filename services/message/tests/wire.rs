@@ -6,9 +6,7 @@
 use lfd_msg::camera::Frame;
 use lfd_msg::health::{Health, Rejection, ServiceState};
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
-use lfd_msg::sim::{
-    EpisodeAction, EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock,
-};
+use lfd_msg::sim::{EpisodeAction, EpisodeReply, EpisodeRequest, EpisodeStatus, SimClock};
 use lfd_msg::vision::{
     Blob, BlobObservation, CameraPixels, GroundTruthPixels, PixelState, PixelStatus,
 };
@@ -16,7 +14,7 @@ use lfd_msg::{ClockKind, CodecError, Header, Message, decode, encode};
 use proptest::prelude::*;
 
 mod common;
-use common::{blob, episode_status, h, robot_state};
+use common::{blob, episode_status, h, robot_state, scene_truth};
 use std::collections::BTreeMap;
 
 fn hex(bytes: &[u8]) -> String {
@@ -117,22 +115,7 @@ fn sim_golden_bytes() {
         camera_period_ns: 20_000_000,
     };
     golden(&clock, GOLDEN_CLOCK);
-    let truth = SceneTruth {
-        header: h(),
-        scene: "wiping".into(),
-        episode: 1,
-        tick: 3,
-        arm_collision: false,
-        rim_pos_metres: None,
-        rim_axis: None,
-        receptacle_pos_metres: None,
-        receptacle_quat_wxyz: None,
-        carrier_pos_metres: None,
-        peg_marker_metres: None,
-        tube_top_metres: None,
-        peg_touches_receptacle: None,
-        board_normal_force_newtons: Some(5.0),
-    };
+    let truth = scene_truth();
     golden(&truth, GOLDEN_TRUTH);
     golden(&episode_status(), GOLDEN_EPISODE);
     let mut req = EpisodeRequest::new(h(), EpisodeAction::Push);

@@ -23,6 +23,8 @@ pub fn default_time_limit_secs(scene: Scene) -> f64 {
 /// The wiping episode succeeds at its time limit when the tip pressed harder than the
 /// threshold in at least this fraction of the samples of the last 2 s.
 pub const WIPING_PRESSING_FRACTION: f64 = 0.9;
+/// The window at the end of a wiping episode that the pressing fraction is taken over (s).
+const PRESSING_WINDOW_SECS: f64 = 2.0;
 
 /// What an episode's monitor says after one tick.
 #[derive(Debug, Clone, PartialEq)]
@@ -133,8 +135,8 @@ impl Judge {
                 if episode_secs + 1e-9 < time_limit_secs {
                     return None;
                 }
-                let pressing = self.pressing_fraction();
-                let wiped = m_wiped(self);
+                let pressing = m.pressing_fraction(PRESSING_WINDOW_SECS);
+                let wiped = m.wiped_fraction();
                 Some(if pressing >= WIPING_PRESSING_FRACTION {
                     Verdict {
                         class: OutcomeClass::Success,
@@ -156,22 +158,6 @@ impl Judge {
                 })
             }
         }
-    }
-
-    fn pressing_fraction(&self) -> f64 {
-        let Judge::Wiping(m) = self else { return 0.0 };
-        let trace = m.force_trace();
-        let Some(last) = trace.last() else { return 0.0 };
-        let recent: Vec<_> = trace
-            .iter()
-            .filter(|s| s.time_secs > last.time_secs - 2.0)
-            .collect();
-        let threshold = WipingCriteria::default().force_threshold_newtons;
-        recent
-            .iter()
-            .filter(|s| s.normal_force_newtons > threshold)
-            .count() as f64
-            / recent.len().max(1) as f64
     }
 
     /// Task metrics so far, by name with units.
@@ -199,19 +185,15 @@ impl Judge {
             }
             Judge::Wiping(m) => {
                 out.insert("wiped_fraction".into(), m.wiped_fraction());
-                out.insert("pressing_fraction_last_2s".into(), self.pressing_fraction());
+                out.insert(
+                    "pressing_fraction_last_2s".into(),
+                    m.pressing_fraction(PRESSING_WINDOW_SECS),
+                );
                 if let Some(f) = m.mean_pressing_force_newtons() {
                     out.insert("mean_pressing_force_newtons".into(), f);
                 }
             }
         }
         out
-    }
-}
-
-fn m_wiped(judge: &Judge) -> f64 {
-    match judge {
-        Judge::Wiping(m) => m.wiped_fraction(),
-        _ => 0.0,
     }
 }

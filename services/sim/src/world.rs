@@ -307,8 +307,9 @@ impl World {
         })
     }
 
-    fn header(&self, seq_from: &impl HeaderSource) -> Header {
-        seq_from.next(self.sim_time_ns(), ClockKind::Sim)
+    /// The next header of `publisher`, stamped with the simulation clock.
+    fn header<T: lfd_msg::Message>(&self, publisher: &Publisher<T>) -> Header {
+        publisher.next_header(self.sim_time_ns(), ClockKind::Sim)
     }
 
     fn run(
@@ -782,16 +783,5 @@ impl World {
             header: self.reply_header(),
             status,
         }
-    }
-}
-
-/// Something that numbers headers (a typed publisher).
-trait HeaderSource {
-    fn next(&self, stamp_ns: u64, clock: ClockKind) -> Header;
-}
-
-impl<T: lfd_msg::Message> HeaderSource for Publisher<T> {
-    fn next(&self, stamp_ns: u64, clock: ClockKind) -> Header {
-        self.next_header(stamp_ns, clock)
     }
 }

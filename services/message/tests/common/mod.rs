@@ -3,7 +3,7 @@
 #![allow(dead_code)]
 
 use lfd_msg::robot::{ControlMode, RobotState};
-use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
+use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass, SceneTruth};
 use lfd_msg::vision::Blob;
 use lfd_msg::{ClockKind, Header};
 use std::collections::BTreeMap;
@@ -55,5 +55,24 @@ pub fn episode_status() -> EpisodeStatus {
         outcome: Some(OutcomeClass::SuccessTouch),
         reason: "inserted".into(),
         metrics: BTreeMap::from([("depth_metres".to_owned(), 0.25)]),
+    }
+}
+
+pub fn scene_truth() -> SceneTruth {
+    SceneTruth {
+        header: h(),
+        scene: "wiping".into(),
+        episode: 1,
+        tick: 3,
+        arm_collision: false,
+        rim_pos_metres: None,
+        rim_axis: None,
+        receptacle_pos_metres: None,
+        receptacle_quat_wxyz: None,
+        carrier_pos_metres: None,
+        peg_marker_metres: None,
+        tube_top_metres: None,
+        peg_touches_receptacle: None,
+        board_normal_force_newtons: Some(5.0),
     }
 }
