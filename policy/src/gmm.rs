@@ -133,8 +133,8 @@ impl GmmParams {
     }
 }
 
-/// A fitted EM Gaussian mixture.
-#[derive(Clone, Debug)]
+/// A fitted EM Gaussian mixture (serde: the mixture and the fit's diagnostics).
+#[derive(Clone, Debug, serde::Serialize, serde::Deserialize)]
 pub struct Gmm {
     mixture: GaussianMixture,
     lower_bound: f64,

@@ -1,0 +1,490 @@
+//! # lfd_tasks: the paper's three tasks as recipes
+//!
+//! What turns demonstrations into a running policy for each task of Pignat & Calinon (RA-L
+//! 2019, Sec. V), on top of the `policy` crate's maths: no MuJoCo, no zenoh, no files other
+//! than through `lfd_data`'s codec. The services (`lfd-learner`, `lfd-policy`) are thin
+//! wrappers over this crate.
+//!
+//! - [`Task`]: obstacle (x = q, u = dq), peg-in-hole (x = pixel displacements in two cameras,
+//!   u = tip velocity), wiping (x = [tip position; tip velocity], u = tip force);
+//! - [`Recipe`]: how a task's models are fitted (components, priors, seed), with the defaults
+//!   chosen from measured evidence (see each task's docs);
+//! - [`CalibrationModel`]: the BGMM of `p(x_ee, p1, p2)` from random motion, whose conditional
+//!   mean's Jacobian is the pixel Jacobian of the peg-in-hole dynamics;
+//! - [`TaskModel`]: everything the policy of one task needs, fitted by [`train`];
+//! - [`Combination`]: which experts are fused (`im`, `im+cs`, `im+cs+oc`, `oc`, `gmr`, ...);
+//! - [`Controller`]: the fused policy of one task and combination, stepped once per robot
+//!   state with an [`Observation`]; it keeps the episode's time and re-linearises the
+//!   peg-in-hole dynamics at every step.
+
+mod error;
+
+pub use error::{Result, TaskError};
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use lfd_data::Dataset;
+use nalgebra::{DMatrix, DVector};
+use policy::{BayesianGmm, Gaussian, Gmm};
+use serde::{Deserialize, Serialize};
+
+/// The paper's three experiments.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    /// Obstacle navigation in joint space (paper Sec. V-A): x = q (7, rad), u = dq (7, rad/s).
+    Obstacle,
+    /// Vision-based peg-in-hole (Sec. V-B): x = `[du1, dv1, du2, dv2]` (px), u = tip velocity
+    /// (3, m/s), orientation held.
+    PegInHole,
+    /// Force-based board wiping (Sec. V-C): x = `[x_ee; v_ee]` (6, m and m/s), u = tip force
+    /// (3, N).
+    Wiping,
+}
+
+impl Task {
+    /// Every task.
+    pub const ALL: [Task; 3] = [Task::Obstacle, Task::PegInHole, Task::Wiping];
+
+    /// The name used in files, keys and on the command line: `obstacle`, `peg_in_hole`,
+    /// `wiping` ([`FromStr`] also accepts `peg-in-hole`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Task::Obstacle => "obstacle",
+            Task::PegInHole => "peg_in_hole",
+            Task::Wiping => "wiping",
+        }
+    }
+
+    /// Length of the state x.
+    pub fn state_dim(self) -> usize {
+        match self {
+            Task::Obstacle => 7,
+            Task::PegInHole => 4,
+            Task::Wiping => 6,
+        }
+    }
+
+    /// Length of the command u.
+    pub fn command_dim(self) -> usize {
+        match self {
+            Task::Obstacle => 7,
+            Task::PegInHole | Task::Wiping => 3,
+        }
+    }
+
+    /// The experts this task can fuse.
+    pub fn experts(self) -> &'static [ExpertKind] {
+        match self {
+            Task::Obstacle => &[
+                ExpertKind::Imitation,
+                ExpertKind::Conservative,
+                ExpertKind::Gmr,
+            ],
+            Task::PegInHole => &[
+                ExpertKind::Imitation,
+                ExpertKind::Conservative,
+                ExpertKind::OptimalControl,
+            ],
+            Task::Wiping => &[ExpertKind::Imitation, ExpertKind::Conservative],
+        }
+    }
+
+    /// The combination a task runs by default (`im+cs` for obstacle and wiping, `im+cs+oc`
+    /// for peg-in-hole).
+    pub fn default_combination(self) -> Combination {
+        match self {
+            Task::PegInHole => Combination(vec![
+                ExpertKind::Imitation,
+                ExpertKind::Conservative,
+                ExpertKind::OptimalControl,
+            ]),
+            _ => Combination(vec![ExpertKind::Imitation, ExpertKind::Conservative]),
+        }
+    }
+}
+
+impl fmt::Display for Task {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Task {
+    type Err = TaskError;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "obstacle" => Ok(Task::Obstacle),
+            "peg_in_hole" | "peg-in-hole" => Ok(Task::PegInHole),
+            "wiping" => Ok(Task::Wiping),
+            other => Err(TaskError::Parse(format!(
+                "unknown task `{other}`: expected obstacle, peg-in-hole or wiping"
+            ))),
+        }
+    }
+}
+
+/// One expert of a fused policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExpertKind {
+    /// `im`: the BGMM conditional p(u | x) (moment matched).
+    Imitation,
+    /// `cs`: the conservative policy (LQR on a local quadratic of -log p(x)).
+    Conservative,
+    /// `oc`: the optimal-control policy (LQT to the demonstrations' final-state Gaussian).
+    OptimalControl,
+    /// `gmr`: the non-Bayesian GMM + GMR policy (the paper's comparison).
+    Gmr,
+}
+
+impl ExpertKind {
+    /// The short name: `im`, `cs`, `oc`, `gmr`.
+    pub fn short(self) -> &'static str {
+        match self {
+            ExpertKind::Imitation => "im",
+            ExpertKind::Conservative => "cs",
+            ExpertKind::OptimalControl => "oc",
+            ExpertKind::Gmr => "gmr",
+        }
+    }
+}
+
+/// Which experts are fused, in the order they are named (`im+cs+oc`): at least one, none twice.
+#[derive(Debug, Clone, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub struct Combination(Vec<ExpertKind>);
+
+impl Combination {
+    /// The experts, in order.
+    pub fn experts(&self) -> &[ExpertKind] {
+        &self.0
+    }
+
+    /// Errors unless every expert is one `task` can fuse ([`Task::experts`]).
+    pub fn check_for(&self, task: Task) -> Result<()> {
+        match self.0.iter().find(|e| !task.experts().contains(e)) {
+            None => Ok(()),
+            Some(e) => Err(TaskError::Parse(format!(
+                "expert `{}` is not available for {task}: it has {}",
+                e.short(),
+                task.experts()
+                    .iter()
+                    .map(|e| e.short())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))),
+        }
+    }
+}
+
+impl fmt::Display for Combination {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let names: Vec<&str> = self.0.iter().map(|e| e.short()).collect();
+        f.write_str(&names.join("+"))
+    }
+}
+
+impl FromStr for Combination {
+    type Err = TaskError;
+    fn from_str(s: &str) -> Result<Self> {
+        let mut out = Vec::new();
+        for part in s.split('+') {
+            let e = match part.trim() {
+                "im" => ExpertKind::Imitation,
+                "cs" => ExpertKind::Conservative,
+                "oc" => ExpertKind::OptimalControl,
+                "gmr" => ExpertKind::Gmr,
+                other => {
+                    return Err(TaskError::Parse(format!(
+                        "unknown expert `{other}` in combination `{s}`: expected im, cs, oc or \
+                         gmr joined by `+` (e.g. im+cs+oc)"
+                    )));
+                }
+            };
+            if out.contains(&e) {
+                return Err(TaskError::Parse(format!(
+                    "expert `{}` named twice in combination `{s}`",
+                    e.short()
+                )));
+            }
+            out.push(e);
+        }
+        Ok(Combination(out))
+    }
+}
+
+impl TryFrom<String> for Combination {
+    type Error = TaskError;
+    fn try_from(s: String) -> Result<Self> {
+        s.parse()
+    }
+}
+
+impl From<Combination> for String {
+    fn from(c: Combination) -> String {
+        c.to_string()
+    }
+}
+
+/// How one BGMM is fitted: components, priors, seed (the `policy::BgmmParams` a recipe sets).
+/// Unknown fields are rejected when read from a file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FitRecipe {
+    /// Number of components (an upper bound with the Dirichlet process).
+    pub n_components: usize,
+    /// `dirichlet_process` or `dirichlet_distribution`.
+    pub weight_prior: String,
+    /// Weight concentration alpha0.
+    pub alpha0: f64,
+    /// Mean precision prior kappa0.
+    pub kappa0: f64,
+    /// Wishart degrees of freedom nu0, as an offset above the dimension (nu0 = d + offset).
+    pub nu0_offset: f64,
+    /// The covariance prior as a multiple of the data's covariance.
+    pub cov_prior_scale: f64,
+    /// Regularisation added to each scatter's diagonal.
+    pub reg_covar: f64,
+    /// Seed of the initialisation.
+    pub seed: u64,
+}
+
+/// How a task's models are fitted (see [`Recipe::default_for`] for the chosen values and the
+/// evidence behind them). Unknown fields are rejected when read from a file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Recipe {
+    /// The task.
+    pub task: Task,
+    /// The imitation BGMM on `[x, u]`.
+    pub imitation: FitRecipe,
+    /// Peg-in-hole: the calibration BGMM on `[x_ee, p1, p2]`.
+    pub calibration: Option<FitRecipe>,
+}
+
+impl Recipe {
+    /// The recipe of `task` (the values and the evidence are in the docs of each task).
+    pub fn default_for(task: Task) -> Self {
+        let _ = task;
+        unimplemented!("filled in by the task recipes")
+    }
+}
+
+/// What [`train`] and [`CalibrationModel::fit`] report while they run.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Progress {
+    /// The stage, e.g. `imitation bgmm`, `gmr`, `final state`.
+    pub stage: String,
+    /// Work done so far in this stage (e.g. VI iterations or fits).
+    pub done: u64,
+    /// Work of the stage in total (an upper bound when it may stop early).
+    pub total: u64,
+    /// Free text (e.g. the lower bound).
+    pub message: String,
+}
+
+/// The peg-in-hole camera model: a BGMM of `p(x_ee, p1, p2)` (7-D: tip position in metres,
+/// then the peg's pixel displacement `[du1, dv1, du2, dv2]`), fitted on random motion, whose
+/// conditional mean `E[p | x_ee]` gives the pixel Jacobian `J(x_ee) = dE[p | x_ee]/dx_ee`
+/// (4x3, px per metre).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CalibrationModel {
+    /// The fitted BGMM over `[x, y, z, du1, dv1, du2, dv2]`.
+    pub bgmm: BayesianGmm,
+    /// The recipe it was fitted with.
+    pub recipe: FitRecipe,
+    /// Samples it was fitted on.
+    pub n_samples: usize,
+}
+
+impl CalibrationModel {
+    /// Fits the model on a dataset whose states are `[x, y, z, du1, dv1, du2, dv2]` (commands
+    /// ignored); samples with a non-finite value are skipped.
+    pub fn fit(
+        dataset: &Dataset,
+        recipe: &FitRecipe,
+        progress: &mut dyn FnMut(&Progress),
+    ) -> Result<Self> {
+        let _ = (dataset, recipe, progress);
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// `E[p | x_ee]` (4, px).
+    pub fn predict_pixels(&self, x_ee: &[f64; 3]) -> Result<[f64; 4]> {
+        let _ = x_ee;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The pixel Jacobian `dE[p | x_ee]/dx_ee` at `x_ee` (4x3, px/m).
+    pub fn jacobian(&self, x_ee: &[f64; 3]) -> Result<DMatrix<f64>> {
+        let _ = x_ee;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Writes the model through `lfd_data`'s codec, atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let _ = path;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Reads a model written by [`CalibrationModel::save`]; errors name the file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let _ = path;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The file bytes [`CalibrationModel::save`] writes (for publishing on the bus).
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Decodes [`CalibrationModel::to_bytes`]; `name` goes into errors.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        let _ = (bytes, name);
+        unimplemented!("filled in by the task recipes")
+    }
+}
+
+/// Everything the policy of one task needs, fitted by [`train`].
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TaskModel {
+    /// The task.
+    pub task: Task,
+    /// The recipe it was trained with.
+    pub recipe: Recipe,
+    /// The imitation BGMM over `[x, u]` (state columns first).
+    pub imitation: BayesianGmm,
+    /// Obstacle: the EM GMM over `[x, u]` of the GMR comparison.
+    pub gmr: Option<Gmm>,
+    /// Peg-in-hole: the Gaussian of the demonstrations' final states (the OC target).
+    pub final_state: Option<Gaussian>,
+    /// The control period the model was trained for (seconds; the datasets' sample period).
+    pub dt_secs: f64,
+    /// Peg-in-hole: the OC horizon, the longest demonstration (steps).
+    pub horizon_steps: usize,
+    /// The control cost R of the OC and conservative policies (`command_dim` square).
+    pub control_cost: DMatrix<f64>,
+    /// Names of the datasets it was trained on, with their demonstration counts and pixel
+    /// sources (provenance).
+    pub trained_on: Vec<String>,
+}
+
+impl TaskModel {
+    /// Writes the model through `lfd_data`'s codec, atomically.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let _ = path;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Reads a model written by [`TaskModel::save`]; errors name the file.
+    pub fn load(path: &Path) -> Result<Self> {
+        let _ = path;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The file bytes [`TaskModel::save`] writes (for publishing on the bus).
+    pub fn to_bytes(&self) -> Result<Vec<u8>> {
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Decodes [`TaskModel::to_bytes`]; `name` goes into errors.
+    pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
+        let _ = (bytes, name);
+        unimplemented!("filled in by the task recipes")
+    }
+}
+
+/// Fits `recipe.task`'s models from its demonstration datasets (states and commands as the
+/// task defines them, [`Task::state_dim`] and [`Task::command_dim`] columns).
+pub fn train(
+    datasets: &[Dataset],
+    recipe: &Recipe,
+    progress: &mut dyn FnMut(&Progress),
+) -> Result<TaskModel> {
+    let _ = (datasets, recipe, progress);
+    unimplemented!("filled in by the task recipes")
+}
+
+/// What the controller sees at one control step: the robot's state as a driver reports it,
+/// plus the pixel state for peg-in-hole. Each task takes what it needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    /// Time since the episode started (seconds, the simulation or robot clock).
+    pub t_secs: f64,
+    /// Joint positions (rad).
+    pub q_rad: [f64; 7],
+    /// Tip position, world frame (m).
+    pub ee_pos_metres: [f64; 3],
+    /// Tip linear velocity, world frame (m/s).
+    pub ee_vel_metres_per_sec: [f64; 3],
+    /// Peg-in-hole: `[du1, dv1, du2, dv2]` (px), `None` when the tracker has no value.
+    pub pixels: Option<[f64; 4]>,
+}
+
+/// One control step's answer: the fused command distribution and each expert's.
+#[derive(Debug, Clone)]
+pub struct Step {
+    /// The product of the experts (its mean is the command).
+    pub fused: Gaussian,
+    /// Each expert's Gaussian, in the combination's order.
+    pub experts: Vec<(ExpertKind, Gaussian)>,
+}
+
+/// The fused policy of one task and combination. Not `Clone`: one per control loop.
+#[derive(Debug)]
+pub struct Controller {
+    _private: (),
+}
+
+impl Controller {
+    /// Builds the experts of `combination` from `model` (and, for peg-in-hole, `calibration`,
+    /// which is required). Errors: an expert the task cannot fuse, a missing calibration, a
+    /// degenerate model.
+    pub fn new(
+        model: &TaskModel,
+        calibration: Option<&CalibrationModel>,
+        combination: &Combination,
+    ) -> Result<Self> {
+        let _ = (model, calibration, combination);
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The task.
+    pub fn task(&self) -> Task {
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The combination in use.
+    pub fn combination(&self) -> &Combination {
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Switches to another combination of the same models (takes effect at the next step).
+    pub fn set_combination(&mut self, combination: &Combination) -> Result<()> {
+        let _ = combination;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// Starts a new episode (the OC policy's time restarts at 0).
+    pub fn reset(&mut self) {
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// The task state x of an observation (`None` when it has none: peg-in-hole without
+    /// pixels).
+    pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {
+        let _ = obs;
+        unimplemented!("filled in by the task recipes")
+    }
+
+    /// One control step: the fused command distribution and each expert's. Errors: no task
+    /// state (peg-in-hole without pixels), a non-finite value, a numerical failure; the caller
+    /// then sends the safe command.
+    pub fn step(&mut self, obs: &Observation) -> Result<Step> {
+        let _ = obs;
+        unimplemented!("filled in by the task recipes")
+    }
+}
