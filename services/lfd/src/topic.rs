@@ -169,6 +169,21 @@ pub fn decode_readable(message: &str, bytes: &[u8], pretty: bool) -> Result<Stri
         "EpisodeRequest" => show::<EpisodeRequest>(bytes, pretty),
         "EpisodeReply" => show::<EpisodeReply>(bytes, pretty),
         "Health" => show::<Health>(bytes, pretty),
+        "PolicyOutput" => show::<lfd_msg::policy::PolicyOutput>(bytes, pretty),
+        "PolicyRequest" => show::<lfd_msg::policy::PolicyRequest>(bytes, pretty),
+        "PolicyReply" => show::<lfd_msg::policy::PolicyReply>(bytes, pretty),
+        "ModelUpdate" => lfd_msg::decode::<lfd_msg::learner::ModelUpdate>(bytes)
+            .map(|m| {
+                format!(
+                    "ModelUpdate {{ model: {:?}, version: {}, file: {} bytes, summary: {:?} }}",
+                    m.model,
+                    m.version,
+                    m.file.len(),
+                    m.summary
+                )
+            })
+            .map_err(|e| e.to_string()),
+        "LearnerProgress" => show::<lfd_msg::learner::LearnerProgress>(bytes, pretty),
         other => Err(format!("no decoder for message type `{other}`")),
     }
 }

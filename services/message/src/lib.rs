@@ -25,6 +25,8 @@ pub mod camera;
 pub mod codec;
 pub mod header;
 pub mod health;
+pub mod learner;
+pub mod policy;
 pub mod robot;
 pub mod sim;
 pub mod topics;

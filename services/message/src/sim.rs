@@ -163,6 +163,12 @@ pub struct EpisodeRequest {
     /// Reset: time limit of the episode (seconds of simulated time; default per scene).
     #[serde(default)]
     pub time_limit_secs: Option<f64>,
+    /// Reset: start where the scripted demonstrator's demonstration number `demonstration`
+    /// (from 0) of a dataset starts, drawn from `seed` (peg-in-hole: every fifth from above
+    /// the rim; obstacle: 0-7 far from the goal, then near it; wiping: 0 the cyclic start,
+    /// the others recoveries). Null: an evaluation start.
+    #[serde(default)]
+    pub demonstration: Option<u32>,
     /// MoveReceptacle: target (world x, y, metres).
     #[serde(default)]
     pub target_xy_metres: Option<[f64; 2]>,
@@ -186,6 +192,7 @@ impl EpisodeRequest {
             seed: None,
             posture_rad: None,
             time_limit_secs: None,
+            demonstration: None,
             target_xy_metres: None,
             force_newtons: None,
             torque_newton_metres: None,
@@ -292,6 +299,9 @@ impl Validate for EpisodeRequest {
             EpisodeAction::Reset => {
                 if self.seed.is_none() && self.posture_rad.is_none() {
                     return Err(missing("seed` or `posture_rad"));
+                }
+                if self.demonstration.is_some() && self.seed.is_none() {
+                    return Err(missing("seed` (with `demonstration`"));
                 }
             }
             EpisodeAction::MoveReceptacle => {

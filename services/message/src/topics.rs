@@ -9,6 +9,8 @@
 use crate::camera::Frame;
 use crate::codec::Message;
 use crate::health::Health;
+use crate::learner::{LearnerProgress, ModelUpdate};
+use crate::policy::{PolicyOutput, PolicyReply, PolicyRequest};
 use crate::robot::{RobotCommand, RobotState};
 use crate::sim::{EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock};
 use crate::vision::{BlobObservation, GroundTruthPixels, PixelState};
@@ -184,6 +186,15 @@ pub const SIM_EPISODE: Topic<EpisodeStatus> = Topic::new("sim/episode", Qos::Rel
 /// Episode control queryable: [`EpisodeRequest`] in, [`EpisodeReply`] out.
 pub const SIM_EPISODE_CONTROL: Topic<EpisodeRequest> =
     Topic::new("sim/episode/control", Qos::Command);
+/// The policy server's fused and per-expert distributions, one per robot state:
+/// [`PolicyOutput`].
+pub const POLICY_OUTPUT: Topic<PolicyOutput> = Topic::new("policy/output", Qos::Reliable);
+/// The policy server's control queryable: [`PolicyRequest`] in, [`PolicyReply`] out.
+pub const POLICY_CONTROL: Topic<PolicyRequest> = Topic::new("policy/control", Qos::Command);
+/// A new version of a model (`{model}`: a task name or `calibration`): [`ModelUpdate`].
+pub const LEARNER_MODEL: Topic<ModelUpdate> = Topic::new("learner/model/{model}", Qos::Reliable);
+/// Progress of the learner's jobs: [`LearnerProgress`].
+pub const LEARNER_PROGRESS: Topic<LearnerProgress> = Topic::new("learner/progress", Qos::Reliable);
 /// Service health, once a second: [`Health`].
 pub const HEALTH: Topic<Health> = Topic::new("health/{service}", Qos::Reliable);
 /// Liveliness token of each service (no payload).
@@ -309,6 +320,38 @@ pub fn all() -> Vec<TopicInfo> {
             rate: "on request",
             sim_only: true,
         },
+        info(
+            POLICY_OUTPUT,
+            "lfd-policy",
+            "plots, debugging, evaluation, recorders",
+            "one per robot state answered (with the command)",
+            false,
+        ),
+        TopicInfo {
+            pattern: POLICY_CONTROL.pattern,
+            message: PolicyRequest::NAME,
+            reply: Some(PolicyReply::NAME),
+            kind: Kind::Query,
+            qos: POLICY_CONTROL.qos,
+            publisher: "lfd-policy (queryable)",
+            subscribers: "lfd run, evaluation, tools",
+            rate: "on request",
+            sim_only: false,
+        },
+        info(
+            LEARNER_MODEL,
+            "lfd-learner",
+            "lfd-policy",
+            "when a model is written (calibration, training)",
+            false,
+        ),
+        info(
+            LEARNER_PROGRESS,
+            "lfd-learner",
+            "lfd (progress bars), tools",
+            "a few per second while a job runs, one at its end",
+            false,
+        ),
         info(
             HEALTH,
             "every service",

@@ -6,6 +6,8 @@
 
 use lfd_msg::camera::Frame;
 use lfd_msg::health::{Health, Rejection, ServiceState};
+use lfd_msg::learner::{LearnerProgress, ModelUpdate};
+use lfd_msg::policy::{PolicyOutput, PolicyReply, PolicyRequest};
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
 use lfd_msg::sim::{
     EpisodeAction, EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock,
@@ -16,7 +18,10 @@ use lfd_msg::{ClockKind, Message, decode, encode};
 use serde_cbor::Value;
 
 mod common;
-use common::{blob, episode_status, h, robot_state, scene_truth};
+use common::{
+    blob, episode_status, h, learner_progress, model_update, policy_output, policy_reply,
+    policy_request, robot_state, scene_truth,
+};
 use std::collections::{BTreeMap, BTreeSet};
 
 fn contract() -> String {
@@ -127,6 +132,11 @@ fn samples() -> Vec<(&'static str, Value)> {
     request.force_newtons = Some([30.0, 0.0, 0.0]);
     request.duration_secs = Some(0.25);
     vec![
+        (PolicyOutput::NAME, to_value(&policy_output())),
+        (PolicyRequest::NAME, to_value(&policy_request())),
+        (PolicyReply::NAME, to_value(&policy_reply())),
+        (ModelUpdate::NAME, to_value(&model_update())),
+        (LearnerProgress::NAME, to_value(&learner_progress())),
         (RobotState::NAME, to_value(&robot_state())),
         (RobotCommand::NAME, to_value(&golden_command())),
         (
@@ -214,6 +224,8 @@ fn nested_type(parent: &str, field: &str) -> Option<&'static str> {
         ("PixelState", "pixels") => Some("CameraPixels"),
         ("Health", "recent_rejections") => Some("Rejection"),
         ("EpisodeReply", "status") => Some("EpisodeStatus"),
+        ("PolicyOutput", "fused") | ("ExpertOutput", "gaussian") => Some("CommandGaussian"),
+        ("PolicyOutput", "experts") => Some("ExpertOutput"),
         _ => None,
     }
 }

@@ -76,3 +76,76 @@ pub fn scene_truth() -> SceneTruth {
         board_normal_force_newtons: Some(5.0),
     }
 }
+
+pub fn command_gaussian() -> lfd_msg::policy::CommandGaussian {
+    lfd_msg::policy::CommandGaussian {
+        mean: vec![0.5, -1.0],
+        precision: vec![4.0, 0.0, 0.0, 2.0],
+    }
+}
+
+pub fn policy_output() -> lfd_msg::policy::PolicyOutput {
+    lfd_msg::policy::PolicyOutput {
+        header: h(),
+        tick: 3,
+        task: "wiping".into(),
+        combination: "im+cs".into(),
+        model_version: 2,
+        calibration_version: 0,
+        mode: ControlMode::CartesianForce,
+        command: vec![0.5, -1.0, 0.0],
+        safe_reason: None,
+        fused: Some(command_gaussian()),
+        experts: vec![lfd_msg::policy::ExpertOutput {
+            name: "im".into(),
+            gaussian: command_gaussian(),
+        }],
+        compute_ns: 150_000,
+    }
+}
+
+pub fn policy_request() -> lfd_msg::policy::PolicyRequest {
+    lfd_msg::policy::PolicyRequest {
+        header: h(),
+        action: lfd_msg::policy::PolicyAction::SetCombination,
+        combination: Some("im+oc".into()),
+    }
+}
+
+pub fn policy_reply() -> lfd_msg::policy::PolicyReply {
+    lfd_msg::policy::PolicyReply {
+        header: h(),
+        task: "peg_in_hole".into(),
+        combination: "im+oc".into(),
+        experts: vec!["im".into(), "cs".into(), "oc".into()],
+        model_version: 2,
+        calibration_version: 1,
+        commands: 140,
+        safe_commands: 1,
+    }
+}
+
+pub fn model_update() -> lfd_msg::learner::ModelUpdate {
+    lfd_msg::learner::ModelUpdate {
+        header: h(),
+        model: "calibration".into(),
+        version: 1,
+        file: vec![0xa4, 0x01],
+        summary: "10 s of random motion (tracker)".into(),
+    }
+}
+
+pub fn learner_progress() -> lfd_msg::learner::LearnerProgress {
+    lfd_msg::learner::LearnerProgress {
+        header: h(),
+        job: lfd_msg::learner::LearnerJob::Record,
+        task: "obstacle".into(),
+        stage: "demonstration 3/13".into(),
+        done: 2.0,
+        total: 13.0,
+        unit: "demonstrations".into(),
+        message: String::new(),
+        finished: false,
+        error: None,
+    }
+}
