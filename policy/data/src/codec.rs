@@ -33,17 +33,29 @@ pub enum FileKind {
     Dataset,
     /// A fitted `policy::BayesianGmm`, as written by `lfd bgmm fit`.
     BgmmModel,
+    /// A task's fitted policy models (`lfd_tasks::TaskModel`), as written by the learner.
+    TaskModel,
+    /// The peg-in-hole camera calibration (`lfd_tasks::CalibrationModel`): the BGMM of the
+    /// tip position and the peg's pixels, fitted on random motion.
+    CalibrationModel,
 }
 
 impl FileKind {
     /// Every kind.
-    pub const ALL: [FileKind; 2] = [FileKind::Dataset, FileKind::BgmmModel];
+    pub const ALL: [FileKind; 4] = [
+        FileKind::Dataset,
+        FileKind::BgmmModel,
+        FileKind::TaskModel,
+        FileKind::CalibrationModel,
+    ];
 
     /// The envelope's `format` field.
     pub fn format(self) -> &'static str {
         match self {
             FileKind::Dataset => "lfd-dataset",
             FileKind::BgmmModel => "lfd-model-bgmm",
+            FileKind::TaskModel => "lfd-model-task",
+            FileKind::CalibrationModel => "lfd-model-calibration",
         }
     }
 
@@ -62,6 +74,8 @@ impl FileKind {
         match self {
             FileKind::Dataset => "a demonstration dataset",
             FileKind::BgmmModel => "a Bayesian GMM model (from `lfd bgmm fit`)",
+            FileKind::TaskModel => "a task model (a task's fitted policy models)",
+            FileKind::CalibrationModel => "a peg-in-hole camera calibration model",
         }
     }
 

@@ -17,7 +17,8 @@
 //! Every lfd file, whatever its extension, is one CBOR map:
 //!
 //! ```text
-//! { "format": "lfd-dataset" | "lfd-model-bgmm",   // FileKind::format
+//! { "format": "lfd-dataset" | "lfd-model-bgmm"     // FileKind::format
+//!           | "lfd-model-task" | "lfd-model-calibration",
 //!   "version": 1,                                  // FileKind::version
 //!   "crc32": <u32>,                                // CRC-32 (IEEE) of the payload bytes
 //!   "payload": <bytes> }                           // the value, serialised as CBOR
@@ -25,8 +26,9 @@
 //!
 //! A dataset's payload is the CBOR of [`Dataset`] (a map of `name`, `sample_period_secs`,
 //! `pixel_source`, `state_names`, `command_names` and `demos`, each demo a map of `t_secs`,
-//! `x`, `u`); a model's is the CBOR of `policy::BayesianGmm`. Changing either encoding is a
-//! format migration: bump the version (the golden-bytes test in `tests/codec.rs` pins it).
+//! `x`, `u`); a model's is the CBOR of `policy::BayesianGmm`, a task model's of
+//! `lfd_tasks::TaskModel`, a calibration's of `lfd_tasks::CalibrationModel`. Changing any
+//! encoding is a format migration: bump the version (the golden-bytes test in `tests/codec.rs` pins it).
 //!
 //! ## Example
 //!

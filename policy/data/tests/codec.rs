@@ -407,3 +407,17 @@ fn a_path_without_a_file_name_is_refused() {
     let e = write_atomic(std::path::Path::new("/"), b"x").unwrap_err();
     assert!(matches!(e, DataError::Io { .. }), "{e:?}");
 }
+
+#[test]
+fn task_and_calibration_kinds_have_their_own_formats() {
+    assert_eq!(FileKind::TaskModel.format(), "lfd-model-task");
+    assert_eq!(FileKind::CalibrationModel.format(), "lfd-model-calibration");
+    for kind in FileKind::ALL {
+        assert_eq!(FileKind::from_format(kind.format()), Some(kind));
+    }
+    // A calibration is not a task model: the error names both and the file.
+    let bytes = encode_file(FileKind::CalibrationModel, &model());
+    let e = decode_file::<Model>(FileKind::TaskModel, &bytes, "cal.lfd").unwrap_err();
+    assert!(matches!(e, DataError::WrongFormat { .. }), "{e:?}");
+    assert!(e.to_string().contains("cal.lfd"), "{e}");
+}

@@ -17,16 +17,25 @@
 //!   state with an [`Observation`]; it keeps the episode's time and re-linearises the
 //!   peg-in-hole dynamics at every step.
 
+mod controller;
 mod error;
+mod model;
+mod pixel;
+mod recipe;
+mod wiping;
 
+pub use controller::CS_CONTROL_COST_SCALE;
+pub use controller::Controller;
 pub use error::{Result, TaskError};
+pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
+pub use wiping::PointMassFit;
 
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-use lfd_data::Dataset;
-use nalgebra::{DMatrix, DVector};
+use lfd_data::{Dataset, FileKind};
+use nalgebra::DMatrix;
 use policy::{BayesianGmm, Gaussian, Gmm};
 use serde::{Deserialize, Serialize};
 
@@ -268,8 +277,7 @@ pub struct Recipe {
 impl Recipe {
     /// The recipe of `task` (the values and the evidence are in the docs of each task).
     pub fn default_for(task: Task) -> Self {
-        let _ = task;
-        unimplemented!("filled in by the task recipes")
+        recipe::default_for(task)
     }
 }
 
@@ -287,12 +295,17 @@ pub struct Progress {
 }
 
 /// The peg-in-hole camera model: a BGMM of `p(x_ee, p1, p2)` (7-D: tip position in metres,
-/// then the peg's pixel displacement `[du1, dv1, du2, dv2]`), fitted on random motion, whose
-/// conditional mean `E[p | x_ee]` gives the pixel Jacobian `J(x_ee) = dE[p | x_ee]/dx_ee`
-/// (4x3, px per metre).
+/// then the peg's absolute pixel position `[u1, v1, u2, v2]` in the two cameras), fitted on
+/// random motion (`robot_sim::demos::peg::jacobian_motion`), whose conditional mean
+/// `E[p | x_ee]` gives the pixel Jacobian `J(x_ee) = dE[p | x_ee]/dx_ee` (4x3, px per metre).
+///
+/// While the hole stands still, the Jacobian of the peg's absolute pixels is also that of the
+/// task state, the displacement `[du1, dv1, du2, dv2]` = peg minus hole: the hole's pixels do
+/// not depend on `x_ee`. With the orientation held, the peg's tracked point moves one to one
+/// with the tip, so `J` is the cameras' projection Jacobian at the peg's point.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CalibrationModel {
-    /// The fitted BGMM over `[x, y, z, du1, dv1, du2, dv2]`.
+    /// The fitted BGMM over `[x, y, z, u1, v1, u2, v2]`.
     pub bgmm: BayesianGmm,
     /// The recipe it was fitted with.
     pub recipe: FitRecipe,
@@ -301,50 +314,48 @@ pub struct CalibrationModel {
 }
 
 impl CalibrationModel {
-    /// Fits the model on a dataset whose states are `[x, y, z, du1, dv1, du2, dv2]` (commands
+    /// Fits the model on a dataset whose states are `[x, y, z, u1, v1, u2, v2]` (commands
     /// ignored); samples with a non-finite value are skipped.
     pub fn fit(
         dataset: &Dataset,
         recipe: &FitRecipe,
         progress: &mut dyn FnMut(&Progress),
     ) -> Result<Self> {
-        let _ = (dataset, recipe, progress);
-        unimplemented!("filled in by the task recipes")
+        model::fit_calibration(dataset, recipe, progress)
     }
 
     /// `E[p | x_ee]` (4, px).
     pub fn predict_pixels(&self, x_ee: &[f64; 3]) -> Result<[f64; 4]> {
-        let _ = x_ee;
-        unimplemented!("filled in by the task recipes")
+        let (p, _) = model::calibration_at(&self.bgmm, x_ee)?;
+        Ok(p)
     }
 
     /// The pixel Jacobian `dE[p | x_ee]/dx_ee` at `x_ee` (4x3, px/m).
     pub fn jacobian(&self, x_ee: &[f64; 3]) -> Result<DMatrix<f64>> {
-        let _ = x_ee;
-        unimplemented!("filled in by the task recipes")
+        let (_, j) = model::calibration_at(&self.bgmm, x_ee)?;
+        Ok(j)
     }
 
     /// Writes the model through `lfd_data`'s codec, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::write_atomic(path, &self.to_bytes()?)?)
     }
 
     /// Reads a model written by [`CalibrationModel::save`]; errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Self::from_bytes(&lfd_data::read_file(path)?, &path.display().to_string())
     }
 
     /// The file bytes [`CalibrationModel::save`] writes (for publishing on the bus).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::encode_file(FileKind::CalibrationModel, self))
     }
 
     /// Decodes [`CalibrationModel::to_bytes`]; `name` goes into errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
-        let _ = (bytes, name);
-        unimplemented!("filled in by the task recipes")
+        let m: Self = lfd_data::decode_file(FileKind::CalibrationModel, bytes, name)?;
+        model::check_calibration(&m, name)?;
+        Ok(m)
     }
 }
 
@@ -370,30 +381,33 @@ pub struct TaskModel {
     /// Names of the datasets it was trained on, with their demonstration counts and pixel
     /// sources (provenance).
     pub trained_on: Vec<String>,
+    /// Wiping: the point-mass dynamics of the tip fitted on the demonstrations (the
+    /// conservative policy's model). Absent in files of the other tasks.
+    #[serde(default)]
+    pub wiping_dynamics: Option<PointMassFit>,
 }
 
 impl TaskModel {
     /// Writes the model through `lfd_data`'s codec, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::write_atomic(path, &self.to_bytes()?)?)
     }
 
     /// Reads a model written by [`TaskModel::save`]; errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Self::from_bytes(&lfd_data::read_file(path)?, &path.display().to_string())
     }
 
     /// The file bytes [`TaskModel::save`] writes (for publishing on the bus).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::encode_file(FileKind::TaskModel, self))
     }
 
     /// Decodes [`TaskModel::to_bytes`]; `name` goes into errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
-        let _ = (bytes, name);
-        unimplemented!("filled in by the task recipes")
+        let m: Self = lfd_data::decode_file(FileKind::TaskModel, bytes, name)?;
+        model::check_task_model(&m, name)?;
+        Ok(m)
     }
 }
 
@@ -404,8 +418,7 @@ pub fn train(
     recipe: &Recipe,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<TaskModel> {
-    let _ = (datasets, recipe, progress);
-    unimplemented!("filled in by the task recipes")
+    model::train(datasets, recipe, progress)
 }
 
 /// What the controller sees at one control step: the robot's state as a driver reports it,
@@ -431,60 +444,4 @@ pub struct Step {
     pub fused: Gaussian,
     /// Each expert's Gaussian, in the combination's order.
     pub experts: Vec<(ExpertKind, Gaussian)>,
-}
-
-/// The fused policy of one task and combination. Not `Clone`: one per control loop.
-#[derive(Debug)]
-pub struct Controller {
-    _private: (),
-}
-
-impl Controller {
-    /// Builds the experts of `combination` from `model` (and, for peg-in-hole, `calibration`,
-    /// which is required). Errors: an expert the task cannot fuse, a missing calibration, a
-    /// degenerate model.
-    pub fn new(
-        model: &TaskModel,
-        calibration: Option<&CalibrationModel>,
-        combination: &Combination,
-    ) -> Result<Self> {
-        let _ = (model, calibration, combination);
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The task.
-    pub fn task(&self) -> Task {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The combination in use.
-    pub fn combination(&self) -> &Combination {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// Switches to another combination of the same models (takes effect at the next step).
-    pub fn set_combination(&mut self, combination: &Combination) -> Result<()> {
-        let _ = combination;
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// Starts a new episode (the OC policy's time restarts at 0).
-    pub fn reset(&mut self) {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The task state x of an observation (`None` when it has none: peg-in-hole without
-    /// pixels).
-    pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {
-        let _ = obs;
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// One control step: the fused command distribution and each expert's. Errors: no task
-    /// state (peg-in-hole without pixels), a non-finite value, a numerical failure; the caller
-    /// then sends the safe command.
-    pub fn step(&mut self, obs: &Observation) -> Result<Step> {
-        let _ = obs;
-        unimplemented!("filled in by the task recipes")
-    }
 }

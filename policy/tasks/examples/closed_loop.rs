@@ -1,0 +1,76 @@
+//! Closed-loop evaluation of a task's fused policy against the simulator, in-process:
+//!
+//! ```text
+//! cargo run --release -p lfd_tasks --example closed_loop -- --task peg-in-hole \
+//!     --combo im+cs+oc --episodes 10 --seed 1000 [--data-seed 0]
+//! ```
+//!
+//! Trains (or loads from `target/lfd_tasks_cache`) the task's models with its default recipe on
+//! the demonstrations of `--data-seed`, then runs `--episodes` episodes from the start postures
+//! of seeds `--seed`, `--seed + 1`, ... and prints one line per episode and a summary.
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use lfd_tasks::{Combination, Controller, Recipe, Task};
+
+fn main() {
+    let mut task = Task::PegInHole;
+    let mut combo: Option<Combination> = None;
+    let mut episodes = 10u64;
+    let mut seed = 1000u64;
+    let mut data_seed = 0u64;
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let mut i = 0;
+    while i < args.len() {
+        let v = args.get(i + 1).cloned().unwrap_or_default();
+        match args[i].as_str() {
+            "--task" => task = v.parse().unwrap_or_else(|e| panic!("{e}")),
+            "--combo" => combo = Some(v.parse().unwrap_or_else(|e| panic!("{e}"))),
+            "--episodes" => episodes = v.parse().expect("--episodes N"),
+            "--seed" => seed = v.parse().expect("--seed N"),
+            "--data-seed" => data_seed = v.parse().expect("--data-seed N"),
+            other => panic!("unknown argument {other}"),
+        }
+        i += 2;
+    }
+    let combo = combo.unwrap_or_else(|| task.default_combination());
+    let recipe = Recipe::default_for(task);
+    let (model, calibration) = common::trained(task, data_seed, &recipe);
+    let mut controller =
+        Controller::new(&model, calibration.as_ref(), &combo).unwrap_or_else(|e| panic!("{e}"));
+    let mut results = Vec::new();
+    for s in seed..seed + episodes {
+        let ep = common::run_episode(&mut controller, s);
+        println!(
+            "{task} {combo} seed {s}: {} after {:.2} s, touched {}, peak command {:.3}, peak joint \
+             speed {:.2} rad/s, step errors {}",
+            ep.status, ep.secs, ep.touched, ep.peak_command, ep.peak_joint_speed, ep.step_errors
+        );
+        results.push(ep);
+    }
+    let n = results.len() as f64;
+    let ok = results.iter().filter(|e| e.success).count();
+    let clean = results.iter().filter(|e| e.success && !e.touched).count();
+    let steps: Vec<f64> = results.iter().flat_map(|e| e.step_secs.clone()).collect();
+    let peak = results
+        .iter()
+        .map(|e| e.peak_joint_speed)
+        .fold(0.0, f64::max);
+    let peak_cmd = results.iter().map(|e| e.peak_command).fold(0.0, f64::max);
+    println!(
+        "SUMMARY {task} {combo} seeds {seed}..{}: success {ok}/{} ({:.0} %), without touching \
+         {clean}, peak joint speed {peak:.2} rad/s, peak command {peak_cmd:.3}, step p50 {:.1} us \
+         p99 {:.1} us",
+        seed + episodes,
+        results.len(),
+        100.0 * ok as f64 / n,
+        1e6 * common::percentile(&steps, 50.0),
+        1e6 * common::percentile(&steps, 99.0)
+    );
+    if task == Task::Wiping {
+        let f = results.iter().map(|e| e.mean_normal_force).sum::<f64>() / n;
+        let demo = common::demonstrated_normal_force(&common::demonstrations(task, data_seed));
+        println!("WIPING {combo}: mean normal force {f:.2} N (demonstrated {demo:.2} N)");
+    }
+}

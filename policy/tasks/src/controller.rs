@@ -1,0 +1,360 @@
+//! The fused policy of one task and combination ([`Controller`]).
+
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Matrix4x3, Vector4};
+use policy::{
+    ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GmrPolicy, ImitationPolicy,
+    LinearDynamics, Policy, fuse,
+};
+
+use crate::pixel::{
+    Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, discounted_lqr, final_state_lqt,
+};
+use crate::{
+    CalibrationModel, Combination, ExpertKind, Observation, Result, Step, Task, TaskError,
+    TaskModel,
+};
+
+/// The conservative expert's control cost is this times the task model's `control_cost`
+/// (the inverse covariance of the demonstrated commands), per task: obstacle, peg-in-hole,
+/// wiping. Its precision is at least this `R`, so the scale sets how much say it has where
+/// the imitation policy is unsure.
+pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
+
+fn cs_scale(task: Task) -> f64 {
+    match task {
+        Task::Obstacle => CS_CONTROL_COST_SCALE[0],
+        Task::PegInHole => CS_CONTROL_COST_SCALE[1],
+        Task::Wiping => CS_CONTROL_COST_SCALE[2],
+    }
+}
+
+/// The experts of each task, all built once (a combination picks among them).
+#[derive(Debug)]
+enum Experts {
+    Obstacle {
+        im: ImitationPolicy,
+        cs: ConservativePolicy,
+        gmr: GmrPolicy,
+    },
+    Peg(Box<PegExperts>),
+    Wiping {
+        im: ImitationPolicy,
+        cs: ConservativePolicy,
+    },
+}
+
+/// Peg-in-hole's experts and the calibration they re-linearise with.
+#[derive(Debug)]
+struct PegExperts {
+    im: ImitationPolicy,
+    /// Gives the quadratic model of `-log p(x)` (its own dynamics are not used).
+    density: ConservativePolicy,
+    calibration: Conditioner,
+    workspace: ConditionalWorkspace,
+    r_cs: Matrix3<f64>,
+    r_cs_inv: Matrix3<f64>,
+    r_oc: Matrix3<f64>,
+    r_oc_inv: Matrix3<f64>,
+    final_mean: Vector4<f64>,
+    final_cov: Matrix4<f64>,
+    horizon_steps: usize,
+}
+
+/// The fused policy of one task and combination. Not `Clone`: one per control loop.
+///
+/// At each [`Controller::step`] every expert of the combination gives a Gaussian over the
+/// command and they are fused by the product of experts (paper eq. `pog`). The episode's time
+/// step, which only the peg-in-hole OC expert uses, is `t = round((t_secs - t_0) / dt)` with
+/// `t_0` the `t_secs` of the first step after [`Controller::new`] or [`Controller::reset`]
+/// (an episode whose clock starts at 0 gives `t = t_secs / dt`).
+#[derive(Debug)]
+pub struct Controller {
+    task: Task,
+    combination: Combination,
+    dt_secs: f64,
+    experts: Experts,
+    episode_start_secs: Option<f64>,
+}
+
+fn to_matrix3(m: &DMatrix<f64>) -> Matrix3<f64> {
+    Matrix3::from_fn(|i, j| m[(i, j)])
+}
+
+fn inverse3(m: &Matrix3<f64>, what: &str) -> Result<Matrix3<f64>> {
+    m.cholesky()
+        .map(|c| c.inverse())
+        .ok_or_else(|| TaskError::Model(format!("{what} is not positive definite")))
+}
+
+impl Controller {
+    /// Builds the experts of `combination` from `model` (and, for peg-in-hole, `calibration`,
+    /// which is required). Errors: an expert the task cannot fuse, a missing calibration, a
+    /// degenerate model.
+    pub fn new(
+        model: &TaskModel,
+        calibration: Option<&CalibrationModel>,
+        combination: &Combination,
+    ) -> Result<Self> {
+        let task = model.task;
+        combination.check_for(task)?;
+        crate::model::check_task_model(model, "the task model")?;
+        let (dx, du) = (task.state_dim(), task.command_dim());
+        let dt = model.dt_secs;
+        let state_dims: Vec<usize> = (0..dx).collect();
+        let im = ImitationPolicy::new(&model.imitation, &state_dims)?;
+        let r_cs = &model.control_cost * cs_scale(task);
+        let experts = match task {
+            Task::Obstacle => {
+                let dynamics = LinearDynamics::new(
+                    DMatrix::identity(dx, dx),
+                    DMatrix::identity(dx, du) * dt,
+                    None,
+                )?;
+                let cs =
+                    ConservativePolicy::from_bgmm(&model.imitation, &state_dims, dynamics, r_cs)?;
+                let gmm = model.gmr.as_ref().ok_or_else(|| {
+                    TaskError::Model("the obstacle model has no GMR model".into())
+                })?;
+                Experts::Obstacle {
+                    im,
+                    cs,
+                    gmr: GmrPolicy::new(gmm, &state_dims)?,
+                }
+            }
+            Task::Wiping => {
+                let fit = model.wiping_dynamics.as_ref().ok_or_else(|| {
+                    TaskError::Model("the wiping model has no tip dynamics".into())
+                })?;
+                let cs = ConservativePolicy::from_bgmm(
+                    &model.imitation,
+                    &state_dims,
+                    fit.dynamics(dt)?,
+                    r_cs,
+                )?;
+                Experts::Wiping { im, cs }
+            }
+            Task::PegInHole => {
+                let calibration = calibration.ok_or_else(|| {
+                    TaskError::Model(
+                        "peg-in-hole needs the camera calibration model (the pixel Jacobian); \
+                         fit one with CalibrationModel::fit"
+                            .into(),
+                    )
+                })?;
+                crate::model::check_calibration(calibration, "the calibration model")?;
+                let final_state = model.final_state.as_ref().ok_or_else(|| {
+                    TaskError::Model("the peg-in-hole model has no final-state Gaussian".into())
+                })?;
+                // Any 4x3 B: only the quadratic model of the density is used.
+                let dummy = LinearDynamics::new(
+                    DMatrix::identity(4, 4),
+                    DMatrix::identity(4, 3) * dt,
+                    None,
+                )?;
+                let density = ConservativePolicy::from_bgmm(
+                    &model.imitation,
+                    &state_dims,
+                    dummy,
+                    r_cs.clone(),
+                )?;
+                let r_cs = to_matrix3(&r_cs);
+                let r_oc = to_matrix3(&model.control_cost) * OC_CONTROL_COST_SCALE;
+                let cov = final_state.cov();
+                Experts::Peg(Box::new(PegExperts {
+                    im,
+                    density,
+                    calibration: calibration.bgmm.conditioner(&[0, 1, 2])?,
+                    workspace: ConditionalWorkspace::default(),
+                    r_cs_inv: inverse3(&r_cs, "the conservative control cost")?,
+                    r_cs,
+                    r_oc_inv: inverse3(&r_oc, "the OC control cost")?,
+                    r_oc,
+                    final_mean: Vector4::from_fn(|i, _| final_state.mean()[i]),
+                    final_cov: Matrix4::from_fn(|i, j| cov[(i, j)]),
+                    horizon_steps: model.horizon_steps,
+                }))
+            }
+        };
+        Ok(Controller {
+            task,
+            combination: combination.clone(),
+            dt_secs: dt,
+            experts,
+            episode_start_secs: None,
+        })
+    }
+
+    /// The task.
+    pub fn task(&self) -> Task {
+        self.task
+    }
+
+    /// The combination in use.
+    pub fn combination(&self) -> &Combination {
+        &self.combination
+    }
+
+    /// Switches to another combination of the same models (takes effect at the next step).
+    pub fn set_combination(&mut self, combination: &Combination) -> Result<()> {
+        combination.check_for(self.task)?;
+        self.combination = combination.clone();
+        Ok(())
+    }
+
+    /// Starts a new episode (the OC policy's time restarts at 0).
+    pub fn reset(&mut self) {
+        self.episode_start_secs = None;
+    }
+
+    /// The task state x of an observation (`None` when it has none: peg-in-hole without
+    /// pixels).
+    pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {
+        match self.task {
+            Task::Obstacle => Some(DVector::from_column_slice(&obs.q_rad)),
+            Task::PegInHole => obs.pixels.map(|p| DVector::from_column_slice(&p)),
+            Task::Wiping => Some(DVector::from_iterator(
+                6,
+                obs.ee_pos_metres
+                    .iter()
+                    .chain(&obs.ee_vel_metres_per_sec)
+                    .copied(),
+            )),
+        }
+    }
+
+    /// One control step: the fused command distribution and each expert's. Errors: no task
+    /// state (peg-in-hole without pixels), a non-finite value, a numerical failure; the caller
+    /// then sends the safe command.
+    pub fn step(&mut self, obs: &Observation) -> Result<Step> {
+        let x = self.task_state(obs).ok_or_else(|| {
+            TaskError::Data("no pixel state (the tracker has no value): cannot act".into())
+        })?;
+        if let Some(i) = x.iter().position(|v| !v.is_finite()) {
+            return Err(TaskError::Data(format!(
+                "the {} state has a non-finite entry {i} ({})",
+                self.task, x[i]
+            )));
+        }
+        if !obs.t_secs.is_finite() {
+            return Err(TaskError::Data(format!("the time is {}", obs.t_secs)));
+        }
+        let t0 = *self.episode_start_secs.get_or_insert(obs.t_secs);
+        let t = ((obs.t_secs - t0) / self.dt_secs).round().max(0.0) as usize;
+        let mut experts = Vec::with_capacity(self.combination.experts().len());
+        let kinds = self.combination.experts().to_vec();
+        match &mut self.experts {
+            Experts::Obstacle { im, cs, gmr } => {
+                for kind in kinds {
+                    let g = match kind {
+                        ExpertKind::Imitation => im.act(t, &x)?,
+                        ExpertKind::Conservative => cs.act(t, &x)?,
+                        ExpertKind::Gmr => gmr.act(t, &x)?,
+                        ExpertKind::OptimalControl => unreachable!("checked by check_for"),
+                    };
+                    experts.push((kind, g));
+                }
+            }
+            Experts::Wiping { im, cs } => {
+                for kind in kinds {
+                    let g = match kind {
+                        ExpertKind::Imitation => im.act(t, &x)?,
+                        ExpertKind::Conservative => cs.act(t, &x)?,
+                        _ => unreachable!("checked by check_for"),
+                    };
+                    experts.push((kind, g));
+                }
+            }
+            Experts::Peg(peg) => {
+                if let Some(v) = obs.ee_pos_metres.iter().find(|v| !v.is_finite()) {
+                    return Err(TaskError::Data(format!(
+                        "the tip position has a non-finite entry ({v})"
+                    )));
+                }
+                let needs_b = kinds.iter().any(|k| *k != ExpertKind::Imitation);
+                let b = if needs_b {
+                    Some(peg.input_matrix(&obs.ee_pos_metres, self.dt_secs)?)
+                } else {
+                    None
+                };
+                for kind in kinds {
+                    let g = match (kind, &b) {
+                        (ExpertKind::Imitation, _) => peg.im.act(t, &x)?,
+                        (ExpertKind::Conservative, Some(b)) => peg.conservative(&x, b)?,
+                        (ExpertKind::OptimalControl, Some(b)) => peg.optimal_control(t, &x, b)?,
+                        _ => unreachable!("checked by check_for; B computed for cs and oc"),
+                    };
+                    experts.push((kind, g));
+                }
+            }
+        }
+        let fused = if experts.len() == 1 {
+            experts[0].1.clone()
+        } else {
+            let gs: Vec<Gaussian> = experts.iter().map(|(_, g)| g.clone()).collect();
+            fuse(&gs)?
+        };
+        let finite = |g: &Gaussian| {
+            g.mean().iter().all(|v| v.is_finite())
+                && g.precision_ref().iter().all(|v| v.is_finite())
+        };
+        if let Some((kind, _)) = experts.iter().find(|(_, g)| !finite(g)) {
+            return Err(TaskError::Data(format!(
+                "the {} expert gave a non-finite command distribution",
+                kind.short()
+            )));
+        }
+        if !finite(&fused) {
+            return Err(TaskError::Data(
+                "the fused command distribution is not finite".into(),
+            ));
+        }
+        Ok(Step { fused, experts })
+    }
+}
+
+fn law_gaussian(law: &Law, x: &DVector<f64>, x_ref: &Vector4<f64>) -> Result<Gaussian> {
+    let e = Vector4::from_fn(|i, _| x[i] - x_ref[i]);
+    let u = -(law.gain * e);
+    Ok(Gaussian::from_precision(
+        DVector::from_column_slice(u.as_slice()),
+        DMatrix::from_column_slice(3, 3, law.precision.as_slice()),
+    )?)
+}
+
+impl PegExperts {
+    /// `B = dt J(x_ee)` from the calibration model.
+    fn input_matrix(&mut self, x_ee: &[f64; 3], dt: f64) -> Result<Matrix4x3<f64>> {
+        let ws = std::mem::take(&mut self.workspace);
+        let cond = self.calibration.condition_with(x_ee, ws)?;
+        let j = cond.jacobian();
+        self.workspace = cond.into_workspace();
+        if j.iter().any(|v| !v.is_finite()) {
+            return Err(TaskError::Data(
+                "the pixel Jacobian is not finite at this tip position".into(),
+            ));
+        }
+        Ok(Matrix4x3::from_fn(|i, k| j[(i, k)] * dt))
+    }
+
+    fn conservative(&self, x: &DVector<f64>, b: &Matrix4x3<f64>) -> Result<Gaussian> {
+        let (target, q) = self.density.quadratic_model(x)?;
+        let q = Matrix4::from_fn(|i, j| 0.5 * (q[(i, j)] + q[(j, i)]));
+        let law = discounted_lqr(b, &self.r_cs, &self.r_cs_inv, &q, PIXEL_CS_DISCOUNT).ok_or_else(
+            || {
+                TaskError::Data(
+                    "the pixel-space conservative policy's Riccati equation did not converge"
+                        .into(),
+                )
+            },
+        )?;
+        let target = Vector4::from_fn(|i, _| target[i]);
+        law_gaussian(&law, x, &target)
+    }
+
+    fn optimal_control(&self, t: usize, x: &DVector<f64>, b: &Matrix4x3<f64>) -> Result<Gaussian> {
+        let remaining = self.horizon_steps.saturating_sub(t);
+        let law = final_state_lqt(b, &self.r_oc, &self.r_oc_inv, &self.final_cov, remaining)
+            .ok_or_else(|| TaskError::Data("the OC law is singular at this state".into()))?;
+        law_gaussian(&law, x, &self.final_mean)
+    }
+}

@@ -1,0 +1,312 @@
+//! The closed-loop harness shared by the tests, the `closed_loop` example and the step bench:
+//! demonstrations from `robot_sim`, trained models (cached under the target directory), and
+//! episodes of a [`Controller`] driving `PandaSim` at 50 Hz.
+#![allow(dead_code)]
+
+use std::hash::{Hash, Hasher};
+use std::path::PathBuf;
+
+use lfd_data::Dataset;
+use lfd_tasks::{CalibrationModel, Controller, Observation, Recipe, Task, TaskModel};
+use nalgebra::Point3;
+use robot_sim::camera::CameraModel;
+use robot_sim::episodes::start_posture;
+use robot_sim::outcome::{
+    GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, ObstacleStatus, PegInHoleCriteria,
+    PegInHoleMonitor, PegInHoleStatus, WipingCriteria, WipingMonitor,
+};
+use robot_sim::panda::{Command, PandaSim};
+use robot_sim::scenes::Scene;
+
+/// The control period (s).
+pub const DT_SECS: f64 = 0.02;
+/// Length of a wiping episode (s).
+pub const WIPING_EPISODE_SECS: f64 = 20.0;
+/// The window at the end of a wiping episode the force is averaged over (s).
+pub const WIPING_WINDOW_SECS: f64 = 10.0;
+
+pub fn scene(task: Task) -> Scene {
+    match task {
+        Task::Obstacle => Scene::ObstacleNavigation,
+        Task::PegInHole => Scene::PegInHole,
+        Task::Wiping => Scene::Wiping,
+    }
+}
+
+fn cache_dir() -> PathBuf {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/lfd_tasks_cache");
+    std::fs::create_dir_all(&dir).expect("cache directory");
+    dir
+}
+
+fn cached_dataset(name: &str, make: impl FnOnce() -> Dataset) -> Dataset {
+    let path = cache_dir().join(format!("{name}.lfd"));
+    if let Ok(d) = Dataset::load(&path) {
+        return d;
+    }
+    let d = make();
+    d.save(&path).expect("cache the dataset");
+    d
+}
+
+/// The demonstrations of `task` for `seed` (cached).
+pub fn demonstrations(task: Task, seed: u64) -> Dataset {
+    cached_dataset(&format!("demos-{}-{seed}", task.name()), || match task {
+        Task::Obstacle => robot_sim::demos::obstacle::demonstrations(seed).unwrap().0,
+        Task::PegInHole => robot_sim::demos::peg::demonstrations(seed).unwrap().0,
+        Task::Wiping => robot_sim::demos::wiping::demonstrations(seed).unwrap().0,
+    })
+}
+
+/// The pixel-Jacobian random motion for `seed` (cached).
+pub fn jacobian_motion(seed: u64) -> Dataset {
+    cached_dataset(&format!("jacobian-{seed}"), || {
+        robot_sim::demos::peg::jacobian_motion(seed).unwrap()
+    })
+}
+
+fn hash_of(recipe: &Recipe) -> u64 {
+    let mut h = std::collections::hash_map::DefaultHasher::new();
+    format!("{recipe:?}").hash(&mut h);
+    // The training code's constants are part of the model too.
+    format!(
+        "{:?} {} {}",
+        lfd_tasks::CS_CONTROL_COST_SCALE,
+        lfd_tasks::OC_CONTROL_COST_SCALE,
+        lfd_tasks::PIXEL_CS_DISCOUNT
+    )
+    .hash(&mut h);
+    h.finish()
+}
+
+/// The models of `task` trained with `recipe` on the demonstrations of `data_seed` (and the
+/// calibration on the random motion of `data_seed`), cached.
+pub fn trained(
+    task: Task,
+    data_seed: u64,
+    recipe: &Recipe,
+) -> (TaskModel, Option<CalibrationModel>) {
+    let key = hash_of(recipe);
+    let path = cache_dir().join(format!("model-{}-{data_seed}-{key:016x}.lfd", task.name()));
+    let model = match TaskModel::load(&path) {
+        Ok(m) => m,
+        Err(_) => {
+            let d = demonstrations(task, data_seed);
+            let m = lfd_tasks::train(&[d], recipe, &mut |_| {}).expect("train");
+            m.save(&path).expect("cache the model");
+            m
+        }
+    };
+    let calibration = recipe.calibration.as_ref().map(|r| {
+        let path = cache_dir().join(format!("calibration-{data_seed}-{key:016x}.lfd"));
+        match CalibrationModel::load(&path) {
+            Ok(c) => c,
+            Err(_) => {
+                let c = CalibrationModel::fit(&jacobian_motion(data_seed), r, &mut |_| {})
+                    .expect("fit the calibration");
+                c.save(&path).expect("cache the calibration");
+                c
+            }
+        }
+    });
+    (model, calibration)
+}
+
+/// `[du1, dv1, du2, dv2]`: the peg's projected pixels minus the hole's, in each camera, as
+/// `robot_sim::demos::peg` computes the state (`None` if a point is behind a camera).
+pub fn pixel_state(cameras: &[CameraModel], sim: &PandaSim) -> Option<[f64; 4]> {
+    let (peg, hole) = sim.tracked_points_metres()?;
+    let mut out = [0.0; 4];
+    for (i, c) in cameras.iter().enumerate() {
+        let p = c.project(&Point3::from(peg))?;
+        let h = c.project(&Point3::from(hole))?;
+        out[2 * i] = p[0] - h[0];
+        out[2 * i + 1] = p[1] - h[1];
+    }
+    Some(out)
+}
+
+pub fn cameras(sim: &PandaSim) -> Vec<CameraModel> {
+    ["cam1", "cam2"]
+        .iter()
+        .map(|c| CameraModel::from_mujoco(sim.model(), sim.data(), c, 320, 240).unwrap())
+        .collect()
+}
+
+pub fn observation(sim: &PandaSim, cameras: &[CameraModel]) -> Observation {
+    let r = sim.robot_state();
+    Observation {
+        t_secs: r.time_secs,
+        q_rad: r.q_rad,
+        ee_pos_metres: r.ee_pos_metres,
+        ee_vel_metres_per_sec: r.ee_vel_metres_per_sec,
+        pixels: if cameras.is_empty() {
+            None
+        } else {
+            pixel_state(cameras, sim)
+        },
+    }
+}
+
+/// How one episode went.
+#[derive(Debug, Clone, Default)]
+pub struct Episode {
+    pub seed: u64,
+    /// The final status, e.g. `Inserted`, `Reached`, `TimedOut`.
+    pub status: String,
+    pub success: bool,
+    /// Peg-in-hole: the peg touched the receptacle.
+    pub touched: bool,
+    pub secs: f64,
+    /// Largest commanded component (rad/s, m/s or N).
+    pub peak_command: f64,
+    /// Largest measured joint speed (rad/s).
+    pub peak_joint_speed: f64,
+    /// Steps whose controller call failed (the harness then holds).
+    pub step_errors: usize,
+    /// Wiping: mean normal force over the last [`WIPING_WINDOW_SECS`] (N, zeros included).
+    pub mean_normal_force: f64,
+    /// Wiping: fraction of the circle wiped.
+    pub wiped: f64,
+    /// Wiping: pressing fraction over the last window.
+    pub pressing: f64,
+    /// Seconds spent in `Controller::step`, per step.
+    pub step_secs: Vec<f64>,
+}
+
+fn command(task: Task, u: &[f64]) -> Command {
+    match task {
+        Task::Obstacle => Command::JointVelocity {
+            dq_rad_per_sec: std::array::from_fn(|i| u[i]),
+        },
+        Task::PegInHole => Command::CartesianVelocity {
+            v_metres_per_sec: [u[0], u[1], u[2]],
+        },
+        Task::Wiping => Command::CartesianForce {
+            force_newtons: [u[0], u[1], u[2]],
+        },
+    }
+}
+
+/// Runs one episode of `controller` from the start posture of `seed`.
+pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
+    let task = controller.task();
+    let mut sim = PandaSim::new(scene(task), seed).unwrap();
+    let q0 = start_posture(scene(task), seed).unwrap();
+    sim.reset(seed, Some(q0)).unwrap();
+    let cams = if task == Task::PegInHole {
+        cameras(&sim)
+    } else {
+        Vec::new()
+    };
+    controller.reset();
+    let mut ep = Episode {
+        seed,
+        ..Episode::default()
+    };
+    let mut peg = (task == Task::PegInHole).then(|| {
+        PegInHoleMonitor::new(
+            PegInHoleCriteria::default(),
+            &sim.peg_in_hole_state().unwrap(),
+        )
+    });
+    let mut obstacle = (task == Task::Obstacle).then(|| {
+        ObstacleMonitor::new(
+            ObstacleCriteria::default(),
+            GraspPose::default(),
+            &ObstacleState::of(&sim),
+        )
+    });
+    let mut wiping = (task == Task::Wiping).then(|| WipingMonitor::new(WipingCriteria::default()));
+    loop {
+        let obs = observation(&sim, &cams);
+        let t0 = std::time::Instant::now();
+        let step = controller.step(&obs);
+        ep.step_secs.push(t0.elapsed().as_secs_f64());
+        let cmd = match step {
+            Ok(s) => {
+                let u = s.fused.mean();
+                ep.peak_command = u.iter().fold(ep.peak_command, |m, v| m.max(v.abs()));
+                command(task, u.as_slice())
+            }
+            Err(_) => {
+                ep.step_errors += 1;
+                Command::Hold
+            }
+        };
+        sim.command(cmd).unwrap();
+        sim.step(DT_SECS).unwrap();
+        let r = sim.robot_state();
+        ep.peak_joint_speed = r
+            .dq_rad_per_sec
+            .iter()
+            .fold(ep.peak_joint_speed, |m, v| m.max(v.abs()));
+        ep.secs = r.time_secs;
+        if let Some(m) = peg.as_mut() {
+            let s = m.update(&sim.peg_in_hole_state().unwrap());
+            if s != PegInHoleStatus::InProgress {
+                ep.status = format!("{s:?}");
+                ep.success = s == PegInHoleStatus::Inserted;
+                ep.touched = m.touched();
+                break;
+            }
+        }
+        if let Some(m) = obstacle.as_mut() {
+            let s = m.update(&ObstacleState::of(&sim));
+            if s != ObstacleStatus::InProgress {
+                ep.status = format!("{s:?}");
+                ep.success = s == ObstacleStatus::Reached;
+                break;
+            }
+        }
+        if let Some(m) = wiping.as_mut() {
+            let f = sim.scene_truth().board_normal_force_newtons.unwrap_or(0.0);
+            m.update(r.time_secs, r.ee_pos_metres, f);
+            if r.time_secs >= WIPING_EPISODE_SECS {
+                let trace = m.force_trace();
+                let recent: Vec<f64> = trace
+                    .iter()
+                    .filter(|s| s.time_secs > r.time_secs - WIPING_WINDOW_SECS)
+                    .map(|s| s.normal_force_newtons)
+                    .collect();
+                ep.mean_normal_force = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
+                ep.wiped = m.wiped_fraction();
+                ep.pressing = m.pressing_fraction(WIPING_WINDOW_SECS);
+                ep.status = format!(
+                    "force {:.1} N, wiped {:.0} %, pressing {:.0} %",
+                    ep.mean_normal_force,
+                    100.0 * ep.wiped,
+                    100.0 * ep.pressing
+                );
+                ep.success = ep.wiped >= 0.9 && ep.pressing >= 0.9;
+                break;
+            }
+        }
+    }
+    ep
+}
+
+/// The demonstrated normal force of wiping: the mean of `-F_z` over the cyclic
+/// demonstration after its descent (N); on the board the normal force balances it.
+pub fn demonstrated_normal_force(d: &Dataset) -> f64 {
+    let demo = &d.demos[0];
+    let f: Vec<f64> = demo
+        .t_secs
+        .iter()
+        .zip(&demo.u)
+        .filter(|(t, _)| **t > 2.0)
+        .map(|(_, u)| -u[2])
+        .collect();
+    f.iter().sum::<f64>() / f.len() as f64
+}
+
+/// Percentile `p` (0-100) of `v` (sorted copy).
+pub fn percentile(v: &[f64], p: f64) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(|a, b| a.total_cmp(b));
+    if s.is_empty() {
+        return f64::NAN;
+    }
+    let i = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
+    s[i]
+}
