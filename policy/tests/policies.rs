@@ -546,6 +546,242 @@ fn conservative_riccati_solution_matches_lqr_iteration() {
 }
 
 // ---------------------------------------------------------------------------------------------
+// Discounted conservative policy with a tall B (pixel-space peg-in-hole: x in R^4, u in R^3).
+
+/// A fixed pixel-like Jacobian, 4 x 3 of rank 3.
+fn pixel_jacobian() -> DMatrix<f64> {
+    DMatrix::from_row_slice(
+        4,
+        3,
+        &[1.0, 0.2, 0.0, 0.1, 0.9, 0.3, 0.8, 0.0, 0.5, 0.0, 0.7, -0.4],
+    )
+}
+
+/// `x = x0 + J z + noise`: 4-D states near the 3-D subspace `x0 + range(J)` (the image of the
+/// reachable configurations), `z` on a helix, the noise 0.01 across the subspace.
+fn pixel_demonstrations(n: usize, seed: u64) -> DMatrix<f64> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let j = pixel_jacobian();
+    let x0 = v(&[2.0, -1.0, 0.5, 1.0]);
+    let mut data = DMatrix::zeros(n, 4);
+    for i in 0..n {
+        let s = std::f64::consts::PI * i as f64 / (n - 1) as f64;
+        let mut noise = |a: f64| rng.random_range(-a..a);
+        let z = v(&[
+            s.cos() + noise(0.03),
+            s.sin() + noise(0.03),
+            0.5 * s + noise(0.03),
+        ]);
+        let x = &x0 + &j * z + DVector::from_fn(4, |_, _| noise(0.01));
+        data.set_row(i, &x.transpose());
+    }
+    data
+}
+
+/// `x_{t+1} = x_t + dt J u_t` with dt = 0.02 s.
+fn pixel_dynamics() -> LinearDynamics {
+    LinearDynamics::new(DMatrix::identity(4, 4), pixel_jacobian() * 0.02, None).unwrap()
+}
+
+/// The policy's mean command applied to `x <- x + B u` for `steps` steps; `-log p` at every
+/// state, the last state and the last command.
+fn closed_loop(
+    policy: &mut ConservativePolicy,
+    x0: &DVector<f64>,
+    steps: usize,
+) -> (Vec<f64>, DVector<f64>, DVector<f64>) {
+    let mut x = x0.clone();
+    let mut f = vec![neg_log_density(policy.state_density(), &x)];
+    let mut u = DVector::zeros(policy.command_dim());
+    for _ in 0..steps {
+        let g = policy.act(0, &x).unwrap();
+        u = g.mean().clone();
+        assert!(
+            u.iter().chain(g.precision().iter()).all(|c| c.is_finite()),
+            "command {u} at {x}"
+        );
+        x = policy.dynamics().step(&x, &u).unwrap();
+        f.push(neg_log_density(policy.state_density(), &x));
+    }
+    (f, x, u)
+}
+
+#[test]
+fn discounted_conservative_policy_with_a_tall_b_brings_the_state_back_to_the_data() {
+    let data = pixel_demonstrations(300, 21);
+    let model = BgmmParams::new(6)
+        .max_iter(300)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
+    let mut policy = ConservativePolicy::from_bgmm(
+        &model,
+        &[0, 1, 2, 3],
+        pixel_dynamics(),
+        DMatrix::identity(3, 3) * 1e-3,
+    )
+    .unwrap()
+    .with_discount(0.98)
+    .unwrap();
+    assert_eq!(policy.discount(), 0.98);
+    let density = policy.state_density().clone();
+    let on_data: Vec<f64> = (0..data.nrows())
+        .map(|i| neg_log_density(&density, &data.row(i).transpose()))
+        .collect();
+    // The least likely demonstrated state.
+    let least_likely = on_data.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    // The data's principal directions: three wide ones (the subspace) and a thin one (across).
+    let mean = data.row_mean().transpose();
+    let centred = DMatrix::from_fn(data.nrows(), 4, |i, j| data[(i, j)] - mean[j]);
+    let cov = centred.tr_mul(&centred) / (data.nrows() - 1) as f64;
+    let eig = cov.symmetric_eigen();
+    let mut starts = vec![("on the data", data.row(17).transpose())];
+    for i in 0..4 {
+        let sd = eig.eigenvalues[i].sqrt();
+        let dir = eig.eigenvectors.column(i).into_owned();
+        for sign in [1.0, -1.0] {
+            starts.push(("50 sd away", &mean + &dir * (sign * 50.0 * sd)));
+        }
+    }
+    // The uncontrollable direction: the left null space of B (B' n = 0).
+    let b = policy.dynamics().b().clone();
+    let null = (&b * &b.transpose()).symmetric_eigen();
+    let (imin, _) = null.eigenvalues.argmin();
+    let across = null.eigenvectors.column(imin).into_owned();
+    for (what, x0) in starts {
+        let (f, x, u) = closed_loop(&mut policy, &x0, 400);
+        for (t, w) in f.windows(2).enumerate() {
+            assert!(
+                w[1] <= w[0] + 1e-9 * w[0].abs().max(1.0),
+                "{what} ({x0}): -log p rises at step {t}: {} -> {}",
+                w[0],
+                w[1]
+            );
+        }
+        // The part of the state B cannot move stays where it was.
+        assert!((across.dot(&x) - across.dot(&x0)).abs() < 1e-9 * x0.norm().max(1.0));
+        let offset = across.dot(&(&x0 - &mean)).abs();
+        if offset < 0.05 {
+            // Within the subspace: back among the data, at rest.
+            assert!(
+                *f.last().unwrap() <= least_likely,
+                "{what} ({x0}): -log p {} after 400 steps, the least likely demonstration's \
+                 {least_likely}",
+                f.last().unwrap()
+            );
+        } else {
+            // Off the subspace along the direction B cannot move: as close as it can get.
+            assert!(f.last().unwrap() < &f[0], "{what} ({x0}): no progress");
+        }
+        assert!(u.norm() < 1e-3, "{what} ({x0}): still moving, command {u}");
+    }
+}
+
+#[test]
+fn conservative_policy_with_a_tall_b_and_no_discount_says_to_use_a_discount() {
+    let model = BgmmParams::new(4)
+        .check()
+        .unwrap()
+        .fit(&pixel_demonstrations(200, 22))
+        .unwrap();
+    let mut policy = ConservativePolicy::from_bgmm(
+        &model,
+        &[0, 1, 2, 3],
+        pixel_dynamics(),
+        DMatrix::identity(3, 3) * 1e-3,
+    )
+    .unwrap();
+    let x = v(&[2.0, -1.0, 0.5, 1.0]);
+    let err = policy.act(0, &x).unwrap_err().to_string();
+    assert!(
+        err.contains("not stabilisable") && err.contains("with_discount"),
+        "{err}"
+    );
+    let mut policy = policy.with_discount(0.99).unwrap();
+    assert!(policy.act(0, &x).is_ok());
+}
+
+#[test]
+fn a_discount_outside_0_1_is_a_typed_error() {
+    let density = StudentTMixture {
+        weights: vec![1.0],
+        components: vec![StudentT::new(5.0, v(&[0.0, 0.0]), DMatrix::identity(2, 2)).unwrap()],
+    };
+    let policy =
+        ConservativePolicy::new(density, point_mass(2), DMatrix::identity(2, 2) * 1e-2).unwrap();
+    assert_eq!(policy.discount(), 1.0);
+    for gamma in [0.0, -0.5, 1.0 + 1e-12, f64::NAN, f64::INFINITY] {
+        let err = policy.clone().with_discount(gamma).unwrap_err();
+        assert!(
+            matches!(err, PolicyError::InvalidParameter { name: "gamma", .. }),
+            "gamma = {gamma}: {err}"
+        );
+    }
+    for gamma in [1e-3, 0.5, 0.98, 1.0] {
+        assert_eq!(
+            policy.clone().with_discount(gamma).unwrap().discount(),
+            gamma
+        );
+    }
+}
+
+#[test]
+fn set_dynamics_gives_the_policy_built_with_the_new_dynamics() {
+    let model = BgmmParams::new(4)
+        .check()
+        .unwrap()
+        .fit(&pixel_demonstrations(200, 23))
+        .unwrap();
+    let r = DMatrix::identity(3, 3) * 1e-3;
+    let build = |dynamics: LinearDynamics| {
+        ConservativePolicy::from_bgmm(&model, &[0, 1, 2, 3], dynamics, r.clone())
+            .unwrap()
+            .with_discount(0.98)
+            .unwrap()
+    };
+    let mut policy = build(pixel_dynamics());
+    let x = v(&[2.5, -0.5, 1.0, 1.2]);
+    // B = dt J(x) re-linearised at each step (tall, doubling), an A != I with an offset
+    // (doubling and the stationary feedforward), then back to a tall B.
+    let mut rng = ChaCha8Rng::seed_from_u64(24);
+    let perturbed =
+        |rng: &mut ChaCha8Rng| pixel_jacobian().map(|j| j + rng.random_range(-0.05..0.05)) * 0.02;
+    let mut a = DMatrix::identity(4, 4);
+    a[(0, 1)] = 0.01;
+    let coupled =
+        LinearDynamics::new(a, perturbed(&mut rng), Some(v(&[0.0, 0.001, 0.0, 0.0]))).unwrap();
+    for dynamics in [
+        LinearDynamics::new(DMatrix::identity(4, 4), perturbed(&mut rng), None).unwrap(),
+        coupled,
+        LinearDynamics::new(DMatrix::identity(4, 4), perturbed(&mut rng), None).unwrap(),
+    ] {
+        policy.set_dynamics(dynamics.clone()).unwrap();
+        assert_eq!(policy.dynamics(), &dynamics);
+        let got = policy.act(0, &x).unwrap();
+        let want = build(dynamics).act(0, &x).unwrap();
+        assert_eq!(got.mean(), want.mean());
+        assert_eq!(got.precision(), want.precision());
+    }
+    // Square B (u in R^4): dimension mismatch, the policy unchanged.
+    let before = policy.dynamics().clone();
+    let square = LinearDynamics::new(
+        DMatrix::identity(4, 4),
+        DMatrix::identity(4, 4) * 0.02,
+        None,
+    )
+    .unwrap();
+    let err = policy.set_dynamics(square).unwrap_err();
+    assert!(
+        matches!(err, PolicyError::DimensionMismatch { .. }),
+        "{err}"
+    );
+    assert_eq!(policy.dynamics(), &before);
+    let wide = LinearDynamics::new(DMatrix::identity(2, 2), DMatrix::identity(2, 3), None).unwrap();
+    assert!(policy.set_dynamics(wide).is_err());
+}
+
+// ---------------------------------------------------------------------------------------------
 // Fusion of imitation and conservative policies (paper Fig. 5c).
 
 #[test]

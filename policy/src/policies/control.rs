@@ -121,6 +121,7 @@ impl LqrPolicy {
         check_state(&target, dynamics.state_dim(), "LqrPolicy (target)")?;
         let feedforward = stationary_feedforward(
             dynamics,
+            1.0,
             lqr.state_weight(),
             &target,
             lqr.value_matrix(),
@@ -167,11 +168,12 @@ impl Policy for LqrPolicy {
 }
 
 /// The stationary feedforward of the affine LQT recursion for the dynamics
-/// `x' = A x + B u + c`, state cost `(x - x*)' Q (x - x*)`, value matrix `P`, gain `K` and
-/// precision `H = R + B'PB`: the fixed point `s = Q x* + (A - BK)' (s - P c)` of the
-/// recursion of `s_t`, then `k = H⁻¹ B' (s - P c)`.
+/// `x' = A x + B u + c`, state cost `(x - x*)' Q (x - x*)`, discount `γ`, value matrix `P`,
+/// gain `K` and precision `H = R + γB'PB`: the fixed point `s = Q x* + γ(A - BK)' (s - P c)`
+/// of the recursion of `s_t`, then `k = γ H⁻¹ B' (s - P c)` (`γ = 1`: undiscounted).
 pub(crate) fn stationary_feedforward(
     dynamics: &LinearDynamics,
+    gamma: f64,
     q: &DMatrix<f64>,
     target: &DVector<f64>,
     p: &DMatrix<f64>,
@@ -180,7 +182,8 @@ pub(crate) fn stationary_feedforward(
 ) -> Result<DVector<f64>> {
     let n = dynamics.state_dim();
     let (a, b, c) = (dynamics.a(), dynamics.b(), dynamics.c());
-    let closed_t = (a - b * gain).transpose();
+    // γ (A - BK)' (exactly (A - BK)' for γ = 1).
+    let closed_t = (a - b * gain).transpose() * gamma;
     let pc = p * c;
     let rhs = q * target - &closed_t * &pc;
     let s = (DMatrix::identity(n, n) - &closed_t)
@@ -191,7 +194,7 @@ pub(crate) fn stationary_feedforward(
         .clone()
         .cholesky()
         .ok_or_else(|| not_stabilising("R + B'PB"))?;
-    Ok(h.solve(&(b.transpose() * (s - pc))))
+    Ok(h.solve(&((b.transpose() * (s - pc)) * gamma)))
 }
 
 fn not_stabilising(what: &str) -> PolicyError {
