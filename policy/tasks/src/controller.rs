@@ -6,9 +6,7 @@ use policy::{
     LinearDynamics, Policy, fuse,
 };
 
-use crate::pixel::{
-    Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, discounted_lqr, final_state_lqt,
-};
+use crate::pixel::{Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, final_state_lqt};
 use crate::{
     CalibrationModel, Combination, ExpertKind, Observation, Result, Step, Task, TaskError,
     TaskModel,
@@ -47,12 +45,10 @@ enum Experts {
 #[derive(Debug)]
 struct PegExperts {
     im: ImitationPolicy,
-    /// Gives the quadratic model of `-log p(x)` (its own dynamics are not used).
-    density: ConservativePolicy,
+    /// The discounted conservative policy; its dynamics are replaced at every step.
+    cs: ConservativePolicy,
     calibration: Conditioner,
     workspace: ConditionalWorkspace,
-    r_cs: Matrix3<f64>,
-    r_cs_inv: Matrix3<f64>,
     r_oc: Matrix3<f64>,
     r_oc_inv: Matrix3<f64>,
     final_mean: Vector4<f64>,
@@ -145,28 +141,26 @@ impl Controller {
                 let final_state = model.final_state.as_ref().ok_or_else(|| {
                     TaskError::Model("the peg-in-hole model has no final-state Gaussian".into())
                 })?;
-                // Any 4x3 B: only the quadratic model of the density is used.
-                let dummy = LinearDynamics::new(
+                // Any 4x3 B: it is replaced by dt J(x_ee) at every step.
+                let placeholder = LinearDynamics::new(
                     DMatrix::identity(4, 4),
                     DMatrix::identity(4, 3) * dt,
                     None,
                 )?;
-                let density = ConservativePolicy::from_bgmm(
+                let cs = ConservativePolicy::from_bgmm(
                     &model.imitation,
                     &state_dims,
-                    dummy,
-                    r_cs.clone(),
-                )?;
-                let r_cs = to_matrix3(&r_cs);
+                    placeholder,
+                    r_cs,
+                )?
+                .with_discount(PIXEL_CS_DISCOUNT)?;
                 let r_oc = to_matrix3(&model.control_cost) * OC_CONTROL_COST_SCALE;
                 let cov = final_state.cov();
                 Experts::Peg(Box::new(PegExperts {
                     im,
-                    density,
+                    cs,
                     calibration: calibration.bgmm.conditioner(&[0, 1, 2])?,
                     workspace: ConditionalWorkspace::default(),
-                    r_cs_inv: inverse3(&r_cs, "the conservative control cost")?,
-                    r_cs,
                     r_oc_inv: inverse3(&r_oc, "the OC control cost")?,
                     r_oc,
                     final_mean: Vector4::from_fn(|i, _| final_state.mean()[i]),
@@ -279,7 +273,7 @@ impl Controller {
                 for kind in kinds {
                     let g = match (kind, &b) {
                         (ExpertKind::Imitation, _) => peg.im.act(t, &x)?,
-                        (ExpertKind::Conservative, Some(b)) => peg.conservative(&x, b)?,
+                        (ExpertKind::Conservative, Some(b)) => peg.conservative(t, &x, b)?,
                         (ExpertKind::OptimalControl, Some(b)) => peg.optimal_control(t, &x, b)?,
                         _ => unreachable!("checked by check_for; B computed for cs and oc"),
                     };
@@ -336,19 +330,14 @@ impl PegExperts {
         Ok(Matrix4x3::from_fn(|i, k| j[(i, k)] * dt))
     }
 
-    fn conservative(&self, x: &DVector<f64>, b: &Matrix4x3<f64>) -> Result<Gaussian> {
-        let (target, q) = self.density.quadratic_model(x)?;
-        let q = Matrix4::from_fn(|i, j| 0.5 * (q[(i, j)] + q[(j, i)]));
-        let law = discounted_lqr(b, &self.r_cs, &self.r_cs_inv, &q, PIXEL_CS_DISCOUNT).ok_or_else(
-            || {
-                TaskError::Data(
-                    "the pixel-space conservative policy's Riccati equation did not converge"
-                        .into(),
-                )
-            },
+    fn conservative(&mut self, t: usize, x: &DVector<f64>, b: &Matrix4x3<f64>) -> Result<Gaussian> {
+        let dynamics = LinearDynamics::new(
+            DMatrix::identity(4, 4),
+            DMatrix::from_column_slice(4, 3, b.as_slice()),
+            None,
         )?;
-        let target = Vector4::from_fn(|i, _| target[i]);
-        law_gaussian(&law, x, &target)
+        self.cs.set_dynamics(dynamics)?;
+        Ok(self.cs.act(t, x)?)
     }
 
     fn optimal_control(&self, t: usize, x: &DVector<f64>, b: &Matrix4x3<f64>) -> Result<Gaussian> {

@@ -18,11 +18,10 @@
 //! p(u | x) = N(-K (x - x*), (R + γ B'PB)⁻¹),
 //! ```
 //!
-//! with `(x*, Q)` the local quadratic model of `-log p(x | X)` of `policy`'s
-//! `ConservativePolicy::quadratic_model` (rebuilt at every step around the current `x`), and
-//! `P` by the structure-preserving doubling (`A_0 = √γ I`, `G_0 = γ B R⁻¹ B'`, `H_0 = Q`), on
-//! stack-allocated 4x4 matrices. `γ` is [`PIXEL_CS_DISCOUNT`]. Along the uncontrollable
-//! direction `P` is about `Q/(1 - γ)` and adds nothing to the law: `B'` annihilates it.
+//! with `(x*, Q)` the local quadratic model of `-log p(x | X)` (rebuilt at every step around
+//! the current `x`): `policy::ConservativePolicy::with_discount(γ)`, whose dynamics are
+//! replaced by `B = dt J(x_ee)` at every step (`set_dynamics`). `γ` is [`PIXEL_CS_DISCOUNT`].
+//! The tests check it against an independent stack-allocated doubling here.
 //!
 //! # Optimal control: the final-state LQT in closed form
 //!
@@ -52,8 +51,10 @@ pub const PIXEL_CS_DISCOUNT: f64 = 0.99;
 pub const OC_CONTROL_COST_SCALE: f64 = 1.0;
 
 /// Relative tolerance of the doubling on the change of `H_j`.
+#[cfg(test)]
 const TOLERANCE: f64 = 1e-12;
 /// Doublings at most (`2^60` Riccati steps).
+#[cfg(test)]
 const MAX_DOUBLINGS: usize = 60;
 
 /// A Gaussian feedback law `N(-K (x - x_ref), H⁻¹)`.
@@ -70,7 +71,10 @@ fn symmetrised4(m: Matrix4<f64>) -> Matrix4<f64> {
 }
 
 /// The discounted LQR law for `x' = x + B u` with state cost `Q` and control cost `R`
-/// (see the module docs); `None` when the doubling breaks down or does not converge.
+/// (see the module docs); `None` when the doubling breaks down or does not converge. The
+/// controller uses `policy::ConservativePolicy::with_discount`, which solves the same problem;
+/// this stack-allocated solver is the tests' independent reference for it.
+#[cfg(test)]
 pub(crate) fn discounted_lqr(
     b: &Matrix4x3<f64>,
     r: &Matrix3<f64>,
@@ -175,6 +179,61 @@ mod tests {
         }
         // Undiscounted, the uncontrollable direction makes it diverge.
         assert!(discounted_lqr(&b, &r, &r_inv, &spd4(1.0), 1.0).is_none());
+    }
+
+    #[test]
+    fn policy_crate_discounted_conservative_policy_agrees() {
+        use policy::{ConservativePolicy, StudentT, StudentTMixture};
+        let b = sample_b();
+        let r = Matrix3::from_diagonal(&nalgebra::Vector3::new(400.0, 500.0, 600.0));
+        let r_inv = r.try_inverse().unwrap();
+        let density = StudentTMixture {
+            weights: vec![0.4, 0.6],
+            components: vec![
+                StudentT::new(
+                    6.0,
+                    DVector::from_vec(vec![0.0, 1.0, 2.0, -1.0]),
+                    DMatrix::from_column_slice(4, 4, spd4(4.0).as_slice()),
+                )
+                .unwrap(),
+                StudentT::new(
+                    9.0,
+                    DVector::from_vec(vec![10.0, -5.0, 8.0, 3.0]),
+                    DMatrix::from_column_slice(4, 4, spd4(9.0).as_slice()),
+                )
+                .unwrap(),
+            ],
+        };
+        let dynamics = |b: &Matrix4x3<f64>| {
+            LinearDynamics::new(
+                DMatrix::identity(4, 4),
+                DMatrix::from_column_slice(4, 3, b.as_slice()),
+                None,
+            )
+            .unwrap()
+        };
+        let mut cs = ConservativePolicy::new(
+            density,
+            dynamics(&Matrix4x3::identity()),
+            DMatrix::from_column_slice(3, 3, r.as_slice()),
+        )
+        .unwrap()
+        .with_discount(0.99)
+        .unwrap();
+        cs.set_dynamics(dynamics(&b)).unwrap();
+        for x in [[1.0, 2.0, 3.0, 4.0], [30.0, -20.0, 10.0, 0.0]] {
+            let x = DVector::from_column_slice(&x);
+            let got = policy::Policy::act(&mut cs, 0, &x).unwrap();
+            let (target, q) = cs.quadratic_model(&x).unwrap();
+            let q = Matrix4::from_column_slice(q.as_slice());
+            let law = discounted_lqr(&b, &r, &r_inv, &q, 0.99).unwrap();
+            let e = Vector4::from_fn(|i, _| x[i] - target[i]);
+            let want = -(law.gain * e);
+            let err = (DVector::from_column_slice(want.as_slice()) - got.mean()).amax();
+            assert!(err < 1e-7 * want.amax(), "mean {} vs {want}", got.mean());
+            let hp = DMatrix::from_column_slice(3, 3, law.precision.as_slice());
+            assert!((hp - got.precision_ref()).amax() < 1e-7 * law.precision.amax());
+        }
     }
 
     #[test]
