@@ -34,11 +34,44 @@ fn main() {
         }
         i += 2;
     }
-    let combo = combo.unwrap_or_else(|| task.default_combination());
-    let recipe = Recipe::default_for(task);
-    let (model, calibration) = common::trained(task, data_seed, &recipe);
+    let combo_arg = combo;
+    let combo = combo_arg.unwrap_or_else(|| task.default_combination());
+    let mut recipe = Recipe::default_for(task);
+    // Tuning aids: LFD_K, LFD_KAPPA0, LFD_COV_SCALE override the imitation recipe.
+    let env = |k: &str| std::env::var(k).ok().and_then(|v| v.parse::<f64>().ok());
+    if let Some(k) = env("LFD_K") {
+        recipe.imitation.n_components = k as usize;
+    }
+    if let Some(k) = env("LFD_KAPPA0") {
+        recipe.imitation.kappa0 = k;
+    }
+    if let Some(s) = env("LFD_COV_SCALE") {
+        recipe.imitation.cov_prior_scale = s;
+    }
+    let (mut model, calibration) = common::trained(task, data_seed, &recipe);
+    // Tuning aid: LFD_R_SCALE multiplies the model's control cost (every expert's R).
+    if let Some(s) = std::env::var("LFD_R_SCALE")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+    {
+        model.control_cost *= s;
+    }
+    if let Some(fit) = &model.wiping_dynamics {
+        println!("wiping dynamics: {fit:?}");
+    }
     let mut controller =
         Controller::new(&model, calibration.as_ref(), &combo).unwrap_or_else(|e| panic!("{e}"));
+    // Tuning aid: LFD_W_IM, LFD_W_CS, LFD_W_OC, LFD_W_GMR scale the experts' precisions.
+    for (var, kind) in [
+        ("LFD_W_IM", lfd_tasks::ExpertKind::Imitation),
+        ("LFD_W_CS", lfd_tasks::ExpertKind::Conservative),
+        ("LFD_W_OC", lfd_tasks::ExpertKind::OptimalControl),
+        ("LFD_W_GMR", lfd_tasks::ExpertKind::Gmr),
+    ] {
+        if let Some(w) = env(var) {
+            controller.set_precision_scale(kind, w).unwrap();
+        }
+    }
     let mut results = Vec::new();
     for s in seed..seed + episodes {
         let ep = common::run_episode(&mut controller, s);

@@ -18,6 +18,19 @@ use crate::{
 /// the imitation policy is unsure.
 pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 
+/// The default precision scale of each expert of `task` (see
+/// [`Controller::set_precision_scale`]): 1 except where the closed-loop evidence of the crate
+/// docs chose otherwise.
+pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
+    match (task, expert) {
+        (Task::PegInHole, ExpertKind::Conservative) => PEG_CS_PRECISION_SCALE,
+        _ => 1.0,
+    }
+}
+
+/// Peg-in-hole: the conservative expert's precision scale (see [`default_precision_scale`]).
+pub const PEG_CS_PRECISION_SCALE: f64 = 0.1;
+
 fn cs_scale(task: Task) -> f64 {
     match task {
         Task::Obstacle => CS_CONTROL_COST_SCALE[0],
@@ -70,6 +83,17 @@ pub struct Controller {
     dt_secs: f64,
     experts: Experts,
     episode_start_secs: Option<f64>,
+    /// Precision scale per expert, in [`ExpertKind`] order (im, cs, oc, gmr).
+    precision_scale: [f64; 4],
+}
+
+fn expert_index(e: ExpertKind) -> usize {
+    match e {
+        ExpertKind::Imitation => 0,
+        ExpertKind::Conservative => 1,
+        ExpertKind::OptimalControl => 2,
+        ExpertKind::Gmr => 3,
+    }
 }
 
 fn to_matrix3(m: &DMatrix<f64>) -> Matrix3<f64> {
@@ -175,6 +199,13 @@ impl Controller {
             dt_secs: dt,
             experts,
             episode_start_secs: None,
+            precision_scale: [
+                ExpertKind::Imitation,
+                ExpertKind::Conservative,
+                ExpertKind::OptimalControl,
+                ExpertKind::Gmr,
+            ]
+            .map(|e| default_precision_scale(task, e)),
         })
     }
 
@@ -192,6 +223,22 @@ impl Controller {
     pub fn set_combination(&mut self, combination: &Combination) -> Result<()> {
         combination.check_for(self.task)?;
         self.combination = combination.clone();
+        Ok(())
+    }
+
+    /// Scales an expert's precision by `scale` before the fusion (its mean unchanged): the
+    /// maximum-entropy policy of the expert's cost divided by `scale`, i.e. how much say it
+    /// has against the others. Defaults: [`default_precision_scale`].
+    ///
+    /// Errors: `scale` not positive and finite.
+    pub fn set_precision_scale(&mut self, expert: ExpertKind, scale: f64) -> Result<()> {
+        if !(scale > 0.0 && scale.is_finite()) {
+            return Err(TaskError::Parse(format!(
+                "precision scale {scale} for {}: must be positive and finite",
+                expert.short()
+            )));
+        }
+        self.precision_scale[expert_index(expert)] = scale;
         Ok(())
     }
 
@@ -279,6 +326,12 @@ impl Controller {
                     };
                     experts.push((kind, g));
                 }
+            }
+        }
+        for (kind, g) in &mut experts {
+            let s = self.precision_scale[expert_index(*kind)];
+            if s != 1.0 {
+                *g = Gaussian::from_precision(g.mean().clone(), g.precision_ref() * s)?;
             }
         }
         let fused = if experts.len() == 1 {

@@ -16,6 +16,93 @@
 //! - [`Controller`]: the fused policy of one task and combination, stepped once per robot
 //!   state with an [`Observation`]; it keeps the episode's time and re-linearises the
 //!   peg-in-hole dynamics at every step.
+//!
+//! The experts per task: obstacle `im` (BGMM conditional), `cs` (`ConservativePolicy` on the
+//! marginal over `q`, `A = I`, `B = dt I`), `gmr` (EM GMM + GMR); peg-in-hole `im`, `cs` (in
+//! pixel space with `B = dt J(x_ee)`, discounted, see `pixel`), `oc` (final-state LQT re-solved
+//! over the remaining horizon at every step, closed form); wiping `im`, `cs` (on the
+//! point-mass dynamics fitted by least squares, [`PointMassFit`]).
+//!
+//! ## Recipes and evidence
+//!
+//! Defaults ([`Recipe::default_for`]), all with the Dirichlet-process weight prior, `alpha0 = 1`,
+//! `nu0 = d + 2`, `reg_covar = 1e-6`, seed 1, the covariance prior `T0 = cov_prior_scale` times the
+//! data's covariance and the mean prior the data's mean:
+//!
+//! | task | K | kappa0 | cov prior scale | calibration |
+//! |---|---|---|---|---|
+//! | obstacle | 15 | 0.01 | 0.01 | - |
+//! | peg-in-hole | 8 | 0.01 | 0.01 | K = 1, kappa0 0.01, scale 0.01 |
+//! | wiping | 10 | 0.01 | 0.01 | - |
+//!
+//! Controller constants: the conservative expert's `R` is [`CS_CONTROL_COST_SCALE`] times the
+//! model's `control_cost` (the inverse covariance of the demonstrated commands, i.e. the
+//! commands' negative log-likelihood as in paper Sec. V-B), the OC expert's
+//! [`OC_CONTROL_COST_SCALE`] times it; the pixel-space conservative policy has the discount
+//! [`PIXEL_CS_DISCOUNT`] = 0.99 and its precision is scaled by [`PEG_CS_PRECISION_SCALE`] = 0.1
+//! before the fusion ([`Controller::set_precision_scale`]).
+//!
+//! Held-out evidence (example `recipe_eval`, obstacle demonstrations of data seed 7, 3 folds of
+//! leave-some-demonstrations-out, mean log-density per held-out sample):
+//!
+//! | K | kappa0 | cov prior scale | log p(u given x) | log p(x, u) |
+//! |---|---|---|---|---|
+//! | 5 | 1 | 1 (defaults) | 11.61 | 14.53 |
+//! | 10 | 1 | 1 | 11.47 | 13.71 |
+//! | 10 | 0.01 | 0.01 | 11.21 | 11.97 |
+//! | 20 | 1 | 1 | 11.44 | 13.41 |
+//! | 20 | 0.01 | 0.01 | 11.89 | 12.52 |
+//! | 20 | 0.001 | 0.001 | 11.91 | 11.79 |
+//!
+//! The small priors help the conditional (the policy) only with enough components; the joint
+//! density prefers the defaults. The differences are small, and the closed-loop obstacle results
+//! did not depend on them (below).
+//!
+//! Closed-loop choices (example `closed_loop`, models trained on data seed 0, chosen on episode
+//! seeds 100-105): the peg conservative expert at full precision holds the peg above the hole at
+//! the via-point, where the demonstrations slow down and the state density peaks (im+cs 0/5, all
+//! timed out 2-7 cm above the rim, on the axis); with precision scale 0.1: 4/6, im+cs+oc 6/6;
+//! 0.01: 5/6 and 5/6. 0.1 was kept.
+//!
+//! Results on the report seeds 1000-1009 (peg, obstacle) and 1000-1004 (wiping), data seed 0:
+//!
+//! | task | combination | success | notes |
+//! |---|---|---|---|
+//! | peg-in-hole | im | 7/10 | 4 without touching |
+//! | peg-in-hole | im+oc | 8/10 | 4 without touching |
+//! | peg-in-hole | im+cs | 8/10 | 7 without touching |
+//! | peg-in-hole | **im+cs+oc** | **8/10** | 5 without touching; target was >= 9/10: not met |
+//! | peg-in-hole | oc | 2/10 | straight line, hits the receptacle |
+//! | obstacle | im+cs | 0/10 | peak joint speed 0.34 rad/s; target >= 9/10: **not met** |
+//! | obstacle | im | 0/10 | peak 0.77 rad/s |
+//! | obstacle | cs | 0/10 | peak 0.42 rad/s |
+//! | obstacle | gmr | 1/10 | peak 2.66 rad/s (about 8x im+cs), collides within about a second |
+//! | wiping | im | 0/5 wiped | mean normal force 5.36 N (demonstrated 9.94 N); flails (peak command 190 N) |
+//! | wiping | cs | 0/5 | 0.00 N (never presses, as in the paper) |
+//! | wiping | im+cs | 0/5 | 1.41 N: **not** closer to the demonstrated force than im; target not met |
+//!
+//! The obstacle failures are collisions with the pillars (`obstacle1`) within 2-3 s when cs pulls
+//! straight to the nearest demonstrated joint states, or self-collisions / time-outs after im
+//! drifts; the evaluation starts are 0.26-0.45 rad (nearest demonstrated sample) from the 8 far
+//! demonstrations. Tried: K in {5, 20, 30}, kappa0 and cov prior scale in {1, 0.01, 0.001}, the cs
+//! control cost scale in {0.01, 0.1, 1, 10}: at most 1/4 on the tuning seeds.
+//!
+//! Pixel Jacobian: relative Frobenius error of `CalibrationModel::jacobian` against the cameras'
+//! projection Jacobian (central differences of `CameraModel::project` of the peg's point) at 10
+//! start-region postures: mean 0.108, worst 0.143 (test tolerance 0.15). The calibration motion
+//! covers a few centimetres; the start region 20 x 20 x 13 cm, so most of the error is
+//! extrapolation of the single linear component (perspective).
+//!
+//! Step time (bench `step`, in closed-loop episodes, this 2-core shared machine): obstacle im+cs
+//! p50 12 us, p99 57 us; peg im+cs+oc (re-linearisation, the discounted cs with `set_dynamics`,
+//! the OC re-solve) p50 29 us, p99 197 us; wiping im+cs p50 47 us, p99 4.2 ms (the 6-D doubling
+//! with the fitted dynamics; the max of every task is about 12 ms, scheduling on the loaded
+//! machine).
+//!
+//! Wiping dynamics fit (data seed 0, [`PointMassFit`]): mass 6.9 / 4.9 / 5.0 kg, damping 42.8 /
+//! 40.5 / 12.1 N s/m (x / y / z; the board's friction is absorbed into the x-y damping), RMS
+//! residual 0.21 / 0.10 / 0.10 m/s² against accelerations of RMS 0.26 / 0.16 / 0.15 m/s² (3371,
+//! 3371 and 513 samples: z only off the board): a crude model, especially along x.
 
 mod controller;
 mod error;
@@ -24,8 +111,8 @@ mod pixel;
 mod recipe;
 mod wiping;
 
-pub use controller::CS_CONTROL_COST_SCALE;
 pub use controller::Controller;
+pub use controller::{CS_CONTROL_COST_SCALE, PEG_CS_PRECISION_SCALE, default_precision_scale};
 pub use error::{Result, TaskError};
 pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
 pub use wiping::PointMassFit;

@@ -243,9 +243,14 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
             .fold(ep.peak_joint_speed, |m, v| m.max(v.abs()));
         ep.secs = r.time_secs;
         if let Some(m) = peg.as_mut() {
-            let s = m.update(&sim.peg_in_hole_state().unwrap());
+            let st = sim.peg_in_hole_state().unwrap();
+            let s = m.update(&st);
             if s != PegInHoleStatus::InProgress {
-                ep.status = format!("{s:?}");
+                let p = st.tip_in_rim_frame_metres;
+                ep.status = format!(
+                    "{s:?} (tip at [{:.3}, {:.3}, {:.3}] m from the rim)",
+                    p.x, p.y, p.z
+                );
                 ep.success = s == PegInHoleStatus::Inserted;
                 ep.touched = m.touched();
                 break;
@@ -254,7 +259,15 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         if let Some(m) = obstacle.as_mut() {
             let s = m.update(&ObstacleState::of(&sim));
             if s != ObstacleStatus::InProgress {
-                ep.status = format!("{s:?}");
+                let (ep_m, er) = m.errors(&ObstacleState::of(&sim));
+                ep.status = match m.collision_geoms() {
+                    Some([a, b]) => format!(
+                        "{s:?} ({} / {}, tip {ep_m:.3} m from the goal)",
+                        geom_name(&sim, a),
+                        geom_name(&sim, b)
+                    ),
+                    None => format!("{s:?} (errors {ep_m:.3} m, {er:.3} rad)"),
+                };
                 ep.success = s == ObstacleStatus::Reached;
                 break;
             }
@@ -284,6 +297,14 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         }
     }
     ep
+}
+
+fn geom_name(sim: &PandaSim, id: usize) -> String {
+    use robot_sim::mujoco_rs::prelude::*;
+    sim.model()
+        .id_to_name(MjtObjBase::mjOBJ_GEOM, id)
+        .map(str::to_owned)
+        .unwrap_or_else(|| format!("geom {id}"))
 }
 
 /// The demonstrated normal force of wiping: the mean of `-F_z` over the cyclic
