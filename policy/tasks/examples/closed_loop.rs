@@ -72,6 +72,13 @@ fn main() {
             controller.set_precision_scale(kind, w).unwrap();
         }
     }
+    // Tuning aid: LFD_FUSION=mixture (Fusion::MixtureMode) or moment (Fusion::MomentMatch).
+    if std::env::var("LFD_FUSION").as_deref() == Ok("mixture") {
+        controller.set_fusion(lfd_tasks::Fusion::MixtureMode);
+    }
+    if std::env::var("LFD_FUSION").as_deref() == Ok("moment") {
+        controller.set_fusion(lfd_tasks::Fusion::MomentMatch);
+    }
     let mut results = Vec::new();
     for s in seed..seed + episodes {
         let ep = common::run_episode(&mut controller, s);

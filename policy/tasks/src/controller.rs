@@ -2,8 +2,8 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Matrix4x3, Vector4};
 use policy::{
-    ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GmrPolicy, ImitationPolicy,
-    LinearDynamics, Policy, fuse,
+    ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GaussianMixture, GmrPolicy,
+    ImitationPolicy, LinearDynamics, MixturePolicy, Policy, fuse,
 };
 
 use crate::pixel::{Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, final_state_lqt};
@@ -24,7 +24,23 @@ pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
     match (task, expert) {
         (Task::PegInHole, ExpertKind::Conservative) => PEG_CS_PRECISION_SCALE,
+        (Task::Obstacle, ExpertKind::Conservative) => OBSTACLE_CS_PRECISION_SCALE,
         _ => 1.0,
+    }
+}
+
+/// Obstacle: the conservative expert's precision scale (see [`default_precision_scale`] and
+/// the crate docs' evidence: at 1 the fused policy hits the pillar within 2-3 s from every
+/// far start; at 0.3 and below it stalls at the pre-grasp rest point).
+pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 0.5;
+
+/// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MixtureMode`] for
+/// obstacle (chosen on the tuning seeds, see the crate docs), [`Fusion::MomentMatch`] (the
+/// paper's) otherwise.
+pub fn default_fusion(task: Task) -> Fusion {
+    match task {
+        Task::Obstacle => Fusion::MixtureMode,
+        _ => Fusion::MomentMatch,
     }
 }
 
@@ -37,6 +53,21 @@ fn cs_scale(task: Task) -> f64 {
         Task::PegInHole => CS_CONTROL_COST_SCALE[1],
         Task::Wiping => CS_CONTROL_COST_SCALE[2],
     }
+}
+
+/// How [`Controller::step`] fuses the experts' command distributions (paper Sec. IV, "Product
+/// of policy distributions").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Fusion {
+    /// Every expert as one Gaussian (the imitation conditional moment matched), fused by the
+    /// product of eq. `pog`: the paper's experiments.
+    #[default]
+    MomentMatch,
+    /// The imitation conditional as a mixture of Gaussians (one per cluster, moment matched
+    /// each), its product with the other experts' Gaussian product a mixture again (Gales &
+    /// Airey 2006); the command distribution is the product's most probable component. The
+    /// other experts and the tasks without a mixture imitation expert are unchanged.
+    MixtureMode,
 }
 
 /// The experts of each task, all built once (a combination picks among them).
@@ -85,6 +116,7 @@ pub struct Controller {
     episode_start_secs: Option<f64>,
     /// Precision scale per expert, in [`ExpertKind`] order (im, cs, oc, gmr).
     precision_scale: [f64; 4],
+    fusion: Fusion,
 }
 
 fn expert_index(e: ExpertKind) -> usize {
@@ -206,6 +238,7 @@ impl Controller {
                 ExpertKind::Gmr,
             ]
             .map(|e| default_precision_scale(task, e)),
+            fusion: default_fusion(task),
         })
     }
 
@@ -240,6 +273,17 @@ impl Controller {
         }
         self.precision_scale[expert_index(expert)] = scale;
         Ok(())
+    }
+
+    /// Chooses how the experts are fused (takes effect at the next step; default
+    /// [`default_fusion`]).
+    pub fn set_fusion(&mut self, fusion: Fusion) {
+        self.fusion = fusion;
+    }
+
+    /// The fusion in use.
+    pub fn fusion(&self) -> Fusion {
+        self.fusion
     }
 
     /// Starts a new episode (the OC policy's time restarts at 0).
@@ -283,9 +327,14 @@ impl Controller {
         let t = ((obs.t_secs - t0) / self.dt_secs).round().max(0.0) as usize;
         let mut experts = Vec::with_capacity(self.combination.experts().len());
         let kinds = self.combination.experts().to_vec();
+        let mixture = self.fusion == Fusion::MixtureMode;
+        let mut im_mixture: Option<GaussianMixture> = None;
         match &mut self.experts {
             Experts::Obstacle { im, cs, gmr } => {
                 for kind in kinds {
+                    if mixture && kind == ExpertKind::Imitation {
+                        im_mixture = Some(im.act_mixture(t, &x)?);
+                    }
                     let g = match kind {
                         ExpertKind::Imitation => im.act(t, &x)?,
                         ExpertKind::Conservative => cs.act(t, &x)?,
@@ -297,6 +346,9 @@ impl Controller {
             }
             Experts::Wiping { im, cs } => {
                 for kind in kinds {
+                    if mixture && kind == ExpertKind::Imitation {
+                        im_mixture = Some(im.act_mixture(t, &x)?);
+                    }
                     let g = match kind {
                         ExpertKind::Imitation => im.act(t, &x)?,
                         ExpertKind::Conservative => cs.act(t, &x)?,
@@ -334,7 +386,15 @@ impl Controller {
                 *g = Gaussian::from_precision(g.mean().clone(), g.precision_ref() * s)?;
             }
         }
-        let fused = if experts.len() == 1 {
+        let fused = if let Some(mix) = im_mixture {
+            let s = self.precision_scale[expert_index(ExpertKind::Imitation)];
+            let others: Vec<Gaussian> = experts
+                .iter()
+                .filter(|(k, _)| *k != ExpertKind::Imitation)
+                .map(|(_, g)| g.clone())
+                .collect();
+            most_probable_of_product(&mix, s, &others)?
+        } else if experts.len() == 1 {
             experts[0].1.clone()
         } else {
             let gs: Vec<Gaussian> = experts.iter().map(|(_, g)| g.clone()).collect();
@@ -357,6 +417,38 @@ impl Controller {
         }
         Ok(Step { fused, experts })
     }
+}
+
+/// The most probable component of `mix` (its precisions scaled by `scale`) times the product
+/// of `others` (see [`Fusion::MixtureMode`]).
+fn most_probable_of_product(
+    mix: &GaussianMixture,
+    scale: f64,
+    others: &[Gaussian],
+) -> Result<Gaussian> {
+    let mix = if scale != 1.0 {
+        let comps = mix
+            .components()
+            .iter()
+            .map(|g| Gaussian::from_precision(g.mean().clone(), g.precision_ref() * scale))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        GaussianMixture::new(mix.weights().to_vec(), comps)?
+    } else {
+        mix.clone()
+    };
+    let product = if others.is_empty() {
+        mix
+    } else {
+        mix.product_with_gaussian(&fuse(others)?)?
+    };
+    let k = product
+        .weights()
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(k, _)| k)
+        .ok_or_else(|| TaskError::Model("the imitation mixture has no component".into()))?;
+    Ok(product.components()[k].clone())
 }
 
 fn law_gaussian(law: &Law, x: &DVector<f64>, x_ref: &Vector4<f64>) -> Result<Gaussian> {

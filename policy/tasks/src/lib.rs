@@ -73,13 +73,50 @@
 //! | peg-in-hole | im+cs | 8/10 | 7 without touching |
 //! | peg-in-hole | **im+cs+oc** | **8/10** | 5 without touching; target was >= 9/10: not met |
 //! | peg-in-hole | oc | 2/10 | straight line, hits the receptacle |
-//! | obstacle | im+cs | 0/10 | peak joint speed 0.34 rad/s; target >= 9/10: **not met** |
+//! | obstacle | im+cs | 2/10 | cs precision 0.5, mixture fusion (tuning seeds 100-109: 4/10); was 0/10; target >= 9/10: **not met** |
 //! | obstacle | im | 0/10 | peak 0.77 rad/s |
 //! | obstacle | cs | 0/10 | peak 0.42 rad/s |
 //! | obstacle | gmr | 1/10 | peak 2.66 rad/s (about 8x im+cs), collides within about a second |
 //! | wiping | im | 0/5 wiped | mean normal force 5.36 N (demonstrated 9.94 N); flails (peak command 190 N) |
 //! | wiping | cs | 0/5 | 0.00 N (never presses, as in the paper) |
 //! | wiping | im+cs | 0/5 | 1.41 N: **not** closer to the demonstrated force than im; target not met |
+//!
+//! Obstacle diagnosis (example `obstacle_diag`, data seed 0; tuning seeds 100-109):
+//!
+//! - Multimodality (hypothesis 1) is **not** the cause: every far demonstration passes the pillars
+//!   on the base's side (the demonstrator's via-point), the imitation conditional's largest
+//!   responsibility is 1.00 at the 10 evaluation starts and 0.67-1.00 along the demonstrations
+//!   (spread of the component means at most 0.09 rad/s). Restricting the conservative target `x*`
+//!   to the dominant component changed `x*` by 0.000 rad at every start (one component has all
+//!   the responsibility): not kept. The product over mixtures ([`Fusion::MixtureMode`]) is the
+//!   same as the moment match at cs scale 1 (0/10) and at 0.3 (2/10), better at 0.5 on the tuning
+//!   seeds (4/10 vs 1/10) but not on the report seeds (2/10 vs 3/10): noise-level, kept as the
+//!   obstacle default (chosen on the tuning seeds).
+//! - The conservative target is the dominant component's mean, 0.77-1.63 rad from the start
+//!   (the nearest demonstrated state is 0.26-0.45 rad away): at full precision cs pulls along a
+//!   joint-space line that puts the hand into `obstacle1` within 2-3 s. Its precision scale is
+//!   the main lever ([`OBSTACLE_CS_PRECISION_SCALE`] = 0.5; tuning seeds, moment / mixture:
+//!   1: 0/0, 0.7: -/0, 0.5: 1/4, 0.4: -/2, 0.3: 2/2, 0.2: 1/3, 0.1: 1/0, 0.05: 0/0).
+//! - Stalling at rest (hypothesis 2) is confirmed, at the via-points rather than the start: the
+//!   demonstrator's min-jerk segments stop at the via-point and at the pre-grasp (14-20 % of the
+//!   far demonstrations' samples are below 0.05 rad/s). The imitation mean at the starts is
+//!   0.08-0.10 rad/s (so it does leave), but below cs scale 0.5 the episodes time out at the
+//!   pre-grasp (tip 6-9 cm above the target, the rest point of all 13 demonstrations), and with
+//!   im+cs at scale 1 from a demonstration's own start (demo 2) the arm stops 0.39 m from the goal
+//!   at the via-point where im (0.18 rad/s, precision trace 3.8e4) and cs (1.45 rad/s, 1.1e4)
+//!   cancel.
+//! - Coverage (hypothesis 3) is not the only cause: from the 8 far demonstrations' **own** start
+//!   postures im+cs (scale 1) succeeds 2/8, im 2/8, cs 0/8; the imitation policy is also
+//!   overconfident off the data (its precision trace 3.8e4 at 0.15 rad from the nearest
+//!   demonstrated state vs 9e4 on it: the Student-t dof are large, so its scale hardly grows).
+//!
+//! Wiping diagnosis (hypothesis 4, confirmed; example `obstacle_diag` with `DIAG_WIPE=1`, seed
+//! 100): on the board the imitation expert's precision along z is 0.020-0.034 N⁻² (σ ≈ 6 N) and
+//! cs's 0.10 (R_zz = 0.088, the demonstrated commands' σ ≈ 3.4 N): cs dominates the normal
+//! force 3-5x and its mean is +1.1 to +1.5 N (up), so the product presses 0.6-2.8 N. The imitation
+//! means flip between modes of the cyclic and recovery demonstrations (Fx, Fy between -10 and
+//! +11 N). The mixture fusion does not help (3 tuning episodes: 1.56 N vs 2.14 N moment matched).
+//! Not fixed.
 //!
 //! The obstacle failures are collisions with the pillars (`obstacle1`) within 2-3 s when cs pulls
 //! straight to the nearest demonstrated joint states, or self-collisions / time-outs after im
@@ -111,8 +148,11 @@ mod pixel;
 mod recipe;
 mod wiping;
 
-pub use controller::Controller;
-pub use controller::{CS_CONTROL_COST_SCALE, PEG_CS_PRECISION_SCALE, default_precision_scale};
+pub use controller::{
+    CS_CONTROL_COST_SCALE, OBSTACLE_CS_PRECISION_SCALE, PEG_CS_PRECISION_SCALE, default_fusion,
+    default_precision_scale,
+};
+pub use controller::{Controller, Fusion};
 pub use error::{Result, TaskError};
 pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
 pub use wiping::PointMassFit;

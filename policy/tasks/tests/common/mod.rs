@@ -190,9 +190,24 @@ fn command(task: Task, u: &[f64]) -> Command {
 
 /// Runs one episode of `controller` from the start posture of `seed`.
 pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
+    let q0 = start_posture(scene(controller.task()), seed).unwrap();
+    run_episode_from(controller, seed, q0)
+}
+
+/// Runs one episode of `controller` from the posture `q0` (the simulator seeded with `seed`).
+pub fn run_episode_from(controller: &mut Controller, seed: u64, q0: [f64; 7]) -> Episode {
+    run_episode_traced(controller, seed, q0, &mut |_, _| {})
+}
+
+/// [`run_episode_from`], calling `trace` with every observation and successful step.
+pub fn run_episode_traced(
+    controller: &mut Controller,
+    seed: u64,
+    q0: [f64; 7],
+    trace: &mut dyn FnMut(&Observation, &lfd_tasks::Step),
+) -> Episode {
     let task = controller.task();
     let mut sim = PandaSim::new(scene(task), seed).unwrap();
-    let q0 = start_posture(scene(task), seed).unwrap();
     sim.reset(seed, Some(q0)).unwrap();
     let cams = if task == Task::PegInHole {
         cameras(&sim)
@@ -225,6 +240,7 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         ep.step_secs.push(t0.elapsed().as_secs_f64());
         let cmd = match step {
             Ok(s) => {
+                trace(&obs, &s);
                 let u = s.fused.mean();
                 ep.peak_command = u.iter().fold(ep.peak_command, |m, v| m.max(v.abs()));
                 command(task, u.as_slice())
