@@ -1,7 +1,9 @@
 //! Golden test of the demonstrators: the datasets (and their summaries) for a fixed seed must
 //! stay bit-identical across refactorings. The JSON of each (floats printed in their shortest
 //! round-trip form, so equal JSON means bit-equal values) is hashed with 64-bit FNV-1a; the
-//! expected hashes were measured on the code before the step-wise experts were introduced.
+//! expected hashes were measured on the code before the step-wise experts were introduced;
+//! the peg and obstacle ones were re-measured when [`demos::ViaPath`] stopped resting at its
+//! interior via-points (an intended change of those demonstrations).
 //! Set `ROBOT_SIM_GOLDEN_DIR` to a folder to also write the JSON files there.
 
 use robot_sim::demos::{self, Dataset, DemoSummary};
@@ -38,7 +40,7 @@ fn fnv1a64_matches_the_reference_values() {
 #[test]
 fn peg_demonstrations_are_unchanged() {
     let (d, s) = demos::peg::demonstrations_n(7, 3).unwrap();
-    check("peg_7_3", &json(&d, &s), 0x17c5_2666_6d46_0831);
+    check("peg_7_3", &json(&d, &s), 0x4b53_451d_7b52_d8c4);
 }
 
 #[test]
@@ -50,7 +52,7 @@ fn jacobian_motion_is_unchanged() {
 #[test]
 fn obstacle_demonstrations_are_unchanged() {
     let (d, s) = demos::obstacle::demonstrations_n(7, 2, 1).unwrap();
-    check("obstacle_7_2_1", &json(&d, &s), 0x2cf5_c3a3_0454_44f5);
+    check("obstacle_7_2_1", &json(&d, &s), 0x2fd8_3420_49e1_7b25);
 }
 
 #[test]

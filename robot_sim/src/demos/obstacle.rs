@@ -3,7 +3,7 @@
 //! Expert ([`ObstacleExpert`]): the peg tip follows a [`super::ViaPath`] from a random start to
 //! the grasp pose
 //! ([`GraspPose::default`]) while its orientation turns from the start's to the grasp's by slerp
-//! with the same minimum-jerk phase; the joint reference `q_ref(t)` is the inverse kinematics of
+//! with a minimum-jerk phase over the whole motion; the joint reference `q_ref(t)` is the inverse kinematics of
 //! that pose at every sample, warm-started from the previous one ([`crate::panda::ik`]), by
 //! steps of at most [`crate::experts::Q_REF_JUMP_MAX_RAD`].
 //!
@@ -12,8 +12,11 @@
 //!   z 0.2-0.28 m), a pre-grasp 6-10 cm above the target, the target;
 //! - 5 local demonstrations from [`StartRegion::obstacle_local`], 4-6 s: start, pre-grasp, target.
 //!
-//! The segments take 40-50 %, 30-35 % and the rest of the motion, which ends 0.6 s before the
-//! demonstration does. Command (joint velocity mode):
+//! The tip rests only at the start and the target: it moves through the via-point (along -y;
+//! x turns there, so it stops in x only) and the pre-grasp (descending, unless the via-point is
+//! lower) without stopping, with continuous velocity ([`super::ViaPath`]). The first segment
+//! takes 40-50 % of the motion, the last 18-25 %, the middle one the rest; the motion ends 0.6 s
+//! before the demonstration does. Command (joint velocity mode):
 //! `dq = (q_ref(t + dt) - q_ref(t)) / dt + 2 (q_ref(t) - q) + n`, `n ~ N(0, (0.005 rad/s)^2)`.
 //! Success: no arm contact at any sample and the grasp pose reached
 //! ([`ObstacleCriteria::default`]) at the end.

@@ -2,9 +2,11 @@
 //!
 //! Expert ([`PegExpert`]): from a random start ([`PostureSampler::peg_in_hole`], tilt at most 0.02 rad; every
 //! fifth demonstration is partial and starts 4.5-7.5 cm above the rim), the tip follows a
-//! [`super::ViaPath`] to a via-point 2-3.5 cm above the rim (within 1.5 mm of the axis), then 3 cm down
-//! into the tube, and rests there; the duration is uniform in 3.2-3.8 s and the via-point is
-//! reached after 50-62 % of it. Command (Cartesian velocity mode):
+//! [`super::ViaPath`] through a via-point 2-3.5 cm above the rim (within 1.5 mm of the axis),
+//! without stopping there (it keeps descending; the lateral motion has ended, as the via-path's
+//! monotone knot velocities stop an axis that turns or has nearly no motion left), then 3 cm
+//! down into the tube, and rests there; the duration is uniform in 3.2-3.8 s and the via-point
+//! is reached after 50-62 % of it. Command (Cartesian velocity mode):
 //! `v = v_ref(t) + 3 (p_ref(t) - p) + n`, `n ~ N(0, (3 mm/s)^2)` per axis.
 //! Success: [`PegInHoleStatus::Inserted`] by the end, receptacle not displaced.
 //!
