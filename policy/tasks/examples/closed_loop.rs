@@ -56,6 +56,16 @@ fn main() {
     {
         model.control_cost *= s;
     }
+    // Tuning aid: LFD_R_ZZ_SCALE multiplies the control cost along z (D R D, D = diag(1, 1,
+    // sqrt(s))), on top of the controller's own normal-force scale for wiping.
+    if let Some(s) = env("LFD_R_ZZ_SCALE") {
+        let d = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            1.0,
+            1.0,
+            s.sqrt(),
+        ]));
+        model.control_cost = &d * &model.control_cost * &d;
+    }
     if let Some(fit) = &model.wiping_dynamics {
         println!("wiping dynamics: {fit:?}");
     }

@@ -30,18 +30,15 @@ pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
 }
 
 /// Obstacle: the conservative expert's precision scale (see [`default_precision_scale`] and
-/// the crate docs' evidence: at 1 the fused policy hits the pillar within 2-3 s from every
-/// far start; at 0.3 and below it stalls at the pre-grasp rest point).
-pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 0.5;
+/// the crate docs' evidence: with the demonstrators' rest-free via-paths, 1 is best on the
+/// tuning seeds, 9/10; 0.5 and below stall at the goal's approach, 1.5 hits the pillar).
+pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 1.0;
 
-/// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MixtureMode`] for
-/// obstacle (chosen on the tuning seeds, see the crate docs), [`Fusion::MomentMatch`] (the
-/// paper's) otherwise.
-pub fn default_fusion(task: Task) -> Fusion {
-    match task {
-        Task::Obstacle => Fusion::MixtureMode,
-        _ => Fusion::MomentMatch,
-    }
+/// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MomentMatch`]
+/// (the paper's) for every task; [`Fusion::MixtureMode`] tied with it on the obstacle tuning
+/// seeds (see the crate docs).
+pub fn default_fusion(_task: Task) -> Fusion {
+    Fusion::MomentMatch
 }
 
 /// Peg-in-hole: the conservative expert's precision scale (see [`default_precision_scale`]).

@@ -33,8 +33,14 @@ pub fn scene(task: Task) -> Scene {
     }
 }
 
+/// Version of the demonstrators the cache was filled with: the cached datasets and models are
+/// keyed by the data seed only, so bump this when `robot_sim`'s demonstrations change (2: the
+/// via-paths no longer stop at their interior via-points).
+pub const DEMOS_VERSION: u32 = 2;
+
 fn cache_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/lfd_tasks_cache");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../../target/lfd_tasks_cache/v{DEMOS_VERSION}"));
     std::fs::create_dir_all(&dir).expect("cache directory");
     dir
 }
