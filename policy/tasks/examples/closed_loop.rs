@@ -121,6 +121,13 @@ fn main() {
     if task == Task::Wiping {
         let f = results.iter().map(|e| e.mean_normal_force).sum::<f64>() / n;
         let demo = common::demonstrated_normal_force(&common::demonstrations(task, data_seed));
-        println!("WIPING {combo}: mean normal force {f:.2} N (demonstrated {demo:.2} N)");
+        let pressed: Vec<f64> = results.iter().filter_map(|e| e.pressing_force).collect();
+        let fp = pressed.iter().sum::<f64>() / pressed.len().max(1) as f64;
+        println!(
+            "WIPING {combo}: mean normal force {f:.2} N, while pressing {fp:.2} N ({} of {} \
+             episodes pressed; demonstrated {demo:.2} N)",
+            pressed.len(),
+            results.len()
+        );
     }
 }

@@ -18,6 +18,16 @@ use crate::{
 /// the imitation policy is unsure.
 pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 
+/// Wiping: the conservative expert's control cost along the board's normal (`z`) is further
+/// scaled by this (`R <- D R D`, `D = diag(1, 1, sqrt(s))`), so that its precision floor along
+/// the normal force (`s R_zz = 0.0009` N⁻² for data seed 0) is far below the imitation
+/// expert's in contact (0.020-0.034 N⁻²) and the imitation policy sets the normal force, as in
+/// the paper's Fig. 8 product, while cs keeps its say along the board (x, y). Why: the
+/// conservative policy's dynamics model (fitted off the board along `z`) believes that `F_z`
+/// moves the tip, which the board prevents, so its opinion on the normal force is not informed
+/// by contact at all. Chosen on the tuning seeds (see the crate docs).
+pub const WIPING_CS_NORMAL_COST_SCALE: f64 = 0.01;
+
 /// The default precision scale of each expert of `task` (see
 /// [`Controller::set_precision_scale`]): 1 except where the closed-loop evidence of the crate
 /// docs chose otherwise.
@@ -151,7 +161,15 @@ impl Controller {
         let dt = model.dt_secs;
         let state_dims: Vec<usize> = (0..dx).collect();
         let im = ImitationPolicy::new(&model.imitation, &state_dims)?;
-        let r_cs = &model.control_cost * cs_scale(task);
+        let mut r_cs = &model.control_cost * cs_scale(task);
+        if task == Task::Wiping {
+            let d = DMatrix::from_diagonal(&DVector::from_vec(vec![
+                1.0,
+                1.0,
+                WIPING_CS_NORMAL_COST_SCALE.sqrt(),
+            ]));
+            r_cs = &d * &r_cs * &d;
+        }
         let experts = match task {
             Task::Obstacle => {
                 let dynamics = LinearDynamics::new(
@@ -487,5 +505,88 @@ impl PegExperts {
         let law = final_state_lqt(b, &self.r_oc, &self.r_oc_inv, &self.final_cov, remaining)
             .ok_or_else(|| TaskError::Data("the OC law is singular at this state".into()))?;
         law_gaussian(&law, x, &self.final_mean)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gauss(mean: [f64; 2], cov: [[f64; 2]; 2]) -> Gaussian {
+        Gaussian::new(
+            DVector::from_column_slice(&mean),
+            DMatrix::from_fn(2, 2, |i, j| cov[i][j]),
+        )
+        .unwrap()
+    }
+
+    /// `N(a) N(b)` by hand: precision `P_a + P_b`, mean `P^-1 (P_a mu_a + P_b mu_b)`.
+    fn product_by_hand(a: &Gaussian, b: &Gaussian) -> (DVector<f64>, DMatrix<f64>) {
+        let (pa, pb) = (a.precision(), b.precision());
+        let p = &pa + &pb;
+        let mean = p.clone().try_inverse().unwrap() * (&pa * a.mean() + &pb * b.mean());
+        (mean, p)
+    }
+
+    /// The weight of a product component: `w_k N(mu_k; m, Sigma_k + S)` (unnormalised).
+    fn product_weight(w: f64, c: &Gaussian, g: &Gaussian) -> f64 {
+        let s = Gaussian::new(g.mean().clone(), c.cov() + g.cov()).unwrap();
+        w * s.log_pdf(c.mean()).exp()
+    }
+
+    #[test]
+    fn most_probable_of_product_is_the_dominant_component_of_the_product() {
+        // Bimodal: the heavier mode (0.7) at -1 (narrow, correlated), the lighter at +2; the
+        // other expert agrees with the lighter one, so the product reweights the modes.
+        let modes = [
+            gauss([-1.0, 0.5], [[0.04, 0.01], [0.01, 0.09]]),
+            gauss([2.0, 1.0], [[0.25, -0.05], [-0.05, 0.16]]),
+        ];
+        let weights = [0.7, 0.3];
+        let mix = GaussianMixture::new(weights.to_vec(), modes.to_vec()).unwrap();
+        let other = gauss([1.8, 0.8], [[0.09, 0.0], [0.0, 0.04]]);
+        let w: Vec<f64> = (0..2)
+            .map(|k| product_weight(weights[k], &modes[k], &other))
+            .collect();
+        assert!(
+            w[1] > 100.0 * w[0],
+            "the product favours the lighter mode: {w:?}"
+        );
+        let got = most_probable_of_product(&mix, 1.0, std::slice::from_ref(&other)).unwrap();
+        let (mean, precision) = product_by_hand(&modes[1], &other);
+        assert!(
+            (got.mean() - &mean).norm() < 1e-9,
+            "{} vs {mean}",
+            got.mean()
+        );
+        assert!((got.precision_ref() - &precision).norm() < 1e-6);
+        // Not the moment-matched mixture times the expert (the paper's fusion): that one lies
+        // between the modes.
+        let moment = fuse(&[mix.moment_match(), other.clone()]).unwrap();
+        assert!((moment.mean() - &mean).norm() > 0.1);
+
+        // Alone (no other expert): the heavier mode itself.
+        let alone = most_probable_of_product(&mix, 1.0, &[]).unwrap();
+        assert!((alone.mean() - modes[0].mean()).norm() < 1e-12);
+
+        // The mixture's precision scale applies to every component before the product.
+        let scale = 0.25;
+        let scaled = |g: &Gaussian| {
+            Gaussian::from_precision(g.mean().clone(), g.precision() * scale).unwrap()
+        };
+        let got = most_probable_of_product(&mix, scale, std::slice::from_ref(&other)).unwrap();
+        let (mean, _) = product_by_hand(&scaled(&modes[1]), &other);
+        assert!(
+            (got.mean() - &mean).norm() < 1e-9,
+            "{} vs {mean}",
+            got.mean()
+        );
+
+        // Two other experts are fused first: the product with both.
+        let third = gauss([2.2, 1.1], [[1.0, 0.0], [0.0, 1.0]]);
+        let got = most_probable_of_product(&mix, 1.0, &[other.clone(), third.clone()]).unwrap();
+        let both = fuse(&[other, third]).unwrap();
+        let (mean, _) = product_by_hand(&modes[1], &both);
+        assert!((got.mean() - &mean).norm() < 1e-9);
     }
 }

@@ -149,8 +149,8 @@ mod recipe;
 mod wiping;
 
 pub use controller::{
-    CS_CONTROL_COST_SCALE, OBSTACLE_CS_PRECISION_SCALE, PEG_CS_PRECISION_SCALE, default_fusion,
-    default_precision_scale,
+    CS_CONTROL_COST_SCALE, OBSTACLE_CS_PRECISION_SCALE, PEG_CS_PRECISION_SCALE,
+    WIPING_CS_NORMAL_COST_SCALE, default_fusion, default_precision_scale,
 };
 pub use controller::{Controller, Fusion};
 pub use error::{Result, TaskError};

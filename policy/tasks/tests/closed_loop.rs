@@ -136,7 +136,7 @@ fn peg_im_cs_oc_inserts_the_peg() {
 
 /// The target of the paper; not met yet by this crate (see the crate docs' evidence table).
 #[test]
-#[ignore = "obstacle im+cs does not reach the goal yet (see the crate docs)"]
+#[ignore = "obstacle im+cs: 9/10 on the tuning seeds, 6/10 on the report seeds, seeds 2000-2001 1/2 (see the crate docs)"]
 fn obstacle_im_cs_reaches_the_goal_from_a_far_start() {
     let task = Task::Obstacle;
     let (model, _) = common::trained(task, 0, &Recipe::default_for(task));

@@ -172,6 +172,9 @@ pub struct Episode {
     pub step_errors: usize,
     /// Wiping: mean normal force over the last [`WIPING_WINDOW_SECS`] (N, zeros included).
     pub mean_normal_force: f64,
+    /// Wiping: mean normal force over the episode's samples at or above the wiping threshold
+    /// (3 N; `WipingMonitor::mean_pressing_force_newtons`), `None` if it never pressed.
+    pub pressing_force: Option<f64>,
     /// Wiping: fraction of the circle wiped.
     pub wiped: f64,
     /// Wiping: pressing fraction over the last window.
@@ -306,10 +309,13 @@ pub fn run_episode_traced(
                     .collect();
                 ep.mean_normal_force = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
                 ep.wiped = m.wiped_fraction();
+                ep.pressing_force = m.mean_pressing_force_newtons();
                 ep.pressing = m.pressing_fraction(WIPING_WINDOW_SECS);
                 ep.status = format!(
-                    "force {:.1} N, wiped {:.0} %, pressing {:.0} %",
+                    "force {:.1} N (while pressing {}), wiped {:.0} %, pressing {:.0} %",
                     ep.mean_normal_force,
+                    ep.pressing_force
+                        .map_or("-".to_string(), |f| format!("{f:.1} N")),
                     100.0 * ep.wiped,
                     100.0 * ep.pressing
                 );
