@@ -40,7 +40,10 @@
 //! commands' negative log-likelihood as in paper Sec. V-B), the OC expert's
 //! [`OC_CONTROL_COST_SCALE`] times it; the pixel-space conservative policy has the discount
 //! [`PIXEL_CS_DISCOUNT`] = 0.99 and its precision is scaled by [`PEG_CS_PRECISION_SCALE`] = 0.1
-//! before the fusion ([`Controller::set_precision_scale`]).
+//! before the fusion ([`Controller::set_precision_scale`]); the obstacle conservative expert's
+//! precision scale is [`OBSTACLE_CS_PRECISION_SCALE`] = 1.0 and the fusion the moment match
+//! ([`default_fusion`]); the wiping conservative expert's `R` along the board's normal is
+//! further scaled by [`WIPING_CS_NORMAL_COST_SCALE`] = 0.01 (see the wiping evidence below).
 //!
 //! Held-out evidence (example `recipe_eval`, obstacle demonstrations of data seed 7, 3 folds of
 //! leave-some-demonstrations-out, mean log-density per held-out sample):
@@ -64,24 +67,53 @@
 //! timed out 2-7 cm above the rim, on the axis); with precision scale 0.1: 4/6, im+cs+oc 6/6;
 //! 0.01: 5/6 and 5/6. 0.1 was kept.
 //!
-//! Results on the report seeds 1000-1009 (peg, obstacle) and 1000-1004 (wiping), data seed 0:
+//! Results on the report seeds 1000-1009 (peg, obstacle) and 1000-1004 (wiping), data seed 0, with
+//! the rest-free demonstrations (`robot_sim::demos::ViaPath` no longer stops at interior
+//! via-points; before: the previous numbers in brackets, on the old demonstrations):
 //!
-//! | task | combination | success | notes |
+//! | task | combination | success (tuning 100-109) | success (report 1000-1009) | notes |
+//! |---|---|---|---|---|
+//! | peg-in-hole | im | 10/10 | 9/10 (was 7/10) | 9 without touching |
+//! | peg-in-hole | im+oc | 8/10 | 9/10 (was 8/10) | 7 without touching |
+//! | peg-in-hole | im+cs | 10/10 | 9/10 (was 8/10) | 9 without touching |
+//! | peg-in-hole | **im+cs+oc** | 9/10 | **9/10** (was 8/10) | 8 without touching; target >= 9/10: met |
+//! | peg-in-hole | oc | 1/10 | 2/10 (was 2/10) | straight line, hits the receptacle |
+//! | obstacle | **im+cs** | 9/10 (was 4/10) | **6/10** (was 2/10) | cs precision 1.0, moment match; target >= 9/10: **not met** on the report seeds |
+//! | obstacle | im | 0/10 | 0/10 (was 0/10) | peak 0.81 rad/s |
+//! | obstacle | cs | 0/10 | 0/10 (was 0/10) | peak 0.92 rad/s |
+//! | obstacle | gmr | 0/10 | 0/10 (was 1/10) | peak 2.46 rad/s, collides |
+//!
+//! Wiping (5 episodes; none wipes 90 % of the circle, so 0/5 success throughout; force = mean
+//! normal force over the last 10 s with zeros / over the samples pressing >= 3 N; demonstrated
+//! 9.94 N):
+//!
+//! | combination | tuning 100-104 | report 1000-1004 | before (report) |
 //! |---|---|---|---|
-//! | peg-in-hole | im | 7/10 | 4 without touching |
-//! | peg-in-hole | im+oc | 8/10 | 4 without touching |
-//! | peg-in-hole | im+cs | 8/10 | 7 without touching |
-//! | peg-in-hole | **im+cs+oc** | **8/10** | 5 without touching; target was >= 9/10: not met |
-//! | peg-in-hole | oc | 2/10 | straight line, hits the receptacle |
-//! | obstacle | im+cs | 2/10 | cs precision 0.5, mixture fusion (tuning seeds 100-109: 4/10); was 0/10; target >= 9/10: **not met** |
-//! | obstacle | im | 0/10 | peak 0.77 rad/s |
-//! | obstacle | cs | 0/10 | peak 0.42 rad/s |
-//! | obstacle | gmr | 1/10 | peak 2.66 rad/s (about 8x im+cs), collides within about a second |
-//! | wiping | im | 0/5 wiped | mean normal force 5.36 N (demonstrated 9.94 N); flails (peak command 190 N) |
-//! | wiping | cs | 0/5 | 0.00 N (never presses, as in the paper) |
-//! | wiping | im+cs | 0/5 | 1.41 N: **not** closer to the demonstrated force than im; target not met |
+//! | im | 5.39 / 25.85 N | 5.36 / 10.17 N | 5.36 N; flails (peak command 119-190 N) |
+//! | cs | 0.00 N, never presses | 0.00 N, never presses | 0.00 N (as in the paper) |
+//! | **im+cs** | **6.90 / 8.02 N** | **4.77 / 8.72 N** | 1.40 / 4.77 N |
 //!
-//! Obstacle diagnosis (example `obstacle_diag`, data seed 0; tuning seeds 100-109):
+//! The im+cs normal force while pressing is now close to the demonstrated one (8.0-8.7 N vs 9.9 N,
+//! was 4.3-4.8 N) and steadier than im's; it still presses only part of the time on some seeds
+//! (seed 1000: 0 % of the last 10 s) and does not wipe the circle (0-28 %): **the wiping target
+//! (wiping the board) is not met**.
+//!
+//! Rest-free demonstrations (hypothesis (a) of the previous diagnosis, confirmed): with the old
+//! min-jerk chain the tip stopped at the obstacle via-point and pre-grasp (and the peg's point
+//! above the rim), fixed points of the learned time-independent policy. With velocity-continuous
+//! via-paths (quintic Hermite segments, Steffen's monotone knot velocities; all demonstrations of
+//! data seed 1 still succeed, 1 of 13 obstacle ones at the second attempt) the obstacle tuning
+//! result rose from 4/10 to 9/10 after re-tuning cs's precision scale (tuning seeds, moment match /
+//! mixture: 0.2: 1/2, 0.3: 2/2, 0.5: 5/5, 0.7: 7/8, 0.85: 8/8, 1.0: 9/9, 1.2: 7/7, 1.5: 3/2); the
+//! two fusions tie at 1.0, so the paper's moment match is the default again. The report seeds
+//! give 6/10: 2 collisions with `obstacle1` within 2-5 s (as before, cs pulling straight to its
+//! target), 1 collision of the peg with the grasp object 6 cm from the goal, 1 time-out 3.5 cm
+//! from the goal; the sharp optimum in the scale (8/10 at 0.85, 3/10 at 1.5) suggests the result
+//! is fragile. The failures on the tuning seeds before the re-tune (scale 0.5) were time-outs
+//! 1.3-1.6 cm from the goal: cs too weak to close the last centimetre. The bullets below are the
+//! diagnosis on the old demonstrations.
+//!
+//! Obstacle diagnosis on the old demonstrations (example `obstacle_diag`, data seed 0; tuning seeds 100-109):
 //!
 //! - Multimodality (hypothesis 1) is **not** the cause: every far demonstration passes the pillars
 //!   on the base's side (the demonstrator's via-point), the imitation conditional's largest
@@ -95,7 +127,7 @@
 //! - The conservative target is the dominant component's mean, 0.77-1.63 rad from the start
 //!   (the nearest demonstrated state is 0.26-0.45 rad away): at full precision cs pulls along a
 //!   joint-space line that puts the hand into `obstacle1` within 2-3 s. Its precision scale is
-//!   the main lever ([`OBSTACLE_CS_PRECISION_SCALE`] = 0.5; tuning seeds, moment / mixture:
+//!   the main lever (0.5 then, 1.0 now; tuning seeds, moment / mixture:
 //!   1: 0/0, 0.7: -/0, 0.5: 1/4, 0.4: -/2, 0.3: 2/2, 0.2: 1/3, 0.1: 1/0, 0.05: 0/0).
 //! - Stalling at rest (hypothesis 2) is confirmed, at the via-points rather than the start: the
 //!   demonstrator's min-jerk segments stop at the via-point and at the pre-grasp (14-20 % of the
@@ -116,7 +148,15 @@
 //! force 3-5x and its mean is +1.1 to +1.5 N (up), so the product presses 0.6-2.8 N. The imitation
 //! means flip between modes of the cyclic and recovery demonstrations (Fx, Fy between -10 and
 //! +11 N). The mixture fusion does not help (3 tuning episodes: 1.56 N vs 2.14 N moment matched).
-//! Not fixed.
+//! Addressed (the force, not the wiping) by [`WIPING_CS_NORMAL_COST_SCALE`] = 0.01: cs's control cost along the board's normal only
+//! (`R <- D R D`, `D = diag(1, 1, 0.1)`), so its precision floor along `F_z` (0.0009 N⁻²) is far
+//! below im's and im sets the normal force while cs keeps x-y (the paper: "the imitation policy
+//! (is) used perpendicularly to the board while using the conservative policy along the other
+//! directions"). Its dynamics model is fitted off the board along `z` and does not know that the
+//! board holds the tip, so its opinion on `F_z` in contact is uninformed. Tuning seeds 100-104,
+//! im+cs mean force over the last 10 s: z scale 1: 2.00 N, 0.3: 3.95 N, 0.1: 5.59 N, 0.03: 6.56 N,
+//! 0.01: 6.90 N (saturating). Scaling all of R instead (`LFD_R_SCALE`, 3 episodes) is erratic:
+//! 0.1 gives 0.2 / 10.2 / 0.0 N (cs loses x-y too and the tip leaves the board), 0.03 0.8 N.
 //!
 //! The obstacle failures are collisions with the pillars (`obstacle1`) within 2-3 s when cs pulls
 //! straight to the nearest demonstrated joint states, or self-collisions / time-outs after im
