@@ -10,6 +10,60 @@ use serde::{Deserialize, Serialize};
 /// Number of arm joints.
 pub const N_JOINTS: usize = 7;
 
+/// Joint velocity limits, joint 1 to 7 (radians per second; Franka's published limits): the
+/// `joint_velocity` mode clamps to them (contract section 6).
+pub const JOINT_VELOCITY_LIMITS_RAD_PER_SEC: [f64; N_JOINTS] =
+    [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61];
+/// Largest norm of a `cartesian_velocity` command (metres per second; Franka's published
+/// Cartesian velocity limit).
+pub const CARTESIAN_SPEED_LIMIT_METRES_PER_SEC: f64 = 1.7;
+/// Largest norm of a `cartesian_force` command (newtons).
+pub const CARTESIAN_FORCE_LIMIT_NEWTONS: f64 = 60.0;
+
+/// How a control mode's command values are limited (contract section 6): what the driver clamps
+/// to, and what a controller should stay within.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CommandLimit {
+    /// No values ([`ControlMode::Hold`]).
+    None,
+    /// Each value within `±limit[i]` (the joint velocities).
+    PerValue(&'static [f64]),
+    /// The vector's Euclidean norm within the limit (Cartesian velocity and force).
+    Norm(f64),
+}
+
+impl CommandLimit {
+    /// Scales `values` down (keeping their direction) until they are within the limit; returns
+    /// whether they were scaled. Non-finite values are not handled here: check them first.
+    ///
+    /// ```
+    /// use lfd_msg::robot::ControlMode;
+    /// let mut v = [3.4, 0.0, 0.0];
+    /// assert!(ControlMode::CartesianVelocity.limit().clamp(&mut v));
+    /// assert!((v[0] - 1.7).abs() < 1e-12);
+    /// ```
+    pub fn clamp(&self, values: &mut [f64]) -> bool {
+        let scale = match self {
+            CommandLimit::None => 1.0,
+            CommandLimit::PerValue(limits) => values
+                .iter()
+                .zip(limits.iter())
+                .map(|(v, l)| if v.abs() > *l { l / v.abs() } else { 1.0 })
+                .fold(1.0, f64::min),
+            CommandLimit::Norm(limit) => {
+                let norm = values.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if norm > *limit { limit / norm } else { 1.0 }
+            }
+        };
+        if scale < 1.0 {
+            values.iter_mut().for_each(|v| *v *= scale);
+            true
+        } else {
+            false
+        }
+    }
+}
+
 /// A control mode of the arm, with the length and unit of its command values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -48,6 +102,20 @@ impl ControlMode {
             ControlMode::JointVelocity => "joint_velocity",
             ControlMode::CartesianVelocity => "cartesian_velocity",
             ControlMode::CartesianForce => "cartesian_force",
+        }
+    }
+
+    /// The documented limit of the mode's values (contract section 6; the simulator's).
+    pub fn limit(self) -> CommandLimit {
+        match self {
+            ControlMode::Hold => CommandLimit::None,
+            ControlMode::JointVelocity => {
+                CommandLimit::PerValue(&JOINT_VELOCITY_LIMITS_RAD_PER_SEC)
+            }
+            ControlMode::CartesianVelocity => {
+                CommandLimit::Norm(CARTESIAN_SPEED_LIMIT_METRES_PER_SEC)
+            }
+            ControlMode::CartesianForce => CommandLimit::Norm(CARTESIAN_FORCE_LIMIT_NEWTONS),
         }
     }
 
