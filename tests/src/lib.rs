@@ -444,3 +444,67 @@ pub fn process_exists(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// The policy server's tests: a test that plays the robot (or the learner) publishes on the
+// policy's inputs, and queries its control.
+// ---------------------------------------------------------------------------------------------
+
+impl TestBus {
+    /// A publisher on `key` (reliable, blocking), returned once a subscriber matches it (at
+    /// most `timeout`; panics naming the key otherwise): what it puts then is not lost.
+    pub async fn matched_publisher(
+        &self,
+        key: &str,
+        timeout: Duration,
+    ) -> zenoh::pubsub::Publisher<'static> {
+        let publisher = self
+            .session
+            .declare_publisher(key.to_owned())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .await
+            .expect("declaring a publisher");
+        let deadline = Instant::now() + timeout;
+        loop {
+            if publisher
+                .matching_status()
+                .await
+                .map(|s| s.matching())
+                .unwrap_or(false)
+            {
+                return publisher;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no subscriber on {key} within {timeout:?}"
+            );
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+    }
+
+    /// Sends a request to the policy server's `policy/control`; `Ok(reply)` or `Err(its
+    /// reason)`.
+    pub async fn policy(
+        &self,
+        req: &lfd_msg::policy::PolicyRequest,
+    ) -> Result<lfd_msg::policy::PolicyReply, String> {
+        let key = self.key(topics::POLICY_CONTROL, &[]);
+        let payload = lfd_msg::encode(req).map_err(|e| e.to_string())?;
+        let replies = self
+            .session
+            .get(key.clone())
+            .payload(payload)
+            .timeout(Duration::from_secs(20))
+            .await
+            .map_err(|e| e.to_string())?;
+        match replies.recv_async().await {
+            Ok(reply) => match reply.result() {
+                Ok(sample) => {
+                    lfd_msg::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
+            },
+            Err(_) => Err(format!("no reply from {key}")),
+        }
+    }
+}

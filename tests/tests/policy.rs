@@ -1,0 +1,593 @@
+//! `lfd-policy`, the policy server, as a separate process over zenoh on loopback: its spec is
+//! checked at start; it drives lockstep episodes of lfd-sim (obstacle im+cs; peg-in-hole
+//! im+cs+oc through lfd-vision) to success; it takes newer model updates, rejects corrupt ones
+//! and keeps the old model; `set_combination` switches the experts or is refused; and a state
+//! it cannot act on (no model, an incomplete pixel state) gets `hold` with the reason.
+//!
+//! The models are trained in the test from robot_sim's scripted demonstrations
+//! (`robot_sim::demos`), with `lfd_tasks::Recipe::default_for`. For peg-in-hole the
+//! demonstrations' states and the calibration's random motion use the *projected ground-truth*
+//! pixels (robot_sim's camera model), not lfd-vision's tracker: the episode itself runs
+//! through lfd-vision, so this also checks that the tracker's pixels match the projection
+//! well enough for the policy.
+//!
+//! Build the binaries first: `cargo build --release -p lfd_sim -p lfd_vision -p lfd_policy`.
+
+use lfd_msg::health::Health;
+use lfd_msg::learner::ModelUpdate;
+use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyRequest};
+use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
+use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
+use lfd_msg::topics;
+use lfd_msg::vision::{CameraPixels, PixelState, PixelStatus};
+use lfd_msg::{ClockKind, Header};
+use lfd_tasks::{CalibrationModel, Recipe, Task, TaskModel};
+use lfd_tests::{ChildProcess, TIMEOUT, TestBus, decode_all, next_msg};
+use std::path::PathBuf;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+/// Where this test process keeps its trained models.
+fn model_dir() -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lfd-policy-test-{}", std::process::id()));
+    std::fs::create_dir_all(&d).expect("a temporary folder");
+    d
+}
+
+/// A trained task model (and calibration for peg-in-hole), their files, and the
+/// demonstrations' first state (for states played by the test).
+struct Trained {
+    model: TaskModel,
+    model_path: PathBuf,
+    calibration_path: Option<PathBuf>,
+    first_x: Vec<f64>,
+}
+
+fn train(task: Task) -> Trained {
+    let recipe = Recipe::default_for(task);
+    let data = match task {
+        Task::Obstacle => {
+            robot_sim::demos::obstacle::demonstrations(0)
+                .expect("demos")
+                .0
+        }
+        Task::PegInHole => robot_sim::demos::peg::demonstrations(0).expect("demos").0,
+        Task::Wiping => {
+            robot_sim::demos::wiping::demonstrations(0)
+                .expect("demos")
+                .0
+        }
+    };
+    let first_x = data.demos[0].x[0].clone();
+    let model = lfd_tasks::train(&[data], &recipe, &mut |_| {}).expect("training");
+    let model_path = model_dir().join(format!("{}.model", task.name()));
+    model.save(&model_path).expect("saving the model");
+    let calibration_path = recipe.calibration.as_ref().map(|r| {
+        let motion = robot_sim::demos::peg::jacobian_motion(0).expect("random motion");
+        let c = CalibrationModel::fit(&motion, r, &mut |_| {}).expect("calibration");
+        let p = model_dir().join("calibration.model");
+        c.save(&p).expect("saving the calibration");
+        p
+    });
+    Trained {
+        model,
+        model_path,
+        calibration_path,
+        first_x,
+    }
+}
+
+fn trained(task: Task) -> &'static Trained {
+    static OBSTACLE: OnceLock<Trained> = OnceLock::new();
+    static PEG: OnceLock<Trained> = OnceLock::new();
+    match task {
+        Task::Obstacle => OBSTACLE.get_or_init(|| train(task)),
+        Task::PegInHole => PEG.get_or_init(|| train(task)),
+        Task::Wiping => unreachable!("not used here"),
+    }
+}
+
+fn path_str(p: &std::path::Path) -> &str {
+    p.to_str().expect("a UTF-8 path")
+}
+
+/// Runs one lockstep episode from `seed` with the services started in order; its end status
+/// and every policy output.
+async fn lockstep_episode(
+    test: &str,
+    services: &[(&str, &str, Vec<&str>)],
+    seed: u64,
+    limit: Duration,
+) -> (EpisodeStatus, Vec<PolicyOutput>) {
+    let bus = TestBus::open(test).await;
+    let episodes = bus.subscribe(&bus.key(topics::SIM_EPISODE, &[])).await;
+    let outputs = bus.subscribe(&bus.key(topics::POLICY_OUTPUT, &[])).await;
+    let mut children: Vec<ChildProcess> = Vec::new();
+    for (name, bin, args) in services {
+        children.push(bus.start(name, bin, args).await);
+    }
+    assert!(
+        bus.wait_matched("policy", "robot/command", TIMEOUT).await,
+        "the policy never saw the simulator's command subscriber"
+    );
+    let reply = bus.episode(&bus.reset(seed)).await.expect("a reset reply");
+    let number = reply.status.episode;
+    let deadline = Instant::now() + limit;
+    let end = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let st = next_msg::<EpisodeStatus>(&episodes, left)
+            .await
+            .unwrap_or_else(|| panic!("episode {number} did not end within {limit:?}"));
+        if st.episode == number && st.phase == EpisodePhase::Ended {
+            break st;
+        }
+    };
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let outs = decode_all::<PolicyOutput>(&outputs);
+    drop(children);
+    (end, outs)
+}
+
+fn assert_policy_drove(outs: &[PolicyOutput], end: &EpisodeStatus, combination: &str) {
+    assert!(!outs.is_empty(), "no policy output");
+    let safe: Vec<_> = outs.iter().filter(|o| o.safe_reason.is_some()).collect();
+    assert!(
+        safe.is_empty(),
+        "{} safe commands, first: {:?}",
+        safe.len(),
+        safe[0].safe_reason
+    );
+    for o in outs {
+        assert_eq!(o.combination, combination);
+        assert!(o.command.iter().all(|v| v.is_finite()));
+        assert_eq!(o.experts.len(), combination.split('+').count());
+    }
+    assert!(
+        outs.len() as u64 >= end.ticks,
+        "{} outputs, {end:?}",
+        outs.len()
+    );
+}
+
+#[test]
+fn a_bad_spec_is_refused_at_start_naming_the_field() {
+    let dir = model_dir();
+    let cases = [
+        (
+            "unknown.toml",
+            "task = \"obstacle\"\ninput_timeout = 5\n",
+            "input_timeout",
+        ),
+        (
+            "type.toml",
+            "task = \"obstacle\"\ninput_timeout_ms = \"soon\"\n",
+            "input_timeout_ms",
+        ),
+        ("task.toml", "task = \"juggling\"\n", "juggling"),
+    ];
+    for (file, text, field) in cases {
+        let path = dir.join(file);
+        std::fs::write(&path, text).expect("writing the spec");
+        let args = vec!["--spec".to_owned(), path_str(&path).to_owned()];
+        let mut child = ChildProcess::spawn("policy", "lfd-policy", &args);
+        let status = child.wait_timeout(TIMEOUT).expect("lfd-policy exits");
+        let log = child.log();
+        assert!(!status.success(), "{file}: {log}");
+        assert!(
+            log.contains(field) && log.contains(file) && log.contains("line "),
+            "{file}: the error names neither the line nor the field:\n{log}"
+        );
+    }
+    // No task at all.
+    let mut child = ChildProcess::spawn("policy", "lfd-policy", &[]);
+    let status = child.wait_timeout(TIMEOUT).expect("lfd-policy exits");
+    assert!(!status.success());
+    assert!(child.log().contains("--task"), "{}", child.log());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn obstacle_lockstep_episode_reaches_the_goal_with_im_cs() {
+    let t = trained(Task::Obstacle);
+    let services = [
+        ("sim", "lfd-sim", vec!["--scene", "obstacle", "--lockstep"]),
+        (
+            "policy",
+            "lfd-policy",
+            vec![
+                "--task",
+                "obstacle",
+                "--combination",
+                "im+cs",
+                "--model",
+                path_str(&t.model_path),
+            ],
+        ),
+    ];
+    let (end, outs) =
+        lockstep_episode("policy_obstacle", &services, 1000, Duration::from_secs(300)).await;
+    assert_policy_drove(&outs, &end, "im+cs");
+    assert!(outs.iter().all(|o| o.mode == ControlMode::JointVelocity));
+    assert_eq!(end.outcome, Some(OutcomeClass::Success), "{end:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
+    let t = trained(Task::PegInHole);
+    let cal = t.calibration_path.as_ref().expect("a calibration");
+    let services = [
+        ("vision", "lfd-vision", vec!["--cameras", "cam1,cam2"]),
+        (
+            "policy",
+            "lfd-policy",
+            vec![
+                "--task",
+                "peg-in-hole",
+                "--combination",
+                "im+cs+oc",
+                "--model",
+                path_str(&t.model_path),
+                "--calibration",
+                path_str(cal),
+            ],
+        ),
+        (
+            "sim",
+            "lfd-sim",
+            vec!["--scene", "peg-in-hole", "--lockstep"],
+        ),
+    ];
+    let (end, outs) =
+        lockstep_episode("policy_peg", &services, 1000, Duration::from_secs(900)).await;
+    assert_policy_drove(&outs, &end, "im+cs+oc");
+    assert!(
+        matches!(
+            end.outcome,
+            Some(OutcomeClass::Success | OutcomeClass::SuccessTouch)
+        ),
+        "{end:?}"
+    );
+}
+
+/// A robot state of tick `tick` at `stamp_ns` with joint positions `q` (the rest at rest).
+fn state(tick: u64, stamp_ns: u64, q: &[f64]) -> RobotState {
+    let mut q_rad = [0.0; 7];
+    q_rad.copy_from_slice(&q[..7]);
+    RobotState {
+        header: Header::new("test-robot", tick, stamp_ns, ClockKind::Sim),
+        tick,
+        mode: ControlMode::Hold,
+        q_rad,
+        dq_rad_per_sec: [0.0; 7],
+        tau_newton_metres: [0.0; 7],
+        ee_pos_metres: [0.5, 0.0, 0.4],
+        ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+        ee_vel_metres_per_sec: [0.0; 3],
+        ee_angvel_rad_per_sec: [0.0; 3],
+        ee_force_newtons: [0.0; 3],
+        ee_torque_newton_metres: [0.0; 3],
+        command_clamped: false,
+        torque_saturated: false,
+        at_position_limit: false,
+        watchdog_hold: false,
+    }
+}
+
+/// The test plays the robot for an lfd-policy it started: puts states, reads the answers.
+struct FakeRobot {
+    bus: TestBus,
+    states: zenoh::pubsub::Publisher<'static>,
+    outputs: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    commands: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    _policy: ChildProcess,
+    tick: u64,
+}
+
+impl FakeRobot {
+    async fn start(test: &str, args: &[&str]) -> FakeRobot {
+        let bus = TestBus::open(test).await;
+        let outputs = bus.subscribe(&bus.key(topics::POLICY_OUTPUT, &[])).await;
+        let commands = bus.subscribe(&bus.key(topics::ROBOT_COMMAND, &[])).await;
+        let policy = bus.start("policy", "lfd-policy", args).await;
+        let states = bus
+            .matched_publisher(&bus.key(topics::ROBOT_STATE, &[]), TIMEOUT)
+            .await;
+        assert!(bus.wait_matched("policy", "policy/output", TIMEOUT).await);
+        assert!(bus.wait_matched("policy", "robot/command", TIMEOUT).await);
+        FakeRobot {
+            bus,
+            states,
+            outputs,
+            commands,
+            _policy: policy,
+            tick: 0,
+        }
+    }
+
+    fn stamp(&self) -> u64 {
+        1_000_000_000 + self.tick * 20_000_000
+    }
+
+    /// Puts the next state and returns the policy's output and command for it.
+    async fn step(&mut self, q: &[f64]) -> (PolicyOutput, RobotCommand) {
+        let s = state(self.tick, self.stamp(), q);
+        self.tick += 1;
+        self.states
+            .put(lfd_msg::encode(&s).expect("encode"))
+            .await
+            .expect("put");
+        let out = next_msg::<PolicyOutput>(&self.outputs, TIMEOUT)
+            .await
+            .expect("a policy output");
+        let cmd = next_msg::<RobotCommand>(&self.commands, TIMEOUT)
+            .await
+            .expect("a command");
+        assert_eq!(out.tick, s.tick);
+        assert_eq!(cmd.tick, s.tick);
+        assert!(cmd.values.iter().all(|v| v.is_finite()), "{cmd:?}");
+        (out, cmd)
+    }
+
+    async fn health(&self) -> Health {
+        let sub = self
+            .bus
+            .subscribe(&self.bus.key(topics::HEALTH, &["policy"]))
+            .await;
+        next_msg::<Health>(&sub, TIMEOUT)
+            .await
+            .expect("a health message")
+    }
+}
+
+fn update(model: &str, version: u64, file: Vec<u8>) -> Vec<u8> {
+    lfd_msg::encode(&ModelUpdate {
+        header: Header::new(
+            "test-learner",
+            version,
+            lfd_msg::wall_clock_ns(),
+            ClockKind::Wall,
+        ),
+        model: model.into(),
+        version,
+        file,
+        summary: format!("test update {version}"),
+    })
+    .expect("encode")
+}
+
+/// Steps until the output's model version is `version` (the update is taken asynchronously).
+async fn step_until_version(robot: &mut FakeRobot, q: &[f64], version: u64) -> PolicyOutput {
+    for _ in 0..200 {
+        let (out, _) = robot.step(q).await;
+        if out.model_version == version {
+            return out;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    panic!("model version {version} never in use");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn model_updates_are_taken_when_newer_and_corrupt_ones_rejected() {
+    let t = trained(Task::Obstacle);
+    let mut robot = FakeRobot::start("policy_updates", &["--task", "obstacle"]).await;
+    let q = t.first_x.clone();
+    // No model: the safe command, with the reason.
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(cmd.mode, ControlMode::Hold);
+    assert_eq!(out.mode, ControlMode::Hold);
+    assert_eq!(out.model_version, 0);
+    assert!(
+        out.safe_reason
+            .as_deref()
+            .is_some_and(|r| r.contains("no task model")),
+        "{out:?}"
+    );
+    let models = robot
+        .bus
+        .matched_publisher(
+            &robot.bus.key(topics::LEARNER_MODEL, &["obstacle"]),
+            TIMEOUT,
+        )
+        .await;
+    let bytes = t.model.to_bytes().expect("model bytes");
+    models
+        .put(update("obstacle", 1, bytes.clone()))
+        .await
+        .expect("put");
+    let out = step_until_version(&mut robot, &q, 1).await;
+    assert_eq!(out.mode, ControlMode::JointVelocity);
+    assert!(out.safe_reason.is_none(), "{out:?}");
+    assert!(out.fused.is_some());
+    // A corrupt file (one byte flipped in the payload) with a higher version: rejected.
+    let mut corrupt = bytes.clone();
+    let mid = corrupt.len() / 2;
+    corrupt[mid] ^= 0x55;
+    models
+        .put(update("obstacle", 7, corrupt))
+        .await
+        .expect("put");
+    // An old version: ignored.
+    models
+        .put(update("obstacle", 1, bytes.clone()))
+        .await
+        .expect("put");
+    let deadline = Instant::now() + TIMEOUT;
+    let h = loop {
+        let h = robot.health().await;
+        if h.counters.get("stale_model_updates") == Some(&1.0)
+            && h.counters.get("rejected_model_updates") == Some(&1.0)
+        {
+            break h;
+        }
+        assert!(Instant::now() < deadline, "updates not counted: {h:?}");
+    };
+    let key = robot.bus.key(topics::LEARNER_MODEL, &["obstacle"]);
+    assert!(h.rejected_by_key.contains_key(&key), "{h:?}");
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(out.model_version, 1, "the old model stays");
+    assert_eq!(cmd.mode, ControlMode::JointVelocity);
+    // A newer good one is taken.
+    models.put(update("obstacle", 2, bytes)).await.expect("put");
+    let out = step_until_version(&mut robot, &q, 2).await;
+    assert!(out.safe_reason.is_none());
+    // A stale robot state (stamped before the last answered one): hold.
+    robot.tick -= 2;
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(cmd.mode, ControlMode::Hold);
+    assert!(
+        out.safe_reason
+            .as_deref()
+            .is_some_and(|r| r.contains("not newer")),
+        "{out:?}"
+    );
+}
+
+fn request(action: PolicyAction, combination: Option<&str>) -> PolicyRequest {
+    PolicyRequest {
+        header: Header::new("test", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
+        action,
+        combination: combination.map(str::to_owned),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn set_combination_switches_the_experts_and_refuses_unknown_ones() {
+    let t = trained(Task::Obstacle);
+    let mut robot = FakeRobot::start(
+        "policy_combination",
+        &["--task", "obstacle", "--model", path_str(&t.model_path)],
+    )
+    .await;
+    let q = t.first_x.clone();
+    let (out, _) = robot.step(&q).await;
+    assert_eq!(out.combination, "im+cs");
+    assert_eq!(out.experts.len(), 2);
+    let status = robot
+        .bus
+        .policy(&request(PolicyAction::Status, None))
+        .await
+        .expect("status");
+    assert_eq!(status.task, "obstacle");
+    assert_eq!(status.combination, "im+cs");
+    assert_eq!(status.experts, ["im", "cs", "gmr"]);
+    assert!(status.commands >= 1, "{status:?}");
+    let reply = robot
+        .bus
+        .policy(&request(PolicyAction::SetCombination, Some("im+gmr")))
+        .await
+        .expect("set_combination im+gmr");
+    assert_eq!(reply.combination, "im+gmr");
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(out.combination, "im+gmr");
+    let names: Vec<&str> = out.experts.iter().map(|e| e.name.as_str()).collect();
+    assert_eq!(names, ["im", "gmr"]);
+    assert_eq!(cmd.mode, ControlMode::JointVelocity);
+    for (combo, named) in [("im+oc", "oc"), ("im+xx", "xx")] {
+        let e = robot
+            .bus
+            .policy(&request(PolicyAction::SetCombination, Some(combo)))
+            .await
+            .expect_err("refused");
+        assert!(e.contains(named), "{combo}: {e}");
+    }
+    let (out, _) = robot.step(&q).await;
+    assert_eq!(
+        out.combination, "im+gmr",
+        "a refused request changes nothing"
+    );
+}
+
+fn pixel_state(stamp: u64, frames: [u64; 2], x: Option<[f64; 4]>) -> PixelState {
+    let cam = |i: usize| CameraPixels {
+        displacement_px: x.map(|x| [x[2 * i], x[2 * i + 1]]),
+        status: if x.is_some() {
+            PixelStatus::Fresh
+        } else {
+            PixelStatus::Invalid
+        },
+        measured_ns: if x.is_some() { frames[i] } else { 0 },
+        frame_ns: frames[i],
+    };
+    PixelState {
+        header: Header::new("test-vision", stamp, stamp, ClockKind::Sim),
+        cameras: ["cam1".into(), "cam2".into()],
+        pixels: [cam(0), cam(1)],
+        x_px: x,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peg_states_without_a_complete_pixel_state_get_hold_never_nan() {
+    let t = trained(Task::PegInHole);
+    let cal = t.calibration_path.as_ref().expect("a calibration");
+    let mut robot = FakeRobot::start(
+        "policy_peg_safe",
+        &[
+            "--task",
+            "peg-in-hole",
+            "--model",
+            path_str(&t.model_path),
+            "--calibration",
+            path_str(cal),
+            "--input-timeout-ms",
+            "300",
+        ],
+    )
+    .await;
+    let pixels = robot
+        .bus
+        .matched_publisher(&robot.bus.key(topics::VISION_PIXEL_STATE, &[]), TIMEOUT)
+        .await;
+    let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
+    let x: [f64; 4] = t.first_x[..4].try_into().expect("4 pixels");
+    // Incomplete: the second camera is still at its previous frame.
+    let stamp = robot.stamp();
+    let p = pixel_state(stamp, [stamp, stamp - 20_000_000], Some(x));
+    pixels
+        .put(lfd_msg::encode(&p).expect("encode"))
+        .await
+        .expect("put");
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(cmd.mode, ControlMode::Hold, "{out:?}");
+    assert!(
+        out.safe_reason
+            .as_deref()
+            .is_some_and(|r| r.contains("pixel state")),
+        "{out:?}"
+    );
+    // Complete but with no value (both cameras invalid).
+    let stamp = robot.stamp();
+    let p = pixel_state(stamp, [stamp, stamp], None);
+    pixels
+        .put(lfd_msg::encode(&p).expect("encode"))
+        .await
+        .expect("put");
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(cmd.mode, ControlMode::Hold, "{out:?}");
+    assert!(
+        out.safe_reason
+            .as_deref()
+            .is_some_and(|r| r.contains("no x_px")),
+        "{out:?}"
+    );
+    // Complete and valid: the policy's command.
+    let stamp = robot.stamp();
+    let p = pixel_state(stamp, [stamp, stamp], Some(x));
+    pixels
+        .put(lfd_msg::encode(&p).expect("encode"))
+        .await
+        .expect("put");
+    let (out, cmd) = robot.step(&q).await;
+    assert_eq!(cmd.mode, ControlMode::CartesianVelocity, "{out:?}");
+    assert!(out.safe_reason.is_none(), "{out:?}");
+    assert_eq!(out.experts.len(), 3);
+    let norm = cmd.values.iter().map(|v| v * v).sum::<f64>().sqrt();
+    assert!(norm <= 1.7 + 1e-9, "{cmd:?}");
+    let h = robot.health().await;
+    assert!(
+        h.counters.get("safe_commands").is_some_and(|n| *n >= 2.0),
+        "{h:?}"
+    );
+    let key = robot.bus.key(topics::VISION_PIXEL_STATE, &[]);
+    assert!(h.rejected_by_key.contains_key(&key), "{h:?}");
+}
