@@ -190,9 +190,24 @@ fn command(task: Task, u: &[f64]) -> Command {
 
 /// Runs one episode of `controller` from the start posture of `seed`.
 pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
+    let q0 = start_posture(scene(controller.task()), seed).unwrap();
+    run_episode_from(controller, seed, q0)
+}
+
+/// Runs one episode of `controller` from the posture `q0` (the simulator seeded with `seed`).
+pub fn run_episode_from(controller: &mut Controller, seed: u64, q0: [f64; 7]) -> Episode {
+    run_episode_traced(controller, seed, q0, &mut |_, _| {})
+}
+
+/// [`run_episode_from`], calling `trace` with every observation and successful step.
+pub fn run_episode_traced(
+    controller: &mut Controller,
+    seed: u64,
+    q0: [f64; 7],
+    trace: &mut dyn FnMut(&Observation, &lfd_tasks::Step),
+) -> Episode {
     let task = controller.task();
     let mut sim = PandaSim::new(scene(task), seed).unwrap();
-    let q0 = start_posture(scene(task), seed).unwrap();
     sim.reset(seed, Some(q0)).unwrap();
     let cams = if task == Task::PegInHole {
         cameras(&sim)
@@ -225,6 +240,7 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         ep.step_secs.push(t0.elapsed().as_secs_f64());
         let cmd = match step {
             Ok(s) => {
+                trace(&obs, &s);
                 let u = s.fused.mean();
                 ep.peak_command = u.iter().fold(ep.peak_command, |m, v| m.max(v.abs()));
                 command(task, u.as_slice())
@@ -243,9 +259,14 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
             .fold(ep.peak_joint_speed, |m, v| m.max(v.abs()));
         ep.secs = r.time_secs;
         if let Some(m) = peg.as_mut() {
-            let s = m.update(&sim.peg_in_hole_state().unwrap());
+            let st = sim.peg_in_hole_state().unwrap();
+            let s = m.update(&st);
             if s != PegInHoleStatus::InProgress {
-                ep.status = format!("{s:?}");
+                let p = st.tip_in_rim_frame_metres;
+                ep.status = format!(
+                    "{s:?} (tip at [{:.3}, {:.3}, {:.3}] m from the rim)",
+                    p.x, p.y, p.z
+                );
                 ep.success = s == PegInHoleStatus::Inserted;
                 ep.touched = m.touched();
                 break;
@@ -254,7 +275,15 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         if let Some(m) = obstacle.as_mut() {
             let s = m.update(&ObstacleState::of(&sim));
             if s != ObstacleStatus::InProgress {
-                ep.status = format!("{s:?}");
+                let (ep_m, er) = m.errors(&ObstacleState::of(&sim));
+                ep.status = match m.collision_geoms() {
+                    Some([a, b]) => format!(
+                        "{s:?} ({} / {}, tip {ep_m:.3} m from the goal)",
+                        geom_name(&sim, a),
+                        geom_name(&sim, b)
+                    ),
+                    None => format!("{s:?} (errors {ep_m:.3} m, {er:.3} rad)"),
+                };
                 ep.success = s == ObstacleStatus::Reached;
                 break;
             }
@@ -284,6 +313,14 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         }
     }
     ep
+}
+
+fn geom_name(sim: &PandaSim, id: usize) -> String {
+    use robot_sim::mujoco_rs::prelude::*;
+    sim.model()
+        .id_to_name(MjtObjBase::mjOBJ_GEOM, id)
+        .map(str::to_owned)
+        .unwrap_or_else(|| format!("geom {id}"))
 }
 
 /// The demonstrated normal force of wiping: the mean of `-F_z` over the cyclic
