@@ -2,8 +2,9 @@
 //!
 //! It links neither MuJoCo nor OpenCV (the simulator and the tracker live in the `lfd-sim` and
 //! `lfd-vision` service binaries), so that `lfd doctor` can run, and say what to do, on a
-//! machine where they are missing. `lfd run` starts and supervises the services; `lfd topic`
-//! inspects the wire.
+//! machine where they are missing. `lfd run` starts and supervises the services (with the
+//! scripted expert or the learned policy); `lfd calibrate`, `lfd demos record` and `lfd train`
+//! run the learning stages through lfd-learner; `lfd topic` inspects the wire.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -12,6 +13,7 @@ use std::process::ExitCode;
 mod bgmm;
 mod doctor;
 mod figures;
+mod pipeline;
 mod run;
 mod topic;
 
@@ -33,6 +35,16 @@ enum Command {
     /// Run a task's services as separate processes and supervise them: episodes, outcomes,
     /// health.
     Run(run::RunArgs),
+    /// Calibrate the peg-in-hole cameras: random motion under lfd-sim and lfd-vision, fitted
+    /// by lfd-learner into the cache (`calibration.model`).
+    Calibrate(pipeline::CalibrateArgs),
+    /// Demonstrations of the scripted expert, recorded by lfd-learner: `record TASK`.
+    Demos {
+        #[command(subcommand)]
+        command: pipeline::DemosCommand,
+    },
+    /// Train a task's model from its cached demonstrations with lfd-learner (`{task}.model`).
+    Train(pipeline::TrainArgs),
     /// The topic contract and what is on the wire: `list`, `echo`, `hz`.
     Topic {
         #[command(subcommand)]
@@ -61,6 +73,11 @@ fn main() -> ExitCode {
             }
         }
         Command::Run(args) => return exit_code(run::run(args)),
+        Command::Calibrate(args) => return exit_code(pipeline::calibrate(args)),
+        Command::Demos {
+            command: pipeline::DemosCommand::Record(args),
+        } => return exit_code(pipeline::record(args)),
+        Command::Train(args) => return exit_code(pipeline::train(args)),
         Command::Demo { args } => {
             let argv = ["lfd", "run", "smoke"]
                 .into_iter()

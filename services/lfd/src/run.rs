@@ -14,6 +14,7 @@
 use anyhow::{Context, Result, anyhow, bail};
 use lfd_bus::BusArgs;
 use lfd_msg::health::{Health, ServiceState};
+use lfd_msg::learner::LearnerProgress;
 use lfd_msg::sim::{
     EpisodeAction, EpisodePhase, EpisodeReply, EpisodeRequest, EpisodeStatus, OutcomeClass,
     SimClock,
@@ -45,7 +46,8 @@ pub enum Task {
 }
 
 impl Task {
-    fn name(self) -> &'static str {
+    /// The name on the command line and of the scene.
+    pub fn name(self) -> &'static str {
         match self {
             Task::Smoke => "smoke",
             Task::Obstacle => "obstacle",
@@ -55,12 +57,53 @@ impl Task {
     }
 }
 
+/// The flags of every command that starts and supervises services (`run`, `calibrate`,
+/// `demos record`, `train`).
+#[derive(Debug, Clone, clap::Args)]
+pub struct SuperviseArgs {
+    /// Where the service binaries are (default: next to this executable).
+    #[arg(long, value_name = "DIR")]
+    pub bin_dir: Option<PathBuf>,
+    /// Where the services' logs go (default: a new temporary directory, printed).
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
+    /// How long each service may take to come alive (seconds).
+    #[arg(long, default_value_t = 60)]
+    pub start_timeout_secs: u64,
+    /// After SIGTERM, how long a service may take to stop before SIGKILL (milliseconds).
+    #[arg(long, default_value_t = 5000)]
+    pub stop_timeout_ms: u64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
 /// Arguments of `lfd run`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
     /// The task to run.
     #[arg(value_enum)]
     pub task: Task,
+    /// The controller: `expert` (the scripted demonstrator lfd-expert; the default for smoke)
+    /// or a combination of the learned policy's experts joined by `+` for lfd-policy: `im`
+    /// imitation, `cs` conservative, `oc` optimal control (peg-in-hole), `gmr` (obstacle).
+    /// Default: the task's default, `im+cs+oc` for peg-in-hole, `im+cs` otherwise.
+    #[arg(long, value_name = "COMBO")]
+    pub policy: Option<String>,
+    /// Learned policy: calibrate (peg-in-hole), record and train again even when the cache
+    /// has the files.
+    #[arg(long)]
+    pub retrain: bool,
+    /// Learned policy: the stage files' directory (default: `$LFD_CACHE_DIR`, else
+    /// `$XDG_CACHE_HOME/lfd/pipeline`, else `~/.cache/lfd/pipeline`).
+    #[arg(long, value_name = "DIR")]
+    pub cache: Option<PathBuf>,
+    /// Learned policy, when demonstrations are recorded: how many (default: the learner's,
+    /// obstacle 13, peg-in-hole 19, wiping 8).
+    #[arg(long, value_name = "N")]
+    pub demos: Option<u64>,
+    /// Learned policy, when the model is trained: a recipe file (default: the task's recipe).
+    #[arg(long, value_name = "FILE")]
+    pub recipe: Option<PathBuf>,
     /// Seed of the first episode (episode i uses seed S + i).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -73,78 +116,160 @@ pub struct RunArgs {
     /// Real-time clock.
     #[arg(long)]
     pub realtime: bool,
-    /// Where the service binaries are (default: next to this executable).
-    #[arg(long, value_name = "DIR")]
-    pub bin_dir: Option<PathBuf>,
-    /// Where the services' logs go (default: a new temporary directory, printed).
-    #[arg(long, value_name = "DIR")]
-    pub log_dir: Option<PathBuf>,
     /// Smoke: frames per camera.
     #[arg(long, default_value_t = 20)]
     pub frames: u64,
-    /// How long each service may take to come alive (seconds).
-    #[arg(long, default_value_t = 60)]
-    pub start_timeout_secs: u64,
     /// How long each episode may take (seconds of wall time; 0: no limit).
     #[arg(long, default_value_t = 600)]
     pub episode_timeout_secs: u64,
-    /// After SIGTERM, how long a service may take to stop before SIGKILL (milliseconds).
-    #[arg(long, default_value_t = 5000)]
-    pub stop_timeout_ms: u64,
     #[command(flatten)]
-    pub bus: BusArgs,
+    pub sup: SuperviseArgs,
+}
+
+/// Who drives the arm in `lfd run`.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Controller {
+    /// lfd-expert, the scripted demonstrator.
+    Expert,
+    /// lfd-policy with this combination of experts.
+    Policy(lfd_tasks::Combination),
+}
+
+impl Task {
+    /// The learned task of a run task (smoke has none).
+    pub fn learned(self) -> Option<lfd_tasks::Task> {
+        match self {
+            Task::Smoke => None,
+            Task::Obstacle => Some(lfd_tasks::Task::Obstacle),
+            Task::PegInHole => Some(lfd_tasks::Task::PegInHole),
+            Task::Wiping => Some(lfd_tasks::Task::Wiping),
+        }
+    }
+}
+
+/// The controller `--policy` names for `task`; the error says what is available.
+pub fn controller(task: Task, policy: Option<&str>) -> Result<Controller> {
+    let Some(learned) = task.learned() else {
+        return match policy {
+            None | Some("expert") => Ok(Controller::Expert),
+            Some(other) => bail!(
+                "--policy {other}: the smoke task has no controller to choose (it only tracks \
+                 the cameras); leave --policy out"
+            ),
+        };
+    };
+    let combination = match policy {
+        Some("expert") => return Ok(Controller::Expert),
+        None => learned.default_combination(),
+        Some(text) => text.parse::<lfd_tasks::Combination>().map_err(|e| {
+            anyhow!("--policy {text}: {e}; or `expert` for the scripted demonstrator (lfd-expert)")
+        })?,
+    };
+    combination.check_for(learned).map_err(|e| {
+        anyhow!(
+            "--policy {combination}: {e} (default {}), or `expert` for the scripted \
+             demonstrator",
+            learned.default_combination()
+        )
+    })?;
+    Ok(Controller::Policy(combination))
 }
 
 const CAMERAS: &str = "cam1,cam2";
 
 /// One service to start.
 #[derive(Debug, Clone)]
-struct Spec {
+pub(crate) struct Spec {
     /// Its health and liveliness name.
-    name: &'static str,
+    pub name: &'static str,
     /// Its binary.
-    bin: &'static str,
-    args: Vec<String>,
+    pub bin: &'static str,
+    /// Its own arguments (after the common ones: connection, prefix, health period).
+    pub args: Vec<String>,
 }
 
-fn specs(args: &RunArgs) -> Vec<Spec> {
-    let clock = if args.realtime {
-        "--realtime"
-    } else {
-        "--lockstep"
-    };
-    let vision = Spec {
+fn strings(args: &[&str]) -> Vec<String> {
+    args.iter().map(|s| (*s).to_owned()).collect()
+}
+
+/// `lfd-vision` on both cameras.
+pub(crate) fn vision_spec() -> Spec {
+    Spec {
         name: "vision",
         bin: "lfd-vision",
-        args: vec!["--cameras".into(), CAMERAS.into()],
-    };
-    let expert = |task: &str, extra: &[&str]| Spec {
-        name: "expert",
-        bin: "lfd-expert",
-        args: ["--task", task]
-            .iter()
-            .chain(extra)
-            .map(|s| (*s).to_owned())
-            .collect(),
-    };
-    let sim = |scene: &str| Spec {
+        args: strings(&["--cameras", CAMERAS]),
+    }
+}
+
+/// `lfd-sim` with `scene`, lockstep unless `realtime`.
+pub(crate) fn sim_spec(scene: &str, realtime: bool) -> Spec {
+    let clock = if realtime { "--realtime" } else { "--lockstep" };
+    Spec {
         name: "sim",
         bin: "lfd-sim",
-        args: vec!["--scene".into(), scene.into(), clock.into()],
+        args: strings(&["--scene", scene, clock]),
+    }
+}
+
+/// `lfd-expert` for `task` (peg-in-hole: waiting for the pixel state of each tick).
+pub(crate) fn expert_spec(task: Task) -> Spec {
+    let mut args = strings(&["--task", task.name()]);
+    if task == Task::PegInHole {
+        args.push("--wait-pixels".into());
+    }
+    Spec {
+        name: "expert",
+        bin: "lfd-expert",
+        args,
+    }
+}
+
+/// `lfd-policy` for `task` with `combination` and the cached model files.
+pub(crate) fn policy_spec(
+    task: Task,
+    combination: &lfd_tasks::Combination,
+    files: &crate::pipeline::StageFiles,
+) -> Spec {
+    let mut args = vec![
+        "--task".to_owned(),
+        task.name().to_owned(),
+        "--combination".to_owned(),
+        combination.to_string(),
+        "--model".to_owned(),
+        files.model.display().to_string(),
+    ];
+    if task == Task::PegInHole {
+        args.push("--calibration".into());
+        args.push(files.calibration.display().to_string());
+    }
+    Spec {
+        name: "policy",
+        bin: "lfd-policy",
+        args,
+    }
+}
+
+/// The services of `lfd run`'s episodes, in start order (the controller before the
+/// simulator, so that it hears the first state).
+fn specs(
+    args: &RunArgs,
+    controller: &Controller,
+    files: Option<&crate::pipeline::StageFiles>,
+) -> Vec<Spec> {
+    let control = match (controller, files) {
+        (Controller::Policy(c), Some(files)) => policy_spec(args.task, c, files),
+        _ => expert_spec(args.task),
     };
+    let sim = |scene: &str| sim_spec(scene, args.realtime);
     match args.task {
         Task::Smoke => {
             let mut s = sim("smoke");
             s.args.extend(["--frames".into(), args.frames.to_string()]);
-            vec![vision, s]
+            vec![vision_spec(), s]
         }
-        Task::Obstacle => vec![expert("obstacle", &[]), sim("obstacle")],
-        Task::Wiping => vec![expert("wiping", &[]), sim("wiping")],
-        Task::PegInHole => vec![
-            vision,
-            expert("peg-in-hole", &["--wait-pixels"]),
-            sim("peg-in-hole"),
-        ],
+        Task::Obstacle => vec![control, sim("obstacle")],
+        Task::Wiping => vec![control, sim("wiping")],
+        Task::PegInHole => vec![vision_spec(), control, sim("peg-in-hole")],
     }
 }
 
@@ -160,9 +285,12 @@ struct Running {
 }
 
 /// The (service, key below the prefix) publishers that must have a subscriber before an
-/// episode starts.
-fn required_edges(task: Task) -> Vec<(&'static str, &'static str)> {
-    let mut edges = vec![("sim", "robot/state"), ("expert", "robot/command")];
+/// episode starts; `controller` is the name of the service that publishes the commands.
+pub(crate) fn required_edges(
+    task: Task,
+    controller: &'static str,
+) -> Vec<(&'static str, &'static str)> {
+    let mut edges = vec![("sim", "robot/state"), (controller, "robot/command")];
     if task == Task::PegInHole {
         edges.extend([
             ("sim", "camera/cam1/frame"),
@@ -188,7 +316,7 @@ fn kill_group(pid: u32, signal: &str) {
 
 impl Children {
     /// SIGTERM to each, wait up to `timeout`, then SIGKILL; returns once all are reaped.
-    fn stop(&mut self, timeout: Duration, quiet: bool) {
+    fn stop(&mut self, timeout: Duration, quiet: bool, who: &str) {
         for r in self.0.iter_mut().rev() {
             if r.exited.is_none() && matches!(r.child.try_wait(), Ok(None)) {
                 kill_group(r.child.id(), "TERM");
@@ -203,13 +331,13 @@ impl Children {
                 if let Ok(Some(status)) = r.child.try_wait() {
                     r.exited = Some(status);
                     if !quiet {
-                        println!("lfd run: {} stopped ({status})", r.name);
+                        println!("{who}: {} stopped ({status})", r.name);
                     }
                     break;
                 }
                 if Instant::now() >= deadline {
                     eprintln!(
-                        "lfd run: {} did not stop within {timeout:?} of SIGTERM: SIGKILL",
+                        "{who}: {} did not stop within {timeout:?} of SIGTERM: SIGKILL",
                         r.name
                     );
                     kill_group(r.child.id(), "KILL");
@@ -244,7 +372,7 @@ fn tail(path: &Path, lines: usize) -> String {
 
 /// Why the supervision stopped early.
 #[derive(Debug)]
-enum Stop {
+pub(crate) enum Stop {
     /// Ctrl-C or SIGTERM.
     Interrupted(&'static str),
     /// A child died; the report is printed.
@@ -261,10 +389,24 @@ impl From<anyhow::Error> for Stop {
 
 type Fifo = zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>;
 
-/// The supervisor: children, subscriptions and the status line.
-struct Supervisor {
+/// The supervisor: children, subscriptions and the status line (or a learner job's progress
+/// bar).
+pub(crate) struct Supervisor {
+    /// The command, for messages (`lfd run`, `lfd calibrate`, ...).
+    pub who: String,
     session: zenoh::Session,
     prefix: String,
+    endpoint: String,
+    log_dir: PathBuf,
+    bin_dir: PathBuf,
+    /// Prepended to the log files' names (a stage of `lfd run`).
+    pub log_tag: String,
+    start_timeout: Duration,
+    stop_timeout: Duration,
+    progress_sub: Fifo,
+    /// The learner's last progress message.
+    progress: Option<LearnerProgress>,
+    job: Option<JobView>,
     children: Children,
     episodes_sub: Fifo,
     clock_sub: Fifo,
@@ -294,7 +436,11 @@ struct Smoke {
 }
 
 impl Supervisor {
-    fn line(&mut self, text: &str) {
+    pub(crate) fn line(&mut self, text: &str) {
+        if let Some(bar) = self.job.as_ref().and_then(|j| j.bar.as_ref()) {
+            bar.println(text);
+            return;
+        }
         if self.tty && self.status_shown {
             print!("\r\x1b[K");
             self.status_shown = false;
@@ -311,6 +457,15 @@ impl Supervisor {
             match lfd_msg::decode::<EpisodeStatus>(&s.payload().to_bytes()) {
                 Ok(st) => self.statuses.push(st),
                 Err(e) => self.line(&format!("lfd run: an undecodable episode status: {e}")),
+            }
+        }
+        while let Ok(Some(s)) = self.progress_sub.try_recv() {
+            match lfd_msg::decode::<LearnerProgress>(&s.payload().to_bytes()) {
+                Ok(p) => self.progress = Some(p),
+                Err(e) => self.line(&format!(
+                    "{}: an undecodable learner progress: {e}",
+                    self.who
+                )),
             }
         }
         while let Ok(Some(s)) = self.clock_sub.try_recv() {
@@ -341,8 +496,12 @@ impl Supervisor {
             if let Ok(Some(status)) = r.child.try_wait() {
                 r.exited = Some(status);
                 if !(r.may_finish && status.success()) {
+                    let why = match self.progress.as_ref().and_then(|p| p.error.as_ref()) {
+                        Some(e) if r.name == "learner" => format!(" ({e})"),
+                        _ => String::new(),
+                    };
                     let report = format!(
-                        "{} (pid {}) exited with {status}; last lines of {}:\n{}",
+                        "{} (pid {}) exited with {status}{why}; last lines of {}:\n{}",
                         r.name,
                         r.child.id(),
                         r.log.display(),
@@ -425,6 +584,10 @@ impl Supervisor {
     }
 
     fn show_status(&mut self) {
+        if self.job.is_some() {
+            self.show_progress();
+            return;
+        }
         let every = if self.tty {
             Duration::from_millis(250)
         } else {
@@ -623,194 +786,423 @@ async fn subscribe(session: &zenoh::Session, key: String) -> Result<Fifo> {
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))
 }
 
-/// Runs `lfd run`; the exit code.
-pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
-    runtime.block_on(run_async(args))
+/// A learner job being watched: its progress bar (a terminal) or its last plain line.
+struct JobView {
+    bar: Option<indicatif::ProgressBar>,
+    last_line: Instant,
+    last_stage: String,
 }
 
-async fn run_async(args: RunArgs) -> Result<std::process::ExitCode> {
-    let dir = bin_dir(args.bin_dir.clone())?;
-    let specs = specs(&args);
-    for s in &specs {
-        let path = dir.join(s.bin);
-        if !path.exists() {
-            bail!(
-                "{} does not exist: build the services with `cargo build --release --workspace \
-                 --bins`, or pass --bin-dir",
-                path.display()
-            );
+impl Supervisor {
+    /// Opens the zenoh peer session (listening on `--listen`, default a free loopback port),
+    /// the subscriptions and the signal handlers; `who` names the command in messages.
+    pub(crate) async fn open(args: &SuperviseArgs, who: &str, smoke: bool) -> Result<Supervisor> {
+        let bin_dir = bin_dir(args.bin_dir.clone())?;
+        let log_dir = match &args.log_dir {
+            Some(d) => d.clone(),
+            None => std::env::temp_dir().join(format!(
+                "{}-{}",
+                who.replace(' ', "-"),
+                std::process::id()
+            )),
+        };
+        std::fs::create_dir_all(&log_dir)
+            .with_context(|| format!("creating the log directory {}", log_dir.display()))?;
+        let mut bus = args.bus.clone();
+        if bus.listen.is_empty() {
+            bus.listen.push(lfd_bus::free_loopback_endpoint()?);
         }
-    }
-    let log_dir = match &args.log_dir {
-        Some(d) => d.clone(),
-        None => std::env::temp_dir().join(format!("lfd-run-{}", std::process::id())),
-    };
-    std::fs::create_dir_all(&log_dir)
-        .with_context(|| format!("creating the log directory {}", log_dir.display()))?;
-    let mut bus = args.bus.clone();
-    if bus.listen.is_empty() {
-        bus.listen.push(lfd_bus::free_loopback_endpoint()?);
-    }
-    let endpoint = bus.listen[0].clone();
-    let prefix = bus.prefix.clone();
-    topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
-    let session = lfd_bus::open_async(&bus).await?;
-    println!(
-        "lfd run {}: zenoh peer listening on {endpoint}, key prefix `{prefix}`, logs in {}",
-        args.task.name(),
-        log_dir.display()
-    );
+        let endpoint = bus.listen[0].clone();
+        let prefix = bus.prefix.clone();
+        topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
+        let session = lfd_bus::open_async(&bus).await?;
+        println!(
+            "{who}: zenoh peer listening on {endpoint}, key prefix `{prefix}`, logs in {}",
+            log_dir.display()
+        );
 
-    // Signals: Ctrl-C and SIGTERM stop the run cleanly.
-    let interrupted = Arc::new(std::sync::Mutex::new(None));
-    {
-        use tokio::signal::unix::{SignalKind, signal};
-        let flag = interrupted.clone();
-        let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
-        let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
-        tokio::spawn(async move {
-            let which = tokio::select! {
-                _ = int.recv() => "SIGINT",
-                _ = term.recv() => "SIGTERM",
-            };
-            *flag.lock().expect("signal flag") = Some(which);
-        });
+        // Signals: Ctrl-C and SIGTERM stop the run cleanly.
+        let interrupted = Arc::new(std::sync::Mutex::new(None));
+        {
+            use tokio::signal::unix::{SignalKind, signal};
+            let flag = interrupted.clone();
+            let mut int =
+                signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
+            let mut term =
+                signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
+            tokio::spawn(async move {
+                let which = tokio::select! {
+                    _ = int.recv() => "SIGINT",
+                    _ = term.recv() => "SIGTERM",
+                };
+                *flag.lock().expect("signal flag") = Some(which);
+            });
+        }
+
+        let key = |t: &str| format!("{prefix}/{t}");
+        Ok(Supervisor {
+            who: who.to_owned(),
+            episodes_sub: subscribe(&session, key(topics::SIM_EPISODE.pattern)).await?,
+            clock_sub: subscribe(&session, key(topics::SIM_CLOCK.pattern)).await?,
+            progress_sub: subscribe(&session, key(topics::LEARNER_PROGRESS.pattern)).await?,
+            health_sub: subscribe(&session, topics::HEALTH.wildcard(&prefix)?).await?,
+            alive_sub: session
+                .liveliness()
+                .declare_subscriber(topics::ALIVE.wildcard(&prefix)?)
+                .with(zenoh::handlers::FifoChannel::new(1024))
+                .await
+                .map_err(|e| anyhow!("subscribing to liveliness: {e}"))?,
+            blobs_sub: if smoke {
+                Some(subscribe(&session, topics::VISION_BLOBS.wildcard(&prefix)?).await?)
+            } else {
+                None
+            },
+            truth_sub: if smoke {
+                Some(subscribe(&session, topics::SIM_GROUND_TRUTH.wildcard(&prefix)?).await?)
+            } else {
+                None
+            },
+            session,
+            prefix,
+            endpoint,
+            log_dir,
+            bin_dir,
+            log_tag: String::new(),
+            start_timeout: Duration::from_secs(args.start_timeout_secs),
+            stop_timeout: Duration::from_millis(args.stop_timeout_ms),
+            progress: None,
+            job: None,
+            children: Children::default(),
+            interrupted,
+            statuses: Vec::new(),
+            clock: None,
+            health: BTreeMap::new(),
+            rate: None,
+            tty: std::io::stdout().is_terminal(),
+            status_shown: false,
+            last_status: Instant::now(),
+            episode_label: "starting".into(),
+            smoke: Smoke::default(),
+        })
     }
 
-    let key = |t: &str| format!("{prefix}/{t}");
-    let smoke = args.task == Task::Smoke;
-    let mut sup = Supervisor {
-        episodes_sub: subscribe(&session, key(topics::SIM_EPISODE.pattern)).await?,
-        clock_sub: subscribe(&session, key(topics::SIM_CLOCK.pattern)).await?,
-        health_sub: subscribe(&session, topics::HEALTH.wildcard(&prefix)?).await?,
-        alive_sub: session
-            .liveliness()
-            .declare_subscriber(topics::ALIVE.wildcard(&prefix)?)
-            .with(zenoh::handlers::FifoChannel::new(1024))
-            .await
-            .map_err(|e| anyhow!("subscribing to liveliness: {e}"))?,
-        blobs_sub: if smoke {
-            Some(subscribe(&session, topics::VISION_BLOBS.wildcard(&prefix)?).await?)
-        } else {
-            None
-        },
-        truth_sub: if smoke {
-            Some(subscribe(&session, topics::SIM_GROUND_TRUTH.wildcard(&prefix)?).await?)
-        } else {
-            None
-        },
-        session,
-        prefix: prefix.clone(),
-        children: Children::default(),
-        interrupted,
-        statuses: Vec::new(),
-        clock: None,
-        health: BTreeMap::new(),
-        rate: None,
-        tty: std::io::stdout().is_terminal(),
-        status_shown: false,
-        last_status: Instant::now(),
-        episode_label: "starting".into(),
-        smoke: Smoke::default(),
-    };
-    let stop_timeout = Duration::from_millis(args.stop_timeout_ms);
-    let result = supervise(&mut sup, &args, &specs, &dir, &log_dir, &endpoint).await;
-    if sup.tty && sup.status_shown {
-        println!();
+    /// Errors naming the first binary of `specs` that is not built.
+    pub(crate) fn check_bins(&self, specs: &[Spec]) -> Result<()> {
+        for s in specs {
+            let path = self.bin_dir.join(s.bin);
+            if !path.exists() {
+                bail!(
+                    "{} does not exist: build the services with `cargo build --release \
+                     --workspace --bins`, or pass --bin-dir",
+                    path.display()
+                );
+            }
+        }
+        Ok(())
     }
-    let code = match result {
-        Ok(()) => {
-            sup.children.stop(stop_timeout, false);
-            std::process::ExitCode::SUCCESS
-        }
-        Err(Stop::Interrupted(sig)) => {
-            println!("lfd run: {sig}: stopping the services");
-            sup.children.stop(stop_timeout, false);
-            std::process::ExitCode::from(130)
-        }
-        Err(Stop::ChildDied(report)) => {
-            eprintln!("lfd run: a service died: {report}");
-            eprintln!("lfd run: stopping the other services");
-            sup.children.stop(stop_timeout, false);
-            std::process::ExitCode::FAILURE
-        }
-        Err(Stop::Error(e)) => {
-            eprintln!("lfd run: error: {e:#}");
-            sup.children.stop(stop_timeout, false);
-            std::process::ExitCode::FAILURE
-        }
-    };
-    let _ = sup.session.close().await;
-    Ok(code)
-}
 
-async fn supervise(
-    sup: &mut Supervisor,
-    args: &RunArgs,
-    specs: &[Spec],
-    dir: &Path,
-    log_dir: &Path,
-    endpoint: &str,
-) -> Result<(), Stop> {
-    let start_timeout = Duration::from_secs(args.start_timeout_secs);
-    for spec in specs {
-        let path = dir.join(spec.bin);
-        let log = log_dir.join(format!("{}.log", spec.bin));
+    /// Starts `spec` (the common flags first, then its own: a subcommand's flags come last);
+    /// with `wait`, until it is alive and running. `may_finish`: exiting with success is its
+    /// normal end.
+    pub(crate) async fn start(
+        &mut self,
+        spec: &Spec,
+        may_finish: bool,
+        wait: bool,
+    ) -> Result<(), Stop> {
+        let path = self.bin_dir.join(spec.bin);
+        let log = self
+            .log_dir
+            .join(format!("{}{}.log", self.log_tag, spec.bin));
         let out =
             std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone().context("cloning a log file handle")?;
         let child = Command::new(&path)
-            .args(&spec.args)
-            .args(["--connect", endpoint, "--key-prefix", &sup.prefix])
+            .args(["--connect", &self.endpoint, "--key-prefix", &self.prefix])
             .args(["--health-period-ms", "500"])
+            .args(&spec.args)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
             .process_group(0)
             .spawn()
             .with_context(|| format!("starting {}", path.display()))?;
-        sup.line(&format!(
-            "lfd run: started {} as `{}` pid {} (log {})",
+        let text = format!(
+            "{}: started {} as `{}` pid {} (log {})",
+            self.who,
             spec.name,
             spec.bin,
             child.id(),
             log.display()
-        ));
-        sup.children.0.push(Running {
+        );
+        self.line(&text);
+        self.children.0.push(Running {
             name: spec.name,
             child,
             log,
-            may_finish: args.task == Task::Smoke && spec.name == "sim",
+            may_finish,
             exited: None,
         });
-        if !(args.task == Task::Smoke && spec.name == "sim") {
-            sup.wait_ready(spec.name, start_timeout).await?;
-            sup.line(&format!("lfd run: {} is alive", spec.name));
+        if wait {
+            self.wait_ready(spec.name, self.start_timeout).await?;
+            let text = format!("{}: {} is alive", self.who, spec.name);
+            self.line(&text);
         }
+        Ok(())
+    }
+
+    /// Waits until every (service, key) publisher reports a matched subscriber (messages
+    /// published before a subscriber is known are lost).
+    pub(crate) async fn wait_edges(
+        &mut self,
+        edges: &[(&'static str, &'static str)],
+    ) -> Result<(), Stop> {
+        let timeout = self.start_timeout;
+        self.pump_until(
+            Some(timeout),
+            "the services to connect to each other",
+            |sup| {
+                edges.iter().all(|(service, key)| {
+                    sup.health.get(*service).is_some_and(|h| {
+                        h.counters.get(&lfd_msg::health::matched_counter(key)) == Some(&1.0)
+                    })
+                })
+            },
+        )
+        .await
+    }
+
+    /// Runs `lfd-learner` with `spec`'s subcommand to its end, showing its progress; an exit
+    /// with failure is reported with its error and the end of its log.
+    pub(crate) async fn job(&mut self, spec: &Spec, title: &str) -> Result<(), Stop> {
+        self.progress = None;
+        let bar = self.tty.then(|| {
+            let bar = indicatif::ProgressBar::new(1000);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{prefix} [{elapsed_precise}] [{wide_bar}] {percent:>3}% {msg}",
+                )
+                .expect("a valid template")
+                .progress_chars("=> "),
+            );
+            bar.set_prefix(title.to_owned());
+            bar.enable_steady_tick(Duration::from_millis(200));
+            bar
+        });
+        self.start(spec, true, false).await?;
+        self.job = Some(JobView {
+            bar,
+            last_line: Instant::now(),
+            last_stage: String::new(),
+        });
+        let result = self
+            .pump_until(None, "the learner", |s| {
+                s.children
+                    .0
+                    .iter()
+                    .any(|r| r.name == "learner" && r.exited.is_some())
+            })
+            .await;
+        // The last progress messages (the finished one) may still be on their way.
+        let deadline = Instant::now() + Duration::from_millis(500);
+        while result.is_ok()
+            && !self.progress.as_ref().is_some_and(|p| p.finished)
+            && Instant::now() < deadline
+        {
+            let _ = self.pump();
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        if let Some(job) = self.job.take()
+            && let Some(bar) = job.bar
+        {
+            if result.is_ok() {
+                bar.finish();
+            } else {
+                bar.abandon();
+            }
+        }
+        if result.is_ok() {
+            self.children.0.retain(|r| r.name != "learner");
+            if let Some(p) = &self.progress {
+                let text = format!(
+                    "{}: {title} done: {} {}/{} {}{}",
+                    self.who,
+                    p.stage,
+                    number(p.done),
+                    number(p.total),
+                    p.unit,
+                    if p.message.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({})", p.message)
+                    }
+                );
+                self.line(&text);
+            }
+        }
+        result
+    }
+
+    fn show_progress(&mut self) {
+        let Some(p) = self.progress.clone() else {
+            return;
+        };
+        let fraction = if p.total > 0.0 {
+            (p.done / p.total).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let text = format!(
+            "{}: {}/{} {}{}",
+            p.stage,
+            number(p.done),
+            number(p.total),
+            p.unit,
+            if p.message.is_empty() {
+                String::new()
+            } else {
+                format!(" — {}", p.message)
+            }
+        );
+        let who = self.who.clone();
+        let Some(job) = self.job.as_mut() else {
+            return;
+        };
+        match &job.bar {
+            Some(bar) => {
+                bar.set_position((fraction * 1000.0).round() as u64);
+                bar.set_message(text);
+            }
+            None => {
+                if job.last_stage != p.stage || job.last_line.elapsed() >= Duration::from_secs(2) {
+                    job.last_stage = p.stage.clone();
+                    job.last_line = Instant::now();
+                    println!("{who}: [{:3.0}%] {text}", fraction * 100.0);
+                }
+            }
+        }
+    }
+
+    /// Stops every service of the current stage and forgets their health, so that the next
+    /// stage's readiness is judged on its own services.
+    pub(crate) async fn end_stage(&mut self) {
+        let who = self.who.clone();
+        self.children.stop(self.stop_timeout, false, &who);
+        // The stopped services' last health and liveliness messages.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        while let Ok(Some(_)) = self.health_sub.try_recv() {}
+        while let Ok(Some(_)) = self.alive_sub.try_recv() {}
+        while let Ok(Some(_)) = self.episodes_sub.try_recv() {}
+        while let Ok(Some(_)) = self.clock_sub.try_recv() {}
+        while let Ok(Some(_)) = self.progress_sub.try_recv() {}
+        self.children.0.clear();
+        self.health.clear();
+        self.statuses.clear();
+        self.clock = None;
+        self.progress = None;
+        self.log_tag.clear();
+    }
+
+    /// Reports how the supervision ended, stops everything, closes the session; the exit code.
+    pub(crate) async fn finish(mut self, result: Result<(), Stop>) -> std::process::ExitCode {
+        if self.tty && self.status_shown {
+            println!();
+        }
+        if let Some(job) = self.job.take()
+            && let Some(bar) = job.bar
+        {
+            bar.abandon();
+        }
+        let who = self.who.clone();
+        let code = match result {
+            Ok(()) => std::process::ExitCode::SUCCESS,
+            Err(Stop::Interrupted(sig)) => {
+                println!("{who}: {sig}: stopping the services");
+                std::process::ExitCode::from(130)
+            }
+            Err(Stop::ChildDied(report)) => {
+                eprintln!("{who}: a service died: {report}");
+                eprintln!("{who}: stopping the other services");
+                std::process::ExitCode::FAILURE
+            }
+            Err(Stop::Error(e)) => {
+                eprintln!("{who}: error: {e:#}");
+                std::process::ExitCode::FAILURE
+            }
+        };
+        self.children.stop(self.stop_timeout, false, &who);
+        let _ = self.session.close().await;
+        code
+    }
+}
+
+/// A progress number: an integer when it is one.
+fn number(x: f64) -> String {
+    if x.fract() == 0.0 && x.abs() < 1e15 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.1}")
+    }
+}
+
+/// Runs `lfd run`; the exit code.
+pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
+    // Argument errors before anything starts.
+    let controller = controller(args.task, args.policy.as_deref())?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(run_async(args, controller))
+}
+
+async fn run_async(args: RunArgs, controller: Controller) -> Result<std::process::ExitCode> {
+    let cache = match controller {
+        Controller::Expert => None,
+        Controller::Policy(_) => Some(crate::pipeline::cache_dir(args.cache.clone())?),
+    };
+    let mut sup = Supervisor::open(&args.sup, "lfd run", args.task == Task::Smoke).await?;
+    let result = async {
+        let files = match (&controller, &cache, args.task.learned()) {
+            (Controller::Policy(_), Some(dir), Some(task)) => {
+                Some(crate::pipeline::ensure_stages(&mut sup, task, dir, &args).await?)
+            }
+            _ => None,
+        };
+        let specs = specs(&args, &controller, files.as_ref());
+        sup.check_bins(&specs)?;
+        if let (Controller::Policy(c), Some(_)) = (&controller, &files) {
+            sup.line(&format!(
+                "lfd run: the controller is lfd-policy with {c} (the learned policy)"
+            ));
+        }
+        supervise(&mut sup, &args, &controller, &specs).await
+    }
+    .await;
+    Ok(sup.finish(result).await)
+}
+
+async fn supervise(
+    sup: &mut Supervisor,
+    args: &RunArgs,
+    controller: &Controller,
+    specs: &[Spec],
+) -> Result<(), Stop> {
+    for spec in specs {
+        let smoke_sim = args.task == Task::Smoke && spec.name == "sim";
+        sup.start(spec, smoke_sim, !smoke_sim).await?;
     }
     if args.task == Task::Smoke {
         return run_smoke(sup, args).await;
     }
     // Messages published before a subscriber is known are lost: start the first episode only
     // once every edge of the pipeline reports a matching subscriber.
-    let edges = required_edges(args.task);
-    sup.pump_until(
-        Some(start_timeout),
-        "the services to connect to each other",
-        |sup| {
-            edges.iter().all(|(service, key)| {
-                sup.health.get(*service).is_some_and(|h| {
-                    h.counters.get(&lfd_msg::health::matched_counter(key)) == Some(&1.0)
-                })
-            })
-        },
-    )
-    .await?;
+    let control = match controller {
+        Controller::Expert => "expert",
+        Controller::Policy(_) => "policy",
+    };
+    sup.wait_edges(&required_edges(args.task, control)).await?;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =

@@ -1,0 +1,429 @@
+//! The learning stages: `lfd calibrate`, `lfd demos record TASK`, `lfd train TASK`, and the
+//! stages `lfd run TASK --policy COMBO` runs first when the cache lacks their files.
+//!
+//! Each stage starts the services it needs (as `lfd run` does: process groups, logs,
+//! readiness), then `lfd-learner` with the stage's subcommand as the job, shows the job's
+//! progress from `learner/progress` (a progress bar on a terminal, plain lines otherwise),
+//! and stops the services when the learner exits. The files live in the cache directory
+//! (`--cache`, else `$LFD_CACHE_DIR`, else `$XDG_CACHE_HOME/lfd/pipeline`, else
+//! `~/.cache/lfd/pipeline`):
+//!
+//! | stage | services | writes |
+//! | --- | --- | --- |
+//! | calibrate | lfd-sim (peg-in-hole, lockstep), lfd-vision | `calibration.model` (and `calibration.dataset`) |
+//! | record | lfd-sim (lockstep), lfd-vision (peg-in-hole), lfd-expert | `{task}.dataset` |
+//! | train | - | `{task}.model` |
+//!
+//! `{task}` is `obstacle`, `peg_in_hole` or `wiping`.
+
+use crate::run::{self, RunArgs, Stop, SuperviseArgs, Supervisor};
+use anyhow::{Context, Result, anyhow};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// The stage files of one task in a cache directory.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StageFiles {
+    /// The directory.
+    pub dir: PathBuf,
+    /// `calibration.model` (peg-in-hole's camera model).
+    pub calibration: PathBuf,
+    /// `{task}.dataset`: the recorded demonstrations.
+    pub dataset: PathBuf,
+    /// `{task}.model`: the trained task model.
+    pub model: PathBuf,
+}
+
+impl StageFiles {
+    /// The files of `task` in `dir`.
+    pub fn new(dir: &Path, task: lfd_tasks::Task) -> Self {
+        StageFiles {
+            dir: dir.to_path_buf(),
+            calibration: dir.join("calibration.model"),
+            dataset: dir.join(format!("{}.dataset", task.name())),
+            model: dir.join(format!("{}.model", task.name())),
+        }
+    }
+}
+
+/// The cache directory: `explicit`, else `$LFD_CACHE_DIR`, else `$XDG_CACHE_HOME/lfd/pipeline`,
+/// else `$HOME/.cache/lfd/pipeline` (empty variables count as unset).
+pub fn cache_dir(explicit: Option<PathBuf>) -> Result<PathBuf> {
+    let var = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
+    if let Some(d) = explicit {
+        return Ok(d);
+    }
+    if let Some(d) = var("LFD_CACHE_DIR") {
+        return Ok(PathBuf::from(d));
+    }
+    if let Some(d) = var("XDG_CACHE_HOME") {
+        return Ok(PathBuf::from(d).join("lfd").join("pipeline"));
+    }
+    match var("HOME") {
+        Some(h) => Ok(PathBuf::from(h).join(".cache").join("lfd").join("pipeline")),
+        None => Err(anyhow!(
+            "no cache directory: set LFD_CACHE_DIR (or XDG_CACHE_HOME or HOME), or pass --cache"
+        )),
+    }
+}
+
+/// A learned task on the command line (`obstacle`, `peg-in-hole`, `wiping`).
+fn parse_task(s: &str) -> Result<lfd_tasks::Task, String> {
+    s.parse().map_err(|e: lfd_tasks::TaskError| e.to_string())
+}
+
+/// The run task (scene and service names) of a learned task.
+fn run_task(task: lfd_tasks::Task) -> run::Task {
+    match task {
+        lfd_tasks::Task::Obstacle => run::Task::Obstacle,
+        lfd_tasks::Task::PegInHole => run::Task::PegInHole,
+        lfd_tasks::Task::Wiping => run::Task::Wiping,
+    }
+}
+
+/// The cache directory flag.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CacheArg {
+    /// The stage files' directory (default: `$LFD_CACHE_DIR`, else
+    /// `$XDG_CACHE_HOME/lfd/pipeline`, else `~/.cache/lfd/pipeline`).
+    #[arg(long, value_name = "DIR")]
+    pub cache: Option<PathBuf>,
+}
+
+/// Arguments of `lfd calibrate`.
+#[derive(Debug, clap::Args)]
+pub struct CalibrateArgs {
+    /// Seed of the random motion.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Length of the random motion (seconds of simulated time; default: the learner's, 10).
+    #[arg(long, value_name = "SECS")]
+    pub duration_secs: Option<f64>,
+    #[command(flatten)]
+    pub cache: CacheArg,
+    #[command(flatten)]
+    pub sup: SuperviseArgs,
+}
+
+/// `lfd demos` subcommands.
+#[derive(Debug, clap::Subcommand)]
+pub enum DemosCommand {
+    /// Record demonstrations of the scripted expert into the cache (`{task}.dataset`).
+    Record(RecordArgs),
+}
+
+/// Arguments of `lfd demos record`.
+#[derive(Debug, clap::Args)]
+pub struct RecordArgs {
+    /// The task: obstacle, peg-in-hole or wiping.
+    #[arg(value_parser = parse_task)]
+    pub task: lfd_tasks::Task,
+    /// How many demonstrations (default: the learner's, obstacle 13, peg-in-hole 19, wiping 8).
+    #[arg(long, value_name = "N")]
+    pub demos: Option<u64>,
+    /// Seed of the first demonstration.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    #[command(flatten)]
+    pub cache: CacheArg,
+    #[command(flatten)]
+    pub sup: SuperviseArgs,
+}
+
+/// Arguments of `lfd train`.
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// The task: obstacle, peg-in-hole or wiping.
+    #[arg(value_parser = parse_task)]
+    pub task: lfd_tasks::Task,
+    /// A recipe file (TOML; default: the task's recipe).
+    #[arg(long, value_name = "FILE")]
+    pub recipe: Option<PathBuf>,
+    #[command(flatten)]
+    pub cache: CacheArg,
+    #[command(flatten)]
+    pub sup: SuperviseArgs,
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
+fn create_dir(dir: &Path) -> Result<(), Stop> {
+    std::fs::create_dir_all(dir)
+        .with_context(|| format!("creating the cache directory {}", dir.display()))
+        .map_err(Stop::Error)
+}
+
+/// Errors unless the learner wrote `path`.
+fn written(path: &Path) -> Result<(), Stop> {
+    if path.exists() {
+        Ok(())
+    } else {
+        Err(Stop::Error(anyhow!(
+            "lfd-learner exited with success but {} does not exist",
+            path.display()
+        )))
+    }
+}
+
+/// The learner with `args` (its subcommand and flags).
+fn learner_spec(args: Vec<String>) -> run::Spec {
+    run::Spec {
+        name: "learner",
+        bin: "lfd-learner",
+        args,
+    }
+}
+
+/// Calibration: lfd-sim (peg-in-hole, lockstep), lfd-vision, `lfd-learner calibrate`.
+async fn calibrate_stage(
+    sup: &mut Supervisor,
+    dir: &Path,
+    seed: u64,
+    duration_secs: Option<f64>,
+) -> Result<(), Stop> {
+    create_dir(dir)?;
+    let mut args = vec![
+        "calibrate".to_owned(),
+        "--dir".to_owned(),
+        dir.display().to_string(),
+        "--seed".to_owned(),
+        seed.to_string(),
+    ];
+    if let Some(d) = duration_secs {
+        args.extend(["--duration-secs".to_owned(), d.to_string()]);
+    }
+    let learner = learner_spec(args);
+    let services = [run::vision_spec(), run::sim_spec("peg-in-hole", false)];
+    sup.check_bins(&services)?;
+    sup.check_bins(std::slice::from_ref(&learner))?;
+    for s in &services {
+        sup.start(s, false, true).await?;
+    }
+    sup.wait_edges(&[("sim", "camera/cam1/frame"), ("sim", "camera/cam2/frame")])
+        .await?;
+    sup.job(&learner, "calibrate").await?;
+    sup.end_stage().await;
+    let path = StageFiles::new(dir, lfd_tasks::Task::PegInHole).calibration;
+    written(&path)?;
+    let text = format!(
+        "{}: calibration model written to {}",
+        sup.who,
+        path.display()
+    );
+    sup.line(&text);
+    Ok(())
+}
+
+/// Recording: lfd-sim (lockstep), lfd-vision (peg-in-hole), lfd-expert, `lfd-learner record`.
+async fn record_stage(
+    sup: &mut Supervisor,
+    task: lfd_tasks::Task,
+    dir: &Path,
+    demos: Option<u64>,
+    seed: Option<u64>,
+) -> Result<(), Stop> {
+    create_dir(dir)?;
+    let rt = run_task(task);
+    let mut args = vec![
+        "record".to_owned(),
+        "--task".to_owned(),
+        rt.name().to_owned(),
+        "--dir".to_owned(),
+        dir.display().to_string(),
+    ];
+    if let Some(n) = demos {
+        args.extend(["--demos".to_owned(), n.to_string()]);
+    }
+    if let Some(s) = seed {
+        args.extend(["--seed".to_owned(), s.to_string()]);
+    }
+    let learner = learner_spec(args);
+    let mut services = Vec::new();
+    if rt == run::Task::PegInHole {
+        services.push(run::vision_spec());
+    }
+    services.extend([run::expert_spec(rt), run::sim_spec(rt.name(), false)]);
+    sup.check_bins(&services)?;
+    sup.check_bins(std::slice::from_ref(&learner))?;
+    for s in &services {
+        sup.start(s, false, true).await?;
+    }
+    sup.wait_edges(&run::required_edges(rt, "expert")).await?;
+    sup.job(&learner, "record").await?;
+    sup.end_stage().await;
+    let path = StageFiles::new(dir, task).dataset;
+    written(&path)?;
+    let text = format!("{}: demonstrations written to {}", sup.who, path.display());
+    sup.line(&text);
+    Ok(())
+}
+
+/// Errors naming the dataset and the command that records it when it is missing.
+fn check_dataset(task: lfd_tasks::Task, dir: &Path) -> Result<()> {
+    let path = StageFiles::new(dir, task).dataset;
+    if path.exists() {
+        return Ok(());
+    }
+    Err(anyhow!(
+        "no demonstrations to train on: {} does not exist; record them first with `lfd demos \
+         record {}{}`",
+        path.display(),
+        run_task(task).name(),
+        if dir == cache_dir(None).unwrap_or_default() {
+            String::new()
+        } else {
+            format!(" --cache {}", dir.display())
+        }
+    ))
+}
+
+/// Training: `lfd-learner train` on the cached dataset.
+async fn train_stage(
+    sup: &mut Supervisor,
+    task: lfd_tasks::Task,
+    dir: &Path,
+    recipe: Option<&Path>,
+) -> Result<(), Stop> {
+    check_dataset(task, dir)?;
+    let mut args = vec![
+        "train".to_owned(),
+        "--task".to_owned(),
+        run_task(task).name().to_owned(),
+        "--dir".to_owned(),
+        dir.display().to_string(),
+    ];
+    if let Some(r) = recipe {
+        args.extend(["--recipe".to_owned(), r.display().to_string()]);
+    }
+    let learner = learner_spec(args);
+    sup.check_bins(std::slice::from_ref(&learner))?;
+    sup.job(&learner, "train").await?;
+    sup.end_stage().await;
+    let path = StageFiles::new(dir, task).model;
+    written(&path)?;
+    let text = format!("{}: model written to {}", sup.who, path.display());
+    sup.line(&text);
+    Ok(())
+}
+
+/// `lfd calibrate`.
+pub fn calibrate(args: CalibrateArgs) -> Result<ExitCode> {
+    let dir = cache_dir(args.cache.cache)?;
+    runtime()?.block_on(async {
+        let mut sup = Supervisor::open(&args.sup, "lfd calibrate", false).await?;
+        let result = calibrate_stage(&mut sup, &dir, args.seed, args.duration_secs).await;
+        Ok(sup.finish(result).await)
+    })
+}
+
+/// `lfd demos record`.
+pub fn record(args: RecordArgs) -> Result<ExitCode> {
+    let dir = cache_dir(args.cache.cache)?;
+    runtime()?.block_on(async {
+        let mut sup = Supervisor::open(&args.sup, "lfd demos record", false).await?;
+        let result = record_stage(&mut sup, args.task, &dir, args.demos, Some(args.seed)).await;
+        Ok(sup.finish(result).await)
+    })
+}
+
+/// `lfd train`.
+pub fn train(args: TrainArgs) -> Result<ExitCode> {
+    let dir = cache_dir(args.cache.cache)?;
+    // Before anything starts: the dataset must be there.
+    check_dataset(args.task, &dir)?;
+    runtime()?.block_on(async {
+        let mut sup = Supervisor::open(&args.sup, "lfd train", false).await?;
+        let result = train_stage(&mut sup, args.task, &dir, args.recipe.as_deref()).await;
+        Ok(sup.finish(result).await)
+    })
+}
+
+fn modified(path: &Path) -> Option<std::time::SystemTime> {
+    std::fs::metadata(path).and_then(|m| m.modified()).ok()
+}
+
+/// The stages `lfd run TASK --policy COMBO` needs first: each whose file the cache lacks (or
+/// every one with `--retrain`; training also when the dataset is newer than the model); the
+/// files for the policy server.
+pub(crate) async fn ensure_stages(
+    sup: &mut Supervisor,
+    task: lfd_tasks::Task,
+    dir: &Path,
+    args: &RunArgs,
+) -> Result<StageFiles, Stop> {
+    let files = StageFiles::new(dir, task);
+    let who = sup.who.clone();
+    if task == lfd_tasks::Task::PegInHole {
+        if args.retrain || !files.calibration.exists() {
+            sup.line(&format!(
+                "{who}: stage calibrate ({}): {}",
+                files.calibration.display(),
+                if args.retrain {
+                    "--retrain"
+                } else {
+                    "not in the cache"
+                }
+            ));
+            sup.log_tag = "calibrate-".into();
+            calibrate_stage(sup, dir, 1, None).await?;
+        } else {
+            sup.line(&format!(
+                "{who}: using the cached calibration model {} (--retrain to redo it)",
+                files.calibration.display()
+            ));
+        }
+    }
+    let recorded = if args.retrain || !files.dataset.exists() {
+        sup.line(&format!(
+            "{who}: stage record ({}): {}",
+            files.dataset.display(),
+            if args.retrain {
+                "--retrain"
+            } else {
+                "not in the cache"
+            }
+        ));
+        sup.log_tag = "record-".into();
+        record_stage(sup, task, dir, args.demos, None).await?;
+        true
+    } else {
+        sup.line(&format!(
+            "{who}: using the cached demonstrations {} (--retrain to record them again)",
+            files.dataset.display()
+        ));
+        false
+    };
+    let stale = matches!(
+        (modified(&files.dataset), modified(&files.model)),
+        (Some(d), Some(m)) if d > m
+    );
+    if args.retrain || recorded || stale || !files.model.exists() {
+        let why = if args.retrain {
+            "--retrain"
+        } else if recorded {
+            "new demonstrations"
+        } else if stale {
+            "the demonstrations are newer than the model"
+        } else {
+            "not in the cache"
+        };
+        sup.line(&format!(
+            "{who}: stage train ({}): {why}",
+            files.model.display()
+        ));
+        sup.log_tag = "train-".into();
+        train_stage(sup, task, dir, args.recipe.as_deref()).await?;
+    } else {
+        sup.line(&format!(
+            "{who}: using the cached model {} (--retrain to train again)",
+            files.model.display()
+        ));
+    }
+    Ok(files)
+}
