@@ -398,6 +398,9 @@ pub struct CalibrationModel {
     pub recipe: FitRecipe,
     /// Samples it was fitted on.
     pub n_samples: usize,
+    /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
+    #[serde(default)]
+    pub version: u64,
 }
 
 impl CalibrationModel {
@@ -472,6 +475,9 @@ pub struct TaskModel {
     /// conservative policy's model). Absent in files of the other tasks.
     #[serde(default)]
     pub wiping_dynamics: Option<PointMassFit>,
+    /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
+    #[serde(default)]
+    pub version: u64,
 }
 
 impl TaskModel {
