@@ -10,10 +10,25 @@
 //!   ([`tip_down_rotation`]), by inverse kinematics from [`Q_HOME_RAD`], not touching anything.
 //!
 //! [`crate::panda::PandaSim::reset`] uses it when no posture is given.
+//!
+//! [`demonstration_start_posture`] gives the start of the scripted demonstrator's
+//! demonstration number `index` of a dataset (what `lfd-learner record` asks the simulator
+//! for), as [`crate::demos`] draws them:
+//!
+//! - peg-in-hole: every fifth (`index % 5 == 4`) partial, the tip 4.5-7.5 cm above the rim
+//!   within 3 cm of its axis; the others in [`StartRegion::peg_in_hole`]; tilt at most 0.02 rad;
+//! - obstacle navigation: 0-7 in [`StartRegion::obstacle_far`] ([`crate::demos::obstacle::N_FAR`]),
+//!   8 and above in [`StartRegion::obstacle_local`];
+//! - wiping: 0 the cyclic start (3-5 cm above the circle's point at angle 0), the others
+//!   recovery starts (as [`start_posture`]).
+//!
+//! Each `(seed, index)` draws from its own ChaCha8 stream (`seed`, stream `index`), so a
+//! demonstration's start does not depend on the others'.
 
 use crate::SimError;
 use crate::panda::{N_JOINTS, PandaSim, Q_HOME_RAD, ik};
 use crate::postures::{PostureSampler, StartRegion, tip_down_rotation};
+use crate::outcome::WipingCriteria;
 use crate::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -37,6 +52,72 @@ pub fn start_posture(scene: Scene, seed: u64) -> Result<[f64; N_JOINTS], SimErro
                 .q_rad)
         }
         Scene::Wiping => wiping_start(seed),
+        other => Err(SimError::NoArm(other.name())),
+    }
+}
+
+/// Peg-in-hole demonstrations: the largest tilt of the peg from the vertical at the start (rad).
+pub const DEMO_PEG_TILT_MAX_RAD: f64 = 0.02;
+/// Wiping: the cyclic demonstration's start height above the board (metres).
+pub const CYCLIC_START_HEIGHT_METRES: std::ops::Range<f64> = 0.03..0.05;
+
+/// The start posture (radians) of the scripted demonstrator's demonstration `index` (from 0)
+/// of `scene`, drawn from `seed` (see the module docs); deterministic in `(seed, index)`.
+pub fn demonstration_start_posture(
+    scene: Scene,
+    seed: u64,
+    index: u32,
+) -> Result<[f64; N_JOINTS], SimError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream(u64::from(index));
+    match scene {
+        Scene::PegInHole => {
+            let sampler = PostureSampler::peg_in_hole(rng.random())?;
+            let rim = sampler.rim_metres().expect("peg-in-hole sampler has a rim");
+            let mut region = StartRegion::peg_in_hole(rim);
+            region.tilt_max_rad = DEMO_PEG_TILT_MAX_RAD;
+            if index % 5 == 4 {
+                region.centre_metres[2] = rim[2] + 0.06;
+                region.half_extent_metres = [0.03, 0.03, 0.015];
+            }
+            Ok(sampler.with_region(region).sample()?.q_rad)
+        }
+        Scene::ObstacleNavigation => {
+            let region = if (index as usize) < crate::demos::obstacle::N_FAR {
+                StartRegion::obstacle_far()
+            } else {
+                StartRegion::obstacle_local()
+            };
+            Ok(PostureSampler::obstacle(region, rng.random())?
+                .sample()?
+                .q_rad)
+        }
+        Scene::Wiping if index == 0 => {
+            let c = WipingCriteria::default();
+            let [cx, cy] = c.centre_xy_metres;
+            let z = BOARD_SURFACE_Z_METRES + rng.random_range(CYCLIC_START_HEIGHT_METRES);
+            let tip = Vector3::new(cx + c.radius_metres, cy, z);
+            let target = Isometry3::from_parts(Translation3::from(tip), tip_down_rotation());
+            let q = ik::solve(&target, &Q_HOME_RAD).ok_or_else(|| SimError::NoPosture {
+                task: "wiping",
+                attempts: 1,
+                last_reason: format!("no IK solution for the cyclic start {tip:?}"),
+            })?;
+            let mut sim = PandaSim::new(Scene::Wiping, 0)?;
+            sim.set_posture(&q)?;
+            match sim.arm_contacts().first() {
+                Some(contact) => Err(SimError::NoPosture {
+                    task: "wiping",
+                    attempts: 1,
+                    last_reason: format!(
+                        "the cyclic start touches the scene (geoms {:?})",
+                        contact.geoms
+                    ),
+                }),
+                None => Ok(q),
+            }
+        }
+        Scene::Wiping => wiping_start(rng.random()),
         other => Err(SimError::NoArm(other.name())),
     }
 }

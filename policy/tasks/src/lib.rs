@@ -298,6 +298,9 @@ pub struct CalibrationModel {
     pub recipe: FitRecipe,
     /// Samples it was fitted on.
     pub n_samples: usize,
+    /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
+    #[serde(default)]
+    pub version: u64,
 }
 
 impl CalibrationModel {
@@ -370,6 +373,9 @@ pub struct TaskModel {
     /// Names of the datasets it was trained on, with their demonstration counts and pixel
     /// sources (provenance).
     pub trained_on: Vec<String>,
+    /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
+    #[serde(default)]
+    pub version: u64,
 }
 
 impl TaskModel {

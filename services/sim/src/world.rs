@@ -693,6 +693,27 @@ impl World {
         let running = self.running();
         match req.action {
             EpisodeAction::Reset => {
+                // The start first: a refused reset leaves the running episode alone.
+                let seed = req.seed.unwrap_or(0);
+                let posture = match (req.posture_rad, req.demonstration) {
+                    (Some(_), Some(_)) => {
+                        return Err(
+                            "reset with both `posture_rad` and `demonstration`: give one".into(),
+                        );
+                    }
+                    (Some(q), None) => Some(q),
+                    (None, Some(index)) => Some(
+                        robot_sim::episodes::demonstration_start_posture(
+                            self.cfg.scene,
+                            seed,
+                            index,
+                        )
+                        .map_err(|e| {
+                            format!("no start for demonstration {index} (seed {seed}): {e}")
+                        })?,
+                    ),
+                    (None, None) => None,
+                };
                 if running {
                     self.end_episode(Verdict {
                         class: OutcomeClass::Aborted,
@@ -700,11 +721,10 @@ impl World {
                     })
                     .map_err(|e| e.to_string())?;
                 }
-                let seed = req.seed.unwrap_or(0);
                 let resume_ns =
                     self.sim_time_ns() + (self.cfg.control_period_secs * 1e9).round() as u64;
                 self.sim
-                    .reset(seed, req.posture_rad)
+                    .reset(seed, posture)
                     .map_err(|e| format!("reset failed: {e}"))?;
                 let mujoco_ns = (self.sim.data().time() * 1e9).round() as u64;
                 self.time_offset_ns = resume_ns.saturating_sub(mujoco_ns);
