@@ -26,9 +26,9 @@
 //! demonstration's start does not depend on the others'.
 
 use crate::SimError;
+use crate::outcome::WipingCriteria;
 use crate::panda::{N_JOINTS, PandaSim, Q_HOME_RAD, ik};
 use crate::postures::{PostureSampler, StartRegion, tip_down_rotation};
-use crate::outcome::WipingCriteria;
 use crate::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};

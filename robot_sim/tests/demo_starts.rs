@@ -42,12 +42,21 @@ fn peg_demonstrations_start_in_the_region_or_above_the_rim_every_fifth() {
     for index in 0..10 {
         let q = demonstration_start_posture(Scene::PegInHole, 3, index).unwrap();
         let (tip, tilt) = tip_and_tilt(&mut sim, &q);
-        assert!(tilt <= DEMO_PEG_TILT_MAX_RAD + 1e-3, "index {index}: tilt {tilt}");
+        assert!(
+            tilt <= DEMO_PEG_TILT_MAX_RAD + 1e-3,
+            "index {index}: tilt {tilt}"
+        );
         if index % 5 == 4 {
             let above = tip[2] - rim[2];
-            assert!((0.045 - 1e-3..=0.075 + 1e-3).contains(&above), "index {index}: {above}");
+            assert!(
+                (0.045 - 1e-3..=0.075 + 1e-3).contains(&above),
+                "index {index}: {above}"
+            );
             let off_axis = ((tip[0] - rim[0]).powi(2) + (tip[1] - rim[1]).powi(2)).sqrt();
-            assert!(off_axis <= 0.03 * 2f64.sqrt() + 1e-3, "index {index}: {off_axis}");
+            assert!(
+                off_axis <= 0.03 * 2f64.sqrt() + 1e-3,
+                "index {index}: {off_axis}"
+            );
         } else {
             assert!(region.contains(&tip, 1e-3), "index {index}: {tip:?}");
         }
@@ -76,7 +85,10 @@ fn wiping_demonstrations_start_cyclic_then_recovering() {
     let [cx, cy] = BOARD_CENTRE_XY_METRES;
     let q = demonstration_start_posture(Scene::Wiping, 9, 0).unwrap();
     let (tip, tilt) = tip_and_tilt(&mut sim, &q);
-    assert!((tip[0] - (cx + 0.08)).abs() < 2e-3 && (tip[1] - cy).abs() < 2e-3, "{tip:?}");
+    assert!(
+        (tip[0] - (cx + 0.08)).abs() < 2e-3 && (tip[1] - cy).abs() < 2e-3,
+        "{tip:?}"
+    );
     let above = tip[2] - BOARD_SURFACE_Z_METRES;
     assert!((0.03 - 2e-3..=0.05 + 2e-3).contains(&above), "{above}");
     assert!(tilt < 0.01, "{tilt}");
@@ -86,6 +98,9 @@ fn wiping_demonstrations_start_cyclic_then_recovering() {
         let d = ((tip[0] - cx).powi(2) + (tip[1] - cy).powi(2)).sqrt();
         let above = tip[2] - BOARD_SURFACE_Z_METRES;
         assert!(d <= 0.15 + 2e-3, "index {index}: {d}");
-        assert!((0.05 - 2e-3..=0.12 + 2e-3).contains(&above), "index {index}: {above}");
+        assert!(
+            (0.05 - 2e-3..=0.12 + 2e-3).contains(&above),
+            "index {index}: {above}"
+        );
     }
 }
