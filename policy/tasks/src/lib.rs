@@ -16,17 +16,113 @@
 //! - [`Controller`]: the fused policy of one task and combination, stepped once per robot
 //!   state with an [`Observation`]; it keeps the episode's time and re-linearises the
 //!   peg-in-hole dynamics at every step.
+//!
+//! The experts per task: obstacle `im` (BGMM conditional), `cs` (`ConservativePolicy` on the
+//! marginal over `q`, `A = I`, `B = dt I`), `gmr` (EM GMM + GMR); peg-in-hole `im`, `cs` (in
+//! pixel space with `B = dt J(x_ee)`, discounted, see `pixel`), `oc` (final-state LQT re-solved
+//! over the remaining horizon at every step, closed form); wiping `im`, `cs` (on the
+//! point-mass dynamics fitted by least squares, [`PointMassFit`]).
+//!
+//! ## Recipes and evidence
+//!
+//! Defaults ([`Recipe::default_for`]), all with the Dirichlet-process weight prior, `alpha0 = 1`,
+//! `nu0 = d + 2`, `reg_covar = 1e-6`, seed 1, the covariance prior `T0 = cov_prior_scale` times the
+//! data's covariance and the mean prior the data's mean:
+//!
+//! | task | K | kappa0 | cov prior scale | calibration |
+//! |---|---|---|---|---|
+//! | obstacle | 15 | 0.01 | 0.01 | - |
+//! | peg-in-hole | 8 | 0.01 | 0.01 | K = 1, kappa0 0.01, scale 0.01 |
+//! | wiping | 10 | 0.01 | 0.01 | - |
+//!
+//! Controller constants: the conservative expert's `R` is [`CS_CONTROL_COST_SCALE`] times the
+//! model's `control_cost` (the inverse covariance of the demonstrated commands, i.e. the
+//! commands' negative log-likelihood as in paper Sec. V-B), the OC expert's
+//! [`OC_CONTROL_COST_SCALE`] times it; the pixel-space conservative policy has the discount
+//! [`PIXEL_CS_DISCOUNT`] = 0.99 and its precision is scaled by [`PEG_CS_PRECISION_SCALE`] = 0.1
+//! before the fusion ([`Controller::set_precision_scale`]).
+//!
+//! Held-out evidence (example `recipe_eval`, obstacle demonstrations of data seed 7, 3 folds of
+//! leave-some-demonstrations-out, mean log-density per held-out sample):
+//!
+//! | K | kappa0 | cov prior scale | log p(u given x) | log p(x, u) |
+//! |---|---|---|---|---|
+//! | 5 | 1 | 1 (defaults) | 11.61 | 14.53 |
+//! | 10 | 1 | 1 | 11.47 | 13.71 |
+//! | 10 | 0.01 | 0.01 | 11.21 | 11.97 |
+//! | 20 | 1 | 1 | 11.44 | 13.41 |
+//! | 20 | 0.01 | 0.01 | 11.89 | 12.52 |
+//! | 20 | 0.001 | 0.001 | 11.91 | 11.79 |
+//!
+//! The small priors help the conditional (the policy) only with enough components; the joint
+//! density prefers the defaults. The differences are small, and the closed-loop obstacle results
+//! did not depend on them (below).
+//!
+//! Closed-loop choices (example `closed_loop`, models trained on data seed 0, chosen on episode
+//! seeds 100-105): the peg conservative expert at full precision holds the peg above the hole at
+//! the via-point, where the demonstrations slow down and the state density peaks (im+cs 0/5, all
+//! timed out 2-7 cm above the rim, on the axis); with precision scale 0.1: 4/6, im+cs+oc 6/6;
+//! 0.01: 5/6 and 5/6. 0.1 was kept.
+//!
+//! Results on the report seeds 1000-1009 (peg, obstacle) and 1000-1004 (wiping), data seed 0:
+//!
+//! | task | combination | success | notes |
+//! |---|---|---|---|
+//! | peg-in-hole | im | 7/10 | 4 without touching |
+//! | peg-in-hole | im+oc | 8/10 | 4 without touching |
+//! | peg-in-hole | im+cs | 8/10 | 7 without touching |
+//! | peg-in-hole | **im+cs+oc** | **8/10** | 5 without touching; target was >= 9/10: not met |
+//! | peg-in-hole | oc | 2/10 | straight line, hits the receptacle |
+//! | obstacle | im+cs | 0/10 | peak joint speed 0.34 rad/s; target >= 9/10: **not met** |
+//! | obstacle | im | 0/10 | peak 0.77 rad/s |
+//! | obstacle | cs | 0/10 | peak 0.42 rad/s |
+//! | obstacle | gmr | 1/10 | peak 2.66 rad/s (about 8x im+cs), collides within about a second |
+//! | wiping | im | 0/5 wiped | mean normal force 5.36 N (demonstrated 9.94 N); flails (peak command 190 N) |
+//! | wiping | cs | 0/5 | 0.00 N (never presses, as in the paper) |
+//! | wiping | im+cs | 0/5 | 1.41 N: **not** closer to the demonstrated force than im; target not met |
+//!
+//! The obstacle failures are collisions with the pillars (`obstacle1`) within 2-3 s when cs pulls
+//! straight to the nearest demonstrated joint states, or self-collisions / time-outs after im
+//! drifts; the evaluation starts are 0.26-0.45 rad (nearest demonstrated sample) from the 8 far
+//! demonstrations. Tried: K in {5, 20, 30}, kappa0 and cov prior scale in {1, 0.01, 0.001}, the cs
+//! control cost scale in {0.01, 0.1, 1, 10}: at most 1/4 on the tuning seeds.
+//!
+//! Pixel Jacobian: relative Frobenius error of `CalibrationModel::jacobian` against the cameras'
+//! projection Jacobian (central differences of `CameraModel::project` of the peg's point) at 10
+//! start-region postures: mean 0.108, worst 0.143 (test tolerance 0.15). The calibration motion
+//! covers a few centimetres; the start region 20 x 20 x 13 cm, so most of the error is
+//! extrapolation of the single linear component (perspective).
+//!
+//! Step time (bench `step`, in closed-loop episodes, this 2-core shared machine): obstacle im+cs
+//! p50 12 us, p99 57 us; peg im+cs+oc (re-linearisation, the discounted cs with `set_dynamics`,
+//! the OC re-solve) p50 29 us, p99 197 us; wiping im+cs p50 47 us, p99 4.2 ms (the 6-D doubling
+//! with the fitted dynamics; the max of every task is about 12 ms, scheduling on the loaded
+//! machine).
+//!
+//! Wiping dynamics fit (data seed 0, [`PointMassFit`]): mass 6.9 / 4.9 / 5.0 kg, damping 42.8 /
+//! 40.5 / 12.1 N s/m (x / y / z; the board's friction is absorbed into the x-y damping), RMS
+//! residual 0.21 / 0.10 / 0.10 m/s² against accelerations of RMS 0.26 / 0.16 / 0.15 m/s² (3371,
+//! 3371 and 513 samples: z only off the board): a crude model, especially along x.
 
+mod controller;
 mod error;
+mod model;
+mod pixel;
+mod recipe;
+mod wiping;
 
+pub use controller::Controller;
+pub use controller::{CS_CONTROL_COST_SCALE, PEG_CS_PRECISION_SCALE, default_precision_scale};
 pub use error::{Result, TaskError};
+pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
+pub use wiping::PointMassFit;
 
 use std::fmt;
 use std::path::Path;
 use std::str::FromStr;
 
-use lfd_data::Dataset;
-use nalgebra::{DMatrix, DVector};
+use lfd_data::{Dataset, FileKind};
+use nalgebra::DMatrix;
 use policy::{BayesianGmm, Gaussian, Gmm};
 use serde::{Deserialize, Serialize};
 
@@ -268,8 +364,7 @@ pub struct Recipe {
 impl Recipe {
     /// The recipe of `task` (the values and the evidence are in the docs of each task).
     pub fn default_for(task: Task) -> Self {
-        let _ = task;
-        unimplemented!("filled in by the task recipes")
+        recipe::default_for(task)
     }
 }
 
@@ -287,12 +382,17 @@ pub struct Progress {
 }
 
 /// The peg-in-hole camera model: a BGMM of `p(x_ee, p1, p2)` (7-D: tip position in metres,
-/// then the peg's pixel displacement `[du1, dv1, du2, dv2]`), fitted on random motion, whose
-/// conditional mean `E[p | x_ee]` gives the pixel Jacobian `J(x_ee) = dE[p | x_ee]/dx_ee`
-/// (4x3, px per metre).
+/// then the peg's absolute pixel position `[u1, v1, u2, v2]` in the two cameras), fitted on
+/// random motion (`robot_sim::demos::peg::jacobian_motion`), whose conditional mean
+/// `E[p | x_ee]` gives the pixel Jacobian `J(x_ee) = dE[p | x_ee]/dx_ee` (4x3, px per metre).
+///
+/// While the hole stands still, the Jacobian of the peg's absolute pixels is also that of the
+/// task state, the displacement `[du1, dv1, du2, dv2]` = peg minus hole: the hole's pixels do
+/// not depend on `x_ee`. With the orientation held, the peg's tracked point moves one to one
+/// with the tip, so `J` is the cameras' projection Jacobian at the peg's point.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CalibrationModel {
-    /// The fitted BGMM over `[x, y, z, du1, dv1, du2, dv2]`.
+    /// The fitted BGMM over `[x, y, z, u1, v1, u2, v2]`.
     pub bgmm: BayesianGmm,
     /// The recipe it was fitted with.
     pub recipe: FitRecipe,
@@ -304,50 +404,48 @@ pub struct CalibrationModel {
 }
 
 impl CalibrationModel {
-    /// Fits the model on a dataset whose states are `[x, y, z, du1, dv1, du2, dv2]` (commands
+    /// Fits the model on a dataset whose states are `[x, y, z, u1, v1, u2, v2]` (commands
     /// ignored); samples with a non-finite value are skipped.
     pub fn fit(
         dataset: &Dataset,
         recipe: &FitRecipe,
         progress: &mut dyn FnMut(&Progress),
     ) -> Result<Self> {
-        let _ = (dataset, recipe, progress);
-        unimplemented!("filled in by the task recipes")
+        model::fit_calibration(dataset, recipe, progress)
     }
 
     /// `E[p | x_ee]` (4, px).
     pub fn predict_pixels(&self, x_ee: &[f64; 3]) -> Result<[f64; 4]> {
-        let _ = x_ee;
-        unimplemented!("filled in by the task recipes")
+        let (p, _) = model::calibration_at(&self.bgmm, x_ee)?;
+        Ok(p)
     }
 
     /// The pixel Jacobian `dE[p | x_ee]/dx_ee` at `x_ee` (4x3, px/m).
     pub fn jacobian(&self, x_ee: &[f64; 3]) -> Result<DMatrix<f64>> {
-        let _ = x_ee;
-        unimplemented!("filled in by the task recipes")
+        let (_, j) = model::calibration_at(&self.bgmm, x_ee)?;
+        Ok(j)
     }
 
     /// Writes the model through `lfd_data`'s codec, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::write_atomic(path, &self.to_bytes()?)?)
     }
 
     /// Reads a model written by [`CalibrationModel::save`]; errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Self::from_bytes(&lfd_data::read_file(path)?, &path.display().to_string())
     }
 
     /// The file bytes [`CalibrationModel::save`] writes (for publishing on the bus).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::encode_file(FileKind::CalibrationModel, self))
     }
 
     /// Decodes [`CalibrationModel::to_bytes`]; `name` goes into errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
-        let _ = (bytes, name);
-        unimplemented!("filled in by the task recipes")
+        let m: Self = lfd_data::decode_file(FileKind::CalibrationModel, bytes, name)?;
+        model::check_calibration(&m, name)?;
+        Ok(m)
     }
 }
 
@@ -373,6 +471,10 @@ pub struct TaskModel {
     /// Names of the datasets it was trained on, with their demonstration counts and pixel
     /// sources (provenance).
     pub trained_on: Vec<String>,
+    /// Wiping: the point-mass dynamics of the tip fitted on the demonstrations (the
+    /// conservative policy's model). Absent in files of the other tasks.
+    #[serde(default)]
+    pub wiping_dynamics: Option<PointMassFit>,
     /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
     #[serde(default)]
     pub version: u64,
@@ -381,25 +483,24 @@ pub struct TaskModel {
 impl TaskModel {
     /// Writes the model through `lfd_data`'s codec, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::write_atomic(path, &self.to_bytes()?)?)
     }
 
     /// Reads a model written by [`TaskModel::save`]; errors name the file.
     pub fn load(path: &Path) -> Result<Self> {
-        let _ = path;
-        unimplemented!("filled in by the task recipes")
+        Self::from_bytes(&lfd_data::read_file(path)?, &path.display().to_string())
     }
 
     /// The file bytes [`TaskModel::save`] writes (for publishing on the bus).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        unimplemented!("filled in by the task recipes")
+        Ok(lfd_data::encode_file(FileKind::TaskModel, self))
     }
 
     /// Decodes [`TaskModel::to_bytes`]; `name` goes into errors.
     pub fn from_bytes(bytes: &[u8], name: &str) -> Result<Self> {
-        let _ = (bytes, name);
-        unimplemented!("filled in by the task recipes")
+        let m: Self = lfd_data::decode_file(FileKind::TaskModel, bytes, name)?;
+        model::check_task_model(&m, name)?;
+        Ok(m)
     }
 }
 
@@ -410,8 +511,7 @@ pub fn train(
     recipe: &Recipe,
     progress: &mut dyn FnMut(&Progress),
 ) -> Result<TaskModel> {
-    let _ = (datasets, recipe, progress);
-    unimplemented!("filled in by the task recipes")
+    model::train(datasets, recipe, progress)
 }
 
 /// What the controller sees at one control step: the robot's state as a driver reports it,
@@ -437,60 +537,4 @@ pub struct Step {
     pub fused: Gaussian,
     /// Each expert's Gaussian, in the combination's order.
     pub experts: Vec<(ExpertKind, Gaussian)>,
-}
-
-/// The fused policy of one task and combination. Not `Clone`: one per control loop.
-#[derive(Debug)]
-pub struct Controller {
-    _private: (),
-}
-
-impl Controller {
-    /// Builds the experts of `combination` from `model` (and, for peg-in-hole, `calibration`,
-    /// which is required). Errors: an expert the task cannot fuse, a missing calibration, a
-    /// degenerate model.
-    pub fn new(
-        model: &TaskModel,
-        calibration: Option<&CalibrationModel>,
-        combination: &Combination,
-    ) -> Result<Self> {
-        let _ = (model, calibration, combination);
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The task.
-    pub fn task(&self) -> Task {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The combination in use.
-    pub fn combination(&self) -> &Combination {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// Switches to another combination of the same models (takes effect at the next step).
-    pub fn set_combination(&mut self, combination: &Combination) -> Result<()> {
-        let _ = combination;
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// Starts a new episode (the OC policy's time restarts at 0).
-    pub fn reset(&mut self) {
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// The task state x of an observation (`None` when it has none: peg-in-hole without
-    /// pixels).
-    pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {
-        let _ = obs;
-        unimplemented!("filled in by the task recipes")
-    }
-
-    /// One control step: the fused command distribution and each expert's. Errors: no task
-    /// state (peg-in-hole without pixels), a non-finite value, a numerical failure; the caller
-    /// then sends the safe command.
-    pub fn step(&mut self, obs: &Observation) -> Result<Step> {
-        let _ = obs;
-        unimplemented!("filled in by the task recipes")
-    }
 }
