@@ -220,6 +220,7 @@ pub(crate) fn train(
             })
             .collect(),
         wiping_dynamics,
+        version: 0,
     })
 }
 
@@ -258,6 +259,7 @@ pub(crate) fn fit_calibration(
         bgmm,
         recipe: recipe.clone(),
         n_samples: n,
+        version: 0,
     })
 }
 
