@@ -184,7 +184,7 @@ pub(crate) struct Spec {
     pub name: &'static str,
     /// Its binary.
     pub bin: &'static str,
-    /// Its own arguments (after the common ones: connection, prefix, health period).
+    /// Its own arguments (before the common ones: connection, prefix, health period).
     pub args: Vec<String>,
 }
 
@@ -901,7 +901,8 @@ impl Supervisor {
         Ok(())
     }
 
-    /// Starts `spec` (the common flags first, then its own: a subcommand's flags come last);
+    /// Starts `spec` (its own arguments first, so that a subcommand comes before the common
+    /// flags: connection, prefix, health period);
     /// with `wait`, until it is alive and running. `may_finish`: exiting with success is its
     /// normal end.
     pub(crate) async fn start(
@@ -918,9 +919,9 @@ impl Supervisor {
             std::fs::File::create(&log).with_context(|| format!("creating {}", log.display()))?;
         let err = out.try_clone().context("cloning a log file handle")?;
         let child = Command::new(&path)
+            .args(&spec.args)
             .args(["--connect", &self.endpoint, "--key-prefix", &self.prefix])
             .args(["--health-period-ms", "500"])
-            .args(&spec.args)
             .stdin(Stdio::null())
             .stdout(out)
             .stderr(err)
