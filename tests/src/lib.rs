@@ -444,3 +444,23 @@ pub fn process_exists(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// The learning stages (`lfd calibrate`, `lfd demos record`, `lfd train`, `lfd run --policy`)
+// ---------------------------------------------------------------------------------------------
+
+/// A new, empty directory under the system's temporary directory, unique to this test
+/// process and `test` (a stage cache for one test).
+pub fn temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(unique_prefix(test));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("creating a temporary directory");
+    dir
+}
+
+/// A file's modification time; panics naming the file when it has none.
+pub fn mtime(path: &Path) -> std::time::SystemTime {
+    std::fs::metadata(path)
+        .and_then(|m| m.modified())
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}

@@ -1,8 +1,12 @@
 //! The `lfd` command line as users run it: `lfd run` with its children, a killed child, an
-//! outside tool joining its bus, and `lfd topic`.
+//! outside tool joining its bus, `lfd topic`, and the learning stages (`lfd demos record`,
+//! `lfd train`, `lfd run --policy` with its cache).
 
 use lfd_msg::topics;
-use lfd_tests::{ChildProcess, Endpoints, TestBus, poll, process_exists, run_lfd, unique_prefix};
+use lfd_tests::{
+    ChildProcess, Endpoints, TestBus, bin_path, mtime, poll, process_exists, run_lfd, temp_dir,
+    unique_prefix,
+};
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
@@ -21,6 +25,8 @@ fn lfd_run_obstacle_one_episode_succeeds_and_exits_0() {
         &[
             "run",
             "obstacle",
+            "--policy",
+            "expert",
             "--episodes",
             "1",
             "--key-prefix",
@@ -43,6 +49,8 @@ fn a_killed_child_is_reported_and_the_rest_stopped() {
     let args: Vec<String> = [
         "run",
         "obstacle",
+        "--policy",
+        "expert",
         "--episodes",
         "0",
         "--key-prefix",
@@ -88,6 +96,8 @@ async fn a_tool_joining_lfd_run_listen_sees_every_topic_and_topic_echo_and_hz_de
     let args: Vec<String> = [
         "run",
         "obstacle",
+        "--policy",
+        "expert",
         "--episodes",
         "0",
         "--realtime",
@@ -212,4 +222,230 @@ fn topic_list_shows_every_pattern_of_the_contract() {
         );
         assert!(out.contains(t.message), "{} missing", t.message);
     }
+}
+
+#[test]
+fn stage_and_policy_argument_errors_name_what_is_wrong_and_start_nothing() {
+    let cases: [(&[&str], &[&str]); 6] = [
+        (
+            &["run", "nowhere"],
+            &["invalid value 'nowhere'", "peg-in-hole"],
+        ),
+        (
+            &["demos", "record", "nowhere"],
+            &["unknown task `nowhere`", "obstacle, peg-in-hole or wiping"],
+        ),
+        (&["train", "nowhere"], &["unknown task `nowhere`"]),
+        (
+            &["run", "obstacle", "--policy", "im+xx"],
+            &["unknown expert `xx`", "im, cs, oc or gmr", "`expert`"],
+        ),
+        (
+            &["run", "obstacle", "--policy", "oc"],
+            &[
+                "expert `oc` is not available for obstacle",
+                "it has im, cs, gmr",
+            ],
+        ),
+        (
+            &["run", "smoke", "--policy", "im"],
+            &["smoke task has no controller"],
+        ),
+    ];
+    for (args, wanted) in cases {
+        let (status, out) = run_lfd(args, Duration::from_secs(30));
+        assert!(
+            status.is_some_and(|s| !s.success()),
+            "{args:?}: {status:?}\n{out}"
+        );
+        for w in wanted {
+            assert!(out.contains(w), "{args:?}: `{w}` missing:\n{out}");
+        }
+        assert!(
+            !out.contains("started "),
+            "{args:?} started a service:\n{out}"
+        );
+    }
+    // The expert stays available everywhere, and the peg's `oc` is accepted for peg-in-hole
+    // (the help parses; nothing runs).
+    let (status, out) = run_lfd(&["run", "--help"], Duration::from_secs(30));
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(
+        out.contains("--policy <COMBO>") && out.contains("--retrain"),
+        "{out}"
+    );
+}
+
+#[test]
+fn lfd_train_without_a_dataset_fails_naming_the_file() {
+    let cache = temp_dir("train_missing");
+    let (status, out) = run_lfd(
+        &["train", "obstacle", "--cache", &cache.display().to_string()],
+        Duration::from_secs(30),
+    );
+    assert!(status.is_some_and(|s| !s.success()), "{status:?}\n{out}");
+    let dataset = cache.join("obstacle.dataset");
+    assert!(out.contains(&dataset.display().to_string()), "{out}");
+    assert!(out.contains("lfd demos record obstacle"), "{out}");
+    assert!(!cache.join("obstacle.model").exists());
+}
+
+#[test]
+fn the_lfd_binary_links_neither_opencv_nor_mujoco() {
+    let out = std::process::Command::new("ldd")
+        .arg(bin_path("lfd"))
+        .output()
+        .expect("running ldd");
+    let text = String::from_utf8_lossy(&out.stdout).to_lowercase();
+    assert!(out.status.success() && text.contains("libc"), "{text}");
+    assert!(
+        !text.contains("opencv") && !text.contains("mujoco"),
+        "{text}"
+    );
+}
+
+/// The run's episode line, or a panic with the whole output.
+fn episode_line(out: &str) -> &str {
+    out.lines()
+        .find(|l| l.starts_with("episode 1 (seed 1): "))
+        .unwrap_or_else(|| panic!("no episode line:\n{out}"))
+}
+
+#[test]
+fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cache() {
+    let cache = temp_dir("stages_obstacle");
+    let dir = cache.display().to_string();
+    let prefix = unique_prefix("stages_obstacle");
+    let (status, out) = run_lfd(
+        &[
+            "demos",
+            "record",
+            "obstacle",
+            "--demos",
+            "2",
+            "--cache",
+            &dir,
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(900),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+    let dataset = cache.join("obstacle.dataset");
+    assert!(dataset.exists(), "{out}");
+    assert!(out.contains("started learner as `lfd-learner`"), "{out}");
+    assert!(
+        out.contains("record done:"),
+        "no progress from the learner:\n{out}"
+    );
+    assert!(
+        out.contains(&format!("demonstrations written to {}", dataset.display())),
+        "{out}"
+    );
+    for name in ["sim", "expert", "learner"] {
+        let pid = pid_of(&out, name).expect("a printed pid");
+        assert!(!process_exists(pid), "{name} (pid {pid}) is still running");
+    }
+
+    let (status, out) = run_lfd(
+        &[
+            "train",
+            "obstacle",
+            "--cache",
+            &dir,
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+    let model = cache.join("obstacle.model");
+    assert!(model.exists(), "{out}");
+    assert!(out.contains("train done:"), "{out}");
+    let trained_at = mtime(&model);
+
+    for run in 1..=2 {
+        let (status, out) = run_lfd(
+            &[
+                "run",
+                "obstacle",
+                "--policy",
+                "im+cs",
+                "--episodes",
+                "1",
+                "--cache",
+                &dir,
+                "--key-prefix",
+                &prefix,
+            ],
+            Duration::from_secs(900),
+        );
+        assert!(
+            status.is_some_and(|s| s.success()),
+            "run {run}: {status:?}\n{out}"
+        );
+        assert!(
+            out.contains(&format!(
+                "using the cached demonstrations {}",
+                dataset.display()
+            )),
+            "run {run}:\n{out}"
+        );
+        assert!(
+            out.contains(&format!("using the cached model {}", model.display())),
+            "run {run}:\n{out}"
+        );
+        assert!(!out.contains("stage "), "run {run} ran a stage:\n{out}");
+        assert!(out.contains("started policy as `lfd-policy`"), "{out}");
+        assert!(!out.contains("started expert"), "{out}");
+        let line = episode_line(&out);
+        assert!(out.contains("1 episode(s)"), "{line}\n{out}");
+        assert_eq!(mtime(&model), trained_at, "run {run} rewrote the model");
+        for name in ["sim", "policy"] {
+            let pid = pid_of(&out, name).expect("a printed pid");
+            assert!(!process_exists(pid), "{name} (pid {pid}) is still running");
+        }
+    }
+}
+
+#[test]
+fn lfd_run_with_a_policy_and_an_empty_cache_records_and_trains_first() {
+    let cache = temp_dir("stages_first_run");
+    let dir = cache.display().to_string();
+    let prefix = unique_prefix("stages_first_run");
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "obstacle",
+            "--episodes",
+            "1",
+            "--demos",
+            "2",
+            "--cache",
+            &dir,
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(1500),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+    let (dataset, model) = (cache.join("obstacle.dataset"), cache.join("obstacle.model"));
+    assert!(
+        out.contains(&format!(
+            "stage record ({}): not in the cache",
+            dataset.display()
+        )),
+        "{out}"
+    );
+    assert!(
+        out.contains(&format!(
+            "stage train ({}): new demonstrations",
+            model.display()
+        )),
+        "{out}"
+    );
+    assert!(dataset.exists() && model.exists(), "{out}");
+    // The default combination of obstacle, then the episode.
+    assert!(out.contains("lfd-policy with im+cs"), "{out}");
+    episode_line(&out);
 }
