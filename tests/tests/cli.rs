@@ -335,7 +335,7 @@ fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cac
     assert!(dataset.exists(), "{out}");
     assert!(out.contains("started learner as `lfd-learner`"), "{out}");
     assert!(
-        out.contains("record done:"),
+        out.contains("record finished ("),
         "no progress from the learner:\n{out}"
     );
     assert!(
@@ -361,7 +361,7 @@ fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cac
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
     let model = cache.join("obstacle.model");
     assert!(model.exists(), "{out}");
-    assert!(out.contains("train done:"), "{out}");
+    assert!(out.contains("train finished ("), "{out}");
     let trained_at = mtime(&model);
 
     for run in 1..=2 {

@@ -1026,7 +1026,7 @@ impl Supervisor {
             self.children.0.retain(|r| r.name != "learner");
             if let Some(p) = &self.progress {
                 let text = format!(
-                    "{}: {title} done: {} {}/{} {}{}",
+                    "{}: {title} finished ({} {}/{} {}){}",
                     self.who,
                     p.stage,
                     number(p.done),
@@ -1035,7 +1035,7 @@ impl Supervisor {
                     if p.message.is_empty() {
                         String::new()
                     } else {
-                        format!(" ({})", p.message)
+                        format!(": {}", p.message)
                     }
                 );
                 self.line(&text);
