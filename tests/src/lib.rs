@@ -444,3 +444,33 @@ pub fn process_exists(pid: u32) -> bool {
         Err(_) => false,
     }
 }
+
+// ------------------------------------------------------------------------------------------
+// The learner's jobs (lfd-learner): one-shot processes run to their end.
+// ------------------------------------------------------------------------------------------
+
+/// Runs `lfd-learner ARGS` connected to `bus` to its end (at most `timeout`, then killed),
+/// without blocking the async runtime; its exit status (`None`: timed out) and its log.
+pub async fn run_learner(
+    bus: &TestBus,
+    args: &[&str],
+    timeout: Duration,
+) -> (Option<ExitStatus>, String) {
+    let mut all: Vec<String> = args.iter().map(|s| (*s).to_owned()).collect();
+    all.extend(bus.service_args());
+    let mut child = ChildProcess::spawn("learner", "lfd-learner", &all);
+    let deadline = Instant::now() + timeout;
+    while child.is_running() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let status = child.wait_timeout(Duration::from_secs(1));
+    (status, child.log())
+}
+
+/// A fresh, empty folder for a test's files.
+pub fn test_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(unique_prefix(test));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a folder in the temporary directory");
+    dir
+}

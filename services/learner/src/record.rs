@@ -182,10 +182,12 @@ struct Inbox {
 }
 
 impl Inbox {
-    fn clear(&mut self, since_ns: u64) {
-        self.state_at.clear();
-        self.command_at.clear();
-        self.pixels_at.clear();
+    /// Forgets what is older than `since_ns` (an earlier episode's), keeping what of the new
+    /// episode already arrived (its first state may come before the reset's reply).
+    fn start_at(&mut self, since_ns: u64) {
+        self.state_at.retain(|s, _| *s >= since_ns);
+        self.command_at.retain(|s, _| *s >= since_ns);
+        self.pixels_at.retain(|s, _| *s >= since_ns);
         self.since_ns = since_ns;
     }
 
@@ -307,7 +309,7 @@ async fn job(
                 );
             }
             let episode = reply.status.episode;
-            inbox.clear(reply.status.header.stamp_ns);
+            inbox.start_at(reply.status.header.stamp_ns);
             reporter
                 .force(
                     &stage,
