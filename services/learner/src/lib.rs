@@ -227,27 +227,42 @@ pub async fn finish(
     result.map(|_| ())
 }
 
+/// How long [`episode_request`] retries a query nobody answers (the simulator's queryable may
+/// not be known yet right after the learner's session opened).
+pub const EPISODE_QUERY_PATIENCE: Duration = Duration::from_secs(15);
+
 /// Sends an episode-control request to the simulator; its reply, or its refusal as an error.
+/// A query with no reply is retried for [`EPISODE_QUERY_PATIENCE`].
 pub async fn episode_request(service: &Service, req: &EpisodeRequest) -> Result<EpisodeReply> {
     let key = service.key(topics::SIM_EPISODE_CONTROL, &[])?;
-    let replies = service
-        .session()
-        .get(key.clone())
-        .payload(lfd_msg::encode(req)?)
-        .timeout(Duration::from_secs(20))
-        .await
-        .map_err(|e| anyhow!("querying {key}: {e}"))?;
-    if let Ok(reply) = replies.recv_async().await {
-        return match reply.result() {
-            Ok(sample) => Ok(lfd_msg::decode(&sample.payload().to_bytes())?),
-            Err(e) => bail!(
-                "{key} refused {:?}: {}",
-                req.action,
-                String::from_utf8_lossy(&e.payload().to_bytes())
-            ),
-        };
+    let payload = lfd_msg::encode(req)?;
+    let deadline = Instant::now() + EPISODE_QUERY_PATIENCE;
+    loop {
+        let replies = service
+            .session()
+            .get(key.clone())
+            .payload(payload.clone())
+            .timeout(Duration::from_secs(20))
+            .await
+            .map_err(|e| anyhow!("querying {key}: {e}"))?;
+        if let Ok(reply) = replies.recv_async().await {
+            return match reply.result() {
+                Ok(sample) => Ok(lfd_msg::decode(&sample.payload().to_bytes())?),
+                Err(e) => bail!(
+                    "{key} refused {:?}: {}",
+                    req.action,
+                    String::from_utf8_lossy(&e.payload().to_bytes())
+                ),
+            };
+        }
+        if Instant::now() >= deadline {
+            bail!(
+                "no reply from {key} within {EPISODE_QUERY_PATIENCE:?}: is lfd-sim running (with \
+                 the same --key-prefix)?"
+            );
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    bail!("no reply from {key}: is lfd-sim running (with the same --key-prefix)?")
 }
 
 /// The stamp a pixel state is complete for (both cameras' newest frames at its stamp), or 0.
