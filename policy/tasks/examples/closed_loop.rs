@@ -56,6 +56,16 @@ fn main() {
     {
         model.control_cost *= s;
     }
+    // Tuning aid: LFD_R_ZZ_SCALE multiplies the control cost along z (D R D, D = diag(1, 1,
+    // sqrt(s))), on top of the controller's own normal-force scale for wiping.
+    if let Some(s) = env("LFD_R_ZZ_SCALE") {
+        let d = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_vec(vec![
+            1.0,
+            1.0,
+            s.sqrt(),
+        ]));
+        model.control_cost = &d * &model.control_cost * &d;
+    }
     if let Some(fit) = &model.wiping_dynamics {
         println!("wiping dynamics: {fit:?}");
     }
@@ -71,6 +81,13 @@ fn main() {
         if let Some(w) = env(var) {
             controller.set_precision_scale(kind, w).unwrap();
         }
+    }
+    // Tuning aid: LFD_FUSION=mixture (Fusion::MixtureMode) or moment (Fusion::MomentMatch).
+    if std::env::var("LFD_FUSION").as_deref() == Ok("mixture") {
+        controller.set_fusion(lfd_tasks::Fusion::MixtureMode);
+    }
+    if std::env::var("LFD_FUSION").as_deref() == Ok("moment") {
+        controller.set_fusion(lfd_tasks::Fusion::MomentMatch);
     }
     let mut results = Vec::new();
     for s in seed..seed + episodes {
@@ -104,6 +121,13 @@ fn main() {
     if task == Task::Wiping {
         let f = results.iter().map(|e| e.mean_normal_force).sum::<f64>() / n;
         let demo = common::demonstrated_normal_force(&common::demonstrations(task, data_seed));
-        println!("WIPING {combo}: mean normal force {f:.2} N (demonstrated {demo:.2} N)");
+        let pressed: Vec<f64> = results.iter().filter_map(|e| e.pressing_force).collect();
+        let fp = pressed.iter().sum::<f64>() / pressed.len().max(1) as f64;
+        println!(
+            "WIPING {combo}: mean normal force {f:.2} N, while pressing {fp:.2} N ({} of {} \
+             episodes pressed; demonstrated {demo:.2} N)",
+            pressed.len(),
+            results.len()
+        );
     }
 }

@@ -2,8 +2,8 @@
 
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Matrix4x3, Vector4};
 use policy::{
-    ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GmrPolicy, ImitationPolicy,
-    LinearDynamics, Policy, fuse,
+    ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GaussianMixture, GmrPolicy,
+    ImitationPolicy, LinearDynamics, MixturePolicy, Policy, fuse,
 };
 
 use crate::pixel::{Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, final_state_lqt};
@@ -18,14 +18,37 @@ use crate::{
 /// the imitation policy is unsure.
 pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 
+/// Wiping: the conservative expert's control cost along the board's normal (`z`) is further
+/// scaled by this (`R <- D R D`, `D = diag(1, 1, sqrt(s))`), so that its precision floor along
+/// the normal force (`s R_zz = 0.0009` N⁻² for data seed 0) is far below the imitation
+/// expert's in contact (0.020-0.034 N⁻²) and the imitation policy sets the normal force, as in
+/// the paper's Fig. 8 product, while cs keeps its say along the board (x, y). Why: the
+/// conservative policy's dynamics model (fitted off the board along `z`) believes that `F_z`
+/// moves the tip, which the board prevents, so its opinion on the normal force is not informed
+/// by contact at all. Chosen on the tuning seeds (see the crate docs).
+pub const WIPING_CS_NORMAL_COST_SCALE: f64 = 0.01;
+
 /// The default precision scale of each expert of `task` (see
 /// [`Controller::set_precision_scale`]): 1 except where the closed-loop evidence of the crate
 /// docs chose otherwise.
 pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
     match (task, expert) {
         (Task::PegInHole, ExpertKind::Conservative) => PEG_CS_PRECISION_SCALE,
+        (Task::Obstacle, ExpertKind::Conservative) => OBSTACLE_CS_PRECISION_SCALE,
         _ => 1.0,
     }
+}
+
+/// Obstacle: the conservative expert's precision scale (see [`default_precision_scale`] and
+/// the crate docs' evidence: with the demonstrators' rest-free via-paths, 1 is best on the
+/// tuning seeds, 9/10; 0.5 and below stall at the goal's approach, 1.5 hits the pillar).
+pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 1.0;
+
+/// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MomentMatch`]
+/// (the paper's) for every task; [`Fusion::MixtureMode`] tied with it on the obstacle tuning
+/// seeds (see the crate docs).
+pub fn default_fusion(_task: Task) -> Fusion {
+    Fusion::MomentMatch
 }
 
 /// Peg-in-hole: the conservative expert's precision scale (see [`default_precision_scale`]).
@@ -37,6 +60,21 @@ fn cs_scale(task: Task) -> f64 {
         Task::PegInHole => CS_CONTROL_COST_SCALE[1],
         Task::Wiping => CS_CONTROL_COST_SCALE[2],
     }
+}
+
+/// How [`Controller::step`] fuses the experts' command distributions (paper Sec. IV, "Product
+/// of policy distributions").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Fusion {
+    /// Every expert as one Gaussian (the imitation conditional moment matched), fused by the
+    /// product of eq. `pog`: the paper's experiments.
+    #[default]
+    MomentMatch,
+    /// The imitation conditional as a mixture of Gaussians (one per cluster, moment matched
+    /// each), its product with the other experts' Gaussian product a mixture again (Gales &
+    /// Airey 2006); the command distribution is the product's most probable component. The
+    /// other experts and the tasks without a mixture imitation expert are unchanged.
+    MixtureMode,
 }
 
 /// The experts of each task, all built once (a combination picks among them).
@@ -85,6 +123,7 @@ pub struct Controller {
     episode_start_secs: Option<f64>,
     /// Precision scale per expert, in [`ExpertKind`] order (im, cs, oc, gmr).
     precision_scale: [f64; 4],
+    fusion: Fusion,
 }
 
 fn expert_index(e: ExpertKind) -> usize {
@@ -122,7 +161,15 @@ impl Controller {
         let dt = model.dt_secs;
         let state_dims: Vec<usize> = (0..dx).collect();
         let im = ImitationPolicy::new(&model.imitation, &state_dims)?;
-        let r_cs = &model.control_cost * cs_scale(task);
+        let mut r_cs = &model.control_cost * cs_scale(task);
+        if task == Task::Wiping {
+            let d = DMatrix::from_diagonal(&DVector::from_vec(vec![
+                1.0,
+                1.0,
+                WIPING_CS_NORMAL_COST_SCALE.sqrt(),
+            ]));
+            r_cs = &d * &r_cs * &d;
+        }
         let experts = match task {
             Task::Obstacle => {
                 let dynamics = LinearDynamics::new(
@@ -206,6 +253,7 @@ impl Controller {
                 ExpertKind::Gmr,
             ]
             .map(|e| default_precision_scale(task, e)),
+            fusion: default_fusion(task),
         })
     }
 
@@ -240,6 +288,17 @@ impl Controller {
         }
         self.precision_scale[expert_index(expert)] = scale;
         Ok(())
+    }
+
+    /// Chooses how the experts are fused (takes effect at the next step; default
+    /// [`default_fusion`]).
+    pub fn set_fusion(&mut self, fusion: Fusion) {
+        self.fusion = fusion;
+    }
+
+    /// The fusion in use.
+    pub fn fusion(&self) -> Fusion {
+        self.fusion
     }
 
     /// Starts a new episode (the OC policy's time restarts at 0).
@@ -283,9 +342,14 @@ impl Controller {
         let t = ((obs.t_secs - t0) / self.dt_secs).round().max(0.0) as usize;
         let mut experts = Vec::with_capacity(self.combination.experts().len());
         let kinds = self.combination.experts().to_vec();
+        let mixture = self.fusion == Fusion::MixtureMode;
+        let mut im_mixture: Option<GaussianMixture> = None;
         match &mut self.experts {
             Experts::Obstacle { im, cs, gmr } => {
                 for kind in kinds {
+                    if mixture && kind == ExpertKind::Imitation {
+                        im_mixture = Some(im.act_mixture(t, &x)?);
+                    }
                     let g = match kind {
                         ExpertKind::Imitation => im.act(t, &x)?,
                         ExpertKind::Conservative => cs.act(t, &x)?,
@@ -297,6 +361,9 @@ impl Controller {
             }
             Experts::Wiping { im, cs } => {
                 for kind in kinds {
+                    if mixture && kind == ExpertKind::Imitation {
+                        im_mixture = Some(im.act_mixture(t, &x)?);
+                    }
                     let g = match kind {
                         ExpertKind::Imitation => im.act(t, &x)?,
                         ExpertKind::Conservative => cs.act(t, &x)?,
@@ -334,7 +401,15 @@ impl Controller {
                 *g = Gaussian::from_precision(g.mean().clone(), g.precision_ref() * s)?;
             }
         }
-        let fused = if experts.len() == 1 {
+        let fused = if let Some(mix) = im_mixture {
+            let s = self.precision_scale[expert_index(ExpertKind::Imitation)];
+            let others: Vec<Gaussian> = experts
+                .iter()
+                .filter(|(k, _)| *k != ExpertKind::Imitation)
+                .map(|(_, g)| g.clone())
+                .collect();
+            most_probable_of_product(&mix, s, &others)?
+        } else if experts.len() == 1 {
             experts[0].1.clone()
         } else {
             let gs: Vec<Gaussian> = experts.iter().map(|(_, g)| g.clone()).collect();
@@ -357,6 +432,38 @@ impl Controller {
         }
         Ok(Step { fused, experts })
     }
+}
+
+/// The most probable component of `mix` (its precisions scaled by `scale`) times the product
+/// of `others` (see [`Fusion::MixtureMode`]).
+fn most_probable_of_product(
+    mix: &GaussianMixture,
+    scale: f64,
+    others: &[Gaussian],
+) -> Result<Gaussian> {
+    let mix = if scale != 1.0 {
+        let comps = mix
+            .components()
+            .iter()
+            .map(|g| Gaussian::from_precision(g.mean().clone(), g.precision_ref() * scale))
+            .collect::<std::result::Result<Vec<_>, _>>()?;
+        GaussianMixture::new(mix.weights().to_vec(), comps)?
+    } else {
+        mix.clone()
+    };
+    let product = if others.is_empty() {
+        mix
+    } else {
+        mix.product_with_gaussian(&fuse(others)?)?
+    };
+    let k = product
+        .weights()
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(k, _)| k)
+        .ok_or_else(|| TaskError::Model("the imitation mixture has no component".into()))?;
+    Ok(product.components()[k].clone())
 }
 
 fn law_gaussian(law: &Law, x: &DVector<f64>, x_ref: &Vector4<f64>) -> Result<Gaussian> {
@@ -398,5 +505,88 @@ impl PegExperts {
         let law = final_state_lqt(b, &self.r_oc, &self.r_oc_inv, &self.final_cov, remaining)
             .ok_or_else(|| TaskError::Data("the OC law is singular at this state".into()))?;
         law_gaussian(&law, x, &self.final_mean)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gauss(mean: [f64; 2], cov: [[f64; 2]; 2]) -> Gaussian {
+        Gaussian::new(
+            DVector::from_column_slice(&mean),
+            DMatrix::from_fn(2, 2, |i, j| cov[i][j]),
+        )
+        .unwrap()
+    }
+
+    /// `N(a) N(b)` by hand: precision `P_a + P_b`, mean `P^-1 (P_a mu_a + P_b mu_b)`.
+    fn product_by_hand(a: &Gaussian, b: &Gaussian) -> (DVector<f64>, DMatrix<f64>) {
+        let (pa, pb) = (a.precision(), b.precision());
+        let p = &pa + &pb;
+        let mean = p.clone().try_inverse().unwrap() * (&pa * a.mean() + &pb * b.mean());
+        (mean, p)
+    }
+
+    /// The weight of a product component: `w_k N(mu_k; m, Sigma_k + S)` (unnormalised).
+    fn product_weight(w: f64, c: &Gaussian, g: &Gaussian) -> f64 {
+        let s = Gaussian::new(g.mean().clone(), c.cov() + g.cov()).unwrap();
+        w * s.log_pdf(c.mean()).exp()
+    }
+
+    #[test]
+    fn most_probable_of_product_is_the_dominant_component_of_the_product() {
+        // Bimodal: the heavier mode (0.7) at -1 (narrow, correlated), the lighter at +2; the
+        // other expert agrees with the lighter one, so the product reweights the modes.
+        let modes = [
+            gauss([-1.0, 0.5], [[0.04, 0.01], [0.01, 0.09]]),
+            gauss([2.0, 1.0], [[0.25, -0.05], [-0.05, 0.16]]),
+        ];
+        let weights = [0.7, 0.3];
+        let mix = GaussianMixture::new(weights.to_vec(), modes.to_vec()).unwrap();
+        let other = gauss([1.8, 0.8], [[0.09, 0.0], [0.0, 0.04]]);
+        let w: Vec<f64> = (0..2)
+            .map(|k| product_weight(weights[k], &modes[k], &other))
+            .collect();
+        assert!(
+            w[1] > 100.0 * w[0],
+            "the product favours the lighter mode: {w:?}"
+        );
+        let got = most_probable_of_product(&mix, 1.0, std::slice::from_ref(&other)).unwrap();
+        let (mean, precision) = product_by_hand(&modes[1], &other);
+        assert!(
+            (got.mean() - &mean).norm() < 1e-9,
+            "{} vs {mean}",
+            got.mean()
+        );
+        assert!((got.precision_ref() - &precision).norm() < 1e-6);
+        // Not the moment-matched mixture times the expert (the paper's fusion): that one lies
+        // between the modes.
+        let moment = fuse(&[mix.moment_match(), other.clone()]).unwrap();
+        assert!((moment.mean() - &mean).norm() > 0.1);
+
+        // Alone (no other expert): the heavier mode itself.
+        let alone = most_probable_of_product(&mix, 1.0, &[]).unwrap();
+        assert!((alone.mean() - modes[0].mean()).norm() < 1e-12);
+
+        // The mixture's precision scale applies to every component before the product.
+        let scale = 0.25;
+        let scaled = |g: &Gaussian| {
+            Gaussian::from_precision(g.mean().clone(), g.precision() * scale).unwrap()
+        };
+        let got = most_probable_of_product(&mix, scale, std::slice::from_ref(&other)).unwrap();
+        let (mean, _) = product_by_hand(&scaled(&modes[1]), &other);
+        assert!(
+            (got.mean() - &mean).norm() < 1e-9,
+            "{} vs {mean}",
+            got.mean()
+        );
+
+        // Two other experts are fused first: the product with both.
+        let third = gauss([2.2, 1.1], [[1.0, 0.0], [0.0, 1.0]]);
+        let got = most_probable_of_product(&mix, 1.0, &[other.clone(), third.clone()]).unwrap();
+        let both = fuse(&[other, third]).unwrap();
+        let (mean, _) = product_by_hand(&modes[1], &both);
+        assert!((got.mean() - &mean).norm() < 1e-9);
     }
 }

@@ -33,8 +33,14 @@ pub fn scene(task: Task) -> Scene {
     }
 }
 
+/// Version of the demonstrators the cache was filled with: the cached datasets and models are
+/// keyed by the data seed only, so bump this when `robot_sim`'s demonstrations change (2: the
+/// via-paths no longer stop at their interior via-points).
+pub const DEMOS_VERSION: u32 = 2;
+
 fn cache_dir() -> PathBuf {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../target/lfd_tasks_cache");
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join(format!("../../target/lfd_tasks_cache/v{DEMOS_VERSION}"));
     std::fs::create_dir_all(&dir).expect("cache directory");
     dir
 }
@@ -166,6 +172,9 @@ pub struct Episode {
     pub step_errors: usize,
     /// Wiping: mean normal force over the last [`WIPING_WINDOW_SECS`] (N, zeros included).
     pub mean_normal_force: f64,
+    /// Wiping: mean normal force over the episode's samples at or above the wiping threshold
+    /// (3 N; `WipingMonitor::mean_pressing_force_newtons`), `None` if it never pressed.
+    pub pressing_force: Option<f64>,
     /// Wiping: fraction of the circle wiped.
     pub wiped: f64,
     /// Wiping: pressing fraction over the last window.
@@ -190,9 +199,24 @@ fn command(task: Task, u: &[f64]) -> Command {
 
 /// Runs one episode of `controller` from the start posture of `seed`.
 pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
+    let q0 = start_posture(scene(controller.task()), seed).unwrap();
+    run_episode_from(controller, seed, q0)
+}
+
+/// Runs one episode of `controller` from the posture `q0` (the simulator seeded with `seed`).
+pub fn run_episode_from(controller: &mut Controller, seed: u64, q0: [f64; 7]) -> Episode {
+    run_episode_traced(controller, seed, q0, &mut |_, _| {})
+}
+
+/// [`run_episode_from`], calling `trace` with every observation and successful step.
+pub fn run_episode_traced(
+    controller: &mut Controller,
+    seed: u64,
+    q0: [f64; 7],
+    trace: &mut dyn FnMut(&Observation, &lfd_tasks::Step),
+) -> Episode {
     let task = controller.task();
     let mut sim = PandaSim::new(scene(task), seed).unwrap();
-    let q0 = start_posture(scene(task), seed).unwrap();
     sim.reset(seed, Some(q0)).unwrap();
     let cams = if task == Task::PegInHole {
         cameras(&sim)
@@ -225,6 +249,7 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
         ep.step_secs.push(t0.elapsed().as_secs_f64());
         let cmd = match step {
             Ok(s) => {
+                trace(&obs, &s);
                 let u = s.fused.mean();
                 ep.peak_command = u.iter().fold(ep.peak_command, |m, v| m.max(v.abs()));
                 command(task, u.as_slice())
@@ -284,10 +309,13 @@ pub fn run_episode(controller: &mut Controller, seed: u64) -> Episode {
                     .collect();
                 ep.mean_normal_force = recent.iter().sum::<f64>() / recent.len().max(1) as f64;
                 ep.wiped = m.wiped_fraction();
+                ep.pressing_force = m.mean_pressing_force_newtons();
                 ep.pressing = m.pressing_fraction(WIPING_WINDOW_SECS);
                 ep.status = format!(
-                    "force {:.1} N, wiped {:.0} %, pressing {:.0} %",
+                    "force {:.1} N (while pressing {}), wiped {:.0} %, pressing {:.0} %",
                     ep.mean_normal_force,
+                    ep.pressing_force
+                        .map_or("-".to_string(), |f| format!("{f:.1} N")),
                     100.0 * ep.wiped,
                     100.0 * ep.pressing
                 );
