@@ -528,3 +528,25 @@ pub fn mtime(path: &Path) -> std::time::SystemTime {
         .and_then(|m| m.modified())
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
+
+// ------------------------------------------------------------------------------------------
+// The learner's jobs (lfd-learner): one-shot processes run to their end.
+// ------------------------------------------------------------------------------------------
+
+/// Runs `lfd-learner ARGS` connected to `bus` to its end (at most `timeout`, then killed),
+/// without blocking the async runtime; its exit status (`None`: timed out) and its log.
+pub async fn run_learner(
+    bus: &TestBus,
+    args: &[&str],
+    timeout: Duration,
+) -> (Option<ExitStatus>, String) {
+    let mut all: Vec<String> = args.iter().map(|s| (*s).to_owned()).collect();
+    all.extend(bus.service_args());
+    let mut child = ChildProcess::spawn("learner", "lfd-learner", &all);
+    let deadline = Instant::now() + timeout;
+    while child.is_running() && Instant::now() < deadline {
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let status = child.wait_timeout(Duration::from_secs(1));
+    (status, child.log())
+}
