@@ -118,8 +118,13 @@ async fn records_peg_in_hole_demonstrations_through_the_tracker() {
         .subscribe(&topics::SIM_GROUND_TRUTH.wildcard(&bus.prefix).unwrap())
         .await;
     let episodes = bus.subscribe(&bus.key(topics::SIM_EPISODE, &[])).await;
+    // As `lfd demos record peg-in-hole`: the peg's last value is held while it is in the tube.
     let _vision = bus
-        .start("vision", "lfd-vision", &["--cameras", "cam1,cam2"])
+        .start(
+            "vision",
+            "lfd-vision",
+            &["--cameras", "cam1,cam2", "--max-hold-ms", "10000"],
+        )
         .await;
     let _expert = bus
         .start(

@@ -215,7 +215,12 @@ async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
     let t = trained(Task::PegInHole);
     let cal = t.calibration_path.as_ref().expect("a calibration");
     let services = [
-        ("vision", "lfd-vision", vec!["--cameras", "cam1,cam2"]),
+        (
+            "vision",
+            "lfd-vision",
+            // As `lfd run peg-in-hole`: the peg's last value is held while it is in the tube.
+            vec!["--cameras", "cam1,cam2", "--max-hold-ms", "10000"],
+        ),
         (
             "policy",
             "lfd-policy",

@@ -246,7 +246,7 @@ async fn record_stage(
     let learner = learner_spec(args);
     let mut services = Vec::new();
     if rt == run::Task::PegInHole {
-        services.push(run::vision_spec());
+        services.push(run::peg_vision_spec());
     }
     services.extend([run::expert_spec(rt), run::sim_spec(rt.name(), false)]);
     sup.check_bins(&services)?;

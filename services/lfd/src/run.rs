@@ -37,11 +37,14 @@ use zenoh::sample::{Sample, SampleKind};
 pub enum Task {
     /// The simulator's smoke scene and lfd-vision: tracking error against the ground truth.
     Smoke,
-    /// Obstacle navigation: lfd-sim and lfd-expert.
+    /// Obstacle navigation: lfd-sim and the controller (lfd-policy, or lfd-expert with
+    /// `--policy expert`).
     Obstacle,
-    /// Peg-in-hole: lfd-sim, lfd-vision and lfd-expert --wait-pixels.
+    /// Peg-in-hole: lfd-sim, lfd-vision and the controller (lfd-policy, or lfd-expert
+    /// --wait-pixels with `--policy expert`).
     PegInHole,
-    /// Board wiping: lfd-sim and lfd-expert.
+    /// Board wiping: lfd-sim and the controller (lfd-policy, or lfd-expert with
+    /// `--policy expert`).
     Wiping,
 }
 
@@ -201,6 +204,22 @@ pub(crate) fn vision_spec() -> Spec {
     }
 }
 
+/// How long lfd-vision holds a lost camera value in peg-in-hole (milliseconds of the frames'
+/// clock): the peg-in-hole episode's time limit. At the end of an insertion the peg's red part
+/// disappears into the tube; the tracker then holds the last value it saw, as a real tracker
+/// would, so that the state the policy acts on and the state the demonstrations record deep in
+/// the tube are the one observed last (with the default 300 ms the camera turns invalid and
+/// the policy server answers `hold` before the peg is down).
+pub(crate) const PEG_MAX_HOLD_MS: &str = "10000";
+
+/// `lfd-vision` on both cameras for peg-in-hole (lost values held for [`PEG_MAX_HOLD_MS`]).
+pub(crate) fn peg_vision_spec() -> Spec {
+    let mut spec = vision_spec();
+    spec.args
+        .extend(strings(&["--max-hold-ms", PEG_MAX_HOLD_MS]));
+    spec
+}
+
 /// `lfd-sim` with `scene`, lockstep unless `realtime`.
 pub(crate) fn sim_spec(scene: &str, realtime: bool) -> Spec {
     let clock = if realtime { "--realtime" } else { "--lockstep" };
@@ -269,7 +288,7 @@ fn specs(
         }
         Task::Obstacle => vec![control, sim("obstacle")],
         Task::Wiping => vec![control, sim("wiping")],
-        Task::PegInHole => vec![vision_spec(), control, sim("peg-in-hole")],
+        Task::PegInHole => vec![peg_vision_spec(), control, sim("peg-in-hole")],
     }
 }
 
