@@ -15,6 +15,7 @@ pub mod kmeans;
 pub mod lqt;
 pub mod mixture;
 pub mod policies;
+pub mod riccati;
 mod small;
 pub mod student_t;
 

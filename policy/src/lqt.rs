@@ -51,6 +51,9 @@
 //! the discrete algebraic Riccati equation (DARE); it fails with a typed error after
 //! `max_iterations`. It regulates `x_{t+1} = A x_t + B u_t` to the origin: `u = -K x`.
 //!
+//! Both recursions are implemented in [`crate::riccati`], with the crate's other Riccati
+//! solvers (doubling, closed form for integrators, discount).
+//!
 //! # Example
 //!
 //! A 1-D double integrator driven to position 1 at rest, with a cost on the final state only:
@@ -79,10 +82,11 @@
 //! # Ok::<(), policy::PolicyError>(())
 //! ```
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+use nalgebra::{DMatrix, DVector};
 
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
+use crate::riccati;
 
 /// Relative tolerance on the symmetry of `Q` and `R`.
 const SYMMETRY_TOL: f64 = 1e-9;
@@ -185,27 +189,6 @@ fn checked_control_weight(r: &DMatrix<f64>, m: usize) -> Result<DMatrix<f64>> {
         });
     }
     Ok(r)
-}
-
-/// `H = R + B' P B`, symmetrised, and its Cholesky factor.
-fn control_hessian(
-    r: &DMatrix<f64>,
-    b: &DMatrix<f64>,
-    p: &DMatrix<f64>,
-    step: &str,
-) -> Result<(DMatrix<f64>, Cholesky<f64, Dyn>)> {
-    let h = r + b.transpose() * p * b;
-    let h = (&h + h.transpose()) * 0.5;
-    let chol = h
-        .clone()
-        .cholesky()
-        .ok_or_else(|| PolicyError::NotPositiveDefinite {
-            context: format!("R + B' P B at {step}"),
-            advice: "the value matrix P lost positive semi-definiteness (badly scaled costs or \
-                     dynamics); rescale Q and R"
-                .into(),
-        })?;
-    Ok((h, chol))
 }
 
 /// Affine discrete-time dynamics `x_{t+1} = A x_t + B u_t + c`.
@@ -387,39 +370,21 @@ impl Lqt {
         let m = dynamics.control_dim();
         check_len(&cost.targets[0], "targets r_t (state dimension)", n)?;
         check_shape(&cost.r, "R", m, m)?;
-        let (a, b, c) = (&dynamics.a, &dynamics.b, &dynamics.c);
-        let horizon = cost.horizon();
-        let mut p = vec![DMatrix::zeros(n, n); horizon + 1];
-        let mut s = vec![DVector::zeros(n); horizon + 1];
-        let mut gains = vec![DMatrix::zeros(m, n); horizon];
-        let mut offsets = vec![DVector::zeros(m); horizon];
-        let mut precisions = vec![DMatrix::zeros(m, m); horizon];
-        p[horizon] = cost.q[horizon].clone();
-        s[horizon] = &cost.q[horizon] * &cost.targets[horizon];
-        for t in (0..horizon).rev() {
-            let pn = &p[t + 1];
-            let (h, chol) = control_hessian(&cost.r, b, pn, &format!("step {t}"))?;
-            let bt_p = b.transpose() * pn;
-            let gain = chol.solve(&(&bt_p * a));
-            let residual = &s[t + 1] - pn * c;
-            let offset = chol.solve(&(b.transpose() * &residual));
-            let closed = a - b * &gain;
-            let pt = &cost.q[t] + a.transpose() * pn * a - a.transpose() * bt_p.transpose() * &gain;
-            let pt = (&pt + pt.transpose()) * 0.5;
-            check_finite_matrix(&pt, &format!("P_{t}"))?;
-            s[t] = &cost.q[t] * &cost.targets[t] + closed.transpose() * residual;
-            p[t] = pt;
-            gains[t] = gain;
-            offsets[t] = offset;
-            precisions[t] = h;
-        }
+        let pass = riccati::backward_recursion(
+            &dynamics.a,
+            &dynamics.b,
+            &dynamics.c,
+            &cost.q,
+            &cost.targets,
+            &cost.r,
+        )?;
         Ok(Self {
             dynamics: dynamics.clone(),
-            p,
-            s,
-            gains,
-            offsets,
-            precisions,
+            p: pass.p,
+            s: pass.s,
+            gains: pass.gains,
+            offsets: pass.offsets,
+            precisions: pass.precisions,
         })
     }
 
@@ -573,38 +538,21 @@ impl Lqr {
         }
         let q = checked_state_weight(q, "Q", n)?;
         let r = checked_control_weight(r, m)?;
-        let (a, b) = (&dynamics.a, &dynamics.b);
-        let mut p = q.clone();
-        let mut last_change = f64::INFINITY;
-        for k in 1..=iteration.max_iterations {
-            let (_, chol) = control_hessian(&r, b, &p, &format!("iteration {k}"))?;
-            let bt_p_a = b.transpose() * &p * a;
-            let next = &q + a.transpose() * &p * a - bt_p_a.transpose() * chol.solve(&bt_p_a);
-            let next = (&next + next.transpose()) * 0.5;
-            check_finite_matrix(&next, &format!("P at Riccati iteration {k}"))?;
-            last_change = (&next - &p).amax();
-            p = next;
-            if last_change <= iteration.tolerance * p.amax().max(1.0) {
-                let (precision, chol) = control_hessian(&r, b, &p, "convergence")?;
-                let gain = chol.solve(&(b.transpose() * &p * a));
-                return Ok(Self {
-                    dynamics: dynamics.clone(),
-                    q,
-                    p,
-                    gain,
-                    precision,
-                    iterations: k,
-                });
-            }
-        }
-        Err(PolicyError::InvalidParameter {
-            name: "max_iterations",
-            reason: format!(
-                "the Riccati iteration did not converge in {} iterations (last change \
-                 {last_change:e}); check that (A, B) is stabilisable and (A, Q) detectable, or \
-                 raise max_iterations or the tolerance",
-                iteration.max_iterations
-            ),
+        let sol = riccati::value_iteration(
+            &dynamics.a,
+            &dynamics.b,
+            &q,
+            &r,
+            iteration.tolerance,
+            iteration.max_iterations,
+        )?;
+        Ok(Self {
+            dynamics: dynamics.clone(),
+            q,
+            p: sol.p,
+            gain: sol.gain,
+            precision: sol.precision,
+            iterations: sol.iterations,
         })
     }
 

@@ -1,7 +1,7 @@
 //! Optimal-control policies (paper Sec. IV, "Optimal control" and "Time-dependent policy"): the
 //! finite-horizon LQT and the infinite-horizon LQR as maximum-entropy Gaussian policies
-//! (eq. `LQR_policy`), and the discrete algebraic Riccati equation solver shared with the
-//! conservative policy.
+//! (eq. `LQR_policy`). The Riccati solvers (and the stationary feedforward of [`LqrPolicy`]) are
+//! in [`crate::riccati`].
 
 use nalgebra::{DMatrix, DVector};
 
@@ -9,6 +9,7 @@ use super::{Policy, check_control_cost, check_state};
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::lqt::{LinearDynamics, Lqr, Lqt, TrackingCost};
+use crate::riccati::{self, LawRef};
 
 /// Finite-horizon LQT as a time-varying policy: at step `t < T` the maximum-entropy Gaussian
 /// `N(-K_t x + k_t, (R + B' P_{t+1} B)⁻¹)` of [`Lqt::policy`] (eq. `LQR_policy`); for
@@ -119,14 +120,19 @@ impl LqrPolicy {
     pub fn new(lqr: Lqr, target: DVector<f64>) -> Result<Self> {
         let dynamics = lqr.dynamics();
         check_state(&target, dynamics.state_dim(), "LqrPolicy (target)")?;
-        let feedforward = stationary_feedforward(
-            dynamics,
-            1.0,
+        let law = LawRef {
+            gamma: 1.0,
+            p: lqr.value_matrix(),
+            gain: lqr.gain(),
+            precision: lqr.precision(),
+        };
+        let feedforward = riccati::stationary_feedforward(
+            dynamics.a(),
+            dynamics.b(),
+            dynamics.c(),
             lqr.state_weight(),
             &target,
-            lqr.value_matrix(),
-            lqr.gain(),
-            lqr.precision(),
+            law,
         )?;
         Ok(Self {
             lqr,
@@ -164,44 +170,5 @@ impl Policy for LqrPolicy {
         check_state(x, self.state_dim(), "LqrPolicy")?;
         let mean = &self.feedforward - self.lqr.gain() * x;
         Gaussian::from_precision(mean, self.lqr.precision().clone())
-    }
-}
-
-/// The stationary feedforward of the affine LQT recursion for the dynamics
-/// `x' = A x + B u + c`, state cost `(x - x*)' Q (x - x*)`, discount `γ`, value matrix `P`,
-/// gain `K` and precision `H = R + γB'PB`: the fixed point `s = Q x* + γ(A - BK)' (s - P c)`
-/// of the recursion of `s_t`, then `k = γ H⁻¹ B' (s - P c)` (`γ = 1`: undiscounted).
-pub(crate) fn stationary_feedforward(
-    dynamics: &LinearDynamics,
-    gamma: f64,
-    q: &DMatrix<f64>,
-    target: &DVector<f64>,
-    p: &DMatrix<f64>,
-    gain: &DMatrix<f64>,
-    precision: &DMatrix<f64>,
-) -> Result<DVector<f64>> {
-    let n = dynamics.state_dim();
-    let (a, b, c) = (dynamics.a(), dynamics.b(), dynamics.c());
-    // γ (A - BK)' (exactly (A - BK)' for γ = 1).
-    let closed_t = (a - b * gain).transpose() * gamma;
-    let pc = p * c;
-    let rhs = q * target - &closed_t * &pc;
-    let s = (DMatrix::identity(n, n) - &closed_t)
-        .lu()
-        .solve(&rhs)
-        .ok_or_else(|| not_stabilising("I - (A - BK)'"))?;
-    let h = precision
-        .clone()
-        .cholesky()
-        .ok_or_else(|| not_stabilising("R + B'PB"))?;
-    Ok(h.solve(&((b.transpose() * (s - pc)) * gamma)))
-}
-
-fn not_stabilising(what: &str) -> PolicyError {
-    PolicyError::NotPositiveDefinite {
-        context: format!("{what} of the stationary LQR feedforward is singular"),
-        advice: "the closed loop A - BK is not stabilising; check that (A, B) is stabilisable \
-                 and the state cost positive definite on its unstable modes"
-            .into(),
     }
 }

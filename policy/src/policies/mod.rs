@@ -28,8 +28,9 @@
 //! mixture-level product for multimodal policies (paper Sec. IV, after Gales & Airey 2006).
 //!
 //! The maths of each policy is in its module's docs: [`imitation`], [`control`] and
-//! [`conservative`] (the quadratic model of `-log p(x)`, the doubling and closed-form Riccati
-//! solvers). Every type is re-exported here and at the crate root.
+//! [`conservative`] (the quadratic model of `-log p(x)`, the discount); the Riccati solvers
+//! (doubling, closed form, stationary feedforward) are in [`crate::riccati`]. Every type is
+//! re-exported here and at the crate root.
 //!
 //! ```
 //! use nalgebra::{DMatrix, DVector};
