@@ -46,6 +46,7 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PolicyError, Result};
+use crate::numerics::{cholesky_lower_unrolled, log_det_from_chol};
 
 /// `ln(2 pi)`.
 pub(crate) const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -279,63 +280,12 @@ fn check_mean_matrix(
 }
 
 fn cholesky_lower(m: DMatrix<f64>, what: &str) -> Result<DMatrix<f64>> {
-    let l = match m.nrows() {
-        1 => cholesky_fixed::<1>(m),
-        2 => cholesky_fixed::<2>(m),
-        3 => cholesky_fixed::<3>(m),
-        4 => cholesky_fixed::<4>(m),
-        5 => cholesky_fixed::<5>(m),
-        6 => cholesky_fixed::<6>(m),
-        7 => cholesky_fixed::<7>(m),
-        8 => cholesky_fixed::<8>(m),
-        _ => m.cholesky().map(|c| c.unpack()),
-    };
-    l.ok_or_else(|| PolicyError::NotPositiveDefinite {
+    cholesky_lower_unrolled(m).ok_or_else(|| PolicyError::NotPositiveDefinite {
         context: format!("Gaussian {what}"),
         advice: "check the matrix, or add a small multiple of the identity to it \
                  (regularisation)"
             .into(),
     })
-}
-
-/// The lower Cholesky factor of a symmetric `D x D` matrix (its lower triangle is read),
-/// computed on the stack (Cholesky-Crout) and written back into `m`'s storage; `None` unless
-/// every pivot is finite and positive.
-#[allow(clippy::needless_range_loop)]
-fn cholesky_fixed<const D: usize>(mut m: DMatrix<f64>) -> Option<DMatrix<f64>> {
-    let mut l = [[0.0; D]; D];
-    for c in 0..D {
-        for r in c..D {
-            l[r][c] = m[(r, c)];
-        }
-    }
-    for r in 0..D {
-        for c in 0..r {
-            let mut s = l[r][c];
-            for k in 0..c {
-                s -= l[r][k] * l[c][k];
-            }
-            l[r][c] = s / l[c][c];
-        }
-        let mut s = l[r][r];
-        for k in 0..r {
-            s -= l[r][k] * l[r][k];
-        }
-        if !(s > 0.0 && s < f64::INFINITY) {
-            return None;
-        }
-        l[r][r] = s.sqrt();
-    }
-    for c in 0..D {
-        for r in 0..D {
-            m[(r, c)] = if r >= c { l[r][c] } else { 0.0 };
-        }
-    }
-    Some(m)
-}
-
-fn log_det_from_lower(l: &DMatrix<f64>) -> f64 {
-    2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>()
 }
 
 impl Gaussian {
@@ -344,7 +294,7 @@ impl Gaussian {
     pub fn new(mean: DVector<f64>, cov: DMatrix<f64>) -> Result<Self> {
         let cov = check_mean_matrix(&mean, cov, "covariance")?;
         let l = cholesky_lower(cov.clone(), "covariance")?;
-        let log_det_cov = log_det_from_lower(&l);
+        let log_det_cov = log_det_from_chol(&l);
         let cache = OnceLock::new();
         let _ = cache.set(cov);
         Ok(Self {
@@ -363,7 +313,7 @@ impl Gaussian {
     pub fn from_precision(mean: DVector<f64>, precision: DMatrix<f64>) -> Result<Self> {
         let precision = check_mean_matrix(&mean, precision, "precision")?;
         let lp = cholesky_lower(precision.clone(), "precision")?;
-        let log_det_cov = -log_det_from_lower(&lp);
+        let log_det_cov = -log_det_from_chol(&lp);
         let cache = OnceLock::new();
         let _ = cache.set(precision);
         Ok(Self {
@@ -381,7 +331,7 @@ impl Gaussian {
     /// From a mean and the lower Cholesky factor `L_p` of the precision, both already checked
     /// (finite, `L_p` lower triangular with a positive diagonal).
     pub(crate) fn from_precision_cholesky(mean: DVector<f64>, lp: DMatrix<f64>) -> Self {
-        let log_det_cov = -log_det_from_lower(&lp);
+        let log_det_cov = -log_det_from_chol(&lp);
         Self {
             repr: Repr::Owned {
                 mean,
@@ -503,7 +453,7 @@ impl Gaussian {
         let d = self.dim();
         if d <= 8 {
             return self.precision.get_or_init(|| {
-                crate::small::with_const_dim!(d, D => crate::mixture::precision_fixed::<D>(self),
+                crate::numerics::small::with_const_dim!(d, D => precision_fixed::<D>(self),
                     _ => unreachable!("d <= 8"))
             });
         }
@@ -667,6 +617,58 @@ where
         });
     }
     Ok(Gaussian::from_precision_cholesky(mean, chol.unpack()))
+}
+
+/// The precision of a `D`-dimensional Gaussian from its Cholesky factor, on the stack:
+/// `Lambda = L^{-T} L^{-1}` for a covariance factor `L`, `L_p L_p^T` for a precision factor.
+#[allow(clippy::needless_range_loop)]
+pub(crate) fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
+    let f = g.factor_view();
+    let is_cov = f.is_cov();
+    let mut l = [[0.0; D]; D];
+    for r in 0..D {
+        for c in 0..=r {
+            l[r][c] = f.at(r, c);
+        }
+    }
+    let mut lam = [[0.0; D]; D];
+    if is_cov {
+        // M = L^{-1} (lower), column by column: L m_c = e_c.
+        let mut m = [[0.0; D]; D];
+        for c in 0..D {
+            m[c][c] = 1.0 / l[c][c];
+            for r in c + 1..D {
+                let mut s = 0.0;
+                for k in c..r {
+                    s -= l[r][k] * m[k][c];
+                }
+                m[r][c] = s / l[r][r];
+            }
+        }
+        // Lambda = M^T M.
+        for r in 0..D {
+            for c in 0..=r {
+                let mut s = 0.0;
+                for k in r..D {
+                    s += m[k][r] * m[k][c];
+                }
+                lam[r][c] = s;
+                lam[c][r] = s;
+            }
+        }
+    } else {
+        for r in 0..D {
+            for c in 0..=r {
+                let mut s = 0.0;
+                for k in 0..=c {
+                    s += l[r][k] * l[c][k];
+                }
+                lam[r][c] = s;
+                lam[c][r] = s;
+            }
+        }
+    }
+    DMatrix::from_fn(D, D, |r, c| lam[r][c])
 }
 
 #[cfg(test)]

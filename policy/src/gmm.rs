@@ -40,7 +40,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{PolicyError, Result};
 use crate::gaussian::{Gaussian, LN_2PI};
 use crate::kmeans::kmeans;
-use crate::mixture::{GaussianMixture, log_sum_exp};
+use crate::mixture::GaussianMixture;
+use crate::numerics::log_sum_exp;
 
 /// Hyperparameters of the EM Gaussian mixture; build with [`GmmParams::new`] and the consuming
 /// setters, then [`GmmParams::check`].

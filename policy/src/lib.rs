@@ -14,9 +14,9 @@ pub mod io;
 pub mod kmeans;
 pub mod lqt;
 pub mod mixture;
+mod numerics;
 pub mod policies;
 pub mod riccati;
-mod small;
 pub mod student_t;
 
 pub use bgmm::{

@@ -26,7 +26,8 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{PolicyError, Result};
-use crate::gaussian::{Gaussian, LN_2PI, shared_len};
+use crate::gaussian::{Gaussian, LN_2PI, precision_fixed, shared_len};
+use crate::numerics::log_sum_exp;
 
 /// A finite mixture of Gaussians with normalised weights. Immutable; `Send + Sync`.
 ///
@@ -88,15 +89,6 @@ fn check_components(n_weights: usize, components: &[Gaussian]) -> Result<()> {
         });
     }
     Ok(())
-}
-
-/// `log sum_k exp(a_k)`, stable; `-inf` if all entries are `-inf`.
-pub(crate) fn log_sum_exp(a: &[f64]) -> f64 {
-    let m = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    if m == f64::NEG_INFINITY {
-        return m;
-    }
-    m + a.iter().map(|v| (v - m).exp()).sum::<f64>().ln()
 }
 
 impl GaussianMixture {
@@ -352,58 +344,6 @@ fn prepare(components: &[Gaussian], log_weights: &[f64]) -> Prepared {
         p.offset.push(lw - 0.5 * (g.log_det_cov() + quad));
     }
     p
-}
-
-/// The precision of a `D`-dimensional Gaussian from its Cholesky factor, on the stack:
-/// `Lambda = L^{-T} L^{-1}` for a covariance factor `L`, `L_p L_p^T` for a precision factor.
-#[allow(clippy::needless_range_loop)]
-pub(crate) fn precision_fixed<const D: usize>(g: &Gaussian) -> DMatrix<f64> {
-    let f = g.factor_view();
-    let is_cov = f.is_cov();
-    let mut l = [[0.0; D]; D];
-    for r in 0..D {
-        for c in 0..=r {
-            l[r][c] = f.at(r, c);
-        }
-    }
-    let mut lam = [[0.0; D]; D];
-    if is_cov {
-        // M = L^{-1} (lower), column by column: L m_c = e_c.
-        let mut m = [[0.0; D]; D];
-        for c in 0..D {
-            m[c][c] = 1.0 / l[c][c];
-            for r in c + 1..D {
-                let mut s = 0.0;
-                for k in c..r {
-                    s -= l[r][k] * m[k][c];
-                }
-                m[r][c] = s / l[r][r];
-            }
-        }
-        // Lambda = M^T M.
-        for r in 0..D {
-            for c in 0..=r {
-                let mut s = 0.0;
-                for k in r..D {
-                    s += m[k][r] * m[k][c];
-                }
-                lam[r][c] = s;
-                lam[c][r] = s;
-            }
-        }
-    } else {
-        for r in 0..D {
-            for c in 0..=r {
-                let mut s = 0.0;
-                for k in 0..=c {
-                    s += l[r][k] * l[c][k];
-                }
-                lam[r][c] = s;
-                lam[c][r] = s;
-            }
-        }
-    }
-    DMatrix::from_fn(D, D, |r, c| lam[r][c])
 }
 
 /// Largest dimension served by the fixed-size kernel ([`batch_kernel`]); larger ones use the

@@ -18,13 +18,13 @@
 //!
 //! The covariance exists only for `ν > 2` and is `ν / (ν - 2) · Σ`.
 
-use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
+use nalgebra::{Cholesky, DMatrix, DVector};
 use rand::Rng;
 use rand_distr::{ChiSquared, Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::bgmm::special::ln_gamma;
 use crate::error::{PolicyError, Result};
+use crate::numerics::{cholesky_lower, ln_gamma, log_det_from_chol, log_sum_exp, mahalanobis_sq};
 
 /// A multivariate Student-t distribution with degrees of freedom `nu`, location `mean` and scale
 /// matrix `scale` (not the covariance: that is `nu / (nu - 2) * scale` for `nu > 2`).
@@ -62,44 +62,6 @@ impl From<StudentT> for StudentTRaw {
             scale: t.scale,
         }
     }
-}
-
-/// Lower Cholesky factor of a symmetric positive definite matrix, or a typed error.
-pub(crate) fn cholesky_lower(m: &DMatrix<f64>, context: &str) -> Result<DMatrix<f64>> {
-    if m.iter().any(|v| !v.is_finite()) {
-        return Err(PolicyError::NonFinite {
-            context: context.to_string(),
-        });
-    }
-    Cholesky::<f64, Dyn>::new(m.clone())
-        .map(|c| c.unpack())
-        .ok_or_else(|| PolicyError::NotPositiveDefinite {
-            context: context.to_string(),
-            advice: "check the data for duplicated or constant columns, or increase the \
-                     covariance prior"
-                .to_string(),
-        })
-}
-
-/// `ln |Σ|` from the lower Cholesky factor `L` of `Σ`.
-pub(crate) fn log_det_from_chol(l: &DMatrix<f64>) -> f64 {
-    2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>()
-}
-
-/// Squared Mahalanobis norm `|L⁻¹ v|²` by forward substitution (no allocation).
-pub(crate) fn mahalanobis_sq(l: &DMatrix<f64>, v: &[f64], buf: &mut [f64]) -> f64 {
-    let n = v.len();
-    let mut acc = 0.0;
-    for i in 0..n {
-        let mut s = v[i];
-        for j in 0..i {
-            s -= l[(i, j)] * buf[j];
-        }
-        let y = s / l[(i, i)];
-        buf[i] = y;
-        acc += y * y;
-    }
-    acc
 }
 
 /// Checks a split of `0..dim` into the given input dimensions and returns the output
@@ -300,6 +262,6 @@ impl StudentTMixture {
             .zip(&self.components)
             .map(|(w, c)| w.ln() + c.log_pdf(z))
             .collect();
-        crate::bgmm::special::log_sum_exp(&terms)
+        log_sum_exp(&terms)
     }
 }

@@ -31,11 +31,11 @@ use nalgebra::{DMatrix, DVector};
 use rand::Rng;
 use rand_distr::{ChiSquared, Distribution, StandardNormal};
 
-use super::special::ln_gamma;
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::mixture::GaussianMixture;
-use crate::student_t::{StudentT, StudentTMixture, cholesky_lower, log_det_from_chol, output_dims};
+use crate::numerics::{cholesky_lower, ln_gamma, log_det_from_chol};
+use crate::student_t::{StudentT, StudentTMixture, output_dims};
 
 /// Cap on the Student-t variance factor `ν/(ν-2)` (reached for `ν ≤ 20/9`, and used for
 /// `ν ≤ 2`, where the covariance is infinite).
@@ -439,7 +439,7 @@ impl Conditional<'_> {
             );
         for (k, (((l, mux), (a, muy)), (sol, means))) in per_component.enumerate() {
             // L y = x - μ_x (y kept in sol for the Jacobian), δ = |y|², μ_y + A (x - μ_x).
-            let delta = crate::small::with_const_dim!(dx, DX =>
+            let delta = crate::numerics::small::with_const_dim!(dx, DX =>
                 component_update::<DX>(l, mux, a, muy, x, sol, means),
                 _ => component_update_dyn(l, mux, a, muy, x, sol, means, &mut ws.diff));
             let nu = c.nu[k];
@@ -559,7 +559,7 @@ impl Conditional<'_> {
             }
             let f = variance_factor(self.component_nu(k)).0 * self.ws.factor[k] * w;
             let mean = &self.ws.mean;
-            crate::small::with_const_dim!(dy, DY => add_component_cov::<DY>(f, s, w, m, mean, out),
+            crate::numerics::small::with_const_dim!(dy, DY => add_component_cov::<DY>(f, s, w, m, mean, out),
                 _ => add_component_cov_dyn(f, s, w, m, mean, out));
         }
         // The lower triangle mirrored: exactly symmetric. (The upper triangle's own sums

@@ -19,7 +19,6 @@
 
 pub mod condition;
 mod params;
-pub(crate) mod special;
 mod vi;
 
 use nalgebra::{DMatrix, DVector};
@@ -30,7 +29,8 @@ pub use condition::{Conditional, ConditionalWorkspace, Conditioner, MAX_T_VARIAN
 pub use params::{BgmmParams, CovPrior, DEFAULT_SEED, ValidBgmmParams, WeightPrior};
 
 use crate::error::{PolicyError, Result};
-use crate::student_t::{StudentT, StudentTMixture, cholesky_lower};
+use crate::numerics::cholesky_lower;
+use crate::student_t::{StudentT, StudentTMixture};
 use vi::Prior;
 
 /// A fitted Bayesian GMM: the variational posterior over weights, means and precisions.

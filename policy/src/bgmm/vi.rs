@@ -32,9 +32,8 @@ use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 use super::WeightPrior;
-use super::special::{digamma, ln_beta, ln_gamma};
 use crate::error::{PolicyError, Result};
-use crate::student_t::{cholesky_lower, log_det_from_chol};
+use crate::numerics::{cholesky_lower, digamma, ln_beta, ln_gamma, log_det_from_chol};
 
 /// Relative log-responsibility below which a responsibility is set to 0 (e^-50 ≈ 2e-22).
 const LOG_RESP_FLOOR: f64 = -50.0;

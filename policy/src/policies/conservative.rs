@@ -71,12 +71,11 @@ use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
 use super::{Policy, check_control_cost, check_state};
 use crate::bgmm::BayesianGmm;
-use crate::bgmm::special::ln_gamma;
 use crate::error::{PolicyError, Result};
 use crate::gaussian::Gaussian;
 use crate::lqt::LinearDynamics;
+use crate::numerics::{ln_gamma, small};
 use crate::riccati::{self, IntegratorForm, IntegratorLaw, LawRef};
-use crate::small;
 use crate::student_t::StudentTMixture;
 
 /// One Student-t component, prepared for the quadratic model.

@@ -3,7 +3,7 @@
 
 use nalgebra::{Cholesky, DMatrix, DVector, Dyn};
 
-use crate::small;
+use crate::numerics::small;
 
 /// Constant factors of the closed-form DARE solution for `A = I` (see the [`crate::riccati`]
 /// docs), with `G = B R⁻¹ B' = L L'`.
