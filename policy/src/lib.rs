@@ -14,8 +14,9 @@ pub mod io;
 pub mod kmeans;
 pub mod lqt;
 pub mod mixture;
+mod numerics;
 pub mod policies;
-mod small;
+pub mod riccati;
 pub mod student_t;
 
 pub use bgmm::{
