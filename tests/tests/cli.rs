@@ -449,3 +449,46 @@ fn lfd_run_with_a_policy_and_an_empty_cache_records_and_trains_first() {
     assert!(out.contains("lfd-policy with im+cs"), "{out}");
     episode_line(&out);
 }
+
+/// The README's main command on an empty cache: `lfd run peg-in-hole` calibrates the cameras,
+/// records the 19 demonstrations through lfd-vision, trains, then runs the episodes with
+/// im+cs+oc (the default), every service its own process. Episodes from the default seeds 1
+/// and 2 insert the peg (clean or after a touch that displaced nothing).
+#[test]
+fn lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg() {
+    let cache = temp_dir("readme_peg");
+    let prefix = unique_prefix("readme_peg");
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "peg-in-hole",
+            "--episodes",
+            "2",
+            "--cache",
+            &cache.display().to_string(),
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(900),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    for file in [
+        "calibration.model",
+        "peg_in_hole.dataset",
+        "peg_in_hole.model",
+    ] {
+        assert!(cache.join(file).exists(), "{file} missing: {out}");
+    }
+    let episodes: Vec<&str> = out
+        .lines()
+        .filter(|l| l.starts_with("episode ") && l.contains("(seed ") && l.contains(": "))
+        .filter(|l| !l.contains("tick "))
+        .collect();
+    assert_eq!(episodes.len(), 2, "{out}");
+    for e in &episodes {
+        assert!(
+            e.contains("): Success") || e.contains("): SuccessTouch"),
+            "an episode did not insert the peg: {e}\n{out}"
+        );
+    }
+}
