@@ -19,9 +19,10 @@
 //! Lower bound (scikit-learn's form, up to constants):
 //! `-Σ r ln r - Σ_k ln B_W(ν_k, T_k) - ln C(weights) - d/2 Σ_k ln κ_k`.
 //!
-//! **Speed.** The data are centred once and split into row chunks that are processed in
-//! parallel. For `d <= 16` each point also gets its quadratic features
-//! `q = [x_i x_j (i <= j), x_i, 1]`, so that the E-step's Mahalanobis terms of all components
+//! **Speed.** The data are centred once and split into row chunks of 1024 rows that are
+//! processed in parallel; the per-chunk sums are combined in chunk order, so a fit does not
+//! depend on the number of threads (bitwise). For `d <= 16` each point also gets its quadratic
+//! features `q = [x_i x_j (i <= j), x_i, 1]`, so that the E-step's Mahalanobis terms of all components
 //! are one matrix product `Q W` and the M-step's sufficient statistics one product `Rᵀ Q`
 //! (BLAS-like kernels with runtime AVX/FMA dispatch). Both forms cancel digits when a
 //! component is far from the data centre relative to its width; a bound on that error is
@@ -39,8 +40,9 @@ use crate::numerics::{cholesky_lower, digamma, ln_beta, ln_gamma, log_det_from_c
 const LOG_RESP_FLOOR: f64 = -50.0;
 /// Largest dimension for which the quadratic-feature products are used.
 const MAX_FEATURE_DIM: usize = 16;
-/// Smallest row chunk.
-const MIN_CHUNK: usize = 256;
+/// Rows per chunk (the last chunk takes the remainder). Fixed, not derived from the number of
+/// threads: the chunks, hence every sum, depend on the data only (see [`Data`]).
+const CHUNK_ROWS: usize = 1024;
 /// Largest accepted bound on the absolute error of a log-probability from `Q W`.
 const MAX_LOGPROB_ERR: f64 = 1e-7;
 /// Smallest accepted `S_ii / E[x_i²]` for the one-pass scatter.
@@ -74,6 +76,12 @@ pub(crate) struct Posterior {
 }
 
 /// The data, centred and split into row chunks, with their quadratic features.
+///
+/// Determinism: the chunks are [`CHUNK_ROWS`] consecutive rows in row order, whatever the
+/// number of threads; each chunk is reduced on its own (one thread, fixed order) and the
+/// per-chunk results are combined in chunk order on one thread (collected into a `Vec` first,
+/// never by rayon's `reduce`, whose tree follows the work splitting). A fit is therefore
+/// bitwise the same for any rayon pool (the tests fit in pools of 1 to 4 threads).
 #[derive(Debug)]
 pub(crate) struct Data {
     d: usize,
@@ -93,13 +101,10 @@ impl Data {
     pub fn new(x: &DMatrix<f64>) -> Self {
         let (n, d) = x.shape();
         let shift = DVector::from_fn(d, |j, _| x.column(j).mean());
-        let threads = rayon::current_num_threads().max(1);
-        let n_chunks = (n / MIN_CHUNK).clamp(1, 4 * threads);
-        let len = n.div_ceil(n_chunks);
-        let mut xs = Vec::with_capacity(n_chunks);
+        let mut xs = Vec::with_capacity(n.div_ceil(CHUNK_ROWS));
         let mut a = 0;
         while a < n {
-            let nb = len.min(n - a);
+            let nb = CHUNK_ROWS.min(n - a);
             xs.push(DMatrix::from_fn(nb, d, |i, j| x[(a + i, j)] - shift[j]));
             a += nb;
         }
@@ -261,14 +266,18 @@ pub(crate) fn stats(
             .map(|k| exact_stats(data, resp, k, reg_covar))
             .collect()
     } else {
-        // M = Rᵀ Q (K x F): Σ r x_i x_j, Σ r x_i, Σ r.
-        let m = data
+        // M = Rᵀ Q (K x F): Σ r x_i x_j, Σ r x_i, Σ r; per chunk in parallel, summed in chunk
+        // order (a fixed order: see `Data`).
+        let parts: Vec<DMatrix<f64>> = data
             .qs
             .par_iter()
             .zip(&resp.chunks)
             .map(|(q, r)| r * q)
-            .reduce_with(|a, b| a + b)
-            .unwrap_or_else(|| DMatrix::zeros(k_total, n_features(d)));
+            .collect();
+        let mut m = DMatrix::zeros(k_total, n_features(d));
+        for part in &parts {
+            m += part;
+        }
         let f = n_features(d);
         let pairs = f - d - 1;
         (0..k_total)
