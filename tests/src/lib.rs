@@ -353,6 +353,12 @@ impl TestBus {
 
     /// Sends raw bytes to the episode-control queryable.
     pub async fn episode_raw(&self, key: &str, payload: Vec<u8>) -> Result<EpisodeReply, String> {
+        self.query(key, payload).await
+    }
+
+    /// Queries `key` with `payload` (20 s timeout): the decoded reply, or the queryable's
+    /// error text, or that nothing answered.
+    pub async fn query<R: Message>(&self, key: &str, payload: Vec<u8>) -> Result<R, String> {
         let replies = self
             .session
             .get(key.to_owned())
@@ -490,22 +496,7 @@ impl TestBus {
     ) -> Result<lfd_msg::policy::PolicyReply, String> {
         let key = self.key(topics::POLICY_CONTROL, &[]);
         let payload = lfd_msg::encode(req).map_err(|e| e.to_string())?;
-        let replies = self
-            .session
-            .get(key.clone())
-            .payload(payload)
-            .timeout(Duration::from_secs(20))
-            .await
-            .map_err(|e| e.to_string())?;
-        match replies.recv_async().await {
-            Ok(reply) => match reply.result() {
-                Ok(sample) => {
-                    lfd_msg::decode(&sample.payload().to_bytes()).map_err(|e| e.to_string())
-                }
-                Err(e) => Err(String::from_utf8_lossy(&e.payload().to_bytes()).into_owned()),
-            },
-            Err(_) => Err(format!("no reply from {key}")),
-        }
+        self.query(&key, payload).await
     }
 }
 

@@ -212,8 +212,8 @@ impl Controller {
                 let final_state = model.final_state.as_ref().ok_or_else(|| {
                     TaskError::Model("the peg-in-hole model has no final-state Gaussian".into())
                 })?;
-                // Any 4x3 B: it is replaced by dt J(x_ee) at every step.
-                let placeholder = LinearDynamics::new(
+                // The initial B only sizes the policy: every step sets B = dt J(x_ee).
+                let initial_dynamics = LinearDynamics::new(
                     DMatrix::identity(4, 4),
                     DMatrix::identity(4, 3) * dt,
                     None,
@@ -221,7 +221,7 @@ impl Controller {
                 let cs = ConservativePolicy::from_bgmm(
                     &model.imitation,
                     &state_dims,
-                    placeholder,
+                    initial_dynamics,
                     r_cs,
                 )?
                 .with_discount(PIXEL_CS_DISCOUNT)?;
