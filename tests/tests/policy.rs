@@ -17,7 +17,7 @@ use lfd_msg::health::Health;
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyRequest};
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
-use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
+use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass, SimClock};
 use lfd_msg::topics;
 use lfd_msg::vision::{CameraPixels, PixelState, PixelStatus};
 use lfd_msg::{ClockKind, Header};
@@ -602,4 +602,97 @@ async fn peg_states_without_a_complete_pixel_state_get_hold_never_nan() {
     );
     let key = robot.bus.key(topics::VISION_PIXEL_STATE, &[]);
     assert!(h.rejected_by_key.contains_key(&key), "{h:?}");
+}
+
+async fn put<T: lfd_msg::Message>(p: &zenoh::pubsub::Publisher<'static>, msg: &T) {
+    p.put(lfd_msg::encode(msg).expect("encode"))
+        .await
+        .expect("put");
+}
+
+/// The simulator's clock for the fake robot's tick `tick`: control 50 Hz, cameras 25 Hz.
+fn half_rate_clock(tick: u64, stamp: u64) -> SimClock {
+    SimClock {
+        header: Header::new("test-robot", tick, stamp, ClockKind::Sim),
+        episode: 1,
+        tick,
+        episode_time_ns: tick * 20_000_000,
+        lockstep: true,
+        control_period_ns: 20_000_000,
+        camera_period_ns: 40_000_000,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peg_between_camera_frames_holds_the_last_pixel_state_up_to_its_maximum_age() {
+    let t = trained(Task::PegInHole);
+    let cal = t.calibration_path.as_ref().expect("a calibration");
+    let mut robot = FakeRobot::start(
+        "policy_peg_half_rate",
+        &[
+            "--task",
+            "peg-in-hole",
+            "--model",
+            path_str(&t.model_path),
+            "--calibration",
+            path_str(cal),
+            "--input-timeout-ms",
+            "300",
+            "--pixel-max-age-ms",
+            "50",
+        ],
+    )
+    .await;
+    let pixels = robot
+        .bus
+        .matched_publisher(&robot.bus.key(topics::VISION_PIXEL_STATE, &[]), TIMEOUT)
+        .await;
+    let clocks = robot
+        .bus
+        .matched_publisher(&robot.bus.key(topics::SIM_CLOCK, &[]), TIMEOUT)
+        .await;
+    let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
+    let x: [f64; 4] = t.first_x[..4].try_into().expect("4 pixels");
+    // A tick between frames that waited for a frame would time out and hold: every tick is
+    // answered with the policy's command.
+    for tick in 0..5u64 {
+        let stamp = robot.stamp();
+        put(&clocks, &half_rate_clock(tick, stamp)).await;
+        // Frames on even ticks only, as lfd-sim --camera-hz 25 at 50 Hz publishes them.
+        if tick % 2 == 0 {
+            let p = pixel_state(stamp, [stamp, stamp], Some(x));
+            put(&pixels, &p).await;
+        }
+        let (out, cmd) = robot.step(&q).await;
+        assert_eq!(
+            cmd.mode,
+            ControlMode::CartesianVelocity,
+            "tick {tick}: {out:?}"
+        );
+        assert!(out.safe_reason.is_none(), "tick {tick}: {out:?}");
+    }
+    // Three ticks without a frame: 20, 40, then 60 ms after the last frame (tick 4); the
+    // third is older than the maximum age of 50 ms.
+    for tick in 5..8u64 {
+        let stamp = robot.stamp();
+        // Odd clock ticks say no frame is due; on tick 6 a frame is due and none comes.
+        put(&clocks, &half_rate_clock(tick, stamp)).await;
+        let (out, cmd) = robot.step(&q).await;
+        match tick {
+            5 => assert_eq!(cmd.mode, ControlMode::CartesianVelocity, "{out:?}"),
+            6 => {
+                assert_eq!(cmd.mode, ControlMode::Hold, "{out:?}");
+                let r = out.safe_reason.as_deref().unwrap_or("");
+                assert!(r.contains("no complete pixel state"), "{r}");
+            }
+            _ => {
+                assert_eq!(cmd.mode, ControlMode::Hold, "{out:?}");
+                let r = out.safe_reason.as_deref().unwrap_or("");
+                assert!(
+                    r.contains("60.0 ms") && r.contains("maximum age 50.0 ms"),
+                    "{r}"
+                );
+            }
+        }
+    }
 }

@@ -8,8 +8,11 @@
 //! pixel state whose two cameras both have `frame_ns == T`.
 //!
 //! The task state x: obstacle `q` (7), peg-in-hole the pixel state `x_px` (4, tracker values,
-//! held ones included, a tick without a valid pixel state dropped and counted), wiping
-//! `[ee_pos; ee_vel]` (6); u: the expert's command values of that tick.
+//! held ones included, a camera tick without a valid pixel state dropped and counted), wiping
+//! `[ee_pos; ee_vel]` (6); u: the expert's command values of that tick. Peg-in-hole is
+//! sampled at the camera rate: with `lfd-sim --camera-hz` below the control rate only the
+//! camera ticks are samples, and the dataset's sample period is the camera period (the
+//! policy server holds the last pixel state in between, `lfd_policy::pixels`).
 
 use crate::{MAX_ATTEMPTS, Reporter, complete_stamp, episode_request, file_in, finish, parse_task};
 use anyhow::{Result, bail};
@@ -113,11 +116,16 @@ pub struct Assembled {
     pub demo: Demo,
     /// Ticks without a command of the task's mode.
     pub missing_commands: usize,
-    /// Peg-in-hole: ticks without a valid pixel state (dropped).
+    /// Peg-in-hole: camera ticks whose pixel state has no valid value (dropped).
     pub dropped_pixels: usize,
+    /// Peg-in-hole: control ticks between camera frames (no sample: the state is measured
+    /// at the camera rate).
+    pub between_frames: usize,
     /// Peg-in-hole: kept ticks whose pixel state was held in at least one camera.
     pub held_pixels: usize,
-    /// The control period seen (seconds), from the first two states.
+    /// The sample period (seconds): the control period seen (the first two states), and
+    /// for peg-in-hole the camera period (the smallest gap between two complete pixel
+    /// states), which can be a multiple of it (`lfd-sim --camera-hz`).
     pub period_secs: Option<f64>,
 }
 
@@ -134,8 +142,19 @@ pub fn assemble(
     if let (Some(a), Some(b)) = (stamps.next(), stamps.next()) {
         out.period_secs = Some((b - a) as f64 * 1e-9);
     }
+    if task == Task::PegInHole {
+        let frames: Vec<u64> = pixels.keys().copied().filter(|s| *s > 0).collect();
+        if let Some(gap) = frames.windows(2).map(|w| w[1] - w[0]).min() {
+            out.period_secs = Some(gap as f64 * 1e-9);
+        }
+    }
     let mode = command_mode(task);
     for (stamp, state) in states {
+        let frame = pixels.get(stamp);
+        if task == Task::PegInHole && frame.is_none() {
+            out.between_frames += 1;
+            continue;
+        }
         let Some(cmd) = commands
             .get(stamp)
             .filter(|c| c.tick == state.tick && c.mode == mode && c.values.len() == mode.len())
@@ -150,7 +169,7 @@ pub fn assemble(
                 x.extend(state.ee_vel_metres_per_sec);
                 x
             }
-            Task::PegInHole => match pixels.get(stamp).and_then(|p| p.x_px.map(|x| (p, x))) {
+            Task::PegInHole => match frame.and_then(|p| p.x_px.map(|x| (p, x))) {
                 Some((p, x)) => {
                     if p.pixels.iter().any(|c| c.status == PixelStatus::Held) {
                         out.held_pixels += 1;
@@ -337,7 +356,13 @@ async fn job(
                         task.name().replace('_', "-")
                     );
                 }
-                let t = ticks as f64 * 0.02;
+                let t = match (
+                    inbox.state_at.keys().next(),
+                    inbox.state_at.keys().next_back(),
+                ) {
+                    (Some(a), Some(b)) => (b - a) as f64 * 1e-9,
+                    _ => 0.0,
+                };
                 reporter
                     .update(
                         &stage,
@@ -399,4 +424,121 @@ async fn job(
         dataset.total_duration_secs(),
         started.elapsed().as_secs_f64()
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lfd_msg::Header;
+    use lfd_msg::vision::CameraPixels;
+
+    const PERIOD_NS: u64 = 20_000_000;
+
+    fn state(tick: u64) -> RobotState {
+        let stamp = 1_000_000_000 + tick * PERIOD_NS;
+        RobotState {
+            header: Header::new("sim", tick, stamp, ClockKind::Sim),
+            tick,
+            mode: ControlMode::CartesianVelocity,
+            q_rad: [0.0; 7],
+            dq_rad_per_sec: [0.0; 7],
+            tau_newton_metres: [0.0; 7],
+            ee_pos_metres: [0.4, 0.0, 0.3],
+            ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+            ee_vel_metres_per_sec: [0.0; 3],
+            ee_angvel_rad_per_sec: [0.0; 3],
+            ee_force_newtons: [0.0; 3],
+            ee_torque_newton_metres: [0.0; 3],
+            command_clamped: false,
+            torque_saturated: false,
+            at_position_limit: false,
+            watchdog_hold: false,
+        }
+    }
+
+    fn command(s: &RobotState) -> RobotCommand {
+        RobotCommand {
+            header: Header::new("expert", s.tick, s.header.stamp_ns, ClockKind::Sim),
+            tick: s.tick,
+            mode: ControlMode::CartesianVelocity,
+            values: vec![s.tick as f64, 0.0, -0.01],
+        }
+    }
+
+    fn pixel_state(s: &RobotState, valid: bool) -> PixelState {
+        let stamp = s.header.stamp_ns;
+        let cam = CameraPixels {
+            displacement_px: valid.then_some([s.tick as f64, 1.0]),
+            status: if valid {
+                PixelStatus::Fresh
+            } else {
+                PixelStatus::Invalid
+            },
+            measured_ns: if valid { stamp } else { 0 },
+            frame_ns: stamp,
+        };
+        PixelState {
+            header: Header::new("vision", s.tick, stamp, ClockKind::Sim),
+            cameras: ["cam1".into(), "cam2".into()],
+            pixels: [cam, cam],
+            x_px: valid.then_some([s.tick as f64, 1.0, s.tick as f64, 1.0]),
+        }
+    }
+
+    /// 12 ticks of states and commands, a pixel state every `every` ticks (invalid at
+    /// `invalid`).
+    fn episode(
+        every: u64,
+        invalid: Option<u64>,
+    ) -> (
+        BTreeMap<u64, RobotState>,
+        BTreeMap<u64, RobotCommand>,
+        BTreeMap<u64, PixelState>,
+    ) {
+        let (mut states, mut commands, mut pixels) =
+            (BTreeMap::new(), BTreeMap::new(), BTreeMap::new());
+        for tick in 0..12 {
+            let s = state(tick);
+            let stamp = s.header.stamp_ns;
+            commands.insert(stamp, command(&s));
+            if tick % every == 0 {
+                pixels.insert(stamp, pixel_state(&s, Some(tick) != invalid));
+            }
+            states.insert(stamp, s);
+        }
+        (states, commands, pixels)
+    }
+
+    #[test]
+    fn peg_samples_are_the_camera_ticks_at_the_camera_period() {
+        let (states, commands, pixels) = episode(1, None);
+        let a = assemble(Task::PegInHole, &states, &commands, &pixels);
+        assert_eq!(a.demo.len(), 12);
+        assert_eq!((a.between_frames, a.dropped_pixels), (0, 0));
+        assert!((a.period_secs.unwrap() - 0.02).abs() < 1e-12);
+
+        let (states, commands, pixels) = episode(2, Some(4));
+        let a = assemble(Task::PegInHole, &states, &commands, &pixels);
+        // Ticks 0, 2, ..., 10 have frames; tick 4's is invalid.
+        assert_eq!(a.demo.len(), 5);
+        assert_eq!((a.between_frames, a.dropped_pixels), (6, 1));
+        assert!((a.period_secs.unwrap() - 0.04).abs() < 1e-12);
+        let ticks: Vec<f64> = a.demo.x.iter().map(|x| x[0]).collect();
+        assert_eq!(ticks, vec![0.0, 2.0, 6.0, 8.0, 10.0]);
+        // Each sample pairs the frame with the command of the same tick, at its time.
+        for ((t, x), u) in a.demo.t_secs.iter().zip(&a.demo.x).zip(&a.demo.u) {
+            assert_eq!(u[0], x[0]);
+            assert!((t - x[0] * 0.02).abs() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn other_tasks_sample_every_control_tick() {
+        let (states, commands, pixels) = episode(2, None);
+        let a = assemble(Task::Wiping, &states, &commands, &pixels);
+        // Wiping commands are forces: the velocity commands of this episode are missing.
+        assert_eq!(a.missing_commands, 12);
+        assert!((a.period_secs.unwrap() - 0.02).abs() < 1e-12);
+        assert_eq!(a.between_frames, 0);
+    }
 }

@@ -13,6 +13,7 @@
 //!   `hold` with the reason when the server cannot act (no model, a policy failure, a
 //!   non-finite value).
 
+pub mod pixels;
 pub mod server;
 pub mod spec;
 

@@ -2,7 +2,8 @@
 //! section 10b).
 //!
 //! For each `robot/state` it builds the controller's observation (time since the episode
-//! started; peg-in-hole: the pixel state whose two cameras both have the state's stamp),
+//! started; peg-in-hole: the pixel state of the state's tick when a frame is due, else the
+//! newest one not older than `--pixel-max-age-ms`: [`lfd_policy::pixels`]),
 //! steps [`lfd_tasks::Controller`], and publishes one `robot/command` naming the state's tick
 //! (the fused mean clamped to the mode's limit) and one `policy/output`. A state it cannot act
 //! on gets `hold` with the reason. It serves `policy/control` (status, set_combination) and
@@ -19,11 +20,11 @@ use clap::Parser;
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyReply, PolicyRequest};
 use lfd_msg::robot::RobotCommand;
-use lfd_msg::sim::EpisodePhase;
+use lfd_msg::sim::{EpisodePhase, SimClock};
 use lfd_msg::topics;
 use lfd_msg::vision::PixelState;
 use lfd_msg::{ClockKind, wall_clock_ns};
-use lfd_policy::{Decision, Offer, PolicyCore, PolicySpec, Settings, observation};
+use lfd_policy::{Decision, Offer, PolicyCore, PolicySpec, Settings, observation, pixels};
 use lfd_service::{
     HealthCounters, Publisher, Received, Service, ServiceArgs, Subscriber, run_main,
 };
@@ -58,9 +59,14 @@ struct Cli {
     /// input_timeout_ms); the flags override it.
     #[arg(long)]
     spec: Option<PathBuf>,
-    /// How long a state waits for its pixel state (milliseconds; default 1000).
+    /// How long a state waits for its pixel state when a frame is due (milliseconds;
+    /// default 1000).
     #[arg(long)]
     input_timeout_ms: Option<u64>,
+    /// Peg-in-hole, on a tick without a frame due (cameras slower than the control loop, or
+    /// real devices): the oldest pixel state used, in milliseconds (default 100).
+    #[arg(long)]
+    pixel_max_age_ms: Option<u64>,
 }
 
 fn parse_task(s: &str) -> Result<Task, String> {
@@ -95,6 +101,7 @@ fn prepare(cli: &Cli) -> Result<(Settings, PolicyCore)> {
         model: cli.model.clone(),
         calibration: cli.calibration.clone(),
         input_timeout_ms: cli.input_timeout_ms,
+        pixel_max_age_ms: cli.pixel_max_age_ms,
     };
     let settings = Settings::resolve(spec, flags)?;
     let mut core =
@@ -132,15 +139,19 @@ async fn run(cli: Cli) -> Result<()> {
     publish_gauges(service.health(), &lock(&core));
     let states = service.subscriber(topics::ROBOT_STATE, Some(&[])).await?;
     let episodes = service.subscriber(topics::SIM_EPISODE, Some(&[])).await?;
-    let pixels = if task == Task::PegInHole {
-        Some(
-            service
-                .subscriber(topics::VISION_PIXEL_STATE, Some(&[]))
-                .await?,
+    let (pixels, clocks) = if task == Task::PegInHole {
+        (
+            Some(
+                service
+                    .subscriber(topics::VISION_PIXEL_STATE, Some(&[]))
+                    .await?,
+            ),
+            Some(service.subscriber(topics::SIM_CLOCK, Some(&[])).await?),
         )
     } else {
-        None
+        (None, None)
     };
+    let mut last_clock: Option<SimClock> = None;
     let mut model_tasks = Vec::new();
     let models = service
         .subscriber(topics::LEARNER_MODEL, Some(&[task.name()]))
@@ -173,6 +184,7 @@ async fn run(cli: Cli) -> Result<()> {
         health: service.health().clone(),
     };
     let timeout = settings.input_timeout;
+    let max_age_ns = settings.pixel_max_age.as_nanos() as u64;
     let mut pixels_at: BTreeMap<u64, PixelState> = BTreeMap::new();
     let mut last_answered: Option<u64> = None;
     let mut episode_start_ns: Option<u64> = None;
@@ -214,30 +226,46 @@ async fn run(cli: Cli) -> Result<()> {
         let t_secs = stamp.saturating_sub(episode_start_ns.unwrap_or(stamp)) as f64 * 1e-9;
         let mut x_px = None;
         if let Some(px) = &pixels {
-            drain(px, &mut pixels_at);
-            let got = wait_for(px, &mut pixels_at, stamp, timeout).await;
-            pixels_at.retain(|s, _| *s >= stamp);
-            let problem = match &got {
-                None => Some(format!(
-                    "no complete pixel state (both cameras' frame_ns == {stamp}) within \
-                     {timeout:?}: state tick {} answered with hold",
-                    state.tick
-                )),
-                Some(p) if p.x_px.is_none() => Some(format!(
-                    "the pixel state stamped {stamp} ns has no x_px (cameras {:?} {:?}): state \
-                     tick {} answered with hold",
-                    p.pixels[0].status, p.pixels[1].status, state.tick
-                )),
-                Some(p) => {
-                    x_px = p.x_px;
-                    None
+            if let Some(c) = &clocks {
+                while let Some(r) = c.try_recv() {
+                    last_clock = Some(r.msg);
                 }
+            }
+            drain(px, &mut pixels_at);
+            let got = if pixels::frame_due(last_clock.as_ref(), &state) {
+                wait_for(px, &mut pixels_at, stamp, timeout)
+                    .await
+                    .ok_or_else(|| {
+                        format!(
+                            "no complete pixel state (both cameras' frame_ns == {stamp}) within \
+                             {timeout:?}"
+                        )
+                    })
+                    .and_then(|p| {
+                        p.x_px.ok_or_else(|| {
+                            format!(
+                                "the pixel state stamped {stamp} ns has no x_px (cameras {:?} \
+                                 {:?})",
+                                p.pixels[0].status, p.pixels[1].status
+                            )
+                        })
+                    })
+            } else {
+                pixels::newest_usable(&pixels_at, &state, max_age_ns).map(|p| {
+                    p.x_px
+                        .expect("newest_usable returns pixel states with x_px")
+                })
             };
-            if let Some(reason) = problem {
-                out.health.reject(px.key(), &reason);
-                let d = lock(&core).safe(reason);
-                out.send(&core, &state, d, received_at).await;
-                continue;
+            pixels::prune(&mut pixels_at, stamp);
+            match got {
+                Ok(x) => x_px = Some(x),
+                Err(reason) => {
+                    let reason = format!("{reason}: state tick {} answered with hold", state.tick);
+                    out.health.reject(px.key(), &reason);
+                    let d = lock(&core).safe(reason);
+                    out.send(&core, &state, d, received_at).await;
+                    continue;
+                }
             }
         }
         let obs = observation(&state, t_secs, x_px);
@@ -453,27 +481,18 @@ fn control(
     })
 }
 
-/// The stamp a pixel state is complete for (both cameras' newest frames at its stamp), or 0.
-fn complete_stamp(p: &PixelState) -> u64 {
-    if p.pixels.iter().all(|c| c.frame_ns == p.header.stamp_ns) {
-        p.header.stamp_ns
-    } else {
-        0
-    }
-}
-
-/// Takes in the pixel states already received, by the stamp they are complete for.
+/// Takes in the pixel states already received, by their header stamp.
 fn drain(sub: &Subscriber<PixelState>, into: &mut BTreeMap<u64, PixelState>) {
     while let Some(r) = sub.try_recv() {
-        into.insert(complete_stamp(&r.msg), r.msg);
+        into.insert(r.msg.header.stamp_ns, r.msg);
     }
     while into.len() > 64 {
         into.pop_first();
     }
 }
 
-/// The pixel state complete at `stamp`, waiting up to `timeout`; `None` when it does not come
-/// (or a newer one came first).
+/// The pixel state complete at `stamp` (both cameras' frames at it), waiting up to
+/// `timeout`; `None` when it does not come (or a newer one came first).
 async fn wait_for(
     sub: &Subscriber<PixelState>,
     into: &mut BTreeMap<u64, PixelState>,
@@ -482,7 +501,7 @@ async fn wait_for(
 ) -> Option<PixelState> {
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
-        if let Some(v) = into.get(&stamp) {
+        if let Some(v) = into.get(&stamp).filter(|p| pixels::complete_at(p, stamp)) {
             return Some(v.clone());
         }
         if into.keys().next_back().is_some_and(|s| *s > stamp) {
@@ -490,7 +509,7 @@ async fn wait_for(
         }
         match tokio::time::timeout_at(deadline, sub.recv()).await {
             Ok(Some(r)) => {
-                into.insert(complete_stamp(&r.msg), r.msg);
+                into.insert(r.msg.header.stamp_ns, r.msg);
             }
             _ => return None,
         }

@@ -9,6 +9,10 @@ use std::time::Duration;
 /// The default input timeout: how long a state waits for its pixel state (milliseconds).
 pub const DEFAULT_INPUT_TIMEOUT_MS: u64 = 1000;
 
+/// The default oldest pixel state used between camera frames (milliseconds): three frames of
+/// a 30 Hz camera.
+pub const DEFAULT_PIXEL_MAX_AGE_MS: u64 = 100;
+
 /// What to run, as a TOML file (`--spec FILE`). Every field is optional; unknown fields are
 /// refused, and errors name the file, the line and the field. Relative model paths are taken
 /// from the spec file's folder.
@@ -42,6 +46,9 @@ pub struct PolicySpec {
     /// How long a state waits for its inputs (milliseconds).
     #[serde(default)]
     pub input_timeout_ms: Option<u64>,
+    /// Peg-in-hole, between camera frames: the oldest pixel state used (milliseconds).
+    #[serde(default)]
+    pub pixel_max_age_ms: Option<u64>,
 }
 
 fn de_task<'de, D: Deserializer<'de>>(d: D) -> Result<Option<Task>, D::Error> {
@@ -115,6 +122,9 @@ pub struct Settings {
     pub calibration: Option<PathBuf>,
     /// How long a state waits for its inputs.
     pub input_timeout: Duration,
+    /// Peg-in-hole, on a tick without a frame due: the oldest pixel state used (its older
+    /// camera frame at most this much older than the state).
+    pub pixel_max_age: Duration,
 }
 
 impl Settings {
@@ -151,6 +161,12 @@ impl Settings {
                     .input_timeout_ms
                     .or(spec.input_timeout_ms)
                     .unwrap_or(DEFAULT_INPUT_TIMEOUT_MS),
+            ),
+            pixel_max_age: Duration::from_millis(
+                flags
+                    .pixel_max_age_ms
+                    .or(spec.pixel_max_age_ms)
+                    .unwrap_or(DEFAULT_PIXEL_MAX_AGE_MS),
             ),
         })
     }
