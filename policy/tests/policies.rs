@@ -430,11 +430,93 @@ fn quadratic_model_gradient_equals_the_finite_difference_gradient_of_minus_log_p
         // The curvature is positive definite.
         assert!(q.clone().cholesky().is_some());
     }
-    // The marginal density is the BGMM's predictive marginalised on the state.
+    // With the prior component, the density is the BGMM's predictive marginalised on the
+    // state; without it (the default), the fitted components' marginals with their weights
+    // renormalised.
+    let with_prior = ConservativePolicy::from_bgmm_with_prior(
+        &model,
+        &[0, 1],
+        point_mass(2),
+        DMatrix::identity(2, 2) * 1e-2,
+    )
+    .unwrap();
     let cond = model.conditioner(&[0, 1]).unwrap();
-    let x = v(&[0.3, 0.8]);
-    let log_px = cond.condition(x.as_slice()).unwrap().log_px();
-    assert!((policy.state_density().log_pdf(&x) - log_px).abs() < 1e-10);
+    let predictive = model.posterior_predictive().unwrap();
+    let k = model.n_components();
+    assert_eq!(
+        predictive.components.len(),
+        k + 1,
+        "a Dirichlet process model"
+    );
+    for x in [[0.3, 0.8], [8.0, 5.0]] {
+        let x = v(&x);
+        let log_px = cond.condition(x.as_slice()).unwrap().log_px();
+        assert!((with_prior.state_density().log_pdf(&x) - log_px).abs() < 1e-10);
+        let total: f64 = predictive.weights[..k].iter().sum();
+        let fitted: f64 = (0..k)
+            .map(|i| {
+                let t = predictive.components[i].marginal(&[0, 1]).unwrap();
+                predictive.weights[i] / total * t.log_pdf(&x).exp()
+            })
+            .sum();
+        let got = policy.state_density().log_pdf(&x);
+        assert!(
+            (got - fitted.ln()).abs() < 1e-9,
+            "at {x}: {got} vs {}",
+            fitted.ln()
+        );
+    }
+}
+
+#[test]
+fn far_from_the_data_the_conservative_target_is_a_fitted_component_not_the_prior_mean() {
+    // Small priors, as the tasks' recipes use: narrow components, a broad heavy-tailed prior.
+    let data = arc_demonstrations(400, 7);
+    let model = BgmmParams::new(8)
+        .kappa0(0.01)
+        .nu0(data.ncols() as f64 + 2.0)
+        .cov_prior(policy::bgmm::CovPrior::Isotropic(1e-3))
+        .max_iter(300)
+        .check()
+        .unwrap()
+        .fit(&data)
+        .unwrap();
+    let r = DMatrix::identity(2, 2) * 1e-2;
+    let fitted = ConservativePolicy::from_bgmm(&model, &[0, 1], point_mass(2), r.clone()).unwrap();
+    let with_prior =
+        ConservativePolicy::from_bgmm_with_prior(&model, &[0, 1], point_mass(2), r).unwrap();
+    let prior_mean = v(&model.mean_prior().as_slice()[..2]);
+    let means: Vec<DVector<f64>> = model
+        .means()
+        .iter()
+        .map(|m| v(&m.as_slice()[..2]))
+        .collect();
+    let nearest_mean = |t: &DVector<f64>| {
+        means
+            .iter()
+            .map(|m| (m - t).norm())
+            .fold(f64::INFINITY, f64::min)
+    };
+    // 30 data standard deviations away: the prior component's heavy tails own the density.
+    let x = v(&[30.0, 20.0]);
+    let (t_prior, _) = with_prior.quadratic_model(&x).unwrap();
+    assert!(
+        (&t_prior - &prior_mean).norm() < 1e-3,
+        "with the prior component the target {t_prior} is the prior mean {prior_mean}"
+    );
+    let (t_fitted, _) = fitted.quadratic_model(&x).unwrap();
+    let span = means
+        .iter()
+        .map(|m| (m - &means[0]).norm())
+        .fold(0.0, f64::max);
+    assert!(
+        nearest_mean(&t_fitted) < 0.5 * span.max(1e-3),
+        "without it the target {t_fitted} lies among the fitted means"
+    );
+    assert!(
+        (&t_fitted - &prior_mean).norm() > 0.1 * span,
+        "{t_fitted} vs the prior mean {prior_mean}"
+    );
 }
 
 #[test]

@@ -186,9 +186,10 @@ fn a_bad_spec_is_refused_at_start_naming_the_field() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "the obstacle policy does not reach the goal yet: seed 1000 collides 6 cm from the \
-            goal (in-process im+cs succeeds 6/10 on seeds 1000-1009, through the services 0/8 \
-            with service-recorded demonstrations); see policy/tasks/README.md"]
+#[ignore = "the obstacle policy does not reach the goal reliably yet: from seed 1000 it stalls \
+            18 cm from the goal (in-process im+cs reaches it from 6 of the starts 1000-1009 and \
+            27 of 60 starts 2000-2029 over data seeds 0 and 1, without collisions); see \
+            policy/tasks/README.md"]
 async fn obstacle_lockstep_episode_reaches_the_goal_with_im_cs() {
     let t = trained(Task::Obstacle);
     let services = [

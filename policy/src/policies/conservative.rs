@@ -374,9 +374,25 @@ impl ConservativePolicy {
         Ok(())
     }
 
-    /// From a BGMM: the state density is the marginal of its posterior predictive
-    /// ([`BayesianGmm::posterior_predictive`], with the prior component of a Dirichlet
-    /// process) over the columns `state_dims`, in that order.
+    /// From a BGMM: the state density is the marginal over the columns `state_dims` (in that
+    /// order) of its fitted components' posterior predictive (eq. `posterior_pred`), **without
+    /// the Dirichlet process's prior component** ([`BayesianGmm::posterior_predictive`]'s
+    /// last one), the weights renormalised.
+    ///
+    /// Why without it: the prior component is the predictive of a new cluster that no
+    /// demonstration has visited, centred on the prior mean (the data's mean) with the
+    /// heaviest tails of the mixture (`ν0 - d + 1` degrees of freedom, 3 with the recipes'
+    /// `ν0 = d + 2`). However small its weight (1.7e-4 in the obstacle model), those tails make
+    /// it the most responsible component everywhere off the data, so the local quadratic's
+    /// target became the data's mean: for the obstacle task a joint-space point between the
+    /// start region and the goal, which the arm reached through the pillar (im+cs collided in
+    /// 30 of 60 episodes at the tuning starts and 25 of 60 at the report starts; without the
+    /// prior component in 0 and 0; see `policy/tasks/README.md`). The conservative policy is
+    /// meant to return to the states where the imitation policy is known (paper Sec. IV), which
+    /// are the fitted components. The imitation policy keeps the prior component: there it is
+    /// how its uncertainty grows far from the data.
+    ///
+    /// [`ConservativePolicy::from_bgmm_with_prior`] keeps it.
     ///
     /// Errors: as [`ConservativePolicy::new`], and `state_dims` out of range.
     pub fn from_bgmm(
@@ -385,15 +401,50 @@ impl ConservativePolicy {
         dynamics: LinearDynamics,
         control_cost: DMatrix<f64>,
     ) -> Result<Self> {
+        Self::from_predictive(model, state_dims, dynamics, control_cost, false)
+    }
+
+    /// As [`ConservativePolicy::from_bgmm`] but the state density is the whole posterior
+    /// predictive, the Dirichlet process's prior component included (off the data the
+    /// policy then pulls toward the prior mean, the data's mean).
+    pub fn from_bgmm_with_prior(
+        model: &BayesianGmm,
+        state_dims: &[usize],
+        dynamics: LinearDynamics,
+        control_cost: DMatrix<f64>,
+    ) -> Result<Self> {
+        Self::from_predictive(model, state_dims, dynamics, control_cost, true)
+    }
+
+    fn from_predictive(
+        model: &BayesianGmm,
+        state_dims: &[usize],
+        dynamics: LinearDynamics,
+        control_cost: DMatrix<f64>,
+        with_prior: bool,
+    ) -> Result<Self> {
         let predictive = model.posterior_predictive()?;
+        let fitted = if with_prior {
+            predictive.components.len()
+        } else {
+            model.n_components()
+        };
         let components = predictive
             .components
             .iter()
+            .take(fitted)
             .map(|t| t.marginal(state_dims))
             .collect::<Result<Vec<_>>>()?;
+        let mut weights: Vec<f64> = predictive.weights.into_iter().take(fitted).collect();
+        let total: f64 = weights.iter().sum();
+        if total > 0.0 && total.is_finite() {
+            for w in &mut weights {
+                *w /= total;
+            }
+        }
         Self::new(
             StudentTMixture {
-                weights: predictive.weights,
+                weights,
                 components,
             },
             dynamics,

@@ -28,6 +28,16 @@ pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 /// by contact at all. Chosen on the tuning seeds (see the crate docs).
 pub const WIPING_CS_NORMAL_COST_SCALE: f64 = 0.01;
 
+/// Wiping: the conservative expert's state density keeps the Dirichlet process's prior
+/// component ([`ConservativePolicy::from_bgmm_with_prior`]); the other tasks' do not
+/// ([`ConservativePolicy::from_bgmm`], whose docs say why). Measured (im+cs, data seed 0,
+/// mean normal force over the last 10 s with zeros / while pressing; demonstrated 9.94 N):
+/// with it 6.91 / 8.02 N on the tuning starts 100-104 and 4.79 / 9.15 N on the report starts
+/// 1000-1004; without it 0.67 / 6.86 N and 0.83 / 7.26 N: the tip leaves the board more often.
+/// Off the data the prior component pulls toward the data's mean, which for wiping is on the
+/// board, inside the circle. Neither wipes the circle.
+pub const WIPING_CS_WITH_PRIOR_COMPONENT: bool = true;
+
 /// The default precision scale of each expert of `task` (see
 /// [`Controller::set_precision_scale`]): 1 except where the closed-loop evidence of the crate
 /// docs chose otherwise.
@@ -192,12 +202,21 @@ impl Controller {
                 let fit = model.wiping_dynamics.as_ref().ok_or_else(|| {
                     TaskError::Model("the wiping model has no tip dynamics".into())
                 })?;
-                let cs = ConservativePolicy::from_bgmm(
-                    &model.imitation,
-                    &state_dims,
-                    fit.dynamics(dt)?,
-                    r_cs,
-                )?;
+                let cs = if WIPING_CS_WITH_PRIOR_COMPONENT {
+                    ConservativePolicy::from_bgmm_with_prior(
+                        &model.imitation,
+                        &state_dims,
+                        fit.dynamics(dt)?,
+                        r_cs,
+                    )?
+                } else {
+                    ConservativePolicy::from_bgmm(
+                        &model.imitation,
+                        &state_dims,
+                        fit.dynamics(dt)?,
+                        r_cs,
+                    )?
+                };
                 Experts::Wiping { im, cs }
             }
             Task::PegInHole => {
