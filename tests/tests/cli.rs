@@ -450,27 +450,41 @@ fn lfd_run_with_a_policy_and_an_empty_cache_records_and_trains_first() {
     episode_line(&out);
 }
 
+/// The README's main command on an empty cache, once per test process (the eval test reuses
+/// its cache): the exit status, the output and the cache directory.
+fn readme_peg_run() -> &'static (Option<std::process::ExitStatus>, String, std::path::PathBuf) {
+    static RUN: std::sync::OnceLock<(
+        Option<std::process::ExitStatus>,
+        String,
+        std::path::PathBuf,
+    )> = std::sync::OnceLock::new();
+    RUN.get_or_init(|| {
+        let cache = temp_dir("readme_peg");
+        let prefix = unique_prefix("readme_peg");
+        let (status, out) = run_lfd(
+            &[
+                "run",
+                "peg-in-hole",
+                "--episodes",
+                "2",
+                "--cache",
+                &cache.display().to_string(),
+                "--key-prefix",
+                &prefix,
+            ],
+            Duration::from_secs(900),
+        );
+        (status, out, cache)
+    })
+}
+
 /// The README's main command on an empty cache: `lfd run peg-in-hole` calibrates the cameras,
 /// records the 19 demonstrations through lfd-vision, trains, then runs the episodes with
 /// im+cs+oc (the default), every service its own process. Episodes from the default seeds 1
 /// and 2 insert the peg (clean or after a touch that displaced nothing).
 #[test]
 fn lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg() {
-    let cache = temp_dir("readme_peg");
-    let prefix = unique_prefix("readme_peg");
-    let (status, out) = run_lfd(
-        &[
-            "run",
-            "peg-in-hole",
-            "--episodes",
-            "2",
-            "--cache",
-            &cache.display().to_string(),
-            "--key-prefix",
-            &prefix,
-        ],
-        Duration::from_secs(900),
-    );
+    let (status, out, cache) = readme_peg_run();
     assert!(status.is_some_and(|s| s.success()), "{out}");
     for file in [
         "calibration.model",
@@ -489,6 +503,92 @@ fn lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg() {
         assert!(
             e.contains("): Success") || e.contains("): SuccessTouch"),
             "an episode did not insert the peg: {e}\n{out}"
+        );
+    }
+}
+
+/// `lfd eval peg-in-hole` on the README run's cache: two combinations on the same two
+/// trials (the second with the receptacle moving), `results.json` in the shape,
+/// `trials.json`, `report.md` shaped like Table I with the paper's rows, one PNG per
+/// combination.
+#[test]
+fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
+    let (status, out, cache) = readme_peg_run();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the README run failed: {out}"
+    );
+    let dir = temp_dir("eval_peg");
+    let prefix = unique_prefix("eval_peg");
+    let (status, out) = run_lfd(
+        &[
+            "eval",
+            "peg-in-hole",
+            "--trials",
+            "2",
+            "--policies",
+            "im,im+cs+oc",
+            "--out",
+            &dir.display().to_string(),
+            "--cache",
+            &cache.display().to_string(),
+            "--key-prefix",
+            &prefix,
+        ],
+        Duration::from_secs(600),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(out.contains("using the cached model"), "{out}");
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results.json")).expect("results.json"))
+            .expect("results.json is JSON");
+    let obj = results.as_object().expect("an object");
+    assert_eq!(
+        obj.keys().cloned().collect::<Vec<_>>(),
+        vec!["im".to_owned(), "im+cs+oc".to_owned()]
+    );
+    for (combo, c) in obj {
+        let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{combo}.{k}: {c}"));
+        assert_eq!(n("trials"), 2, "{combo}: {c}");
+        assert_eq!(
+            n("success_clean") + n("success_touch") + n("failure"),
+            2,
+            "{combo}: {c}"
+        );
+        assert_eq!(c.as_object().map(|o| o.len()), Some(4), "{combo}: {c}");
+    }
+    let trials: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("trials.json")).expect("trials.json"))
+            .expect("trials.json is JSON");
+    let trials = trials.as_array().expect("an array");
+    assert_eq!(trials.len(), 4);
+    for t in trials {
+        let seed = t["seed"].as_u64().expect("seed");
+        assert!(seed == 1 || seed == 2, "{t}");
+        // Every second trial moves the receptacle, at the episode's start.
+        assert_eq!(t["moved_to_metres"].is_array(), seed == 2, "{t}");
+        assert_eq!(t["moved_at_tick"].is_u64(), seed == 2, "{t}");
+        assert!(t["outcome"].is_string() && t["reason"].is_string(), "{t}");
+    }
+    let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    assert!(
+        report.contains("| combination | no touch | touch | failure |"),
+        "{report}"
+    );
+    assert!(
+        report.contains("| im | ") && report.contains("0.3 / 0.1 / 0.6"),
+        "{report}"
+    );
+    assert!(
+        report.contains("| im+cs+oc | ") && report.contains("0.8 / 0.1 / 0.1"),
+        "{report}"
+    );
+    for png in ["pixels_im.png", "pixels_im_cs_oc.png"] {
+        assert!(report.contains(png), "{report}");
+        let bytes = std::fs::read(dir.join(png)).expect(png);
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+            "{png}"
         );
     }
 }

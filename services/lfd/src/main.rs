@@ -12,6 +12,7 @@ use std::process::ExitCode;
 
 mod bgmm;
 mod doctor;
+mod eval;
 mod figures;
 mod pipeline;
 mod run;
@@ -35,6 +36,9 @@ enum Command {
     /// Run a task's services as separate processes and supervise them: episodes, outcomes,
     /// health.
     Run(run::RunArgs),
+    /// Evaluate the learned policies through the services: `eval peg-in-hole` (the paper's
+    /// Table I: every combination on the same trials, with report and plots).
+    Eval(eval::EvalArgs),
     /// Calibrate the peg-in-hole cameras: random motion under lfd-sim and lfd-vision, fitted
     /// by lfd-learner into the cache (`calibration.model`).
     Calibrate(pipeline::CalibrateArgs),
@@ -73,6 +77,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Run(args) => return exit_code(run::run(args)),
+        Command::Eval(args) => return exit_code(eval::run(args)),
         Command::Calibrate(args) => return exit_code(pipeline::calibrate(args)),
         Command::Demos {
             command: pipeline::DemosCommand::Record(args),

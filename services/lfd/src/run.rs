@@ -406,7 +406,7 @@ impl From<anyhow::Error> for Stop {
     }
 }
 
-type Fifo = zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>;
+pub(crate) type Fifo = zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>;
 
 /// The supervisor: children, subscriptions and the status line (or a learner job's progress
 /// bar).
@@ -441,7 +441,7 @@ pub(crate) struct Supervisor {
     tty: bool,
     status_shown: bool,
     last_status: Instant,
-    episode_label: String,
+    pub(crate) episode_label: String,
     smoke: Smoke,
 }
 
@@ -715,15 +715,55 @@ impl Supervisor {
     }
 
     async fn reset(&mut self, seed: u64) -> Result<EpisodeReply, Stop> {
-        let key = topics::SIM_EPISODE_CONTROL
-            .key(&self.prefix, &[])
-            .map_err(anyhow::Error::from)?;
         let mut req = EpisodeRequest::new(
             Header::new("lfd-run", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
             EpisodeAction::Reset,
         );
         req.seed = Some(seed);
-        let payload = lfd_msg::encode(&req).map_err(anyhow::Error::from)?;
+        self.episode_request(&req).await
+    }
+
+    /// Sends `req` to the simulator's episode control and returns its reply; a refusal is an
+    /// error with the simulator's reason.
+    pub(crate) async fn episode_request(
+        &mut self,
+        req: &EpisodeRequest,
+    ) -> Result<EpisodeReply, Stop> {
+        let key = topics::SIM_EPISODE_CONTROL
+            .key(&self.prefix, &[])
+            .map_err(anyhow::Error::from)?;
+        self.query(
+            key,
+            lfd_msg::encode(req).map_err(anyhow::Error::from)?,
+            "the simulator",
+        )
+        .await
+    }
+
+    /// Sends `req` to the policy server's control queryable and returns its reply.
+    pub(crate) async fn policy_request(
+        &mut self,
+        req: &lfd_msg::policy::PolicyRequest,
+    ) -> Result<lfd_msg::policy::PolicyReply, Stop> {
+        let key = topics::POLICY_CONTROL
+            .key(&self.prefix, &[])
+            .map_err(anyhow::Error::from)?;
+        self.query(
+            key,
+            lfd_msg::encode(req).map_err(anyhow::Error::from)?,
+            "the policy server",
+        )
+        .await
+    }
+
+    /// One query on `key` with `payload`; the first reply decoded as `R`. `who` names the
+    /// service in errors.
+    async fn query<R: lfd_msg::Message>(
+        &mut self,
+        key: String,
+        payload: Vec<u8>,
+        who: &str,
+    ) -> Result<R, Stop> {
         let replies = self
             .session
             .get(key.clone())
@@ -734,18 +774,74 @@ impl Supervisor {
         let reply = tokio::time::timeout(Duration::from_secs(25), replies.recv_async())
             .await
             .map_err(|_| anyhow!("no reply from {key} within 25 s"))?
-            .map_err(|_| anyhow!("no reply from {key} (is lfd-sim running?)"))?;
+            .map_err(|_| anyhow!("no reply from {key} (is {who} running?)"))?;
         match reply.result() {
-            Ok(sample) => Ok(
-                lfd_msg::decode::<EpisodeReply>(&sample.payload().to_bytes())
-                    .map_err(|e| anyhow!("the reply of {key}: {e}"))?,
-            ),
+            Ok(sample) => Ok(lfd_msg::decode::<R>(&sample.payload().to_bytes())
+                .map_err(|e| anyhow!("the reply of {key}: {e}"))?),
             Err(e) => Err(Stop::Error(anyhow!(
-                "the simulator refused the reset: {}",
+                "{who} refused the request on {key}: {}",
                 String::from_utf8_lossy(&e.payload().to_bytes())
             ))),
         }
     }
+
+    /// A subscriber of `topic` (with `params`) under the run's key prefix.
+    pub(crate) async fn subscriber<T>(
+        &self,
+        topic: lfd_msg::topics::Topic<T>,
+        params: &[&str],
+    ) -> Result<Fifo> {
+        subscribe(&self.session, topic.key(&self.prefix, params)?).await
+    }
+
+    /// Runs one episode from `seed` to its end (`reset`, then the simulator's `ended`).
+    /// `after_reset` is sent as soon as the reset is acknowledged (e.g. `move_receptacle`),
+    /// and its reply returned; `each_pump` runs at every look at the bus while waiting.
+    pub(crate) async fn episode(
+        &mut self,
+        seed: u64,
+        timeout: Option<Duration>,
+        after_reset: Option<&EpisodeRequest>,
+        mut each_pump: impl FnMut(),
+    ) -> Result<EpisodeRun, Stop> {
+        self.clock = None;
+        self.rate = None;
+        let reply = self.reset(seed).await?;
+        let number = reply.status.episode;
+        let after = match after_reset {
+            Some(req) => Some(self.episode_request(req).await?),
+            None => None,
+        };
+        self.pump_until(timeout, &format!("the end of episode {number}"), |s| {
+            each_pump();
+            s.statuses
+                .iter()
+                .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
+        })
+        .await?;
+        let end = self
+            .statuses
+            .iter()
+            .find(|st| st.episode == number && st.phase == EpisodePhase::Ended)
+            .cloned()
+            .expect("found above");
+        Ok(EpisodeRun {
+            reset: reply,
+            end,
+            after_reset: after,
+        })
+    }
+}
+
+/// One episode run by [`Supervisor::episode`].
+#[derive(Debug)]
+pub(crate) struct EpisodeRun {
+    /// The reset's reply (its status is stamped with the episode's start).
+    pub reset: EpisodeReply,
+    /// The `ended` status.
+    pub end: EpisodeStatus,
+    /// The reply to the request sent after the reset, if any.
+    pub after_reset: Option<EpisodeReply>,
 }
 
 /// The centroid's distance to the truth, for whole blobs only (a partial blob's centroid is
@@ -775,7 +871,7 @@ fn describe(blob: &Option<Blob>, truth: Option<[f64; 2]>) -> String {
     }
 }
 
-fn outcome_name(o: Option<OutcomeClass>) -> &'static str {
+pub(crate) fn outcome_name(o: Option<OutcomeClass>) -> &'static str {
     match o {
         Some(OutcomeClass::Success) => "Success",
         Some(OutcomeClass::SuccessTouch) => "SuccessTouch",
@@ -1235,23 +1331,8 @@ async fn supervise(
             format!("/{}", args.episodes)
         };
         sup.episode_label = format!("episode {}{of} (seed {seed})", i + 1);
-        sup.clock = None;
-        sup.rate = None;
         let wall = Instant::now();
-        let reply = sup.reset(seed).await?;
-        let number = reply.status.episode;
-        sup.pump_until(timeout, &format!("the end of episode {number}"), |s| {
-            s.statuses
-                .iter()
-                .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
-        })
-        .await?;
-        let status = sup
-            .statuses
-            .iter()
-            .find(|st| st.episode == number && st.phase == EpisodePhase::Ended)
-            .cloned()
-            .expect("found above");
+        let status = sup.episode(seed, timeout, None, || {}).await?.end;
         let metrics = status
             .metrics
             .iter()
