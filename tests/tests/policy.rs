@@ -529,30 +529,41 @@ fn pixel_state(stamp: u64, frames: [u64; 2], x: Option<[f64; 4]>) -> PixelState 
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn peg_states_without_a_complete_pixel_state_get_hold_never_nan() {
+/// The joint posture the fake peg-in-hole robot reports (unused by the pixel-space policy).
+const PEG_Q: [f64; 7] = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
+
+/// An lfd-policy for peg-in-hole (trained models, input timeout 300 ms, then `extra` flags)
+/// played by a [`FakeRobot`], the publisher of its pixel states, and a demonstrated state.
+async fn peg_robot(
+    test: &str,
+    extra: &[&str],
+) -> (FakeRobot, zenoh::pubsub::Publisher<'static>, [f64; 4]) {
     let t = trained(Task::PegInHole);
     let cal = t.calibration_path.as_ref().expect("a calibration");
-    let mut robot = FakeRobot::start(
-        "policy_peg_safe",
-        &[
-            "--task",
-            "peg-in-hole",
-            "--model",
-            path_str(&t.model_path),
-            "--calibration",
-            path_str(cal),
-            "--input-timeout-ms",
-            "300",
-        ],
-    )
-    .await;
+    let mut args = vec![
+        "--task",
+        "peg-in-hole",
+        "--model",
+        path_str(&t.model_path),
+        "--calibration",
+        path_str(cal),
+        "--input-timeout-ms",
+        "300",
+    ];
+    args.extend_from_slice(extra);
+    let robot = FakeRobot::start(test, &args).await;
     let pixels = robot
         .bus
         .matched_publisher(&robot.bus.key(topics::VISION_PIXEL_STATE, &[]), TIMEOUT)
         .await;
-    let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
     let x: [f64; 4] = t.first_x[..4].try_into().expect("4 pixels");
+    (robot, pixels, x)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn peg_states_without_a_complete_pixel_state_get_hold_never_nan() {
+    let (mut robot, pixels, x) = peg_robot("policy_peg_safe", &[]).await;
+    let q = PEG_Q;
     // Incomplete: the second camera is still at its previous frame.
     let stamp = robot.stamp();
     let p = pixel_state(stamp, [stamp, stamp - 20_000_000], Some(x));
@@ -626,34 +637,13 @@ fn half_rate_clock(tick: u64, stamp: u64) -> SimClock {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn peg_between_camera_frames_holds_the_last_pixel_state_up_to_its_maximum_age() {
-    let t = trained(Task::PegInHole);
-    let cal = t.calibration_path.as_ref().expect("a calibration");
-    let mut robot = FakeRobot::start(
-        "policy_peg_half_rate",
-        &[
-            "--task",
-            "peg-in-hole",
-            "--model",
-            path_str(&t.model_path),
-            "--calibration",
-            path_str(cal),
-            "--input-timeout-ms",
-            "300",
-            "--pixel-max-age-ms",
-            "50",
-        ],
-    )
-    .await;
-    let pixels = robot
-        .bus
-        .matched_publisher(&robot.bus.key(topics::VISION_PIXEL_STATE, &[]), TIMEOUT)
-        .await;
+    let (mut robot, pixels, x) =
+        peg_robot("policy_peg_half_rate", &["--pixel-max-age-ms", "50"]).await;
     let clocks = robot
         .bus
         .matched_publisher(&robot.bus.key(topics::SIM_CLOCK, &[]), TIMEOUT)
         .await;
-    let q = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8];
-    let x: [f64; 4] = t.first_x[..4].try_into().expect("4 pixels");
+    let q = PEG_Q;
     // A tick between frames that waited for a frame would time out and hold: every tick is
     // answered with the policy's command.
     for tick in 0..5u64 {
