@@ -10,57 +10,37 @@ use crate::{FitRecipe, Recipe, Result, Task, TaskError};
 /// VI iterations at most per fit (the fits here converge in well under this).
 pub(crate) const MAX_ITER: usize = 300;
 
+/// The recipes' fit: the Dirichlet process, `alpha0 = 1`, the small priors (`kappa0 = 0.01`,
+/// the covariance prior 0.01 times the data's covariance, `nu0 = d + 2`), `reg_covar = 1e-6`,
+/// seed 1, with `n_components` at most.
+fn small_priors(n_components: usize) -> FitRecipe {
+    FitRecipe {
+        n_components,
+        weight_prior: "dirichlet_process".into(),
+        alpha0: 1.0,
+        kappa0: 0.01,
+        nu0_offset: 2.0,
+        cov_prior_scale: 0.01,
+        reg_covar: 1e-6,
+        seed: 1,
+    }
+}
+
 pub(crate) fn default_for(task: Task) -> Recipe {
     match task {
         Task::Obstacle => Recipe {
             task,
-            imitation: FitRecipe {
-                n_components: 15,
-                weight_prior: "dirichlet_process".into(),
-                alpha0: 1.0,
-                kappa0: 0.01,
-                nu0_offset: 2.0,
-                cov_prior_scale: 0.01,
-                reg_covar: 1e-6,
-                seed: 1,
-            },
+            imitation: small_priors(15),
             calibration: None,
         },
         Task::PegInHole => Recipe {
             task,
-            imitation: FitRecipe {
-                n_components: 8,
-                weight_prior: "dirichlet_process".into(),
-                alpha0: 1.0,
-                kappa0: 0.01,
-                nu0_offset: 2.0,
-                cov_prior_scale: 0.01,
-                reg_covar: 1e-6,
-                seed: 1,
-            },
-            calibration: Some(FitRecipe {
-                n_components: 1,
-                weight_prior: "dirichlet_process".into(),
-                alpha0: 1.0,
-                kappa0: 0.01,
-                nu0_offset: 2.0,
-                cov_prior_scale: 0.01,
-                reg_covar: 1e-6,
-                seed: 1,
-            }),
+            imitation: small_priors(8),
+            calibration: Some(small_priors(1)),
         },
         Task::Wiping => Recipe {
             task,
-            imitation: FitRecipe {
-                n_components: 10,
-                weight_prior: "dirichlet_process".into(),
-                alpha0: 1.0,
-                kappa0: 0.01,
-                nu0_offset: 2.0,
-                cov_prior_scale: 0.01,
-                reg_covar: 1e-6,
-                seed: 1,
-            },
+            imitation: small_priors(10),
             calibration: None,
         },
     }
