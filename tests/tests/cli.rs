@@ -304,6 +304,19 @@ fn the_lfd_binary_links_neither_opencv_nor_mujoco() {
     );
 }
 
+/// `lfd ARGS --cache CACHE --key-prefix PREFIX`, as [`run_lfd`].
+fn run_lfd_cached(
+    args: &[&str],
+    cache: &std::path::Path,
+    prefix: &str,
+    timeout: Duration,
+) -> (Option<std::process::ExitStatus>, String) {
+    let cache = cache.display().to_string();
+    let mut all = args.to_vec();
+    all.extend(["--cache", cache.as_str(), "--key-prefix", prefix]);
+    run_lfd(&all, timeout)
+}
+
 /// The run's episode line, or a panic with the whole output.
 fn episode_line(out: &str) -> &str {
     out.lines()
@@ -314,20 +327,11 @@ fn episode_line(out: &str) -> &str {
 #[test]
 fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cache() {
     let cache = temp_dir("stages_obstacle");
-    let dir = cache.display().to_string();
     let prefix = unique_prefix("stages_obstacle");
-    let (status, out) = run_lfd(
-        &[
-            "demos",
-            "record",
-            "obstacle",
-            "--demos",
-            "2",
-            "--cache",
-            &dir,
-            "--key-prefix",
-            &prefix,
-        ],
+    let (status, out) = run_lfd_cached(
+        &["demos", "record", "obstacle", "--demos", "2"],
+        &cache,
+        &prefix,
         Duration::from_secs(900),
     );
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
@@ -347,15 +351,10 @@ fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cac
         assert!(!process_exists(pid), "{name} (pid {pid}) is still running");
     }
 
-    let (status, out) = run_lfd(
-        &[
-            "train",
-            "obstacle",
-            "--cache",
-            &dir,
-            "--key-prefix",
-            &prefix,
-        ],
+    let (status, out) = run_lfd_cached(
+        &["train", "obstacle"],
+        &cache,
+        &prefix,
         Duration::from_secs(600),
     );
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
@@ -365,19 +364,10 @@ fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cac
     let trained_at = mtime(&model);
 
     for run in 1..=2 {
-        let (status, out) = run_lfd(
-            &[
-                "run",
-                "obstacle",
-                "--policy",
-                "im+cs",
-                "--episodes",
-                "1",
-                "--cache",
-                &dir,
-                "--key-prefix",
-                &prefix,
-            ],
+        let (status, out) = run_lfd_cached(
+            &["run", "obstacle", "--policy", "im+cs", "--episodes", "1"],
+            &cache,
+            &prefix,
             Duration::from_secs(900),
         );
         assert!(
@@ -411,21 +401,11 @@ fn record_train_then_run_with_the_learned_policy_and_a_second_run_reuses_the_cac
 #[test]
 fn lfd_run_with_a_policy_and_an_empty_cache_records_and_trains_first() {
     let cache = temp_dir("stages_first_run");
-    let dir = cache.display().to_string();
     let prefix = unique_prefix("stages_first_run");
-    let (status, out) = run_lfd(
-        &[
-            "run",
-            "obstacle",
-            "--episodes",
-            "1",
-            "--demos",
-            "2",
-            "--cache",
-            &dir,
-            "--key-prefix",
-            &prefix,
-        ],
+    let (status, out) = run_lfd_cached(
+        &["run", "obstacle", "--episodes", "1", "--demos", "2"],
+        &cache,
+        &prefix,
         Duration::from_secs(1500),
     );
     assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
@@ -461,17 +441,10 @@ fn readme_peg_run() -> &'static (Option<std::process::ExitStatus>, String, std::
     RUN.get_or_init(|| {
         let cache = temp_dir("readme_peg");
         let prefix = unique_prefix("readme_peg");
-        let (status, out) = run_lfd(
-            &[
-                "run",
-                "peg-in-hole",
-                "--episodes",
-                "2",
-                "--cache",
-                &cache.display().to_string(),
-                "--key-prefix",
-                &prefix,
-            ],
+        let (status, out) = run_lfd_cached(
+            &["run", "peg-in-hole", "--episodes", "2"],
+            &cache,
+            &prefix,
             Duration::from_secs(900),
         );
         (status, out, cache)
@@ -520,7 +493,7 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
     );
     let dir = temp_dir("eval_peg");
     let prefix = unique_prefix("eval_peg");
-    let (status, out) = run_lfd(
+    let (status, out) = run_lfd_cached(
         &[
             "eval",
             "peg-in-hole",
@@ -530,11 +503,9 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
             "im,im+cs+oc",
             "--out",
             &dir.display().to_string(),
-            "--cache",
-            &cache.display().to_string(),
-            "--key-prefix",
-            &prefix,
         ],
+        cache,
+        &prefix,
         Duration::from_secs(600),
     );
     assert!(status.is_some_and(|s| s.success()), "{out}");
