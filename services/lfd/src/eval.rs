@@ -457,23 +457,17 @@ pub fn report(
     s += "# Peg-in-hole: the paper's Table I through the services\n\n";
     s += &format!(
         "{} trials per combination from the start postures of seeds {}-{} (the same for every \
-         combination); every {} trial moves the receptacle 3-6 cm during the approach{}. \
-         Lockstep simulation (lfd-sim), tracking (lfd-vision) and the fused policy \
-         (lfd-policy), each its own process. The trials took {:.0} s of wall time for {} ticks \
-         ({:.0} ticks/s).\n\n",
+         combination); {}. Lockstep simulation (lfd-sim), tracking (lfd-vision) and the fused \
+         policy (lfd-policy), each its own process. The trials took {:.0} s of wall time for \
+         {} ticks ({:.0} ticks/s).\n\n",
         args.trials,
         args.seed,
         args.seed + args.trials - 1,
         match args.moving_every {
-            0 => "no".to_owned(),
-            1 => "".to_owned(),
-            2 => "second".to_owned(),
-            k => format!("{k}th"),
-        },
-        if args.moving_every == 0 {
-            " (never)"
-        } else {
-            ""
+            0 => "the receptacle never moves".to_owned(),
+            1 => "every trial moves the receptacle 3-6 cm during the approach".to_owned(),
+            2 => "every second trial moves the receptacle 3-6 cm during the approach".to_owned(),
+            k => format!("every {k}th trial moves the receptacle 3-6 cm during the approach"),
         },
         wall.as_secs_f64(),
         ticks,
