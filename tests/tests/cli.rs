@@ -563,3 +563,75 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
         );
     }
 }
+
+/// `lfd eval obstacle` on an empty cache: records the 13 demonstrations and trains, then
+/// im+cs and gmr on the same two far starts; `results.json` per combination (successes,
+/// collisions, time-outs, time to goal, peak joint speed, the fraction of clamped commands),
+/// `trials.json`, `report.md` and one PNG per combination.
+#[test]
+fn lfd_eval_obstacle_writes_results_report_and_plots() {
+    let cache = temp_dir("eval_obstacle_cache");
+    let dir = temp_dir("eval_obstacle");
+    let prefix = unique_prefix("eval_obstacle");
+    let (status, out) = run_lfd_cached(
+        &[
+            "eval",
+            "obstacle",
+            "--trials",
+            "2",
+            "--policies",
+            "im+cs,gmr",
+            "--out",
+            &dir.display().to_string(),
+        ],
+        &cache,
+        &prefix,
+        Duration::from_secs(900),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("results.json")).expect("results.json"))
+            .expect("results.json is JSON");
+    let obj = results.as_object().expect("an object");
+    assert_eq!(
+        obj.keys().cloned().collect::<Vec<_>>(),
+        vec!["gmr".to_owned(), "im+cs".to_owned()]
+    );
+    for (combo, c) in obj {
+        let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{combo}.{k}: {c}"));
+        assert_eq!(n("trials"), 2, "{combo}: {c}");
+        assert_eq!(
+            n("success") + n("collision") + n("timeout"),
+            2,
+            "{combo}: {c}"
+        );
+        let peak = c["peak_joint_speed_rad_per_sec"]
+            .as_f64()
+            .expect("peak speed");
+        assert!(peak > 0.0 && peak.is_finite(), "{combo}: {c}");
+        let limited = c["command_limited_fraction"].as_f64().expect("limited");
+        assert!((0.0..=1.0).contains(&limited), "{combo}: {c}");
+        assert_eq!(
+            c["mean_time_to_goal_secs"].is_f64(),
+            n("success") > 0,
+            "{combo}: {c}"
+        );
+    }
+    let trials: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("trials.json")).expect("trials.json"))
+            .expect("trials.json is JSON");
+    assert_eq!(trials.as_array().map(Vec::len), Some(4));
+    let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    assert!(
+        report.contains("| combination | success | collision | time-out |"),
+        "{report}"
+    );
+    for png in ["joints_im_cs.png", "joints_gmr.png"] {
+        assert!(report.contains(png), "{report}");
+        let bytes = std::fs::read(dir.join(png)).expect(png);
+        assert!(
+            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+            "{png}"
+        );
+    }
+}

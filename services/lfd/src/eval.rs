@@ -1,6 +1,14 @@
-//! `lfd eval peg-in-hole`: the paper's Table I (Pignat & Calinon, RA-L 2019, Sec. V-B)
-//! through the services.
+//! `lfd eval peg-in-hole` (the paper's Table I, Pignat & Calinon, RA-L 2019, Sec. V-B) and
+//! `lfd eval obstacle` (Sec. V-A) through the services.
 //!
+//! **Obstacle**: lfd-policy and lfd-sim (lockstep); every combination (default im+cs, im,
+//! gmr) from the same far starts (seed `S + i`); per combination the successes (grasp pose
+//! reached without a collision), collisions, time-outs, the mean time to the goal, the peak
+//! joint speed and the fraction of ticks whose command was clamped to a limit, in
+//! `results.json`, `trials.json`, `report.md` and one PNG per combination (the tip from
+//! above with the pillars, the joint angles, the speed profile: `joints_<combo>.png`).
+//!
+//! **Peg-in-hole**:
 //! The learned pipeline's stages come from the cache as for `lfd run` (calibrate, record and
 //! train when missing). Then lfd-vision, lfd-policy and lfd-sim (lockstep) run once, and every
 //! combination of `--policies` runs the same trials: trial `i` (from 0) starts from the
@@ -26,7 +34,8 @@ use crate::run::{
     self, Fifo, RunArgs, Stop, SuperviseArgs, Supervisor, Task as RunTask, outcome_name,
 };
 use anyhow::{Context, Result, anyhow, bail};
-use lfd_msg::policy::{PolicyAction, PolicyRequest};
+use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyRequest};
+use lfd_msg::robot::RobotState;
 use lfd_msg::sim::{EpisodeAction, EpisodeRequest, OutcomeClass};
 use lfd_msg::vision::PixelState;
 use lfd_msg::{ClockKind, Header, topics};
@@ -41,6 +50,32 @@ use std::time::{Duration, Instant};
 pub enum Experiment {
     /// Vision-based peg-in-hole, the paper's Table I.
     PegInHole,
+    /// Obstacle navigation in joint space from far starts (paper Sec. V-A).
+    Obstacle,
+}
+
+impl Experiment {
+    fn task(self) -> lfd_tasks::Task {
+        match self {
+            Experiment::PegInHole => lfd_tasks::Task::PegInHole,
+            Experiment::Obstacle => lfd_tasks::Task::Obstacle,
+        }
+    }
+
+    fn run_task(self) -> RunTask {
+        match self {
+            Experiment::PegInHole => RunTask::PegInHole,
+            Experiment::Obstacle => RunTask::Obstacle,
+        }
+    }
+
+    /// The combinations evaluated by default.
+    pub fn default_policies(self) -> &'static str {
+        match self {
+            Experiment::PegInHole => "im,im+oc,im+cs,im+cs+oc,oc",
+            Experiment::Obstacle => "im+cs,im,gmr",
+        }
+    }
 }
 
 /// Arguments of `lfd eval`.
@@ -56,17 +91,14 @@ pub struct EvalArgs {
     /// combination).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
-    /// The combinations, comma-separated.
-    #[arg(
-        long,
-        value_name = "COMBOS",
-        value_delimiter = ',',
-        default_value = "im,im+oc,im+cs,im+cs+oc,oc"
-    )]
-    pub policies: Vec<String>,
-    /// Every K-th trial moves the receptacle during the episode (0: never).
-    #[arg(long, value_name = "K", default_value_t = 2)]
-    pub moving_every: u64,
+    /// The combinations, comma-separated (default: peg-in-hole im,im+oc,im+cs,im+cs+oc,oc;
+    /// obstacle im+cs,im,gmr).
+    #[arg(long, value_name = "COMBOS", value_delimiter = ',')]
+    pub policies: Option<Vec<String>>,
+    /// Peg-in-hole: every K-th trial moves the receptacle during the episode (0: never;
+    /// default 2).
+    #[arg(long, value_name = "K")]
+    pub moving_every: Option<u64>,
     /// The output directory (created).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -137,9 +169,29 @@ pub struct Trial {
     pub ticks: u64,
     /// Simulated duration (seconds).
     pub time_secs: f64,
-    /// The pixel states `[du1, dv1, du2, dv2]` of the episode (tracker values), in order.
+    /// Peg-in-hole: the pixel states `[du1, dv1, du2, dv2]` of the episode (tracker values),
+    /// in order.
     #[serde(skip)]
     pub pixels: Vec<[f64; 4]>,
+    /// Obstacle: the robot states of the episode, in order.
+    #[serde(skip)]
+    pub robot: Vec<RobotSample>,
+}
+
+/// What the obstacle evaluation keeps of one robot state.
+#[derive(Debug, Clone, Copy)]
+pub struct RobotSample {
+    /// Seconds since the episode's first state.
+    pub t_secs: f64,
+    /// Joint positions (rad).
+    pub q_rad: [f64; 7],
+    /// The largest joint speed (rad/s).
+    pub peak_joint_speed: f64,
+    /// The tip's position (world, metres).
+    pub tip_metres: [f64; 3],
+    /// The command of this state was clamped to its limit (by lfd-policy, the fused mean
+    /// beyond the mode's limit; or by the simulator).
+    pub command_clamped: bool,
 }
 
 /// The 95 % Wilson score interval of `k` successes in `n` trials.
@@ -181,8 +233,8 @@ pub fn receptacle_target(seed: u64) -> [f64; 2] {
     ]
 }
 
-/// Checks and parses the combinations (peg-in-hole experts only, no repeats).
-pub fn parse_policies(policies: &[String]) -> Result<Vec<Combination>> {
+/// Checks and parses the combinations (`task`'s experts only, no repeats).
+pub fn parse_policies(policies: &[String], task: lfd_tasks::Task) -> Result<Vec<Combination>> {
     if policies.is_empty() {
         bail!("--policies is empty: give e.g. im,im+cs+oc");
     }
@@ -192,7 +244,7 @@ pub fn parse_policies(policies: &[String]) -> Result<Vec<Combination>> {
             .trim()
             .parse()
             .map_err(|e| anyhow!("--policies: `{p}`: {e}"))?;
-        c.check_for(lfd_tasks::Task::PegInHole)
+        c.check_for(task)
             .map_err(|e| anyhow!("--policies: `{p}`: {e}"))?;
         if out.iter().any(|o| o.to_string() == c.to_string()) {
             bail!("--policies: `{p}` is given twice");
@@ -203,8 +255,22 @@ pub fn parse_policies(policies: &[String]) -> Result<Vec<Combination>> {
 }
 
 /// `lfd eval`.
-pub fn run(args: EvalArgs) -> Result<std::process::ExitCode> {
-    let combos = parse_policies(&args.policies)?;
+pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
+    let policies = args.policies.clone().unwrap_or_else(|| {
+        args.experiment
+            .default_policies()
+            .split(',')
+            .map(str::to_owned)
+            .collect()
+    });
+    let combos = parse_policies(&policies, args.experiment.task())?;
+    match (args.experiment, args.moving_every) {
+        (Experiment::PegInHole, None) => args.moving_every = Some(2),
+        (Experiment::Obstacle, Some(_)) => {
+            bail!("--moving-every is for peg-in-hole (the obstacle scene has no receptacle)")
+        }
+        _ => {}
+    }
     if args.trials == 0 {
         bail!("--trials 0: give at least one trial");
     }
@@ -223,8 +289,9 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
     let mut sup = Supervisor::open(&args.sup, "lfd eval", false).await?;
     let started = Instant::now();
     let result = async {
+        let (task, run_task) = (args.experiment.task(), args.experiment.run_task());
         let run_args = RunArgs {
-            task: RunTask::PegInHole,
+            task: run_task,
             policy: Some(combos[0].to_string()),
             retrain: args.retrain,
             cache: Some(cache.clone()),
@@ -238,23 +305,36 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
         };
-        let files =
-            pipeline::ensure_stages(&mut sup, lfd_tasks::Task::PegInHole, &cache, &run_args)
-                .await?;
-        let specs = [
-            run::peg_vision_spec(),
-            run::policy_spec(RunTask::PegInHole, &combos[0], &files),
-            run::sim_spec("peg-in-hole", false),
-        ];
+        let files = pipeline::ensure_stages(&mut sup, task, &cache, &run_args).await?;
+        let policy = run::policy_spec(run_task, &combos[0], &files);
+        let specs = match args.experiment {
+            Experiment::PegInHole => vec![
+                run::peg_vision_spec(),
+                policy,
+                run::sim_spec("peg-in-hole", false),
+            ],
+            Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
+        };
         sup.check_bins(&specs)?;
         for spec in &specs {
             sup.start(spec, false, true).await?;
         }
-        let pixels = sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?;
-        sup.wait_edges(&run::required_edges(RunTask::PegInHole, "policy"))
+        let samples = match args.experiment {
+            Experiment::PegInHole => Feeds {
+                pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
+                robot: None,
+                outputs: None,
+            },
+            Experiment::Obstacle => Feeds {
+                pixels: None,
+                robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
+                outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
+            },
+        };
+        sup.wait_edges(&run::required_edges(run_task, "policy"))
             .await?;
         let trials_started = Instant::now();
-        let trials = trials(&mut sup, &args, &combos, &pixels).await?;
+        let trials = trials(&mut sup, &args, &combos, &samples).await?;
         let wall = trials_started.elapsed();
         sup.line(&format!(
             "lfd eval: {} trials in {:.0} s ({:.0} s in all with the stages)",
@@ -264,6 +344,7 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
         ));
         let goal = lfd_tasks::TaskModel::load(&files.model)
             .ok()
+            .filter(|_| args.experiment == Experiment::PegInHole)
             .and_then(|m| m.final_state)
             .map(|g| {
                 let m = g.mean();
@@ -286,7 +367,7 @@ async fn trials(
     sup: &mut Supervisor,
     args: &EvalArgs,
     combos: &[Combination],
-    pixels: &Fifo,
+    samples: &Feeds,
 ) -> Result<Vec<Trial>, Stop> {
     let timeout =
         (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
@@ -311,7 +392,8 @@ async fn trials(
         let mut counts = Counts::default();
         for i in 0..args.trials {
             let seed = args.seed + i;
-            let moving = args.moving_every > 0 && (i + 1).is_multiple_of(args.moving_every);
+            let every = args.moving_every.unwrap_or(0);
+            let moving = every > 0 && (i + 1).is_multiple_of(every);
             let target = moving.then(|| receptacle_target(seed));
             let mv = target.map(|t| {
                 let mut r = EpisodeRequest::new(
@@ -328,24 +410,15 @@ async fn trials(
                 if moving { ", receptacle moving" } else { "" },
                 out.len() + 1
             );
-            // Every pixel state received while the episode runs, by stamp; those stamped
-            // before its start (an earlier episode's, still in flight) are dropped below.
-            let mut got: BTreeMap<u64, [f64; 4]> = BTreeMap::new();
-            let take = |got: &mut BTreeMap<u64, [f64; 4]>| {
-                while let Ok(Some(s)) = pixels.try_recv() {
-                    if let Ok(p) = lfd_msg::decode::<PixelState>(&s.payload().to_bytes())
-                        && let Some(x) = p.x_px
-                    {
-                        got.insert(p.header.stamp_ns, x);
-                    }
-                }
-            };
+            // Every sample received while the episode runs, by stamp; those stamped before
+            // its start (an earlier episode's, still in flight) are dropped below.
+            let mut got = Samples::default();
             let run = sup
-                .episode(seed, timeout, mv.as_ref(), || take(&mut got))
+                .episode(seed, timeout, mv.as_ref(), || got.take(samples))
                 .await?;
-            take(&mut got);
+            got.take(samples);
             let start_ns = run.reset.status.header.stamp_ns;
-            let xs: Vec<[f64; 4]> = got.range(start_ns..).map(|(_, x)| *x).collect();
+            let (pixels, robot) = got.since(start_ns);
             let (end, moved) = (run.end, run.after_reset);
             counts.add(end.outcome);
             sup.line(&format!(
@@ -366,15 +439,94 @@ async fn trials(
                 reason: end.reason.clone(),
                 ticks: end.ticks,
                 time_secs: end.time_secs,
-                pixels: xs,
+                pixels,
+                robot,
             });
         }
-        sup.line(&format!(
-            "lfd eval: {combo}: {} clean, {} touch, {} failure of {}",
-            counts.success_clean, counts.success_touch, counts.failure, counts.trials
-        ));
+        sup.line(&match args.experiment {
+            Experiment::PegInHole => format!(
+                "lfd eval: {combo}: {} clean, {} touch, {} failure of {}",
+                counts.success_clean, counts.success_touch, counts.failure, counts.trials
+            ),
+            Experiment::Obstacle => format!(
+                "lfd eval: {combo}: {} reached, {} failed of {}",
+                counts.success_clean, counts.failure, counts.trials
+            ),
+        });
     }
     Ok(out)
+}
+
+/// The subscribers an evaluation reads while an episode runs.
+pub(crate) struct Feeds {
+    /// `vision/pixel_state` (peg-in-hole).
+    pixels: Option<Fifo>,
+    /// `robot/state` (obstacle).
+    robot: Option<Fifo>,
+    /// `policy/output` (obstacle: whether the command was clamped to its limit).
+    outputs: Option<Fifo>,
+}
+
+/// The samples of one episode, by stamp.
+#[derive(Default)]
+struct Samples {
+    pixels: BTreeMap<u64, [f64; 4]>,
+    robot: BTreeMap<u64, RobotState>,
+    /// Stamps whose command lfd-policy clamped (the fused mean beyond the mode's limit).
+    clamped: std::collections::BTreeSet<u64>,
+}
+
+impl Samples {
+    /// Takes in what the feeds received.
+    fn take(&mut self, feeds: &Feeds) {
+        if let Some(sub) = &feeds.pixels {
+            while let Ok(Some(s)) = sub.try_recv() {
+                if let Ok(p) = lfd_msg::decode::<PixelState>(&s.payload().to_bytes())
+                    && let Some(x) = p.x_px
+                {
+                    self.pixels.insert(p.header.stamp_ns, x);
+                }
+            }
+        }
+        if let Some(sub) = &feeds.robot {
+            while let Ok(Some(s)) = sub.try_recv() {
+                if let Ok(r) = lfd_msg::decode::<RobotState>(&s.payload().to_bytes()) {
+                    self.robot.insert(r.header.stamp_ns, r);
+                }
+            }
+        }
+        if let Some(sub) = &feeds.outputs {
+            while let Ok(Some(s)) = sub.try_recv() {
+                if let Ok(o) = lfd_msg::decode::<PolicyOutput>(&s.payload().to_bytes())
+                    && let Some(f) = &o.fused
+                    && f.mean.len() == o.command.len()
+                    && f.mean
+                        .iter()
+                        .zip(&o.command)
+                        .any(|(m, c)| (m - c).abs() > 1e-9)
+                {
+                    self.clamped.insert(o.header.stamp_ns);
+                }
+            }
+        }
+    }
+
+    /// The samples stamped at or after `start_ns`, in order.
+    fn since(&self, start_ns: u64) -> (Vec<[f64; 4]>, Vec<RobotSample>) {
+        let pixels = self.pixels.range(start_ns..).map(|(_, x)| *x).collect();
+        let robot = self
+            .robot
+            .range(start_ns..)
+            .map(|(stamp, r)| RobotSample {
+                t_secs: (stamp - start_ns) as f64 * 1e-9,
+                q_rad: r.q_rad,
+                peak_joint_speed: r.dq_rad_per_sec.iter().fold(0.0, |m, v| m.max(v.abs())),
+                tip_metres: r.ee_pos_metres,
+                command_clamped: r.command_clamped || self.clamped.contains(stamp),
+            })
+            .collect();
+        (pixels, robot)
+    }
 }
 
 /// Counts per combination, in `combos` order.
@@ -403,6 +555,9 @@ fn write_outputs(
     wall: Duration,
     goal: Option<[f64; 4]>,
 ) -> Result<Vec<PathBuf>> {
+    if args.experiment == Experiment::Obstacle {
+        return write_obstacle(args, combos, trials, wall);
+    }
     let counts = counts(combos, trials);
     let mut written = Vec::new();
     let results: BTreeMap<&str, &Counts> = counts.iter().map(|(n, c)| (n.as_str(), c)).collect();
@@ -463,7 +618,7 @@ pub fn report(
         args.trials,
         args.seed,
         args.seed + args.trials - 1,
-        match args.moving_every {
+        match args.moving_every.unwrap_or(0) {
             0 => "the receptacle never moves".to_owned(),
             1 => "every trial moves the receptacle 3-6 cm during the approach".to_owned(),
             2 => "every second trial moves the receptacle 3-6 cm during the approach".to_owned(),
@@ -569,11 +724,7 @@ fn plot_pixels(
             .draw()
             .map_err(|e| anyhow!("drawing {}: {e}", path.display()))?;
         for t in trials {
-            let colour = match t.outcome.as_str() {
-                "Success" => RGBColor(44, 160, 44),
-                "SuccessTouch" => RGBColor(230, 150, 20),
-                _ => RGBColor(214, 39, 40),
-            };
+            let colour = outcome_colour(&t.outcome);
             let line: Vec<(f64, f64)> = t
                 .pixels
                 .iter()
@@ -603,6 +754,315 @@ fn plot_pixels(
     }
     root.present()
         .map_err(|e| anyhow!("writing {}: {e}", path.display()))
+}
+
+/// One combination's obstacle summary (the `results.json` entry of `lfd eval obstacle`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct ObstacleSummary {
+    /// Trials run.
+    pub trials: u64,
+    /// The grasp pose reached without a collision.
+    pub success: u64,
+    /// A collision of the arm (with a pillar, the object, the table or itself).
+    pub collision: u64,
+    /// The time limit without either.
+    pub timeout: u64,
+    /// Mean time to the goal over the successes (seconds; null without one).
+    pub mean_time_to_goal_secs: Option<f64>,
+    /// The largest joint speed of any trial (rad/s).
+    pub peak_joint_speed_rad_per_sec: f64,
+    /// The median over trials of each trial's largest joint speed (rad/s).
+    pub median_peak_joint_speed_rad_per_sec: f64,
+    /// The fraction of ticks whose command was clamped to its limit.
+    pub command_limited_fraction: f64,
+}
+
+/// The obstacle summaries per combination, in `combos` order.
+pub fn obstacle_summaries(
+    combos: &[Combination],
+    trials: &[Trial],
+) -> Vec<(String, ObstacleSummary)> {
+    combos
+        .iter()
+        .map(|c| {
+            let name = c.to_string();
+            let of: Vec<&Trial> = trials.iter().filter(|t| t.combination == name).collect();
+            let mut s = ObstacleSummary {
+                trials: of.len() as u64,
+                ..Default::default()
+            };
+            let mut times = Vec::new();
+            let mut peaks = Vec::new();
+            let (mut clamped, mut ticks) = (0usize, 0usize);
+            for t in &of {
+                match t.outcome.as_str() {
+                    "Success" => {
+                        s.success += 1;
+                        times.push(t.time_secs);
+                    }
+                    "Failure" => s.collision += 1,
+                    _ => s.timeout += 1,
+                }
+                let peak = t
+                    .robot
+                    .iter()
+                    .fold(0.0, |m: f64, r| m.max(r.peak_joint_speed));
+                peaks.push(peak);
+                clamped += t.robot.iter().filter(|r| r.command_clamped).count();
+                ticks += t.robot.len();
+            }
+            s.mean_time_to_goal_secs =
+                (!times.is_empty()).then(|| times.iter().sum::<f64>() / times.len() as f64);
+            s.peak_joint_speed_rad_per_sec = peaks.iter().fold(0.0, |m, v| m.max(*v));
+            peaks.sort_by(|a, b| a.total_cmp(b));
+            s.median_peak_joint_speed_rad_per_sec = match peaks.len() {
+                0 => 0.0,
+                n if n % 2 == 1 => peaks[n / 2],
+                n => 0.5 * (peaks[n / 2 - 1] + peaks[n / 2]),
+            };
+            s.command_limited_fraction = if ticks == 0 {
+                0.0
+            } else {
+                clamped as f64 / ticks as f64
+            };
+            (name, s)
+        })
+        .collect()
+}
+
+fn write_obstacle(
+    args: &EvalArgs,
+    combos: &[Combination],
+    trials: &[Trial],
+    wall: Duration,
+) -> Result<Vec<PathBuf>> {
+    let summaries = obstacle_summaries(combos, trials);
+    let mut written = Vec::new();
+    let results: BTreeMap<&str, &ObstacleSummary> =
+        summaries.iter().map(|(n, c)| (n.as_str(), c)).collect();
+    let path = args.out.join("results.json");
+    write_atomic(&path, &serde_json::to_vec_pretty(&results)?)?;
+    written.push(path);
+    let path = args.out.join("trials.json");
+    write_atomic(&path, &serde_json::to_vec_pretty(trials)?)?;
+    written.push(path);
+    let mut pngs = Vec::new();
+    for (name, _) in &summaries {
+        let file = format!("joints_{}.png", name.replace('+', "_"));
+        let path = args.out.join(&file);
+        let of: Vec<&Trial> = trials.iter().filter(|t| &t.combination == name).collect();
+        plot_obstacle(&path, name, &of)?;
+        pngs.push((name.clone(), file));
+        written.push(path);
+    }
+    let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
+    let mut s = String::new();
+    s += "# Obstacle navigation from far starts through the services\n\n";
+    s += &format!(
+        "{} trials per combination from the far start postures of seeds {}-{} (the same for \
+         every combination). Lockstep simulation (lfd-sim) and the fused policy (lfd-policy), \
+         each its own process. The trials took {:.0} s of wall time for {} ticks ({:.0} \
+         ticks/s).\n\n",
+        args.trials,
+        args.seed,
+        args.seed + args.trials - 1,
+        wall.as_secs_f64(),
+        ticks,
+        ticks as f64 / wall.as_secs_f64().max(1e-9),
+    );
+    s += "Fractions with 95 % Wilson intervals. Peak joint speed: the largest over all trials \
+          (the median of the trials' largest in brackets). Limited: the fraction of ticks \
+          whose command was clamped to the mode's limit (the fused mean beyond it).\n\n";
+    s += "| combination | success | collision | time-out | time to goal (s) | peak joint speed (rad/s) | limited |\n";
+    s += "|---|---|---|---|---|---|---|\n";
+    for (name, c) in &summaries {
+        s += &format!(
+            "| {name} | {} | {} | {} | {} | {:.2} ({:.2}) | {:.3} |\n",
+            fraction(c.success, c.trials),
+            fraction(c.collision, c.trials),
+            fraction(c.timeout, c.trials),
+            c.mean_time_to_goal_secs
+                .map(|t| format!("{t:.1}"))
+                .unwrap_or_else(|| "-".into()),
+            c.peak_joint_speed_rad_per_sec,
+            c.median_peak_joint_speed_rad_per_sec,
+            c.command_limited_fraction,
+        );
+    }
+    s += "\nPer-trial outcomes and reasons: `trials.json`; summaries: `results.json`.\n\n";
+    s += "## Tip paths, joint trajectories and speed profiles\n\n";
+    for (name, file) in &pngs {
+        s += &format!("### {name}\n\n![{name}]({file})\n\n");
+    }
+    let path = args.out.join("report.md");
+    write_atomic(&path, s.as_bytes())?;
+    written.push(path);
+    Ok(written)
+}
+
+/// The obstacle scene's pillars (world x, y and radius, metres) and the grasp target (x, y):
+/// robot_sim's obstacle scene (`robot_sim::scenes`), which this binary does not link.
+const PILLARS: [(f64, f64, f64); 2] = [(0.42, 0.02, 0.035), (0.62, -0.1, 0.035)];
+const GRASP_XY: (f64, f64) = (0.45, -0.3);
+
+fn outcome_colour(outcome: &str) -> plotters::style::RGBColor {
+    match outcome {
+        "Success" => plotters::style::RGBColor(44, 160, 44),
+        "SuccessTouch" => plotters::style::RGBColor(230, 150, 20),
+        _ => plotters::style::RGBColor(214, 39, 40),
+    }
+}
+
+/// One PNG: (a) the tip's path seen from above with the pillars and the grasp target,
+/// (b) the seven joint angles over time, (c) the largest joint speed over time; every trial
+/// coloured by outcome (green reached, red collided or timed out).
+fn plot_obstacle(path: &Path, combination: &str, trials: &[&Trial]) -> Result<()> {
+    use plotters::prelude::*;
+    let e = |e: &dyn std::fmt::Display| anyhow!("drawing {}: {e}", path.display());
+    lfd_didactic::plot::register_font(Path::new(lfd_didactic::plot::DEFAULT_FONT))
+        .map_err(|x| anyhow!("{x}"))?;
+    let root = BitMapBackend::new(path, (1800, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(|x| e(&x))?;
+    let (title, body) = root.split_vertically(60);
+    let ok = trials.iter().filter(|t| t.outcome == "Success").count();
+    title
+        .draw_text(
+            &format!(
+                "obstacle, {combination}: {} trials, {ok} reached (green), {} failed (red)",
+                trials.len(),
+                trials.len() - ok
+            ),
+            &("sans-serif", 22).into_font().color(&BLACK),
+            (20, 20),
+        )
+        .map_err(|x| e(&x))?;
+    let panels = body.split_evenly((1, 3));
+    let t_max = trials
+        .iter()
+        .flat_map(|t| t.robot.last().map(|r| r.t_secs))
+        .fold(1.0, f64::max);
+    // (a) tip from above: the tips, the pillars and the target in view.
+    let bounds = {
+        let mut xs: Vec<f64> = vec![GRASP_XY.0];
+        let mut ys: Vec<f64> = vec![GRASP_XY.1];
+        for (x, y, r) in PILLARS {
+            xs.extend([x - r, x + r]);
+            ys.extend([y - r, y + r]);
+        }
+        for t in trials {
+            xs.extend(t.robot.iter().map(|r| r.tip_metres[0]));
+            ys.extend(t.robot.iter().map(|r| r.tip_metres[1]));
+        }
+        let range = |v: &[f64]| {
+            let lo = v.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = v.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            (lo - 0.05)..(hi + 0.05)
+        };
+        (range(&xs), range(&ys))
+    };
+    let mut a = ChartBuilder::on(&panels[0])
+        .margin(20)
+        .caption("(a) tip from above", ("sans-serif", 20).into_font())
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(bounds.0, bounds.1)
+        .map_err(|x| e(&x))?;
+    a.configure_mesh()
+        .x_desc("x (m)")
+        .y_desc("y (m)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|x| e(&x))?;
+    for (x, y, r) in PILLARS {
+        let ring: Vec<(f64, f64)> = (0..=40)
+            .map(|i| {
+                let a = i as f64 / 40.0 * std::f64::consts::TAU;
+                (x + r * a.cos(), y + r * a.sin())
+            })
+            .collect();
+        a.draw_series(std::iter::once(Polygon::new(
+            ring,
+            RGBColor(120, 120, 120).filled(),
+        )))
+        .map_err(|x| e(&x))?;
+    }
+    a.draw_series(std::iter::once(Cross::new(
+        GRASP_XY,
+        8,
+        BLACK.stroke_width(2),
+    )))
+    .map_err(|x| e(&x))?;
+    // (b) joints, (c) speed.
+    let q_range = trials
+        .iter()
+        .flat_map(|t| t.robot.iter().flat_map(|r| r.q_rad))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    let q_range = if q_range.0.is_finite() {
+        (q_range.0 - 0.1)..(q_range.1 + 0.1)
+    } else {
+        -3.0..3.0
+    };
+    let mut b = ChartBuilder::on(&panels[1])
+        .margin(20)
+        .caption("(b) joint angles", ("sans-serif", 20).into_font())
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_max, q_range)
+        .map_err(|x| e(&x))?;
+    b.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("q (rad)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|x| e(&x))?;
+    let v_max = trials
+        .iter()
+        .flat_map(|t| t.robot.iter().map(|r| r.peak_joint_speed))
+        .fold(0.1, f64::max)
+        * 1.1;
+    let mut c = ChartBuilder::on(&panels[2])
+        .margin(20)
+        .caption("(c) largest joint speed", ("sans-serif", 20).into_font())
+        .x_label_area_size(45)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_max, 0.0..v_max)
+        .map_err(|x| e(&x))?;
+    c.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("max |dq| (rad/s)")
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(|x| e(&x))?;
+    for t in trials {
+        let colour = outcome_colour(&t.outcome);
+        let tip: Vec<(f64, f64)> = t
+            .robot
+            .iter()
+            .map(|r| (r.tip_metres[0], r.tip_metres[1]))
+            .collect();
+        a.draw_series(LineSeries::new(tip.iter().copied(), colour.stroke_width(2)))
+            .map_err(|x| e(&x))?;
+        if let Some(first) = tip.first() {
+            a.draw_series(std::iter::once(Circle::new(*first, 4, colour.filled())))
+                .map_err(|x| e(&x))?;
+        }
+        for j in 0..7 {
+            b.draw_series(LineSeries::new(
+                t.robot.iter().map(|r| (r.t_secs, r.q_rad[j])),
+                colour.mix(0.6).stroke_width(1),
+            ))
+            .map_err(|x| e(&x))?;
+        }
+        c.draw_series(LineSeries::new(
+            t.robot.iter().map(|r| (r.t_secs, r.peak_joint_speed)),
+            colour.stroke_width(1),
+        ))
+        .map_err(|x| e(&x))?;
+    }
+    root.present()
+        .map_err(|x| anyhow!("writing {}: {x}", path.display()))
 }
 
 #[cfg(test)]
@@ -646,11 +1106,20 @@ mod tests {
 
     #[test]
     fn policies_are_checked_for_the_task() {
-        let ok = parse_policies(&["im".into(), "im+cs+oc".into()]).unwrap();
+        let peg = lfd_tasks::Task::PegInHole;
+        let ok = parse_policies(&["im".into(), "im+cs+oc".into()], peg).unwrap();
         assert_eq!(ok.len(), 2);
-        let e = parse_policies(&["im+gmr".into()]).unwrap_err().to_string();
+        let e = parse_policies(&["im+gmr".into()], peg)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("im+gmr"), "{e}");
-        let e = parse_policies(&["im".into(), "im".into()])
+        let obstacle = lfd_tasks::Task::Obstacle;
+        assert!(parse_policies(&["gmr".into(), "im+cs".into()], obstacle).is_ok());
+        let e = parse_policies(&["im+oc".into()], obstacle)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("im+oc"), "{e}");
+        let e = parse_policies(&["im".into(), "im".into()], peg)
             .unwrap_err()
             .to_string();
         assert!(e.contains("twice"), "{e}");
