@@ -680,9 +680,8 @@ fn plot_pixels(
     title
         .draw_text(
             &format!(
-                "peg-in-hole, {combination}: pixel state per camera ({} trials: {clean} clean \
-                 (green), {touch} touch (orange), {fail} failure (red)); x: the demonstrations' mean \
-                 final state",
+                "peg-in-hole, {combination}: {} trials, {clean} clean (green), {touch} touch \
+                 (orange), {fail} failure (red); x: demonstrations' mean final state",
                 trials.len()
             ),
             &("sans-serif", 22).into_font().color(&BLACK),
