@@ -136,7 +136,9 @@ fn peg_im_cs_oc_inserts_the_peg() {
 
 /// The target of the paper; not met yet by this crate (see the crate docs' evidence table).
 #[test]
-#[ignore = "obstacle im+cs: 9/10 on the tuning seeds, 6/10 on the report seeds, seeds 2000-2001 1/2 (see the crate docs)"]
+#[ignore = "obstacle im+cs: 7/10 on the tuning seeds, 6/10 on the report seeds, 27/60 on seeds \
+            2000-2029 over data seeds 0 and 1; seeds 2000 and 2001 both stall 18 cm from the goal \
+            (see the crate's README)"]
 fn obstacle_im_cs_reaches_the_goal_from_a_far_start() {
     let task = Task::Obstacle;
     let (model, _) = common::trained(task, 0, &Recipe::default_for(task));
