@@ -33,24 +33,13 @@ fn pct(v: &mut [f64], p: f64) -> f64 {
 }
 
 fn state(tick: u64, stamp: u64, q: [f64; 7]) -> RobotState {
-    RobotState {
-        header: Header::new("bench", tick, stamp, ClockKind::Sim),
+    RobotState::at_rest(
+        Header::new("bench", tick, stamp, ClockKind::Sim),
         tick,
-        mode: ControlMode::Hold,
-        q_rad: q,
-        dq_rad_per_sec: [0.0; 7],
-        tau_newton_metres: [0.0; 7],
-        ee_pos_metres: [0.5, 0.0, 0.4],
-        ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
-        ee_vel_metres_per_sec: [0.0; 3],
-        ee_angvel_rad_per_sec: [0.0; 3],
-        ee_force_newtons: [0.0; 3],
-        ee_torque_newton_metres: [0.0; 3],
-        command_clamped: false,
-        torque_saturated: false,
-        at_position_limit: false,
-        watchdog_hold: false,
-    }
+        ControlMode::Hold,
+        q,
+        [0.5, 0.0, 0.4],
+    )
 }
 
 async fn run() {

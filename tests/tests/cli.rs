@@ -480,6 +480,22 @@ fn lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg() {
     }
 }
 
+/// `DIR/name` parsed as JSON, or a panic naming the file.
+fn read_json(dir: &std::path::Path, name: &str) -> serde_json::Value {
+    let bytes = std::fs::read(dir.join(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+    serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{name} is not JSON: {e}"))
+}
+
+/// The report links `DIR/png`, and it is a PNG of some substance.
+fn assert_figure(dir: &std::path::Path, report: &str, png: &str) {
+    assert!(report.contains(png), "{report}");
+    let bytes = std::fs::read(dir.join(png)).expect(png);
+    assert!(
+        bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
+        "{png}"
+    );
+}
+
 /// `lfd eval peg-in-hole` on the README run's cache: two combinations on the same two
 /// trials (the second with the receptacle moving), `results.json` in the shape,
 /// `trials.json`, `report.md` shaped like Table I with the paper's rows, one PNG per
@@ -510,9 +526,7 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
     );
     assert!(status.is_some_and(|s| s.success()), "{out}");
     assert!(out.contains("using the cached model"), "{out}");
-    let results: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("results.json")).expect("results.json"))
-            .expect("results.json is JSON");
+    let results: serde_json::Value = read_json(&dir, "results.json");
     let obj = results.as_object().expect("an object");
     assert_eq!(
         obj.keys().cloned().collect::<Vec<_>>(),
@@ -528,9 +542,7 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
         );
         assert_eq!(c.as_object().map(|o| o.len()), Some(4), "{combo}: {c}");
     }
-    let trials: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("trials.json")).expect("trials.json"))
-            .expect("trials.json is JSON");
+    let trials: serde_json::Value = read_json(&dir, "trials.json");
     let trials = trials.as_array().expect("an array");
     assert_eq!(trials.len(), 4);
     for t in trials {
@@ -555,12 +567,7 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
         "{report}"
     );
     for png in ["pixels_im.png", "pixels_im_cs_oc.png"] {
-        assert!(report.contains(png), "{report}");
-        let bytes = std::fs::read(dir.join(png)).expect(png);
-        assert!(
-            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
-            "{png}"
-        );
+        assert_figure(&dir, &report, png);
     }
 }
 
@@ -589,9 +596,7 @@ fn lfd_eval_obstacle_writes_results_report_and_plots() {
         Duration::from_secs(900),
     );
     assert!(status.is_some_and(|s| s.success()), "{out}");
-    let results: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("results.json")).expect("results.json"))
-            .expect("results.json is JSON");
+    let results: serde_json::Value = read_json(&dir, "results.json");
     let obj = results.as_object().expect("an object");
     assert_eq!(
         obj.keys().cloned().collect::<Vec<_>>(),
@@ -617,9 +622,7 @@ fn lfd_eval_obstacle_writes_results_report_and_plots() {
             "{combo}: {c}"
         );
     }
-    let trials: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(dir.join("trials.json")).expect("trials.json"))
-            .expect("trials.json is JSON");
+    let trials: serde_json::Value = read_json(&dir, "trials.json");
     assert_eq!(trials.as_array().map(Vec::len), Some(4));
     let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
     assert!(
@@ -627,11 +630,6 @@ fn lfd_eval_obstacle_writes_results_report_and_plots() {
         "{report}"
     );
     for png in ["joints_im_cs.png", "joints_gmr.png"] {
-        assert!(report.contains(png), "{report}");
-        let bytes = std::fs::read(dir.join(png)).expect(png);
-        assert!(
-            bytes.starts_with(b"\x89PNG") && bytes.len() > 10_000,
-            "{png}"
-        );
+        assert_figure(&dir, &report, png);
     }
 }

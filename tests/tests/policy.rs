@@ -265,24 +265,13 @@ async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
 fn state(tick: u64, stamp_ns: u64, q: &[f64]) -> RobotState {
     let mut q_rad = [0.0; 7];
     q_rad.copy_from_slice(&q[..7]);
-    RobotState {
-        header: Header::new("test-robot", tick, stamp_ns, ClockKind::Sim),
+    RobotState::at_rest(
+        Header::new("test-robot", tick, stamp_ns, ClockKind::Sim),
         tick,
-        mode: ControlMode::Hold,
+        ControlMode::Hold,
         q_rad,
-        dq_rad_per_sec: [0.0; 7],
-        tau_newton_metres: [0.0; 7],
-        ee_pos_metres: [0.5, 0.0, 0.4],
-        ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
-        ee_vel_metres_per_sec: [0.0; 3],
-        ee_angvel_rad_per_sec: [0.0; 3],
-        ee_force_newtons: [0.0; 3],
-        ee_torque_newton_metres: [0.0; 3],
-        command_clamped: false,
-        torque_saturated: false,
-        at_position_limit: false,
-        watchdog_hold: false,
-    }
+        [0.5, 0.0, 0.4],
+    )
 }
 
 /// The test plays the robot for an lfd-policy it started: puts states, reads the answers.

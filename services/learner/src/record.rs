@@ -436,24 +436,13 @@ mod tests {
 
     fn state(tick: u64) -> RobotState {
         let stamp = 1_000_000_000 + tick * PERIOD_NS;
-        RobotState {
-            header: Header::new("sim", tick, stamp, ClockKind::Sim),
+        RobotState::at_rest(
+            Header::new("sim", tick, stamp, ClockKind::Sim),
             tick,
-            mode: ControlMode::CartesianVelocity,
-            q_rad: [0.0; 7],
-            dq_rad_per_sec: [0.0; 7],
-            tau_newton_metres: [0.0; 7],
-            ee_pos_metres: [0.4, 0.0, 0.3],
-            ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
-            ee_vel_metres_per_sec: [0.0; 3],
-            ee_angvel_rad_per_sec: [0.0; 3],
-            ee_force_newtons: [0.0; 3],
-            ee_torque_newton_metres: [0.0; 3],
-            command_clamped: false,
-            torque_saturated: false,
-            at_position_limit: false,
-            watchdog_hold: false,
-        }
+            ControlMode::CartesianVelocity,
+            [0.0; 7],
+            [0.4, 0.0, 0.3],
+        )
     }
 
     fn command(s: &RobotState) -> RobotCommand {

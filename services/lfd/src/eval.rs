@@ -559,8 +559,35 @@ fn write_outputs(
         return write_obstacle(args, combos, trials, wall);
     }
     let counts = counts(combos, trials);
+    let (mut written, pngs) = write_common(args, &counts, trials, "pixels", |path, name, of| {
+        plot_pixels(path, name, of, goal)
+    })?;
+    let path = args.out.join("report.md");
+    write_atomic(&path, report(args, &counts, &pngs, wall, trials).as_bytes())?;
+    written.push(path);
+    Ok(written)
+}
+
+/// `bytes` to `path` atomically (lfd_data's temporary file, fsync and rename).
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    Ok(lfd_data::codec::write_atomic(path, bytes)?)
+}
+
+/// The report's figures: (combination, PNG file name) pairs.
+type Figures = Vec<(String, String)>;
+
+/// The files both experiments write: `results.json` (`summaries` by combination),
+/// `trials.json`, and one PNG per combination (`{stem}_<combo>.png`, drawn by `plot` from the
+/// combination's trials). Returns the paths written and the (combination, PNG file) pairs.
+fn write_common<S: Serialize>(
+    args: &EvalArgs,
+    summaries: &[(String, S)],
+    trials: &[Trial],
+    stem: &str,
+    plot: impl Fn(&Path, &str, &[&Trial]) -> Result<()>,
+) -> Result<(Vec<PathBuf>, Figures)> {
     let mut written = Vec::new();
-    let results: BTreeMap<&str, &Counts> = counts.iter().map(|(n, c)| (n.as_str(), c)).collect();
+    let results: BTreeMap<&str, &S> = summaries.iter().map(|(n, c)| (n.as_str(), c)).collect();
     let path = args.out.join("results.json");
     write_atomic(&path, &serde_json::to_vec_pretty(&results)?)?;
     written.push(path);
@@ -568,25 +595,55 @@ fn write_outputs(
     write_atomic(&path, &serde_json::to_vec_pretty(trials)?)?;
     written.push(path);
     let mut pngs = Vec::new();
-    for (name, _) in &counts {
-        let file = format!("pixels_{}.png", name.replace('+', "_"));
+    for (name, _) in summaries {
+        let file = format!("{stem}_{}.png", name.replace('+', "_"));
         let path = args.out.join(&file);
         let of: Vec<&Trial> = trials.iter().filter(|t| &t.combination == name).collect();
-        plot_pixels(&path, name, &of, goal)?;
+        plot(&path, name, &of)?;
         pngs.push((name.clone(), file));
         written.push(path);
     }
-    let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
-    let path = args.out.join("report.md");
-    write_atomic(&path, report(args, &counts, &pngs, wall, ticks).as_bytes())?;
-    written.push(path);
-    Ok(written)
+    Ok((written, pngs))
 }
 
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming to {}", path.display()))
+/// The report's first paragraph: the trials, how the services ran, the wall time and rate.
+fn report_intro(
+    args: &EvalArgs,
+    setting: &str,
+    services: &str,
+    trials: &[Trial],
+    wall: Duration,
+) -> String {
+    let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
+    format!(
+        "{} trials per combination from the {setting}start postures of seeds {}-{} (the same \
+         for every combination){}. {services}, each its own process. The trials took {:.0} s of \
+         wall time for {ticks} ticks ({:.0} ticks/s).\n\n",
+        args.trials,
+        args.seed,
+        args.seed + args.trials - 1,
+        match (args.experiment, args.moving_every.unwrap_or(0)) {
+            (Experiment::Obstacle, _) => String::new(),
+            (_, 0) => "; the receptacle never moves".to_owned(),
+            (_, 1) => "; every trial moves the receptacle 3-6 cm during the approach".to_owned(),
+            (_, 2) => {
+                "; every second trial moves the receptacle 3-6 cm during the approach".to_owned()
+            }
+            (_, k) =>
+                format!("; every {k}th trial moves the receptacle 3-6 cm during the approach"),
+        },
+        wall.as_secs_f64(),
+        ticks as f64 / wall.as_secs_f64().max(1e-9),
+    )
+}
+
+/// The report's figure section.
+fn report_figures(title: &str, pngs: &[(String, String)]) -> String {
+    let mut s = format!("## {title}\n\n");
+    for (name, file) in pngs {
+        s += &format!("### {name}\n\n![{name}]({file})\n\n");
+    }
+    s
 }
 
 fn fraction(k: u64, n: u64) -> String {
@@ -606,27 +663,16 @@ pub fn report(
     counts: &[(String, Counts)],
     pngs: &[(String, String)],
     wall: Duration,
-    ticks: u64,
+    trials: &[Trial],
 ) -> String {
     let mut s = String::new();
     s += "# Peg-in-hole: the paper's Table I through the services\n\n";
-    s += &format!(
-        "{} trials per combination from the start postures of seeds {}-{} (the same for every \
-         combination); {}. Lockstep simulation (lfd-sim), tracking (lfd-vision) and the fused \
-         policy (lfd-policy), each its own process. The trials took {:.0} s of wall time for \
-         {} ticks ({:.0} ticks/s).\n\n",
-        args.trials,
-        args.seed,
-        args.seed + args.trials - 1,
-        match args.moving_every.unwrap_or(0) {
-            0 => "the receptacle never moves".to_owned(),
-            1 => "every trial moves the receptacle 3-6 cm during the approach".to_owned(),
-            2 => "every second trial moves the receptacle 3-6 cm during the approach".to_owned(),
-            k => format!("every {k}th trial moves the receptacle 3-6 cm during the approach"),
-        },
-        wall.as_secs_f64(),
-        ticks,
-        ticks as f64 / wall.as_secs_f64().max(1e-9),
+    s += &report_intro(
+        args,
+        "",
+        "Lockstep simulation (lfd-sim), tracking (lfd-vision) and the fused policy (lfd-policy)",
+        trials,
+        wall,
     );
     s += "Fractions with 95 % Wilson intervals; the paper's values (real Panda, 10 trials \
           each) beside them.\n\n";
@@ -647,10 +693,7 @@ pub fn report(
         );
     }
     s += "\nPer-trial outcomes and reasons: `trials.json`; counts: `results.json`.\n\n";
-    s += "## Trajectories in pixel space\n\n";
-    for (name, file) in pngs {
-        s += &format!("### {name}\n\n![{name}]({file})\n\n");
-    }
+    s += &report_figures("Trajectories in pixel space", pngs);
     s
 }
 
@@ -836,38 +879,15 @@ fn write_obstacle(
     wall: Duration,
 ) -> Result<Vec<PathBuf>> {
     let summaries = obstacle_summaries(combos, trials);
-    let mut written = Vec::new();
-    let results: BTreeMap<&str, &ObstacleSummary> =
-        summaries.iter().map(|(n, c)| (n.as_str(), c)).collect();
-    let path = args.out.join("results.json");
-    write_atomic(&path, &serde_json::to_vec_pretty(&results)?)?;
-    written.push(path);
-    let path = args.out.join("trials.json");
-    write_atomic(&path, &serde_json::to_vec_pretty(trials)?)?;
-    written.push(path);
-    let mut pngs = Vec::new();
-    for (name, _) in &summaries {
-        let file = format!("joints_{}.png", name.replace('+', "_"));
-        let path = args.out.join(&file);
-        let of: Vec<&Trial> = trials.iter().filter(|t| &t.combination == name).collect();
-        plot_obstacle(&path, name, &of)?;
-        pngs.push((name.clone(), file));
-        written.push(path);
-    }
-    let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
+    let (mut written, pngs) = write_common(args, &summaries, trials, "joints", plot_obstacle)?;
     let mut s = String::new();
     s += "# Obstacle navigation from far starts through the services\n\n";
-    s += &format!(
-        "{} trials per combination from the far start postures of seeds {}-{} (the same for \
-         every combination). Lockstep simulation (lfd-sim) and the fused policy (lfd-policy), \
-         each its own process. The trials took {:.0} s of wall time for {} ticks ({:.0} \
-         ticks/s).\n\n",
-        args.trials,
-        args.seed,
-        args.seed + args.trials - 1,
-        wall.as_secs_f64(),
-        ticks,
-        ticks as f64 / wall.as_secs_f64().max(1e-9),
+    s += &report_intro(
+        args,
+        "far ",
+        "Lockstep simulation (lfd-sim) and the fused policy (lfd-policy)",
+        trials,
+        wall,
     );
     s += "Fractions with 95 % Wilson intervals. Peak joint speed: the largest over all trials \
           (the median of the trials' largest in brackets). Limited: the fraction of ticks \
@@ -889,10 +909,7 @@ fn write_obstacle(
         );
     }
     s += "\nPer-trial outcomes and reasons: `trials.json`; summaries: `results.json`.\n\n";
-    s += "## Tip paths, joint trajectories and speed profiles\n\n";
-    for (name, file) in &pngs {
-        s += &format!("### {name}\n\n![{name}]({file})\n\n");
-    }
+    s += &report_figures("Tip paths, joint trajectories and speed profiles", &pngs);
     let path = args.out.join("report.md");
     write_atomic(&path, s.as_bytes())?;
     written.push(path);

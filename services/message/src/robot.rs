@@ -184,6 +184,37 @@ pub struct RobotCommand {
     pub values: Vec<f64>,
 }
 
+impl RobotState {
+    /// An arm at rest at `q_rad` with its tip at `ee_pos_metres` (identity orientation): every
+    /// velocity, torque and force zero, no flag set. For tools and tests that play a robot.
+    pub fn at_rest(
+        header: Header,
+        tick: u64,
+        mode: ControlMode,
+        q_rad: [f64; N_JOINTS],
+        ee_pos_metres: [f64; 3],
+    ) -> Self {
+        RobotState {
+            header,
+            tick,
+            mode,
+            q_rad,
+            dq_rad_per_sec: [0.0; N_JOINTS],
+            tau_newton_metres: [0.0; N_JOINTS],
+            ee_pos_metres,
+            ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
+            ee_vel_metres_per_sec: [0.0; 3],
+            ee_angvel_rad_per_sec: [0.0; 3],
+            ee_force_newtons: [0.0; 3],
+            ee_torque_newton_metres: [0.0; 3],
+            command_clamped: false,
+            torque_saturated: false,
+            at_position_limit: false,
+            watchdog_hold: false,
+        }
+    }
+}
+
 impl RobotCommand {
     /// The safe command ([`ControlMode::Hold`]) for `tick`.
     pub fn hold(header: Header, tick: u64) -> Self {

@@ -100,24 +100,13 @@ mod tests {
     use lfd_msg::{ClockKind, Header};
 
     fn state(tick: u64, stamp: u64) -> RobotState {
-        RobotState {
-            header: Header::new("sim", tick, stamp, ClockKind::Sim),
+        RobotState::at_rest(
+            Header::new("sim", tick, stamp, ClockKind::Sim),
             tick,
-            mode: lfd_msg::robot::ControlMode::CartesianVelocity,
-            q_rad: [0.0; 7],
-            dq_rad_per_sec: [0.0; 7],
-            tau_newton_metres: [0.0; 7],
-            ee_pos_metres: [0.0; 3],
-            ee_quat_wxyz: [1.0, 0.0, 0.0, 0.0],
-            ee_vel_metres_per_sec: [0.0; 3],
-            ee_angvel_rad_per_sec: [0.0; 3],
-            ee_force_newtons: [0.0; 3],
-            ee_torque_newton_metres: [0.0; 3],
-            command_clamped: false,
-            torque_saturated: false,
-            at_position_limit: false,
-            watchdog_hold: false,
-        }
+            lfd_msg::robot::ControlMode::CartesianVelocity,
+            [0.0; 7],
+            [0.0; 3],
+        )
     }
 
     fn pixels(frames: [u64; 2], valid: bool) -> PixelState {
