@@ -4,7 +4,7 @@
 
 use lfd_msg::health::Health;
 use lfd_msg::robot::{ControlMode, RobotCommand, RobotState};
-use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
+use lfd_msg::sim::{EpisodeAction, EpisodePhase, EpisodeRequest, EpisodeStatus, OutcomeClass};
 use lfd_msg::topics;
 use lfd_msg::{ClockKind, Header};
 use lfd_tests::{ChildProcess, TIMEOUT, TestBus, decode_all, next_msg};
@@ -342,5 +342,57 @@ async fn lockstep_peg_in_hole_episode_through_lfd_vision() {
             Some(OutcomeClass::Success | OutcomeClass::SuccessTouch)
         ),
         "{end:?}"
+    );
+}
+
+/// The fastest tip speed of `states` (m/s).
+fn peak_tip_speed<'a>(states: impl Iterator<Item = &'a RobotState>) -> f64 {
+    states
+        .map(|s| max_abs(&s.ee_vel_metres_per_sec))
+        .fold(0.0, f64::max)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_scheduled_push_starts_at_its_episode_time_in_lockstep() {
+    let bus = TestBus::open("scheduled_push").await;
+    let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
+    let _sim = bus
+        .start("sim", "lfd-sim", &["--scene", "obstacle", "--lockstep"])
+        .await;
+    let mut push = EpisodeRequest::new(bus.header(), EpisodeAction::Push);
+    push.force_newtons = Some([0.0, 60.0, 0.0]);
+    push.duration_secs = Some(0.1);
+    push.at_secs = Some(0.2);
+    let refused = bus.episode(&push).await.unwrap_err();
+    assert!(refused.contains("running episode"), "{refused}");
+    bus.episode(&bus.reset(3)).await.expect("reset");
+    let mut too_strong = push.clone();
+    too_strong.force_newtons = Some([0.0, 500.0, 0.0]);
+    let refused = bus.episode(&too_strong).await.unwrap_err();
+    assert!(refused.contains("largest push"), "{refused}");
+    bus.episode(&push).await.expect("the push is scheduled");
+    // Hold the arm tick by tick (lockstep): the push starts with the step from tick 10
+    // (0.2 s at 50 Hz), so the states up to tick 10 are still and tick 11 moves.
+    let key = bus.key(topics::ROBOT_COMMAND, &[]);
+    let mut seen: Vec<RobotState> = Vec::new();
+    while seen.last().is_none_or(|s| s.tick < 20) {
+        let s = next_msg::<RobotState>(&states, Duration::from_secs(10))
+            .await
+            .expect("a state");
+        let cmd = RobotCommand {
+            header: Header::new("test", 0, s.header.stamp_ns, ClockKind::Sim),
+            tick: s.tick,
+            mode: ControlMode::Hold,
+            values: vec![],
+        };
+        bus.put_bytes(&key, lfd_msg::encode(&cmd).unwrap()).await;
+        seen.push(s);
+    }
+    let before = peak_tip_speed(seen.iter().filter(|s| s.tick <= 10));
+    let after = peak_tip_speed(seen.iter().filter(|s| s.tick == 11));
+    assert!(before < 2e-3, "the tip moved before the push: {before} m/s");
+    assert!(
+        after > 1e-2,
+        "the push did not move the tip at tick 11: {after} m/s"
     );
 }

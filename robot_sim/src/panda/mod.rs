@@ -29,7 +29,7 @@ pub mod mjcf;
 pub mod sim;
 pub mod state;
 
-pub use sim::{Command, PandaSim, StepInfo};
+pub use sim::{Command, PandaSim, StepInfo, check_push};
 pub use state::{ContactInfo, RobotState, SceneTruth};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};

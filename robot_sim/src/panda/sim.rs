@@ -35,6 +35,43 @@ pub const PUSH_FORCE_MAX_NEWTONS: f64 = 200.0;
 /// Largest duration of an external push (seconds).
 pub const PUSH_MAX_SECS: f64 = 10.0;
 
+/// Checks a push for [`PandaSim::apply_wrench`] without applying it (e.g. before scheduling
+/// it): every value finite, a force of at most [`PUSH_FORCE_MAX_NEWTONS`], a duration in
+/// `(0, PUSH_MAX_SECS]`.
+pub fn check_push(
+    force_newtons: [f64; 3],
+    torque_newton_metres: [f64; 3],
+    duration_secs: f64,
+) -> Result<(), SimError> {
+    let invalid = |reason: String| SimError::InvalidCommand {
+        command: "push",
+        reason,
+    };
+    if force_newtons
+        .iter()
+        .chain(&torque_newton_metres)
+        .chain(std::iter::once(&duration_secs))
+        .any(|v| !v.is_finite())
+    {
+        return Err(invalid(format!(
+            "non-finite force {force_newtons:?}, torque {torque_newton_metres:?} or \
+             duration {duration_secs}"
+        )));
+    }
+    let f = Vector3::from(force_newtons).norm();
+    if f > PUSH_FORCE_MAX_NEWTONS {
+        return Err(invalid(format!(
+            "force of {f} N above the largest push, {PUSH_FORCE_MAX_NEWTONS} N"
+        )));
+    }
+    if duration_secs <= 0.0 || duration_secs > PUSH_MAX_SECS {
+        return Err(invalid(format!(
+            "duration {duration_secs} s outside (0, {PUSH_MAX_SECS}] s"
+        )));
+    }
+    Ok(())
+}
+
 /// What the arm is asked to do until the next command.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub enum Command {
@@ -353,32 +390,7 @@ impl PandaSim {
         torque_newton_metres: [f64; 3],
         duration_secs: f64,
     ) -> Result<(), SimError> {
-        let invalid = |reason: String| SimError::InvalidCommand {
-            command: "push",
-            reason,
-        };
-        if force_newtons
-            .iter()
-            .chain(&torque_newton_metres)
-            .chain(std::iter::once(&duration_secs))
-            .any(|v| !v.is_finite())
-        {
-            return Err(invalid(format!(
-                "non-finite force {force_newtons:?}, torque {torque_newton_metres:?} or \
-                 duration {duration_secs}"
-            )));
-        }
-        let f = Vector3::from(force_newtons).norm();
-        if f > PUSH_FORCE_MAX_NEWTONS {
-            return Err(invalid(format!(
-                "force of {f} N above the largest push, {PUSH_FORCE_MAX_NEWTONS} N"
-            )));
-        }
-        if duration_secs <= 0.0 || duration_secs > PUSH_MAX_SECS {
-            return Err(invalid(format!(
-                "duration {duration_secs} s outside (0, {PUSH_MAX_SECS}] s"
-            )));
-        }
+        check_push(force_newtons, torque_newton_metres, duration_secs)?;
         let timestep = self.model().ffi().opt.timestep;
         let mut wrench = [0.0; 6];
         wrench[..3].copy_from_slice(&force_newtons);

@@ -181,6 +181,12 @@ pub struct EpisodeRequest {
     /// Push: duration (seconds of simulated time).
     #[serde(default)]
     pub duration_secs: Option<f64>,
+    /// Push: when to apply it, in seconds of the running episode's simulated time (the
+    /// clock's `episode_time_ns / 1e9`): the push starts with the first tick at or after it,
+    /// so that a lockstep run pushes at the same tick every time. Null: at once. A scheduled
+    /// push is dropped when its episode ends; a new one replaces it.
+    #[serde(default)]
+    pub at_secs: Option<f64>,
 }
 
 impl EpisodeRequest {
@@ -197,6 +203,7 @@ impl EpisodeRequest {
             force_newtons: None,
             torque_newton_metres: None,
             duration_secs: None,
+            at_secs: None,
         }
     }
 }
@@ -326,6 +333,14 @@ impl Validate for EpisodeRequest {
                     return Err(CodecError::Invalid {
                         type_name: T,
                         reason: format!("duration_secs is {d}, not a positive number"),
+                    });
+                }
+                if let Some(at) = self.at_secs
+                    && !(at.is_finite() && at >= 0.0)
+                {
+                    return Err(CodecError::Invalid {
+                        type_name: T,
+                        reason: format!("at_secs is {at}, not a finite time >= 0"),
                     });
                 }
             }

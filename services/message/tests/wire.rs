@@ -122,6 +122,11 @@ fn sim_golden_bytes() {
     req.force_newtons = Some([30.0, 0.0, 0.0]);
     req.duration_secs = Some(0.25);
     golden(&req, GOLDEN_REQUEST);
+    assert_eq!(
+        decode::<EpisodeRequest>(&unhex(GOLDEN_REQUEST_BEFORE_AT_SECS)).unwrap(),
+        req,
+        "a request without at_secs decodes as before"
+    );
     let reply = EpisodeReply {
         header: h(),
         status: episode_status(),
@@ -254,6 +259,14 @@ fn episode_requests_need_their_fields() {
     push.force_newtons = Some([1.0, 0.0, 0.0]);
     push.duration_secs = Some(-1.0);
     assert!(encode(&push).is_err());
+    push.duration_secs = Some(0.3);
+    push.at_secs = Some(8.0);
+    assert!(encode(&push).is_ok());
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        push.at_secs = Some(bad);
+        let e = encode(&push).unwrap_err().to_string();
+        assert!(e.contains("at_secs"), "{e}");
+    }
     let mut reset = EpisodeRequest::new(h(), EpisodeAction::Reset);
     reset.seed = Some(3);
     assert!(encode(&reset).is_ok());
@@ -411,6 +424,13 @@ const GOLDEN_EPISODE: &str = "
     735f746f75636866726561736f6e68696e736572746564676d657472696373a16c64657074685f6d65747265
     73f93400";
 const GOLDEN_REQUEST: &str = "
+    ab66686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
+    6f636b6373696d66616374696f6e64707573686473656564f66b706f73747572655f726164f66f74696d655f
+    6c696d69745f73656373f66d64656d6f6e7374726174696f6ef6707461726765745f78795f6d6574726573f6
+    6d666f7263655f6e6577746f6e7383f94f80f90000f9000074746f727175655f6e6577746f6e5f6d65747265
+    73f66d6475726174696f6e5f73656373f934006761745f73656373f6";
+/// The request as encoded before `at_secs` existed: still decodes (to `at_secs` null).
+const GOLDEN_REQUEST_BEFORE_AT_SECS: &str = "
     aa66686561646572a566736368656d610166736f7572636561746373657101687374616d705f6e730265636c
     6f636b6373696d66616374696f6e64707573686473656564f66b706f73747572655f726164f66f74696d655f
     6c696d69745f73656373f66d64656d6f6e7374726174696f6ef6707461726765745f78795f6d6574726573f6

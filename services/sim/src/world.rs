@@ -245,6 +245,16 @@ struct Episode {
     time_limit_secs: f64,
     judge: Option<Judge>,
     ended: Option<Verdict>,
+    /// A push scheduled for a time of this episode (`EpisodeRequest::at_secs`).
+    push: Option<ScheduledPush>,
+}
+
+/// A push waiting for its time.
+struct ScheduledPush {
+    at_secs: f64,
+    force_newtons: [f64; 3],
+    torque_newton_metres: [f64; 3],
+    duration_secs: f64,
 }
 
 struct World {
@@ -521,6 +531,7 @@ impl World {
     }
 
     fn step(&mut self) -> Result<()> {
+        self.start_due_push();
         let info = match self.sim.step(self.cfg.control_period_secs) {
             Ok(info) => info,
             Err(e) => {
@@ -554,6 +565,32 @@ impl World {
             }
         }
         Ok(())
+    }
+
+    /// Applies the running episode's scheduled push once its time has come.
+    fn start_due_push(&mut self) {
+        let now = self.sim.data().time();
+        let Some(ep) = self.episode.as_mut().filter(|e| e.ended.is_none()) else {
+            return;
+        };
+        if ep
+            .push
+            .as_ref()
+            .is_some_and(|p| now - ep.start_time_secs + 1e-9 >= p.at_secs)
+        {
+            let p = ep.push.take().expect("checked above");
+            match self
+                .sim
+                .apply_wrench(p.force_newtons, p.torque_newton_metres, p.duration_secs)
+            {
+                Ok(()) => {
+                    tracing::info!(at_secs = p.at_secs, force = ?p.force_newtons, "push started");
+                    self.health.add("pushes", 1.0);
+                }
+                // Checked when scheduled: cannot happen.
+                Err(e) => tracing::error!(error = %e, "the scheduled push was refused"),
+            }
+        }
     }
 
     fn publish_tick(&mut self) -> Result<()> {
@@ -743,6 +780,7 @@ impl World {
                     time_limit_secs,
                     judge: Judge::new(&self.sim, time_limit_secs),
                     ended: None,
+                    push: None,
                 });
                 tracing::info!(episode = self.episodes_started, seed, "episode started");
                 let status = self.status(EpisodePhase::Started, self.header(&self.pubs.episode));
@@ -759,14 +797,44 @@ impl World {
                 Ok(self.reply_now())
             }
             EpisodeAction::Push => {
-                self.sim
-                    .apply_wrench(
-                        req.force_newtons.unwrap_or_default(),
-                        req.torque_newton_metres.unwrap_or_default(),
-                        req.duration_secs.unwrap_or_default(),
-                    )
-                    .map_err(|e| e.to_string())?;
-                self.health.add("pushes", 1.0);
+                let push = ScheduledPush {
+                    at_secs: req.at_secs.unwrap_or(0.0),
+                    force_newtons: req.force_newtons.unwrap_or_default(),
+                    torque_newton_metres: req.torque_newton_metres.unwrap_or_default(),
+                    duration_secs: req.duration_secs.unwrap_or_default(),
+                };
+                robot_sim::panda::check_push(
+                    push.force_newtons,
+                    push.torque_newton_metres,
+                    push.duration_secs,
+                )
+                .map_err(|e| e.to_string())?;
+                match req.at_secs {
+                    None => {
+                        self.sim
+                            .apply_wrench(
+                                push.force_newtons,
+                                push.torque_newton_metres,
+                                push.duration_secs,
+                            )
+                            .map_err(|e| e.to_string())?;
+                        self.health.add("pushes", 1.0);
+                    }
+                    Some(at) if !(at.is_finite() && at >= 0.0) => {
+                        return Err(format!(
+                            "push at_secs = {at}: must be a finite time >= 0 (seconds of the \
+                             episode)"
+                        ));
+                    }
+                    Some(_) => match self.episode.as_mut().filter(|e| e.ended.is_none()) {
+                        Some(ep) => ep.push = Some(push),
+                        None => {
+                            return Err("a push with at_secs needs a running episode: reset \
+                                        first"
+                                .into());
+                        }
+                    },
+                }
                 Ok(self.reply_now())
             }
             EpisodeAction::End => {
