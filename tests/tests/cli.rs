@@ -499,7 +499,8 @@ fn assert_figure(dir: &std::path::Path, report: &str, png: &str) {
 /// `lfd eval peg-in-hole` on the README run's cache: two combinations on the same two
 /// trials (the second with the receptacle moving), `results.json` in the shape,
 /// `trials.json`, `report.md` shaped like Table I with the paper's rows, one PNG per
-/// combination.
+/// combination; and the paper's claim on these fixed trials (the default first seeds): the
+/// fused policy im+cs+oc succeeds in more of them than imitation alone.
 #[test]
 fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
     let (status, out, cache) = readme_peg_run();
@@ -542,6 +543,14 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
         );
         assert_eq!(c.as_object().map(|o| o.len()), Some(4), "{combo}: {c}");
     }
+    let successes = |combo: &str| {
+        let c = &obj[combo];
+        c["success_clean"].as_u64().unwrap() + c["success_touch"].as_u64().unwrap()
+    };
+    assert!(
+        successes("im+cs+oc") > successes("im"),
+        "the fused policy does not beat imitation alone on seeds 1-2: {results}"
+    );
     let trials: serde_json::Value = read_json(&dir, "trials.json");
     let trials = trials.as_array().expect("an array");
     assert_eq!(trials.len(), 4);
@@ -630,6 +639,85 @@ fn lfd_eval_obstacle_writes_results_report_and_plots() {
         "{report}"
     );
     for png in ["joints_im_cs.png", "joints_gmr.png"] {
+        assert_figure(&dir, &report, png);
+    }
+}
+
+/// `lfd eval wiping`: imitation, conservative and their product on the same two trials, the
+/// second pushed mid-episode (a push scheduled in episode time): `results.json` with the
+/// wiping measures, `trials.json`, `report.md`, the Fig. 8 force plot and one PNG per
+/// combination.
+#[test]
+fn lfd_eval_wiping_writes_results_report_and_plots() {
+    let cache = temp_dir("eval_wiping_cache");
+    let dir = temp_dir("eval_wiping");
+    let prefix = unique_prefix("eval_wiping");
+    let (status, out) = run_lfd_cached(
+        &[
+            "eval",
+            "wiping",
+            "--trials",
+            "2",
+            "--out",
+            &dir.display().to_string(),
+        ],
+        &cache,
+        &prefix,
+        Duration::from_secs(900),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    let results: serde_json::Value = read_json(&dir, "results.json");
+    let obj = results.as_object().expect("an object");
+    assert_eq!(
+        obj.keys().cloned().collect::<Vec<_>>(),
+        vec!["cs".to_owned(), "im".to_owned(), "im+cs".to_owned()]
+    );
+    let mut forces = Vec::new();
+    for (combo, c) in obj {
+        let n = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{combo}.{k}: {c}"));
+        let x = |k: &str| c[k].as_f64().unwrap_or_else(|| panic!("{combo}.{k}: {c}"));
+        assert_eq!(n("trials"), 2, "{combo}: {c}");
+        assert_eq!(n("pushed"), 1, "{combo}: the second trial is pushed: {c}");
+        assert!(n("recovered") <= 1 && n("success") <= 2, "{combo}: {c}");
+        assert_eq!(
+            c["mean_recovery_secs"].is_f64(),
+            n("recovered") == 1,
+            "{combo}: {c}"
+        );
+        let demo = x("demonstrated_normal_force_newtons");
+        assert!(
+            (3.0..30.0).contains(&demo),
+            "{combo}: demonstrated force {demo}"
+        );
+        for k in ["wiped_fraction", "pressing_fraction"] {
+            assert!((0.0..=1.0).contains(&x(k)), "{combo}.{k}: {c}");
+        }
+        assert!(x("normal_force_error_newtons") >= 0.0, "{combo}: {c}");
+        assert!(x("radial_error_metres") >= 0.0, "{combo}: {c}");
+        forces.push((combo.clone(), x("mean_normal_force_newtons")));
+    }
+    // The paper's observation that holds here from any start: the conservative policy alone
+    // does not press (it converges to the demonstrated states, not to their forces).
+    let cs = forces.iter().find(|(c, _)| c == "cs").map(|(_, f)| *f);
+    assert!(cs.is_some_and(|f| f.abs() < 3.0), "{forces:?}");
+    let trials: serde_json::Value = read_json(&dir, "trials.json");
+    let trials = trials.as_array().expect("an array");
+    assert_eq!(trials.len(), 6);
+    for t in trials {
+        assert_eq!(t["pushed_newtons"].is_array(), t["trial"] == 1, "{t}");
+        assert!(t["metrics"]["wiped_fraction"].is_f64(), "{t}");
+    }
+    let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    assert!(
+        report.contains("| combination | success | normal force (N) | force error (N) |"),
+        "{report}"
+    );
+    for png in [
+        "force.png",
+        "wiping_im.png",
+        "wiping_cs.png",
+        "wiping_im_cs.png",
+    ] {
         assert_figure(&dir, &report, png);
     }
 }

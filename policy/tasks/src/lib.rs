@@ -43,7 +43,7 @@ pub use controller::{
 pub use controller::{Controller, Fusion};
 pub use error::{Result, TaskError};
 pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
-pub use wiping::PointMassFit;
+pub use wiping::{DEMONSTRATED_FORCE_AFTER_SECS, PointMassFit, demonstrated_normal_force};
 
 use std::fmt;
 use std::path::Path;

@@ -138,3 +138,23 @@ impl PointMassFit {
         Ok(LinearDynamics::new(a, b, Some(c))?)
     }
 }
+
+/// Time after which the cyclic wiping demonstration (the dataset's first) is on the board and
+/// pressing, for [`demonstrated_normal_force`] (seconds from its start).
+pub const DEMONSTRATED_FORCE_AFTER_SECS: f64 = 2.0;
+
+/// The demonstrated normal force of wiping (newtons): the mean of `-F_z` (the command pushing
+/// down) over the dataset's first demonstration, the cyclic one, after
+/// [`DEMONSTRATED_FORCE_AFTER_SECS`] (its descent); on the board the normal force balances it.
+/// `None` for a dataset without a sample there or without a 3-D command.
+pub fn demonstrated_normal_force(dataset: &lfd_data::Dataset) -> Option<f64> {
+    let demo = dataset.demos.first()?;
+    let f: Vec<f64> = demo
+        .t_secs
+        .iter()
+        .zip(&demo.u)
+        .filter(|(t, u)| **t > DEMONSTRATED_FORCE_AFTER_SECS && u.len() == 3)
+        .map(|(_, u)| -u[2])
+        .collect();
+    (!f.is_empty()).then(|| f.iter().sum::<f64>() / f.len() as f64)
+}

@@ -632,11 +632,15 @@ impl Supervisor {
                 }
                 Some((_, _, r)) => r,
                 None => {
-                    self.rate = Some((now, total, 0.0));
-                    0.0
+                    self.rate = Some((now, total, f64::NAN));
+                    f64::NAN
                 }
             };
-            text.push_str(&format!("  tick {total}  {rate:.0} ticks/s"));
+            if rate.is_finite() {
+                text.push_str(&format!("  tick {total}  {rate:.0} ticks/s"));
+            } else {
+                text.push_str(&format!("  tick {total}"));
+            }
         }
         for (name, h) in &self.health {
             let state = match h.state {
@@ -805,7 +809,8 @@ impl Supervisor {
         mut each_pump: impl FnMut(),
     ) -> Result<EpisodeRun, Stop> {
         self.clock = None;
-        self.rate = None;
+        // The tick count restarts with the episode; the rate so far stays shown.
+        self.rate = self.rate.map(|(_, _, r)| (Instant::now(), 0, r));
         let reply = self.reset(seed).await?;
         let number = reply.status.episode;
         let after = match after_reset {

@@ -335,18 +335,9 @@ fn geom_name(sim: &PandaSim, id: usize) -> String {
         .unwrap_or_else(|| format!("geom {id}"))
 }
 
-/// The demonstrated normal force of wiping: the mean of `-F_z` over the cyclic
-/// demonstration after its descent (N); on the board the normal force balances it.
+/// The demonstrated normal force of wiping (N): [`lfd_tasks::demonstrated_normal_force`].
 pub fn demonstrated_normal_force(d: &Dataset) -> f64 {
-    let demo = &d.demos[0];
-    let f: Vec<f64> = demo
-        .t_secs
-        .iter()
-        .zip(&demo.u)
-        .filter(|(t, _)| **t > 2.0)
-        .map(|(_, u)| -u[2])
-        .collect();
-    f.iter().sum::<f64>() / f.len() as f64
+    lfd_tasks::demonstrated_normal_force(d).expect("a cyclic demonstration")
 }
 
 /// Percentile `p` (0-100) of `v` (sorted copy).

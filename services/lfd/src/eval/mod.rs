@@ -1,5 +1,6 @@
-//! `lfd eval peg-in-hole` (the paper's Table I, Pignat & Calinon, RA-L 2019, Sec. V-B) and
-//! `lfd eval obstacle` (Sec. V-A) through the services.
+//! `lfd eval peg-in-hole` (the paper's Table I, Pignat & Calinon, RA-L 2019, Sec. V-B),
+//! `lfd eval obstacle` (Sec. V-A) and `lfd eval wiping` (Sec. V-C, Fig. 8: see [`wiping`])
+//! through the services.
 //!
 //! **Obstacle**: lfd-policy and lfd-sim (lockstep); every combination (default im+cs, im,
 //! gmr) from the same far starts (seed `S + i`); per combination the successes (grasp pose
@@ -45,13 +46,31 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-/// The experiments `lfd eval` runs.
+pub mod wiping;
+
+/// What `lfd eval` is asked to run: one experiment or all three.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Target {
+    /// Vision-based peg-in-hole, the paper's Table I.
+    PegInHole,
+    /// Obstacle navigation in joint space from far starts (paper Sec. V-A).
+    Obstacle,
+    /// Force-based board wiping, with pushes (paper Sec. V-C, Fig. 8).
+    Wiping,
+    /// The three, one after the other, each with its defaults, into `DIR/<experiment>/`, and
+    /// one combined `DIR/report.md`.
+    All,
+}
+
+/// One experiment of `lfd eval`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Experiment {
     /// Vision-based peg-in-hole, the paper's Table I.
     PegInHole,
     /// Obstacle navigation in joint space from far starts (paper Sec. V-A).
     Obstacle,
+    /// Force-based board wiping, with pushes (paper Sec. V-C, Fig. 8).
+    Wiping,
 }
 
 impl Experiment {
@@ -59,6 +78,7 @@ impl Experiment {
         match self {
             Experiment::PegInHole => lfd_tasks::Task::PegInHole,
             Experiment::Obstacle => lfd_tasks::Task::Obstacle,
+            Experiment::Wiping => lfd_tasks::Task::Wiping,
         }
     }
 
@@ -66,6 +86,7 @@ impl Experiment {
         match self {
             Experiment::PegInHole => RunTask::PegInHole,
             Experiment::Obstacle => RunTask::Obstacle,
+            Experiment::Wiping => RunTask::Wiping,
         }
     }
 
@@ -74,15 +95,102 @@ impl Experiment {
         match self {
             Experiment::PegInHole => "im,im+oc,im+cs,im+cs+oc,oc",
             Experiment::Obstacle => "im+cs,im,gmr",
+            Experiment::Wiping => "im,cs,im+cs",
         }
+    }
+
+    /// The name on the command line and of `eval all`'s sub-directory.
+    pub fn name(self) -> &'static str {
+        match self {
+            Experiment::PegInHole => "peg-in-hole",
+            Experiment::Obstacle => "obstacle",
+            Experiment::Wiping => "wiping",
+        }
+    }
+
+    /// Wall time of one trial before any was measured (seconds), for the first time-left
+    /// estimate: measured on this 2-core machine, idle (peg-in-hole renders and tracks two
+    /// cameras every tick).
+    fn prior_trial_secs(self) -> f64 {
+        match self {
+            Experiment::PegInHole => 6.0,
+            Experiment::Obstacle => 0.6,
+            Experiment::Wiping => 0.9,
+        }
+    }
+}
+
+/// The trials left and done of a run of one or more experiments, for the progress line's
+/// estimate of the time left: each experiment's remaining trials times its mean wall time per
+/// trial so far (before its first trial, [`Experiment::prior_trial_secs`]).
+#[derive(Debug, Clone)]
+pub struct Progress {
+    /// Per experiment: trials in all, trials done, wall time of the done ones.
+    parts: Vec<(Experiment, u64, u64, Duration)>,
+}
+
+impl Progress {
+    /// `parts`: each experiment with its number of trials (all combinations).
+    pub fn new(parts: &[(Experiment, u64)]) -> Self {
+        Progress {
+            parts: parts
+                .iter()
+                .map(|(e, n)| (*e, *n, 0, Duration::ZERO))
+                .collect(),
+        }
+    }
+
+    /// One trial of `e` took `wall`.
+    pub fn done(&mut self, e: Experiment, wall: Duration) {
+        if let Some(p) = self.parts.iter_mut().find(|p| p.0 == e) {
+            p.2 += 1;
+            p.3 += wall;
+        }
+    }
+
+    /// Trials done and in all.
+    pub fn counts(&self) -> (u64, u64) {
+        self.parts
+            .iter()
+            .fold((0, 0), |(d, n), p| (d + p.2, n + p.1))
+    }
+
+    /// The estimated wall time left (seconds).
+    pub fn secs_left(&self) -> f64 {
+        self.parts
+            .iter()
+            .map(|(e, n, done, wall)| {
+                let per = if *done > 0 {
+                    wall.as_secs_f64() / *done as f64
+                } else {
+                    e.prior_trial_secs()
+                };
+                n.saturating_sub(*done) as f64 * per
+            })
+            .sum()
+    }
+
+    /// `[12/150 trials, about 9 min left]`.
+    pub fn label(&self) -> String {
+        let (done, total) = self.counts();
+        let left = self.secs_left();
+        let left = if left >= 90.0 {
+            format!("{:.0} min", left / 60.0)
+        } else {
+            format!("{left:.0} s")
+        };
+        format!("[{done}/{total} trials, about {left} left]")
     }
 }
 
 /// Arguments of `lfd eval`.
 #[derive(Debug, clap::Args)]
 pub struct EvalArgs {
-    /// The experiment.
-    #[arg(value_enum)]
+    /// The experiment, or all three.
+    #[arg(value_enum, value_name = "EXPERIMENT")]
+    pub target: Target,
+    /// The experiment being run (set from `target`).
+    #[arg(skip = Experiment::PegInHole)]
     pub experiment: Experiment,
     /// Trials per combination.
     #[arg(long, default_value_t = 30)]
@@ -92,13 +200,16 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
     /// The combinations, comma-separated (default: peg-in-hole im,im+oc,im+cs,im+cs+oc,oc;
-    /// obstacle im+cs,im,gmr).
+    /// obstacle im+cs,im,gmr; wiping im,cs,im+cs).
     #[arg(long, value_name = "COMBOS", value_delimiter = ',')]
     pub policies: Option<Vec<String>>,
     /// Peg-in-hole: every K-th trial moves the receptacle during the episode (0: never;
     /// default 2).
     #[arg(long, value_name = "K")]
     pub moving_every: Option<u64>,
+    /// Wiping: every K-th trial is pushed mid-episode (0: never; default 2).
+    #[arg(long, value_name = "K")]
+    pub push_every: Option<u64>,
     /// The output directory (created).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
@@ -161,6 +272,8 @@ pub struct Trial {
     pub moved_to_metres: Option<[f64; 2]>,
     /// The tick at which the move was applied.
     pub moved_at_tick: Option<u64>,
+    /// Wiping: the push's force (world, newtons) when the trial was pushed.
+    pub pushed_newtons: Option<[f64; 3]>,
     /// The simulator's outcome (`Success`, `SuccessTouch`, `Failure`, `Timeout`, ...).
     pub outcome: String,
     /// The simulator's reason.
@@ -169,6 +282,8 @@ pub struct Trial {
     pub ticks: u64,
     /// Simulated duration (seconds).
     pub time_secs: f64,
+    /// The simulator's task metrics at the end (contract: `EpisodeStatus.metrics`).
+    pub metrics: BTreeMap<String, f64>,
     /// Peg-in-hole: the pixel states `[du1, dv1, du2, dv2]` of the episode (tracker values),
     /// in order.
     #[serde(skip)]
@@ -192,6 +307,9 @@ pub struct RobotSample {
     /// The command of this state was clamped to its limit (by lfd-policy, the fused mean
     /// beyond the mode's limit; or by the simulator).
     pub command_clamped: bool,
+    /// Wiping: the board's normal force (newtons; the simulator's `sim/truth`
+    /// `board_normal_force_newtons` of the same tick; 0 elsewhere).
+    pub normal_force_newtons: f64,
 }
 
 /// The 95 % Wilson score interval of `k` successes in `n` trials.
@@ -209,7 +327,7 @@ pub fn wilson(k: u64, n: u64) -> (f64, f64) {
 }
 
 /// A deterministic 64-bit mix of `x` (splitmix64), for the trial's receptacle motion.
-fn mix(mut x: u64) -> u64 {
+pub(crate) fn mix(mut x: u64) -> u64 {
     x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
     x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -256,6 +374,12 @@ pub fn parse_policies(policies: &[String], task: lfd_tasks::Task) -> Result<Vec<
 
 /// `lfd eval`.
 pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
+    args.experiment = match args.target {
+        Target::PegInHole => Experiment::PegInHole,
+        Target::Obstacle => Experiment::Obstacle,
+        Target::Wiping => Experiment::Wiping,
+        Target::All => return run_all(args),
+    };
     let policies = args.policies.clone().unwrap_or_else(|| {
         args.experiment
             .default_policies()
@@ -266,8 +390,15 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
     let combos = parse_policies(&policies, args.experiment.task())?;
     match (args.experiment, args.moving_every) {
         (Experiment::PegInHole, None) => args.moving_every = Some(2),
-        (Experiment::Obstacle, Some(_)) => {
-            bail!("--moving-every is for peg-in-hole (the obstacle scene has no receptacle)")
+        (Experiment::Obstacle | Experiment::Wiping, Some(_)) => {
+            bail!("--moving-every is for peg-in-hole (only its scene has a receptacle)")
+        }
+        _ => {}
+    }
+    match (args.experiment, args.push_every) {
+        (Experiment::Wiping, None) => args.push_every = Some(2),
+        (Experiment::PegInHole | Experiment::Obstacle, Some(_)) => {
+            bail!("--push-every is for wiping")
         }
         _ => {}
     }
@@ -281,10 +412,144 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
         .enable_all()
         .build()
         .context("starting the async runtime")?;
-    runtime.block_on(run_async(args, combos))
+    let mut progress = Progress::new(&[(args.experiment, args.trials * combos.len() as u64)]);
+    runtime.block_on(run_async(args, combos, &mut progress))
 }
 
-async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::process::ExitCode> {
+/// The experiments of `lfd eval all`, in order.
+pub const ALL: [Experiment; 3] = [
+    Experiment::PegInHole,
+    Experiment::Obstacle,
+    Experiment::Wiping,
+];
+
+/// `lfd eval all`: the three experiments with their default combinations (and `--trials`,
+/// `--seed`), each into `DIR/<name>/`, then `DIR/report.md` combining their reports.
+fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
+    if args.policies.is_some() || args.moving_every.is_some() || args.push_every.is_some() {
+        bail!(
+            "`eval all` runs every experiment with its default combinations and settings: \
+             --policies, --moving-every and --push-every are for one experiment"
+        );
+    }
+    if args.trials == 0 {
+        bail!("--trials 0: give at least one trial");
+    }
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
+    let mut plan = Vec::new();
+    for e in ALL {
+        let combos = parse_policies(
+            &e.default_policies()
+                .split(',')
+                .map(str::to_owned)
+                .collect::<Vec<_>>(),
+            e.task(),
+        )?;
+        plan.push((e, combos));
+    }
+    let mut progress = Progress::new(
+        &plan
+            .iter()
+            .map(|(e, c)| (*e, args.trials * c.len() as u64))
+            .collect::<Vec<_>>(),
+    );
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    let started = Instant::now();
+    let mut walls = Vec::new();
+    for (e, combos) in plan {
+        let one = EvalArgs {
+            target: args.target,
+            experiment: e,
+            trials: args.trials,
+            seed: args.seed,
+            policies: None,
+            moving_every: (e == Experiment::PegInHole).then_some(2),
+            push_every: (e == Experiment::Wiping).then_some(2),
+            out: args.out.join(e.name()),
+            retrain: args.retrain,
+            cache: args.cache.clone(),
+            episode_timeout_secs: args.episode_timeout_secs,
+            sup: args.sup.clone(),
+        };
+        std::fs::create_dir_all(&one.out)
+            .with_context(|| format!("creating {}", one.out.display()))?;
+        let t0 = Instant::now();
+        let code = runtime.block_on(run_async(one, combos, &mut progress))?;
+        walls.push((e, t0.elapsed()));
+        if code != std::process::ExitCode::SUCCESS {
+            eprintln!(
+                "lfd eval all: {} failed; the next experiments are not run",
+                e.name()
+            );
+            return Ok(code);
+        }
+    }
+    let path = args.out.join("report.md");
+    write_atomic(
+        &path,
+        combined_report(&args.out, &walls, started.elapsed())?.as_bytes(),
+    )?;
+    println!("lfd eval all: wrote {}", path.display());
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// `lfd eval all`'s report: the wall times, then each experiment's report with its headings
+/// one level down and its figures' paths into its sub-directory.
+fn combined_report(
+    out: &Path,
+    walls: &[(Experiment, Duration)],
+    total: Duration,
+) -> Result<String> {
+    let mut s = String::from(
+        "# The paper's three experiments through the services
+
+",
+    );
+    s += &format!(
+        "`lfd eval all`: {:.0} s of wall time in all (with the stages and the services' \
+         start-up).
+
+| experiment | wall time (s) | report |\n|---|---|---|\n",
+        total.as_secs_f64()
+    );
+    for (e, wall) in walls {
+        s += &format!(
+            "| {} | {:.0} | [{}/report.md]({}/report.md) |\n",
+            e.name(),
+            wall.as_secs_f64(),
+            e.name(),
+            e.name()
+        );
+    }
+    s.push('\n');
+    for (e, _) in walls {
+        let path = out.join(e.name()).join("report.md");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        for line in text.lines() {
+            let line = if line.starts_with('#') {
+                format!("#{line}")
+            } else {
+                line.replace("](", &format!("]({}/", e.name()))
+            };
+            s += &line;
+            s.push('\n');
+        }
+        s.push('\n');
+    }
+    Ok(s)
+}
+
+async fn run_async(
+    args: EvalArgs,
+    combos: Vec<Combination>,
+    progress: &mut Progress,
+) -> Result<std::process::ExitCode> {
     let cache = pipeline::cache_dir(args.cache.clone())?;
     let mut sup = Supervisor::open(&args.sup, "lfd eval", false).await?;
     let started = Instant::now();
@@ -314,6 +579,7 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
                 run::sim_spec("peg-in-hole", false),
             ],
             Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
+            Experiment::Wiping => vec![policy, run::sim_spec("wiping", false)],
         };
         sup.check_bins(&specs)?;
         for spec in &specs {
@@ -324,17 +590,23 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
                 pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
                 robot: None,
                 outputs: None,
+                truth: None,
             },
-            Experiment::Obstacle => Feeds {
+            Experiment::Obstacle | Experiment::Wiping => Feeds {
                 pixels: None,
                 robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
                 outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
+                truth: if args.experiment == Experiment::Wiping {
+                    Some(sup.subscriber(topics::SIM_TRUTH, &[]).await?)
+                } else {
+                    None
+                },
             },
         };
         sup.wait_edges(&run::required_edges(run_task, "policy"))
             .await?;
         let trials_started = Instant::now();
-        let trials = trials(&mut sup, &args, &combos, &samples).await?;
+        let trials = trials(&mut sup, &args, &combos, &samples, progress).await?;
         let wall = trials_started.elapsed();
         sup.line(&format!(
             "lfd eval: {} trials in {:.0} s ({:.0} s in all with the stages)",
@@ -350,7 +622,11 @@ async fn run_async(args: EvalArgs, combos: Vec<Combination>) -> Result<std::proc
                 let m = g.mean();
                 [m[0], m[1], m[2], m[3]]
             });
-        write_outputs(&args, &combos, &trials, wall, goal)
+        let demo_force = (args.experiment == Experiment::Wiping)
+            .then(|| lfd_data::Dataset::load(&files.dataset).ok())
+            .flatten()
+            .and_then(|d| lfd_tasks::demonstrated_normal_force(&d));
+        write_outputs(&args, &combos, &trials, wall, goal, demo_force)
             .map_err(Stop::Error)
             .map(|written| {
                 for w in written {
@@ -368,11 +644,11 @@ async fn trials(
     args: &EvalArgs,
     combos: &[Combination],
     samples: &Feeds,
+    progress: &mut Progress,
 ) -> Result<Vec<Trial>, Stop> {
     let timeout =
         (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
     let mut out = Vec::new();
-    let total = combos.len() as u64 * args.trials;
     for combo in combos {
         let mut req = PolicyRequest {
             header: Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
@@ -395,37 +671,53 @@ async fn trials(
             let every = args.moving_every.unwrap_or(0);
             let moving = every > 0 && (i + 1).is_multiple_of(every);
             let target = moving.then(|| receptacle_target(seed));
-            let mv = target.map(|t| {
-                let mut r = EpisodeRequest::new(
-                    Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
-                    EpisodeAction::MoveReceptacle,
-                );
+            let pushes = args.push_every.unwrap_or(0);
+            let push =
+                (pushes > 0 && (i + 1).is_multiple_of(pushes)).then(|| wiping::push_force(seed));
+            let header = Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall);
+            let after_reset = if let Some(t) = target {
+                let mut r = EpisodeRequest::new(header, EpisodeAction::MoveReceptacle);
                 r.target_xy_metres = Some(t);
-                r
-            });
+                Some(r)
+            } else if let Some(f) = push {
+                // Scheduled in episode time: the same tick in every run.
+                let mut r = EpisodeRequest::new(header, EpisodeAction::Push);
+                r.force_newtons = Some(f);
+                r.duration_secs = Some(wiping::PUSH_SECS);
+                r.at_secs = Some(wiping::PUSH_AT_SECS);
+                Some(r)
+            } else {
+                None
+            };
+            let what = match (moving, push.is_some()) {
+                (true, _) => ", receptacle moving",
+                (_, true) => ", pushed",
+                _ => "",
+            };
             sup.episode_label = format!(
-                "{combo} trial {}/{} (seed {seed}{}), {} of {total}",
+                "{} {} {combo} trial {}/{} (seed {seed}{what})",
+                progress.label(),
+                args.experiment.name(),
                 i + 1,
                 args.trials,
-                if moving { ", receptacle moving" } else { "" },
-                out.len() + 1
             );
+            let trial_started = Instant::now();
             // Every sample received while the episode runs, by stamp; those stamped before
             // its start (an earlier episode's, still in flight) are dropped below.
             let mut got = Samples::default();
             let run = sup
-                .episode(seed, timeout, mv.as_ref(), || got.take(samples))
+                .episode(seed, timeout, after_reset.as_ref(), || got.take(samples))
                 .await?;
             got.take(samples);
             let start_ns = run.reset.status.header.stamp_ns;
             let (pixels, robot) = got.since(start_ns);
             let (end, moved) = (run.end, run.after_reset);
             counts.add(end.outcome);
+            progress.done(args.experiment, trial_started.elapsed());
             sup.line(&format!(
-                "lfd eval: {combo} trial {}/{} (seed {seed}{}): {} — {}",
+                "lfd eval: {combo} trial {}/{} (seed {seed}{what}): {} — {}",
                 i + 1,
                 args.trials,
-                if moving { ", receptacle moving" } else { "" },
                 outcome_name(end.outcome),
                 end.reason
             ));
@@ -434,11 +726,13 @@ async fn trials(
                 trial: i,
                 seed,
                 moved_to_metres: target,
-                moved_at_tick: moved.map(|m| m.status.ticks),
+                moved_at_tick: moved.filter(|_| moving).map(|m| m.status.ticks),
+                pushed_newtons: push,
                 outcome: outcome_name(end.outcome).to_owned(),
                 reason: end.reason.clone(),
                 ticks: end.ticks,
                 time_secs: end.time_secs,
+                metrics: end.metrics.clone(),
                 pixels,
                 robot,
             });
@@ -450,6 +744,10 @@ async fn trials(
             ),
             Experiment::Obstacle => format!(
                 "lfd eval: {combo}: {} reached, {} failed of {}",
+                counts.success_clean, counts.failure, counts.trials
+            ),
+            Experiment::Wiping => format!(
+                "lfd eval: {combo}: {} pressing at the end, {} not, of {}",
                 counts.success_clean, counts.failure, counts.trials
             ),
         });
@@ -465,6 +763,8 @@ pub(crate) struct Feeds {
     robot: Option<Fifo>,
     /// `policy/output` (obstacle: whether the command was clamped to its limit).
     outputs: Option<Fifo>,
+    /// `sim/truth` (wiping: the board's normal force).
+    truth: Option<Fifo>,
 }
 
 /// The samples of one episode, by stamp.
@@ -474,6 +774,8 @@ struct Samples {
     robot: BTreeMap<u64, RobotState>,
     /// Stamps whose command lfd-policy clamped (the fused mean beyond the mode's limit).
     clamped: std::collections::BTreeSet<u64>,
+    /// The board's normal force by stamp (wiping; newtons).
+    board_force: BTreeMap<u64, f64>,
 }
 
 impl Samples {
@@ -492,6 +794,15 @@ impl Samples {
             while let Ok(Some(s)) = sub.try_recv() {
                 if let Ok(r) = lfd_msg::decode::<RobotState>(&s.payload().to_bytes()) {
                     self.robot.insert(r.header.stamp_ns, r);
+                }
+            }
+        }
+        if let Some(sub) = &feeds.truth {
+            while let Ok(Some(s)) = sub.try_recv() {
+                if let Ok(t) = lfd_msg::decode::<lfd_msg::sim::SceneTruth>(&s.payload().to_bytes())
+                    && let Some(f) = t.board_normal_force_newtons
+                {
+                    self.board_force.insert(t.header.stamp_ns, f);
                 }
             }
         }
@@ -523,6 +834,12 @@ impl Samples {
                 peak_joint_speed: r.dq_rad_per_sec.iter().fold(0.0, |m, v| m.max(v.abs())),
                 tip_metres: r.ee_pos_metres,
                 command_clamped: r.command_clamped || self.clamped.contains(stamp),
+                // The simulator publishes its truth and the state of a tick with one stamp.
+                normal_force_newtons: self
+                    .board_force
+                    .range(..=stamp)
+                    .next_back()
+                    .map_or(0.0, |(_, f)| *f),
             })
             .collect();
         (pixels, robot)
@@ -554,9 +871,12 @@ fn write_outputs(
     trials: &[Trial],
     wall: Duration,
     goal: Option<[f64; 4]>,
+    demo_force: Option<f64>,
 ) -> Result<Vec<PathBuf>> {
-    if args.experiment == Experiment::Obstacle {
-        return write_obstacle(args, combos, trials, wall);
+    match args.experiment {
+        Experiment::Obstacle => return write_obstacle(args, combos, trials, wall),
+        Experiment::Wiping => return wiping::write(args, combos, trials, wall, demo_force),
+        Experiment::PegInHole => {}
     }
     let counts = counts(combos, trials);
     let (mut written, pngs) = write_common(args, &counts, trials, "pixels", |path, name, of| {
@@ -569,17 +889,17 @@ fn write_outputs(
 }
 
 /// `bytes` to `path` atomically (lfd_data's temporary file, fsync and rename).
-fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     Ok(lfd_data::codec::write_atomic(path, bytes)?)
 }
 
 /// The report's figures: (combination, PNG file name) pairs.
-type Figures = Vec<(String, String)>;
+pub(crate) type Figures = Vec<(String, String)>;
 
 /// The files both experiments write: `results.json` (`summaries` by combination),
 /// `trials.json`, and one PNG per combination (`{stem}_<combo>.png`, drawn by `plot` from the
 /// combination's trials). Returns the paths written and the (combination, PNG file) pairs.
-fn write_common<S: Serialize>(
+pub(crate) fn write_common<S: Serialize>(
     args: &EvalArgs,
     summaries: &[(String, S)],
     trials: &[Trial],
@@ -607,7 +927,7 @@ fn write_common<S: Serialize>(
 }
 
 /// The report's first paragraph: the trials, how the services ran, the wall time and rate.
-fn report_intro(
+pub(crate) fn report_intro(
     args: &EvalArgs,
     setting: &str,
     services: &str,
@@ -616,14 +936,25 @@ fn report_intro(
 ) -> String {
     let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
     format!(
-        "{} trials per combination from the {setting}start postures of seeds {}-{} (the same \
-         for every combination){}. {services}, each its own process. The trials took {:.0} s of \
-         wall time for {ticks} ticks ({:.0} ticks/s).\n\n",
-        args.trials,
-        args.seed,
-        args.seed + args.trials - 1,
+        "{} per combination from the {setting}{} (the same for every combination){}. \
+         {services}, each its own process. The trials took {:.0} s of wall time for {ticks} \
+         ticks ({:.0} ticks/s).\n\n",
+        if args.trials == 1 {
+            "1 trial".to_owned()
+        } else {
+            format!("{} trials", args.trials)
+        },
+        if args.trials == 1 {
+            format!("start posture of seed {}", args.seed)
+        } else {
+            format!(
+                "start postures of seeds {}-{}",
+                args.seed,
+                args.seed + args.trials - 1
+            )
+        },
         match (args.experiment, args.moving_every.unwrap_or(0)) {
-            (Experiment::Obstacle, _) => String::new(),
+            (Experiment::Obstacle | Experiment::Wiping, _) => String::new(),
             (_, 0) => "; the receptacle never moves".to_owned(),
             (_, 1) => "; every trial moves the receptacle 3-6 cm during the approach".to_owned(),
             (_, 2) => {
@@ -638,7 +969,7 @@ fn report_intro(
 }
 
 /// The report's figure section.
-fn report_figures(title: &str, pngs: &[(String, String)]) -> String {
+pub(crate) fn report_figures(title: &str, pngs: &[(String, String)]) -> String {
     let mut s = format!("## {title}\n\n");
     for (name, file) in pngs {
         s += &format!("### {name}\n\n![{name}]({file})\n\n");
@@ -646,7 +977,7 @@ fn report_figures(title: &str, pngs: &[(String, String)]) -> String {
     s
 }
 
-fn fraction(k: u64, n: u64) -> String {
+pub(crate) fn fraction(k: u64, n: u64) -> String {
     let (lo, hi) = wilson(k, n);
     format!(
         "{:.2} [{:.2}, {:.2}]",
