@@ -721,3 +721,69 @@ fn lfd_eval_wiping_writes_results_report_and_plots() {
         assert_figure(&dir, &report, png);
     }
 }
+
+/// `lfd eval --workers 2`: two independent pipelines (each under its own key prefix) share the
+/// trials, and the results are those of one worker: the same summaries, and every trial with
+/// the same outcome, reason and tick count, in the same order.
+#[test]
+fn lfd_eval_with_two_workers_gives_the_results_of_one() {
+    let cache = temp_dir("eval_workers_cache");
+    let mut runs = Vec::new();
+    for workers in ["1", "2"] {
+        let dir = temp_dir(&format!("eval_workers_{workers}"));
+        let prefix = unique_prefix(&format!("eval_workers_{workers}"));
+        let (status, out) = run_lfd_cached(
+            &[
+                "eval",
+                "obstacle",
+                "--trials",
+                "3",
+                "--policies",
+                "im+cs,gmr",
+                "--workers",
+                workers,
+                "--out",
+                &dir.display().to_string(),
+            ],
+            &cache,
+            &prefix,
+            Duration::from_secs(900),
+        );
+        assert!(status.is_some_and(|s| s.success()), "{out}");
+        if workers == "2" {
+            assert!(
+                out.contains("worker 0: ") && out.contains("worker 1: "),
+                "{out}"
+            );
+            assert!(out.contains("2 workers"), "{out}");
+        }
+        runs.push(dir);
+    }
+    let results: Vec<serde_json::Value> =
+        runs.iter().map(|d| read_json(d, "results.json")).collect();
+    assert_eq!(results[0], results[1]);
+    let trials: Vec<serde_json::Value> = runs.iter().map(|d| read_json(d, "trials.json")).collect();
+    let key = |t: &serde_json::Value| {
+        (
+            t["combination"].clone(),
+            t["seed"].clone(),
+            t["outcome"].clone(),
+            t["reason"].clone(),
+            t["ticks"].clone(),
+        )
+    };
+    let a: Vec<_> = trials[0]
+        .as_array()
+        .expect("trials")
+        .iter()
+        .map(key)
+        .collect();
+    let b: Vec<_> = trials[1]
+        .as_array()
+        .expect("trials")
+        .iter()
+        .map(key)
+        .collect();
+    assert_eq!(a.len(), 6);
+    assert_eq!(a, b);
+}

@@ -219,6 +219,11 @@ pub struct EvalArgs {
     /// The stage files' directory (as `lfd run`).
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,
+    /// Independent pipelines (simulator, policy server and, for peg-in-hole, tracker) to
+    /// spread the trials over, each under its own key prefix (`{prefix}/w{k}`); the results
+    /// are the same as with one.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pub workers: usize,
     /// How long each episode may take (seconds of wall time; 0: no limit).
     #[arg(long, default_value_t = 600)]
     pub episode_timeout_secs: u64,
@@ -473,6 +478,7 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             out: args.out.join(e.name()),
             retrain: args.retrain,
             cache: args.cache.clone(),
+            workers: args.workers,
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
         };
@@ -545,13 +551,38 @@ fn combined_report(
     Ok(s)
 }
 
+/// The supervision flags of worker `k` of `n`: one worker keeps the run's key prefix; with
+/// several, worker `k` runs under `{prefix}/w{k}` and listens on a port of its own.
+fn worker_sup_args(sup: &SuperviseArgs, k: usize, n: usize) -> SuperviseArgs {
+    let mut a = sup.clone();
+    if n > 1 {
+        a.bus.prefix = format!("{}/w{k}", sup.bus.prefix);
+    }
+    a
+}
+
 async fn run_async(
     args: EvalArgs,
     combos: Vec<Combination>,
     progress: &mut Progress,
 ) -> Result<std::process::ExitCode> {
     let cache = pipeline::cache_dir(args.cache.clone())?;
-    let mut sup = Supervisor::open(&args.sup, "lfd eval", false).await?;
+    let n = args.workers.max(1);
+    if n > 1 && !args.sup.bus.listen.is_empty() {
+        bail!(
+            "--workers {n} with --listen: each worker's supervisor listens on a loopback port \
+             of its own; leave --listen out"
+        );
+    }
+    let mut sups = Vec::with_capacity(n);
+    for k in 0..n {
+        let mut sup =
+            Supervisor::open(&worker_sup_args(&args.sup, k, n), "lfd eval", false).await?;
+        if n > 1 {
+            sup.log_tag = format!("w{k}-");
+        }
+        sups.push(sup);
+    }
     let started = Instant::now();
     let result = async {
         let (task, run_task) = (args.experiment.task(), args.experiment.run_task());
@@ -570,7 +601,7 @@ async fn run_async(
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
         };
-        let files = pipeline::ensure_stages(&mut sup, task, &cache, &run_args).await?;
+        let files = pipeline::ensure_stages(&mut sups[0], task, &cache, &run_args).await?;
         let policy = run::policy_spec(run_task, &combos[0], &files);
         let specs = match args.experiment {
             Experiment::PegInHole => vec![
@@ -581,37 +612,46 @@ async fn run_async(
             Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
             Experiment::Wiping => vec![policy, run::sim_spec("wiping", false)],
         };
-        sup.check_bins(&specs)?;
-        for spec in &specs {
-            sup.start(spec, false, true).await?;
-        }
-        let samples = match args.experiment {
-            Experiment::PegInHole => Feeds {
-                pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
-                robot: None,
-                outputs: None,
-                truth: None,
-            },
-            Experiment::Obstacle | Experiment::Wiping => Feeds {
-                pixels: None,
-                robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
-                outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
-                truth: if args.experiment == Experiment::Wiping {
-                    Some(sup.subscriber(topics::SIM_TRUTH, &[]).await?)
-                } else {
-                    None
+        let mut feeds = Vec::with_capacity(n);
+        for sup in &mut sups {
+            sup.check_bins(&specs)?;
+            for spec in &specs {
+                sup.start(spec, false, true).await?;
+            }
+            feeds.push(match args.experiment {
+                Experiment::PegInHole => Feeds {
+                    pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
+                    robot: None,
+                    outputs: None,
+                    truth: None,
                 },
-            },
-        };
-        sup.wait_edges(&run::required_edges(run_task, "policy"))
-            .await?;
+                Experiment::Obstacle | Experiment::Wiping => Feeds {
+                    pixels: None,
+                    robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
+                    outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
+                    truth: if args.experiment == Experiment::Wiping {
+                        Some(sup.subscriber(topics::SIM_TRUTH, &[]).await?)
+                    } else {
+                        None
+                    },
+                },
+            });
+        }
+        for sup in &mut sups {
+            sup.wait_edges(&run::required_edges(run_task, "policy"))
+                .await?;
+        }
         let trials_started = Instant::now();
-        let trials = trials(&mut sup, &args, &combos, &samples, progress).await?;
+        let trials = trials(&mut sups, &args, &combos, &feeds, progress).await?;
         let wall = trials_started.elapsed();
-        sup.line(&format!(
-            "lfd eval: {} trials in {:.0} s ({:.0} s in all with the stages)",
+        let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
+        sups[0].line(&format!(
+            "lfd eval: {} trials in {:.0} s, {:.0} ticks/s, {n} worker{} ({:.0} s in all with \
+             the stages)",
             trials.len(),
             wall.as_secs_f64(),
+            ticks as f64 / wall.as_secs_f64().max(1e-9),
+            if n == 1 { "" } else { "s" },
             started.elapsed().as_secs_f64()
         ));
         let goal = lfd_tasks::TaskModel::load(&files.model)
@@ -630,114 +670,60 @@ async fn run_async(
             .map_err(Stop::Error)
             .map(|written| {
                 for w in written {
-                    sup.line(&format!("lfd eval: wrote {}", w.display()));
+                    sups[0].line(&format!("lfd eval: wrote {}", w.display()));
                 }
             })
     }
     .await;
-    Ok(sup.finish(result).await)
+    let mut sups = sups.into_iter();
+    let first = sups.next().expect("one worker at least");
+    for sup in sups {
+        sup.finish(Ok(())).await;
+    }
+    Ok(first.finish(result).await)
 }
 
-/// Runs every trial of every combination.
+/// One trial to run: the combination's index and the trial's index.
+type Item = (usize, u64);
+
+/// What the workers share: the next item to run, the finished trials in the items' order,
+/// the progress.
+struct Shared<'a> {
+    next: usize,
+    done: Vec<Option<Trial>>,
+    progress: &'a mut Progress,
+}
+
+/// Runs every trial of every combination, spread over the workers (`sups`, one pipeline
+/// each, fed by `feeds`): each takes the next trial in order (combination by combination,
+/// trial by trial) when it is free, switching its policy server's combination when the trial
+/// needs another. The trials come back in that order whatever ran where: in lockstep each
+/// episode depends only on its seed, its combination and its scripted events.
 async fn trials(
-    sup: &mut Supervisor,
+    sups: &mut [Supervisor],
     args: &EvalArgs,
     combos: &[Combination],
-    samples: &Feeds,
+    feeds: &[Feeds],
     progress: &mut Progress,
 ) -> Result<Vec<Trial>, Stop> {
-    let timeout =
-        (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
-    let mut out = Vec::new();
-    for combo in combos {
-        let mut req = PolicyRequest {
-            header: Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
-            action: PolicyAction::SetCombination,
-            combination: Some(combo.to_string()),
-        };
-        sup.policy_request(&req).await?;
-        req.action = PolicyAction::Status;
-        req.combination = None;
-        let status = sup.policy_request(&req).await?;
-        if status.combination != combo.to_string() {
-            return Err(Stop::Error(anyhow!(
-                "the policy server runs {} after set_combination {combo}",
-                status.combination
-            )));
-        }
-        let mut counts = Counts::default();
-        for i in 0..args.trials {
-            let seed = args.seed + i;
-            let every = args.moving_every.unwrap_or(0);
-            let moving = every > 0 && (i + 1).is_multiple_of(every);
-            let target = moving.then(|| receptacle_target(seed));
-            let pushes = args.push_every.unwrap_or(0);
-            let push =
-                (pushes > 0 && (i + 1).is_multiple_of(pushes)).then(|| wiping::push_force(seed));
-            let header = Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall);
-            let after_reset = if let Some(t) = target {
-                let mut r = EpisodeRequest::new(header, EpisodeAction::MoveReceptacle);
-                r.target_xy_metres = Some(t);
-                Some(r)
-            } else if let Some(f) = push {
-                // Scheduled in episode time: the same tick in every run.
-                let mut r = EpisodeRequest::new(header, EpisodeAction::Push);
-                r.force_newtons = Some(f);
-                r.duration_secs = Some(wiping::PUSH_SECS);
-                r.at_secs = Some(wiping::PUSH_AT_SECS);
-                Some(r)
-            } else {
-                None
-            };
-            let what = match (moving, push.is_some()) {
-                (true, _) => ", receptacle moving",
-                (_, true) => ", pushed",
-                _ => "",
-            };
-            sup.episode_label = format!(
-                "{} {} {combo} trial {}/{} (seed {seed}{what})",
-                progress.label(),
-                args.experiment.name(),
-                i + 1,
-                args.trials,
-            );
-            let trial_started = Instant::now();
-            // Every sample received while the episode runs, by stamp; those stamped before
-            // its start (an earlier episode's, still in flight) are dropped below.
-            let mut got = Samples::default();
-            let run = sup
-                .episode(seed, timeout, after_reset.as_ref(), || got.take(samples))
-                .await?;
-            got.take(samples);
-            let start_ns = run.reset.status.header.stamp_ns;
-            let (pixels, robot) = got.since(start_ns);
-            let (end, moved) = (run.end, run.after_reset);
-            counts.add(end.outcome);
-            progress.done(args.experiment, trial_started.elapsed());
-            sup.line(&format!(
-                "lfd eval: {combo} trial {}/{} (seed {seed}{what}): {} — {}",
-                i + 1,
-                args.trials,
-                outcome_name(end.outcome),
-                end.reason
-            ));
-            out.push(Trial {
-                combination: combo.to_string(),
-                trial: i,
-                seed,
-                moved_to_metres: target,
-                moved_at_tick: moved.filter(|_| moving).map(|m| m.status.ticks),
-                pushed_newtons: push,
-                outcome: outcome_name(end.outcome).to_owned(),
-                reason: end.reason.clone(),
-                ticks: end.ticks,
-                time_secs: end.time_secs,
-                metrics: end.metrics.clone(),
-                pixels,
-                robot,
-            });
-        }
-        sup.line(&match args.experiment {
+    let items: Vec<Item> = (0..combos.len())
+        .flat_map(|c| (0..args.trials).map(move |i| (c, i)))
+        .collect();
+    let shared = std::cell::RefCell::new(Shared {
+        next: 0,
+        done: (0..items.len()).map(|_| None).collect(),
+        progress,
+    });
+    let workers = sups
+        .iter_mut()
+        .zip(feeds)
+        .enumerate()
+        .map(|(k, (sup, feed))| worker(k, sup, feed, args, combos, &items, &shared));
+    futures::future::try_join_all(workers).await?;
+    let shared = shared.into_inner();
+    let out: Vec<Trial> = shared.done.into_iter().flatten().collect();
+    for (combo, counts) in counts(combos, &out) {
+        sups[0].line(&match args.experiment {
             Experiment::PegInHole => format!(
                 "lfd eval: {combo}: {} clean, {} touch, {} failure of {}",
                 counts.success_clean, counts.success_touch, counts.failure, counts.trials
@@ -753,6 +739,132 @@ async fn trials(
         });
     }
     Ok(out)
+}
+
+/// Sets the policy server of `sup` to `combo` and checks that it took.
+async fn set_combination(sup: &mut Supervisor, combo: &Combination) -> Result<(), Stop> {
+    let mut req = PolicyRequest {
+        header: Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
+        action: PolicyAction::SetCombination,
+        combination: Some(combo.to_string()),
+    };
+    sup.policy_request(&req).await?;
+    req.action = PolicyAction::Status;
+    req.combination = None;
+    let status = sup.policy_request(&req).await?;
+    if status.combination != combo.to_string() {
+        return Err(Stop::Error(anyhow!(
+            "the policy server runs {} after set_combination {combo}",
+            status.combination
+        )));
+    }
+    Ok(())
+}
+
+/// Worker `k`: runs the next item until none is left.
+async fn worker(
+    k: usize,
+    sup: &mut Supervisor,
+    feed: &Feeds,
+    args: &EvalArgs,
+    combos: &[Combination],
+    items: &[Item],
+    shared: &std::cell::RefCell<Shared<'_>>,
+) -> Result<(), Stop> {
+    let timeout =
+        (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
+    let several = args.workers > 1;
+    let mut current: Option<usize> = None;
+    loop {
+        let index = {
+            let mut s = shared.borrow_mut();
+            if s.next >= items.len() {
+                return Ok(());
+            }
+            s.next += 1;
+            s.next - 1
+        };
+        let (c, i) = items[index];
+        let combo = &combos[c];
+        if current != Some(c) {
+            set_combination(sup, combo).await?;
+            current = Some(c);
+        }
+        let seed = args.seed + i;
+        let every = args.moving_every.unwrap_or(0);
+        let moving = every > 0 && (i + 1).is_multiple_of(every);
+        let target = moving.then(|| receptacle_target(seed));
+        let pushes = args.push_every.unwrap_or(0);
+        let push = (pushes > 0 && (i + 1).is_multiple_of(pushes)).then(|| wiping::push_force(seed));
+        let header = Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall);
+        let after_reset = if let Some(t) = target {
+            let mut r = EpisodeRequest::new(header, EpisodeAction::MoveReceptacle);
+            r.target_xy_metres = Some(t);
+            Some(r)
+        } else if let Some(f) = push {
+            // Scheduled in episode time: the same tick in every run.
+            let mut r = EpisodeRequest::new(header, EpisodeAction::Push);
+            r.force_newtons = Some(f);
+            r.duration_secs = Some(wiping::PUSH_SECS);
+            r.at_secs = Some(wiping::PUSH_AT_SECS);
+            Some(r)
+        } else {
+            None
+        };
+        let what = match (moving, push.is_some()) {
+            (true, _) => ", receptacle moving",
+            (_, true) => ", pushed",
+            _ => "",
+        };
+        let worker_name = if several {
+            format!("worker {k}: ")
+        } else {
+            String::new()
+        };
+        sup.episode_label = format!(
+            "{} {worker_name}{} {combo} trial {}/{} (seed {seed}{what})",
+            shared.borrow().progress.label(),
+            args.experiment.name(),
+            i + 1,
+            args.trials,
+        );
+        let trial_started = Instant::now();
+        // Every sample received while the episode runs, by stamp; those stamped before its
+        // start (an earlier episode's, still in flight) are dropped below.
+        let mut got = Samples::default();
+        let run = sup
+            .episode(seed, timeout, after_reset.as_ref(), || got.take(feed))
+            .await?;
+        got.take(feed);
+        let start_ns = run.reset.status.header.stamp_ns;
+        let (pixels, robot) = got.since(start_ns);
+        let (end, moved) = (run.end, run.after_reset);
+        sup.line(&format!(
+            "lfd eval: {worker_name}{combo} trial {}/{} (seed {seed}{what}): {} — {}",
+            i + 1,
+            args.trials,
+            outcome_name(end.outcome),
+            end.reason
+        ));
+        let trial = Trial {
+            combination: combo.to_string(),
+            trial: i,
+            seed,
+            moved_to_metres: target,
+            moved_at_tick: moved.filter(|_| moving).map(|m| m.status.ticks),
+            pushed_newtons: push,
+            outcome: outcome_name(end.outcome).to_owned(),
+            reason: end.reason.clone(),
+            ticks: end.ticks,
+            time_secs: end.time_secs,
+            metrics: end.metrics.clone(),
+            pixels,
+            robot,
+        };
+        let mut s = shared.borrow_mut();
+        s.done[index] = Some(trial);
+        s.progress.done(args.experiment, trial_started.elapsed());
+    }
 }
 
 /// The subscribers an evaluation reads while an episode runs.
