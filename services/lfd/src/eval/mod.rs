@@ -170,16 +170,22 @@ impl Progress {
             .sum()
     }
 
-    /// `[12/150 trials, about 9 min left]`.
+    /// `[#####---------------] 37/150 trials, about 9 min left`.
     pub fn label(&self) -> String {
         let (done, total) = self.counts();
+        let filled = if total == 0 {
+            0
+        } else {
+            (20 * done / total) as usize
+        };
+        let bar = format!("[{}{}]", "#".repeat(filled), "-".repeat(20 - filled));
         let left = self.secs_left();
         let left = if left >= 90.0 {
             format!("{:.0} min", left / 60.0)
         } else {
             format!("{left:.0} s")
         };
-        format!("[{done}/{total} trials, about {left} left]")
+        format!("{bar} {done}/{total} trials, about {left} left")
     }
 }
 
@@ -1545,6 +1551,32 @@ mod tests {
             "{lo} {hi}"
         );
         assert_eq!(wilson(0, 0), (0.0, 1.0));
+    }
+
+    #[test]
+    fn progress_estimates_the_time_left_per_experiment() {
+        let mut p = Progress::new(&[(Experiment::PegInHole, 4), (Experiment::Obstacle, 10)]);
+        // Before any trial: the priors.
+        let prior = 4.0 * Experiment::PegInHole.prior_trial_secs()
+            + 10.0 * Experiment::Obstacle.prior_trial_secs();
+        assert!((p.secs_left() - prior).abs() < 1e-9);
+        assert!(
+            p.label().starts_with("[--------------------] 0/14 trials"),
+            "{}",
+            p.label()
+        );
+        p.done(Experiment::PegInHole, Duration::from_secs(10));
+        p.done(Experiment::PegInHole, Duration::from_secs(20));
+        // Peg-in-hole at its measured 15 s per trial, obstacle still at its prior.
+        let left = 2.0 * 15.0 + 10.0 * Experiment::Obstacle.prior_trial_secs();
+        assert!((p.secs_left() - left).abs() < 1e-9, "{}", p.secs_left());
+        assert_eq!(p.counts(), (2, 14));
+        assert!(
+            p.label()
+                .starts_with("[##------------------] 2/14 trials, about "),
+            "{}",
+            p.label()
+        );
     }
 
     #[test]
