@@ -173,11 +173,7 @@ impl Progress {
     /// `[#####---------------] 37/150 trials, about 9 min left`.
     pub fn label(&self) -> String {
         let (done, total) = self.counts();
-        let filled = if total == 0 {
-            0
-        } else {
-            (20 * done / total) as usize
-        };
+        let filled = (20 * done).checked_div(total).unwrap_or(0) as usize;
         let bar = format!("[{}{}]", "#".repeat(filled), "-".repeat(20 - filled));
         let left = self.secs_left();
         let left = if left >= 90.0 {
