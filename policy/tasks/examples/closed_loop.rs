@@ -48,11 +48,18 @@ fn main() {
     if let Some(s) = env("LFD_COV_SCALE") {
         recipe.imitation.cov_prior_scale = s;
     }
-    let (mut model, calibration) = common::trained(task, data_seed, &recipe);
+    let (mut model, mut calibration) = common::trained(task, data_seed, &recipe);
     // Tuning aid: LFD_MODEL=FILE evaluates that task model instead (e.g. the one `lfd train`
     // wrote from service-recorded demonstrations, to compare with the services' episodes).
     if let Ok(path) = std::env::var("LFD_MODEL") {
         model = lfd_tasks::TaskModel::load(std::path::Path::new(&path)).expect("LFD_MODEL");
+    }
+    // Tuning aid: LFD_CALIBRATION=FILE uses that camera calibration (e.g. `lfd calibrate`'s).
+    if let Ok(path) = std::env::var("LFD_CALIBRATION") {
+        calibration = Some(
+            lfd_tasks::CalibrationModel::load(std::path::Path::new(&path))
+                .expect("LFD_CALIBRATION"),
+        );
     }
     // Tuning aid: LFD_R_SCALE multiplies the model's control cost (every expert's R).
     if let Some(s) = std::env::var("LFD_R_SCALE")
