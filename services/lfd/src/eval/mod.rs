@@ -1137,7 +1137,37 @@ pub fn report(
             fraction(c.success_clean + c.success_touch, c.trials),
         );
     }
-    s += "\nPer-trial outcomes and reasons: `trials.json`; counts: `results.json`.\n\n";
+    s += "\nThe failures by what ended them, and the peg tip's distance from the hole's axis \
+          when they ended (the simulator's `tip_radial_metres`; median, millimetres): a peg \
+          that reached the rim beside the hole pushed the receptacle.\n\n";
+    s += "| combination | displaced or tilted | stuck | time limit | tip off the axis (mm) |\n";
+    s += "|---|---|---|---|---|\n";
+    for (name, _) in counts {
+        let failed: Vec<&Trial> = trials
+            .iter()
+            .filter(|t| &t.combination == name)
+            .filter(|t| t.outcome != "Success" && t.outcome != "SuccessTouch")
+            .collect();
+        let with = |needle: &str| failed.iter().filter(|t| t.reason.contains(needle)).count();
+        let timeouts = failed.iter().filter(|t| t.outcome == "Timeout").count();
+        let mut radial: Vec<f64> = failed
+            .iter()
+            .filter_map(|t| t.metrics.get("tip_radial_metres").copied())
+            .collect();
+        radial.sort_by(|a, b| a.total_cmp(b));
+        let median = match radial.len() {
+            0 => "-".to_owned(),
+            n if n % 2 == 1 => format!("{:.1}", 1e3 * radial[n / 2]),
+            n => format!("{:.1}", 0.5e3 * (radial[n / 2 - 1] + radial[n / 2])),
+        };
+        s += &format!(
+            "| {name} | {} | {} | {timeouts} | {median} |\n",
+            with("displaced"),
+            with("stuck"),
+        );
+    }
+    s += "\nPer-trial outcomes, reasons and the simulator's metrics: `trials.json`; counts: \
+          `results.json`.\n\n";
     s += &report_figures("Trajectories in pixel space", pngs);
     s
 }
