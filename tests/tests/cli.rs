@@ -787,3 +787,71 @@ fn lfd_eval_with_two_workers_gives_the_results_of_one() {
     assert_eq!(a.len(), 6);
     assert_eq!(a, b);
 }
+
+/// `lfd eval all` (one trial each, on the README run's cache): the three experiments into
+/// their sub-directories, and one combined report whose every figure link resolves to a PNG.
+#[test]
+fn lfd_eval_all_writes_the_three_reports_and_a_combined_one() {
+    let (status, out, cache) = readme_peg_run();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the README run failed: {out}"
+    );
+    let dir = temp_dir("eval_all");
+    let prefix = unique_prefix("eval_all");
+    let (status, out) = run_lfd_cached(
+        &[
+            "eval",
+            "all",
+            "--trials",
+            "1",
+            "--out",
+            &dir.display().to_string(),
+        ],
+        cache,
+        &prefix,
+        Duration::from_secs(1200),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(
+        out.contains("trials, about"),
+        "no time-left estimate: {out}"
+    );
+    for (sub, combos) in [
+        (
+            "peg-in-hole",
+            vec!["im", "im+cs", "im+cs+oc", "im+oc", "oc"],
+        ),
+        ("obstacle", vec!["gmr", "im", "im+cs"]),
+        ("wiping", vec!["cs", "im", "im+cs"]),
+    ] {
+        let results: serde_json::Value = read_json(&dir.join(sub), "results.json");
+        let keys: Vec<&str> = results
+            .as_object()
+            .expect("an object")
+            .keys()
+            .map(String::as_str)
+            .collect();
+        assert_eq!(keys, combos, "{sub}");
+    }
+    let report = std::fs::read_to_string(dir.join("report.md")).expect("report.md");
+    for heading in [
+        "## Peg-in-hole: the paper's Table I",
+        "## Obstacle navigation from far starts",
+        "## Board wiping through the services",
+        "| peg-in-hole | ",
+    ] {
+        assert!(report.contains(heading), "{heading}: {report}");
+    }
+    let links: Vec<&str> = report
+        .split("](")
+        .skip(1)
+        .filter_map(|rest| rest.split(')').next())
+        .filter(|l| l.ends_with(".png"))
+        .collect();
+    assert_eq!(links.len(), 5 + 3 + 4, "{links:?}");
+    for link in links {
+        let bytes = std::fs::read(dir.join(link)).unwrap_or_else(|e| panic!("{link}: {e}"));
+        assert!(bytes.starts_with(b"\x89PNG"), "{link}");
+    }
+}
