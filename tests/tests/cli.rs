@@ -855,3 +855,50 @@ fn lfd_eval_all_writes_the_three_reports_and_a_combined_one() {
         assert!(bytes.starts_with(b"\x89PNG"), "{link}");
     }
 }
+
+/// `lfd run peg-in-hole --camera-hz 25` (README run's cache): the simulator is started at
+/// 25 frames per second (its log says so) and the episode runs to the simulator's outcome
+/// (how lfd-policy pairs states with older frames is tested in `policy.rs`); `--camera-hz` on
+/// a scene without cameras is refused before anything starts.
+#[test]
+fn lfd_run_peg_in_hole_at_half_camera_rate() {
+    let (status, out, cache) = readme_peg_run();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "the README run failed: {out}"
+    );
+    let logs = temp_dir("camera_hz_logs");
+    let prefix = unique_prefix("camera_hz");
+    let logs_arg = logs.display().to_string();
+    let (status, out) = run_lfd_cached(
+        &[
+            "run",
+            "peg-in-hole",
+            "--episodes",
+            "1",
+            "--camera-hz",
+            "25",
+            "--log-dir",
+            &logs_arg,
+        ],
+        cache,
+        &prefix,
+        Duration::from_secs(600),
+    );
+    assert!(status.is_some_and(|s| s.success()), "{out}");
+    assert!(out.contains("episode 1"), "{out}");
+    let sim_log = std::fs::read_to_string(logs.join("lfd-sim.log")).expect("the sim's log");
+    assert!(
+        sim_log.contains("camera_hz=25") && sim_log.contains("simulator configured"),
+        "{sim_log}"
+    );
+    let (status, out) = run_lfd(
+        &["run", "obstacle", "--camera-hz", "25"],
+        Duration::from_secs(30),
+    );
+    assert!(status.is_some_and(|s| !s.success()), "{out}");
+    assert!(
+        out.contains("--camera-hz is for peg-in-hole and smoke"),
+        "{out}"
+    );
+}

@@ -122,6 +122,12 @@ pub struct RunArgs {
     /// Smoke: frames per camera.
     #[arg(long, default_value_t = 20)]
     pub frames: u64,
+    /// Peg-in-hole and smoke: the cameras' rate in the episodes (frames per second of
+    /// simulated time, a divisor of the 50 Hz control rate; default: every tick). Between
+    /// frames the policy server uses the newest pixel state up to its maximum age
+    /// (`pixel_max_age_ms`, 100 ms). The recording stages keep the default rate.
+    #[arg(long, value_name = "HZ")]
+    pub camera_hz: Option<f64>,
     /// How long each episode may take (seconds of wall time; 0: no limit).
     #[arg(long, default_value_t = 600)]
     pub episode_timeout_secs: u64,
@@ -279,7 +285,13 @@ fn specs(
         (Controller::Policy(c), Some(files)) => policy_spec(args.task, c, files),
         _ => expert_spec(args.task),
     };
-    let sim = |scene: &str| sim_spec(scene, args.realtime);
+    let sim = |scene: &str| {
+        let mut s = sim_spec(scene, args.realtime);
+        if let Some(hz) = args.camera_hz {
+            s.args.extend(["--camera-hz".into(), hz.to_string()]);
+        }
+        s
+    };
     match args.task {
         Task::Smoke => {
             let mut s = sim("smoke");
@@ -1270,6 +1282,17 @@ fn number(x: f64) -> String {
 pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
     // Argument errors before anything starts.
     let controller = controller(args.task, args.policy.as_deref())?;
+    if let Some(hz) = args.camera_hz {
+        if !matches!(args.task, Task::PegInHole | Task::Smoke) {
+            bail!(
+                "--camera-hz is for peg-in-hole and smoke (the only scenes with cameras), not {}",
+                args.task.name()
+            );
+        }
+        if !(hz.is_finite() && hz > 0.0) {
+            bail!("--camera-hz {hz}: give a positive rate that divides 50 Hz (e.g. 25 or 10)");
+        }
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

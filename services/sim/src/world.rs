@@ -181,6 +181,18 @@ pub async fn run(cli: &Cli) -> Result<()> {
         first_seed: cli.seed,
         source: service.name().to_owned(),
     };
+    tracing::info!(
+        scene = scene.name(),
+        lockstep,
+        control_hz = cli.control_hz,
+        camera_hz = if config.camera_every > 0 {
+            cli.control_hz / config.camera_every as f64
+        } else {
+            0.0
+        },
+        cameras = ?config.cameras,
+        "simulator configured"
+    );
     let handle = tokio::runtime::Handle::current();
     let shutdown = service.shutdown_signal();
     let health = service.health().clone();

@@ -600,6 +600,7 @@ async fn run_async(
             lockstep: true,
             realtime: false,
             frames: 0,
+            camera_hz: None,
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
         };
