@@ -317,6 +317,24 @@ fn run_lfd_cached(
     run_lfd(&all, timeout)
 }
 
+/// `lfd eval ARGS --out DIR` on `cache` under a fresh key prefix (both named after `name`):
+/// asserts that it succeeded and returns the output directory and what it printed.
+fn run_eval(
+    args: &[&str],
+    cache: &std::path::Path,
+    name: &str,
+    timeout: Duration,
+) -> (std::path::PathBuf, String) {
+    let dir = temp_dir(name);
+    let out_dir = dir.display().to_string();
+    let mut all = vec!["eval"];
+    all.extend(args);
+    all.extend(["--out", out_dir.as_str()]);
+    let (status, out) = run_lfd_cached(&all, cache, &unique_prefix(name), timeout);
+    assert!(status.is_some_and(|s| s.success()), "lfd {all:?}: {out}");
+    (dir, out)
+}
+
 /// The run's episode line, or a panic with the whole output.
 fn episode_line(out: &str) -> &str {
     out.lines()
@@ -508,24 +526,12 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
         status.is_some_and(|s| s.success()),
         "the README run failed: {out}"
     );
-    let dir = temp_dir("eval_peg");
-    let prefix = unique_prefix("eval_peg");
-    let (status, out) = run_lfd_cached(
-        &[
-            "eval",
-            "peg-in-hole",
-            "--trials",
-            "2",
-            "--policies",
-            "im,im+cs+oc",
-            "--out",
-            &dir.display().to_string(),
-        ],
+    let (dir, out) = run_eval(
+        &["peg-in-hole", "--trials", "2", "--policies", "im,im+cs+oc"],
         cache,
-        &prefix,
+        "eval_peg",
         Duration::from_secs(600),
     );
-    assert!(status.is_some_and(|s| s.success()), "{out}");
     assert!(out.contains("using the cached model"), "{out}");
     let results: serde_json::Value = read_json(&dir, "results.json");
     let obj = results.as_object().expect("an object");
@@ -586,25 +592,12 @@ fn lfd_eval_peg_in_hole_writes_results_report_and_plots() {
 /// `trials.json`, `report.md` and one PNG per combination.
 #[test]
 fn lfd_eval_obstacle_writes_results_report_and_plots() {
-    let cache = temp_dir("eval_obstacle_cache");
-    let dir = temp_dir("eval_obstacle");
-    let prefix = unique_prefix("eval_obstacle");
-    let (status, out) = run_lfd_cached(
-        &[
-            "eval",
-            "obstacle",
-            "--trials",
-            "2",
-            "--policies",
-            "im+cs,gmr",
-            "--out",
-            &dir.display().to_string(),
-        ],
-        &cache,
-        &prefix,
+    let (dir, _) = run_eval(
+        &["obstacle", "--trials", "2", "--policies", "im+cs,gmr"],
+        &temp_dir("eval_obstacle_cache"),
+        "eval_obstacle",
         Duration::from_secs(900),
     );
-    assert!(status.is_some_and(|s| s.success()), "{out}");
     let results: serde_json::Value = read_json(&dir, "results.json");
     let obj = results.as_object().expect("an object");
     assert_eq!(
@@ -649,23 +642,12 @@ fn lfd_eval_obstacle_writes_results_report_and_plots() {
 /// combination.
 #[test]
 fn lfd_eval_wiping_writes_results_report_and_plots() {
-    let cache = temp_dir("eval_wiping_cache");
-    let dir = temp_dir("eval_wiping");
-    let prefix = unique_prefix("eval_wiping");
-    let (status, out) = run_lfd_cached(
-        &[
-            "eval",
-            "wiping",
-            "--trials",
-            "2",
-            "--out",
-            &dir.display().to_string(),
-        ],
-        &cache,
-        &prefix,
+    let (dir, _) = run_eval(
+        &["wiping", "--trials", "2"],
+        &temp_dir("eval_wiping_cache"),
+        "eval_wiping",
         Duration::from_secs(900),
     );
-    assert!(status.is_some_and(|s| s.success()), "{out}");
     let results: serde_json::Value = read_json(&dir, "results.json");
     let obj = results.as_object().expect("an object");
     assert_eq!(
@@ -730,11 +712,8 @@ fn lfd_eval_with_two_workers_gives_the_results_of_one() {
     let cache = temp_dir("eval_workers_cache");
     let mut runs = Vec::new();
     for workers in ["1", "2"] {
-        let dir = temp_dir(&format!("eval_workers_{workers}"));
-        let prefix = unique_prefix(&format!("eval_workers_{workers}"));
-        let (status, out) = run_lfd_cached(
+        let (dir, out) = run_eval(
             &[
-                "eval",
                 "obstacle",
                 "--trials",
                 "3",
@@ -742,14 +721,11 @@ fn lfd_eval_with_two_workers_gives_the_results_of_one() {
                 "im+cs,gmr",
                 "--workers",
                 workers,
-                "--out",
-                &dir.display().to_string(),
             ],
             &cache,
-            &prefix,
+            &format!("eval_workers_{workers}"),
             Duration::from_secs(900),
         );
-        assert!(status.is_some_and(|s| s.success()), "{out}");
         if workers == "2" {
             assert!(
                 out.contains("worker 0: ") && out.contains("worker 1: "),
@@ -797,22 +773,12 @@ fn lfd_eval_all_writes_the_three_reports_and_a_combined_one() {
         status.is_some_and(|s| s.success()),
         "the README run failed: {out}"
     );
-    let dir = temp_dir("eval_all");
-    let prefix = unique_prefix("eval_all");
-    let (status, out) = run_lfd_cached(
-        &[
-            "eval",
-            "all",
-            "--trials",
-            "1",
-            "--out",
-            &dir.display().to_string(),
-        ],
+    let (dir, out) = run_eval(
+        &["all", "--trials", "1"],
         cache,
-        &prefix,
+        "eval_all",
         Duration::from_secs(1200),
     );
-    assert!(status.is_some_and(|s| s.success()), "{out}");
     assert!(
         out.contains("trials, about"),
         "no time-left estimate: {out}"
