@@ -37,8 +37,8 @@ enum Command {
     /// health.
     Run(run::RunArgs),
     /// Evaluate the learned policies through the services: `eval peg-in-hole` (the paper's
-    /// Table I), `eval obstacle`, `eval wiping` (Fig. 8): every combination on the same
-    /// trials, with results, report and plots.
+    /// Table I), `eval obstacle`, `eval wiping` (Fig. 8), `eval all`: every combination on the
+    /// same trials, with results, report and plots (`--workers N` pipelines in parallel).
     Eval(eval::EvalArgs),
     /// Calibrate the peg-in-hole cameras: random motion under lfd-sim and lfd-vision, fitted
     /// by lfd-learner into the cache (`calibration.model`).

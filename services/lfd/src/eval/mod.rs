@@ -412,6 +412,9 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
     if args.trials == 0 {
         bail!("--trials 0: give at least one trial");
     }
+    if args.workers == 0 {
+        bail!("--workers 0: give at least one worker");
+    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output directory {}", args.out.display()))?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
@@ -441,6 +444,9 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
     }
     if args.trials == 0 {
         bail!("--trials 0: give at least one trial");
+    }
+    if args.workers == 0 {
+        bail!("--workers 0: give at least one worker");
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output directory {}", args.out.display()))?;
@@ -569,7 +575,7 @@ async fn run_async(
     progress: &mut Progress,
 ) -> Result<std::process::ExitCode> {
     let cache = pipeline::cache_dir(args.cache.clone())?;
-    let n = args.workers.max(1);
+    let n = args.workers;
     if n > 1 && !args.sup.bus.listen.is_empty() {
         bail!(
             "--workers {n} with --listen: each worker's supervisor listens on a loopback port \
