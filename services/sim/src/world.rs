@@ -815,12 +815,6 @@ impl World {
                     torque_newton_metres: req.torque_newton_metres.unwrap_or_default(),
                     duration_secs: req.duration_secs.unwrap_or_default(),
                 };
-                robot_sim::panda::check_push(
-                    push.force_newtons,
-                    push.torque_newton_metres,
-                    push.duration_secs,
-                )
-                .map_err(|e| e.to_string())?;
                 match req.at_secs {
                     None => {
                         self.sim
@@ -839,7 +833,16 @@ impl World {
                         ));
                     }
                     Some(_) => match self.episode.as_mut().filter(|e| e.ended.is_none()) {
-                        Some(ep) => ep.push = Some(push),
+                        Some(ep) => {
+                            // Checked now: a push refused later would only be logged.
+                            robot_sim::panda::check_push(
+                                push.force_newtons,
+                                push.torque_newton_metres,
+                                push.duration_secs,
+                            )
+                            .map_err(|e| e.to_string())?;
+                            ep.push = Some(push);
+                        }
                         None => {
                             return Err("a push with at_secs needs a running episode: reset \
                                         first"

@@ -387,28 +387,40 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
         Target::Wiping => Experiment::Wiping,
         Target::All => return run_all(args),
     };
-    let policies = args.policies.clone().unwrap_or_else(|| {
-        args.experiment
-            .default_policies()
-            .split(',')
-            .map(str::to_owned)
-            .collect()
-    });
+    let policies = args
+        .policies
+        .clone()
+        .unwrap_or_else(|| default_policy_list(args.experiment));
     let combos = parse_policies(&policies, args.experiment.task())?;
     match (args.experiment, args.moving_every) {
-        (Experiment::PegInHole, None) => args.moving_every = Some(2),
+        (Experiment::PegInHole, None) => args.moving_every = Some(DEFAULT_EVERY),
         (Experiment::Obstacle | Experiment::Wiping, Some(_)) => {
             bail!("--moving-every is for peg-in-hole (only its scene has a receptacle)")
         }
         _ => {}
     }
     match (args.experiment, args.push_every) {
-        (Experiment::Wiping, None) => args.push_every = Some(2),
+        (Experiment::Wiping, None) => args.push_every = Some(DEFAULT_EVERY),
         (Experiment::PegInHole | Experiment::Obstacle, Some(_)) => {
             bail!("--push-every is for wiping")
         }
         _ => {}
     }
+    let runtime = prepare(&args)?;
+    let mut progress = Progress::new(&[(args.experiment, args.trials * combos.len() as u64)]);
+    runtime.block_on(run_async(args, combos, &mut progress))
+}
+
+/// Peg-in-hole's `--moving-every` and wiping's `--push-every` by default: every second trial.
+const DEFAULT_EVERY: u64 = 2;
+
+/// The default combinations of `e`, one string each.
+fn default_policy_list(e: Experiment) -> Vec<String> {
+    e.default_policies().split(',').map(str::to_owned).collect()
+}
+
+/// Checks the counts of `args`, creates the output directory, and starts the async runtime.
+fn prepare(args: &EvalArgs) -> Result<tokio::runtime::Runtime> {
     if args.trials == 0 {
         bail!("--trials 0: give at least one trial");
     }
@@ -417,13 +429,11 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output directory {}", args.out.display()))?;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
+    tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
-        .context("starting the async runtime")?;
-    let mut progress = Progress::new(&[(args.experiment, args.trials * combos.len() as u64)]);
-    runtime.block_on(run_async(args, combos, &mut progress))
+        .context("starting the async runtime")
 }
 
 /// The experiments of `lfd eval all`, in order.
@@ -442,24 +452,10 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
              --policies, --moving-every and --push-every are for one experiment"
         );
     }
-    if args.trials == 0 {
-        bail!("--trials 0: give at least one trial");
-    }
-    if args.workers == 0 {
-        bail!("--workers 0: give at least one worker");
-    }
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating the output directory {}", args.out.display()))?;
+    let runtime = prepare(&args)?;
     let mut plan = Vec::new();
     for e in ALL {
-        let combos = parse_policies(
-            &e.default_policies()
-                .split(',')
-                .map(str::to_owned)
-                .collect::<Vec<_>>(),
-            e.task(),
-        )?;
-        plan.push((e, combos));
+        plan.push((e, parse_policies(&default_policy_list(e), e.task())?));
     }
     let mut progress = Progress::new(
         &plan
@@ -467,11 +463,6 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             .map(|(e, c)| (*e, args.trials * c.len() as u64))
             .collect::<Vec<_>>(),
     );
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
     let started = Instant::now();
     let mut walls = Vec::new();
     for (e, combos) in plan {
@@ -481,8 +472,8 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             trials: args.trials,
             seed: args.seed,
             policies: None,
-            moving_every: (e == Experiment::PegInHole).then_some(2),
-            push_every: (e == Experiment::Wiping).then_some(2),
+            moving_every: (e == Experiment::PegInHole).then_some(DEFAULT_EVERY),
+            push_every: (e == Experiment::Wiping).then_some(DEFAULT_EVERY),
             out: args.out.join(e.name()),
             retrain: args.retrain,
             cache: args.cache.clone(),
@@ -1398,6 +1389,14 @@ fn write_obstacle(
     Ok(written)
 }
 
+/// The end of a plot's time axis for `trials`: their last robot state's time, at least 1 s.
+pub(crate) fn time_axis_end(trials: &[&Trial]) -> f64 {
+    trials
+        .iter()
+        .flat_map(|t| t.robot.last().map(|r| r.t_secs))
+        .fold(1.0, f64::max)
+}
+
 /// The obstacle scene's pillars (world x, y and radius, metres) and the grasp target (x, y):
 /// robot_sim's obstacle scene (`robot_sim::scenes`), which this binary does not link.
 const PILLARS: [(f64, f64, f64); 2] = [(0.42, 0.02, 0.035), (0.62, -0.1, 0.035)];
@@ -1435,10 +1434,7 @@ fn plot_obstacle(path: &Path, combination: &str, trials: &[&Trial]) -> Result<()
         )
         .map_err(|x| e(&x))?;
     let panels = body.split_evenly((1, 3));
-    let t_max = trials
-        .iter()
-        .flat_map(|t| t.robot.last().map(|r| r.t_secs))
-        .fold(1.0, f64::max);
+    let t_max = time_axis_end(trials);
     // (a) tip from above: the tips, the pillars and the target in view.
     let bounds = {
         let mut xs: Vec<f64> = vec![GRASP_XY.0];

@@ -31,7 +31,10 @@
 //! demonstrated force (the paper's Fig. 8), and per combination `wiping_<combo>.png`, every
 //! trial's normal force over time and the tip seen from above with the circle.
 
-use super::{EvalArgs, Figures, Trial, fraction, mix, report_figures, report_intro, write_atomic};
+use super::{
+    EvalArgs, Figures, Trial, fraction, mix, report_figures, report_intro, time_axis_end,
+    write_atomic,
+};
 use anyhow::{Result, anyhow};
 use lfd_tasks::Combination;
 use serde::Serialize;
@@ -361,10 +364,7 @@ fn plot_mean_force(
     let root = BitMapBackend::new(path, (1100, 600)).into_drawing_area();
     root.fill(&WHITE).map_err(|x| e(&x))?;
     let all: Vec<&Trial> = trials.iter().collect();
-    let t_max = all
-        .iter()
-        .flat_map(|t| t.robot.last().map(|r| r.t_secs))
-        .fold(1.0, f64::max);
+    let t_max = time_axis_end(&all);
     let mut chart = ChartBuilder::on(&root)
         .margin(20)
         .caption(
@@ -446,10 +446,7 @@ fn plot_trials(path: &Path, combination: &str, trials: &[&Trial], demo: Option<f
         )
         .map_err(|x| e(&x))?;
     let panels = body.split_evenly((1, 2));
-    let t_max = trials
-        .iter()
-        .flat_map(|t| t.robot.last().map(|r| r.t_secs))
-        .fold(1.0, f64::max);
+    let t_max = time_axis_end(trials);
     let range = force_range(trials, demo);
     let mut a = ChartBuilder::on(&panels[0])
         .margin(20)
