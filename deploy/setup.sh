@@ -5,11 +5,14 @@
 #
 # It installs, idempotently:
 #   1. Debian packages: OpenCV (dev), clang/libclang (for opencv-rust's binding generator),
-#      the Mesa EGL runtime (headless offscreen rendering on the CPU), python3-pip, pkg-config.
+#      the Mesa EGL runtime (headless offscreen rendering on the CPU), python3-pip, python3-venv,
+#      pkg-config, iproute2 (the multi-host tests' network namespaces).
 #   2. MuJoCo 3.17.0 (libmujoco.so, what mujoco-rs 7.0.0 wraps), unpacked from the official
 #      Python wheel on the package index, sha256-pinned, with its licence files, into
 #      /opt/mujoco-3.17.0, and registered with ldconfig so binaries find it at run time.
 #      .cargo/config.toml points mujoco-rs at /opt/mujoco-3.17.0/lib at build time.
+#   3. The Python environment of the interoperability tests (deploy/python-env.sh: eclipse-zenoh
+#      of the workspace's zenoh version, cbor2, mcap), as the user who ran this script.
 # Downloads are cached in ${LFD_CACHE_DIR:-$HOME/.cache/lfd}, so a second run is fast.
 # Each step says what it does; a failure names the step and what to try.
 set -euo pipefail
@@ -20,7 +23,7 @@ MUJOCO_WHEEL_SHA256=d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff
 MUJOCO_LIB_SHA256=23496b023ee80fb61ab71167e94bc649f9941710fde96b18bb8204fb332523ad
 MUJOCO_PREFIX=/opt/mujoco-${MUJOCO_VERSION}
 APT_PACKAGES=(libopencv-dev clang libclang-dev libegl1 libegl-mesa0 libgl1-mesa-dri
-    pkg-config python3 python3-pip ca-certificates fonts-dejavu-core)
+    pkg-config python3 python3-pip python3-venv ca-certificates fonts-dejavu-core iproute2)
 
 step=""
 fail() {
@@ -124,6 +127,16 @@ step="rust toolchain"
 if ! command -v cargo >/dev/null 2>&1 && [[ ! -x ${HOME:-/root}/.cargo/bin/cargo ]]; then
     fail "cargo not found: install Rust 1.95 or newer with rustup (https://rustup.rs), then run again"
 fi
+
+# ---------------------------------------------------------------------------------------------
+step="python environment of the interoperability tests"
+here=$(cd "$(dirname "$0")" && pwd)
+if [[ -n ${SUDO_USER:-} && $SUDO_USER != root ]]; then
+    py=$(sudo -u "$SUDO_USER" -H env LFD_CACHE_DIR="${LFD_CACHE_DIR:-}" "$here/python-env.sh")
+else
+    py=$("$here/python-env.sh")
+fi
+say "python environment: $py"
 
 say "done: MuJoCo ${MUJOCO_VERSION} in $MUJOCO_PREFIX, OpenCV $(pkg-config --modversion opencv4 2>/dev/null || echo '?'), cache in $CACHE_DIR"
 say "check the environment with: cargo run --release --bin lfd -- doctor"
