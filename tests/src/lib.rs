@@ -15,6 +15,8 @@
 //! The binaries are built by `cargo build --release --workspace --bins` (the README's test
 //! command does it before `cargo test`).
 
+pub mod netns;
+
 use lfd_bus::BusArgs;
 use lfd_msg::sim::{EpisodeAction, EpisodeReply, EpisodeRequest};
 use lfd_msg::topics::{self, Topic};

@@ -11,10 +11,12 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod bgmm;
+mod deploy;
 mod doctor;
 mod eval;
 mod figures;
 mod pipeline;
+mod router;
 mod run;
 mod topic;
 
@@ -36,6 +38,9 @@ enum Command {
     /// Run a task's services as separate processes and supervise them: episodes, outcomes,
     /// health.
     Run(run::RunArgs),
+    /// A zenoh router for deployments over several machines (loopback only unless given the
+    /// addresses to listen on).
+    Router(router::RouterArgs),
     /// Evaluate the learned policies through the services: `eval peg-in-hole` (the paper's
     /// Table I), `eval obstacle`, `eval wiping` (Fig. 8), `eval all`: every combination on the
     /// same trials, with results, report and plots (`--workers N` pipelines in parallel).
@@ -95,6 +100,7 @@ fn main() -> ExitCode {
             }
         }
         Command::Topic { command } => topic::run(command),
+        Command::Router(args) => router::run(args),
         Command::Bgmm(args) => bgmm::run(args),
         Command::Figures(args) => figures::run(args),
     };

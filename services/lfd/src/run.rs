@@ -33,7 +33,8 @@ use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::{Sample, SampleKind};
 
 /// The tasks `lfd run` knows.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum Task {
     /// The simulator's smoke scene and lfd-vision: tracking error against the ground truth.
     Smoke,
@@ -83,9 +84,21 @@ pub struct SuperviseArgs {
 /// Arguments of `lfd run`.
 #[derive(Debug, clap::Args)]
 pub struct RunArgs {
-    /// The task to run.
-    #[arg(value_enum)]
-    pub task: Task,
+    /// The task to run (not with `--deploy`: the descriptor names it).
+    #[arg(value_enum, required_unless_present = "deploy")]
+    pub task: Option<Task>,
+    /// Run this machine's part of a launch descriptor (`deploy/deployments/*.toml`): its
+    /// services, the router and the supervision if they are on this host. The descriptor gives
+    /// the task, the controller, the clock, the key prefix and the zenoh settings; the episode
+    /// flags (`--episodes`, `--seed`, timeouts, logs) stay flags.
+    #[arg(long, value_name = "FILE", conflicts_with_all = [
+        "task", "policy", "retrain", "cache", "demos", "recipe", "lockstep", "realtime",
+        "listen", "connect", "mode", "zenoh_config", "camera_hz",
+    ])]
+    pub deploy: Option<PathBuf>,
+    /// With `--deploy`: the host whose part runs here (default: the only host).
+    #[arg(long, value_name = "NAME", requires = "deploy")]
+    pub host: Option<String>,
     /// The controller: `expert` (the scripted demonstrator lfd-expert; the default for smoke)
     /// or a combination of the learned policy's experts joined by `+` for lfd-policy: `im`
     /// imitation, `cs` conservative, `oc` optimal control (peg-in-hole), `gmr` (obstacle).
@@ -133,6 +146,14 @@ pub struct RunArgs {
     pub episode_timeout_secs: u64,
     #[command(flatten)]
     pub sup: SuperviseArgs,
+}
+
+impl RunArgs {
+    /// The task (given, or set from the descriptor before anything runs).
+    pub fn task(&self) -> Task {
+        self.task
+            .expect("the task is given, or read from the descriptor, before anything runs")
+    }
 }
 
 /// Who drives the arm in `lfd run`.
@@ -276,14 +297,14 @@ pub(crate) fn policy_spec(
 
 /// The services of `lfd run`'s episodes, in start order (the controller before the
 /// simulator, so that it hears the first state).
-fn specs(
+pub(crate) fn specs(
     args: &RunArgs,
     controller: &Controller,
     files: Option<&crate::pipeline::StageFiles>,
 ) -> Vec<Spec> {
     let control = match (controller, files) {
-        (Controller::Policy(c), Some(files)) => policy_spec(args.task, c, files),
-        _ => expert_spec(args.task),
+        (Controller::Policy(c), Some(files)) => policy_spec(args.task(), c, files),
+        _ => expert_spec(args.task()),
     };
     let sim = |scene: &str| {
         let mut s = sim_spec(scene, args.realtime);
@@ -292,7 +313,7 @@ fn specs(
         }
         s
     };
-    match args.task {
+    match args.task() {
         Task::Smoke => {
             let mut s = sim("smoke");
             s.args.extend(["--frames".into(), args.frames.to_string()]);
@@ -427,12 +448,19 @@ pub(crate) struct Supervisor {
     pub who: String,
     session: zenoh::Session,
     prefix: String,
-    endpoint: String,
+    /// The zenoh flags of every child (where to connect, the mode).
+    child_bus: Vec<String>,
+    /// Services of the deployment that run on other hosts: watched through their liveliness.
+    pub(crate) remote: Vec<String>,
+    /// How long a service may be out of sight before it counts as dead.
+    grace: Duration,
+    /// Services whose liveliness token went away, and when.
+    lost_since: HashMap<String, Instant>,
     log_dir: PathBuf,
     bin_dir: PathBuf,
     /// Prepended to the log files' names (a stage of `lfd run`).
     pub log_tag: String,
-    start_timeout: Duration,
+    pub(crate) start_timeout: Duration,
     stop_timeout: Duration,
     progress_sub: Fifo,
     /// The learner's last progress message.
@@ -509,12 +537,48 @@ impl Supervisor {
                 self.health.insert(h.service.clone(), h);
             }
         }
-        let mut lost = Vec::new();
         while let Ok(Some(s)) = self.alive_sub.try_recv() {
-            if s.kind() == SampleKind::Delete
-                && let Some(name) = s.key_expr().as_str().rsplit('/').next()
+            let Some(name) = s.key_expr().as_str().rsplit('/').next() else {
+                continue;
+            };
+            if s.kind() == SampleKind::Delete {
+                self.lost_since
+                    .entry(name.to_owned())
+                    .or_insert_with(Instant::now);
+            } else if let Some(since) = self.lost_since.remove(name)
+                && self.watched(name)
             {
-                lost.push(name.to_owned());
+                let text = format!(
+                    "{}: {name} is back (out of sight for {:.2} s)",
+                    self.who,
+                    since.elapsed().as_secs_f64()
+                );
+                self.line(&text);
+            }
+        }
+        // A local child whose token went away is reported at once if it exited, else after
+        // the grace period (a router restart hides every token for a moment).
+        let grace = self.grace;
+        let lost: Vec<String> =
+            self.lost_since
+                .iter()
+                .filter(|(name, since)| {
+                    let exited = self.children.0.iter_mut().any(|r| {
+                        r.name == name.as_str() && matches!(r.child.try_wait(), Ok(Some(_)))
+                    });
+                    exited || since.elapsed() >= grace
+                })
+                .map(|(name, _)| name.clone())
+                .collect();
+        for name in &lost {
+            if self.remote.iter().any(|r| r == name) {
+                let since = self.lost_since[name];
+                let report = format!(
+                    "{name} (on another host) lost its liveliness {:.1} s ago and did not come \
+                     back: see that host's `lfd run --deploy` output and logs",
+                    since.elapsed().as_secs_f64()
+                );
+                return Err(Stop::ChildDied(report));
             }
         }
         self.pump_smoke();
@@ -544,6 +608,9 @@ impl Supervisor {
         }
         for name in lost {
             if let Some(r) = self.children.0.iter_mut().find(|r| r.name == name) {
+                if r.exited.is_some() {
+                    continue;
+                }
                 if r.may_finish {
                     continue;
                 }
@@ -672,7 +739,7 @@ impl Supervisor {
     }
 
     /// Pumps until `done` says so, at most `timeout` (`None`: no limit).
-    async fn pump_until(
+    pub(crate) async fn pump_until(
         &mut self,
         timeout: Option<Duration>,
         what: &str,
@@ -694,6 +761,12 @@ impl Supervisor {
         }
     }
 
+    /// Whether `name` is one of the services this supervisor watches (its children and, in a
+    /// deployment, the other hosts' services).
+    fn watched(&self, name: &str) -> bool {
+        self.remote.iter().any(|r| r == name) || self.children.0.iter().any(|r| r.name == name)
+    }
+
     async fn is_alive(&self, name: &str) -> bool {
         let Ok(key) = topics::ALIVE.key(&self.prefix, &[name]) else {
             return false;
@@ -709,7 +782,7 @@ impl Supervisor {
     }
 
     /// Waits until `name` is alive and its health says it is running.
-    async fn wait_ready(&mut self, name: &str, timeout: Duration) -> Result<(), Stop> {
+    pub(crate) async fn wait_ready(&mut self, name: &str, timeout: Duration) -> Result<(), Stop> {
         let deadline = Instant::now() + timeout;
         loop {
             self.pump()?;
@@ -918,6 +991,19 @@ async fn subscribe(session: &zenoh::Session, key: String) -> Result<Fifo> {
         .map_err(|e| anyhow!("subscribing to {key}: {e}"))
 }
 
+/// The network of a deployment's host, for [`Supervisor::open_with`].
+#[derive(Debug, Clone)]
+pub(crate) struct DeployedNetwork {
+    /// The supervisor's session.
+    pub bus: BusArgs,
+    /// The zenoh flags of the children.
+    pub child_bus: Vec<String>,
+    /// How long a service may be out of sight before it counts as dead.
+    pub grace: Duration,
+    /// The deployment's services on other hosts.
+    pub remote: Vec<String>,
+}
+
 /// A learner job being watched: its progress bar (a terminal) or its last plain line.
 struct JobView {
     bar: Option<indicatif::ProgressBar>,
@@ -929,6 +1015,17 @@ impl Supervisor {
     /// Opens the zenoh peer session (listening on `--listen`, default a free loopback port),
     /// the subscriptions and the signal handlers; `who` names the command in messages.
     pub(crate) async fn open(args: &SuperviseArgs, who: &str, smoke: bool) -> Result<Supervisor> {
+        Self::open_with(args, who, smoke, None).await
+    }
+
+    /// As [`Supervisor::open`], or on a deployment's network (`deployed`): the session and the
+    /// children's flags come from the descriptor's host.
+    pub(crate) async fn open_with(
+        args: &SuperviseArgs,
+        who: &str,
+        smoke: bool,
+        deployed: Option<DeployedNetwork>,
+    ) -> Result<Supervisor> {
         let bin_dir = bin_dir(args.bin_dir.clone())?;
         let log_dir = match &args.log_dir {
             Some(d) => d.clone(),
@@ -940,16 +1037,34 @@ impl Supervisor {
         };
         std::fs::create_dir_all(&log_dir)
             .with_context(|| format!("creating the log directory {}", log_dir.display()))?;
-        let mut bus = args.bus.clone();
-        if bus.listen.is_empty() {
-            bus.listen.push(lfd_bus::free_loopback_endpoint()?);
-        }
-        let endpoint = bus.listen[0].clone();
+        let (bus, child_bus, grace, remote) = match deployed {
+            None => {
+                let mut bus = args.bus.clone();
+                if bus.listen.is_empty() {
+                    bus.listen.push(lfd_bus::free_loopback_endpoint()?);
+                }
+                let child_bus = vec!["--connect".to_owned(), bus.listen[0].clone()];
+                (bus, child_bus, Duration::ZERO, Vec::new())
+            }
+            Some(d) => (d.bus, d.child_bus, d.grace, d.remote),
+        };
         let prefix = bus.prefix.clone();
         topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
         let session = lfd_bus::open_async(&bus).await?;
+        let config = bus.config()?;
+        let mode = bus.effective_mode(&config).as_str();
+        let place = match (bus.listen.as_slice(), bus.connect.as_slice()) {
+            ([], []) => String::new(),
+            ([], connect) => format!(" connected to {}", connect.join(", ")),
+            (listen, []) => format!(" listening on {}", listen.join(", ")),
+            (listen, connect) => format!(
+                " listening on {}, connected to {}",
+                listen.join(", "),
+                connect.join(", ")
+            ),
+        };
         println!(
-            "{who}: zenoh peer listening on {endpoint}, key prefix `{prefix}`, logs in {}",
+            "{who}: zenoh {mode}{place}, key prefix `{prefix}`, logs in {}",
             log_dir.display()
         );
 
@@ -996,7 +1111,10 @@ impl Supervisor {
             },
             session,
             prefix,
-            endpoint,
+            child_bus,
+            remote,
+            grace,
+            lost_since: HashMap::new(),
             log_dir,
             bin_dir,
             log_tag: String::new(),
@@ -1052,7 +1170,8 @@ impl Supervisor {
         let err = out.try_clone().context("cloning a log file handle")?;
         let child = Command::new(&path)
             .args(&spec.args)
-            .args(["--connect", &self.endpoint, "--key-prefix", &self.prefix])
+            .args(&self.child_bus)
+            .args(["--key-prefix", &self.prefix])
             .args(["--health-period-ms", "500"])
             .stdin(Stdio::null())
             .stdout(out)
@@ -1229,6 +1348,7 @@ impl Supervisor {
         while let Ok(Some(_)) = self.clock_sub.try_recv() {}
         while let Ok(Some(_)) = self.progress_sub.try_recv() {}
         self.children.0.clear();
+        self.lost_since.clear();
         self.health.clear();
         self.statuses.clear();
         self.clock = None;
@@ -1280,13 +1400,16 @@ fn number(x: f64) -> String {
 
 /// Runs `lfd run`; the exit code.
 pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
+    if args.deploy.is_some() {
+        return crate::deploy::run(args);
+    }
     // Argument errors before anything starts.
-    let controller = controller(args.task, args.policy.as_deref())?;
+    let controller = controller(args.task(), args.policy.as_deref())?;
     if let Some(hz) = args.camera_hz {
-        if !matches!(args.task, Task::PegInHole | Task::Smoke) {
+        if !matches!(args.task(), Task::PegInHole | Task::Smoke) {
             bail!(
                 "--camera-hz is for peg-in-hole and smoke (the only scenes with cameras), not {}",
-                args.task.name()
+                args.task().name()
             );
         }
         if !(hz.is_finite() && hz > 0.0) {
@@ -1306,9 +1429,9 @@ async fn run_async(args: RunArgs, controller: Controller) -> Result<std::process
         Controller::Expert => None,
         Controller::Policy(_) => Some(crate::pipeline::cache_dir(args.cache.clone())?),
     };
-    let mut sup = Supervisor::open(&args.sup, "lfd run", args.task == Task::Smoke).await?;
+    let mut sup = Supervisor::open(&args.sup, "lfd run", args.task() == Task::Smoke).await?;
     let result = async {
-        let files = match (&controller, &cache, args.task.learned()) {
+        let files = match (&controller, &cache, args.task().learned()) {
             (Controller::Policy(_), Some(dir), Some(task)) => {
                 Some(crate::pipeline::ensure_stages(&mut sup, task, dir, &args).await?)
             }
@@ -1327,17 +1450,25 @@ async fn run_async(args: RunArgs, controller: Controller) -> Result<std::process
     Ok(sup.finish(result).await)
 }
 
-async fn supervise(
+pub(crate) async fn supervise(
     sup: &mut Supervisor,
     args: &RunArgs,
     controller: &Controller,
     specs: &[Spec],
 ) -> Result<(), Stop> {
     for spec in specs {
-        let smoke_sim = args.task == Task::Smoke && spec.name == "sim";
+        let smoke_sim = args.task() == Task::Smoke && spec.name == "sim";
         sup.start(spec, smoke_sim, !smoke_sim).await?;
     }
-    if args.task == Task::Smoke {
+    // A deployment's services on the other hosts: alive and running before anything else.
+    for name in sup.remote.clone() {
+        let who = sup.who.clone();
+        sup.line(&format!("{who}: waiting for {name} (on another host)"));
+        let timeout = sup.start_timeout;
+        sup.wait_ready(&name, timeout).await?;
+        sup.line(&format!("{who}: {name} is alive (on another host)"));
+    }
+    if args.task() == Task::Smoke {
         return run_smoke(sup, args).await;
     }
     // Messages published before a subscriber is known are lost: start the first episode only
@@ -1346,7 +1477,8 @@ async fn supervise(
         Controller::Expert => "expert",
         Controller::Policy(_) => "policy",
     };
-    sup.wait_edges(&required_edges(args.task, control)).await?;
+    sup.wait_edges(&required_edges(args.task(), control))
+        .await?;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =
@@ -1391,7 +1523,7 @@ async fn supervise(
         .join(", ");
     sup.line(&format!(
         "lfd run {}: {} episode(s): {summary}",
-        args.task.name(),
+        args.task().name(),
         results.len()
     ));
     Ok(())

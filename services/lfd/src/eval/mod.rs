@@ -586,7 +586,9 @@ async fn run_async(
     let result = async {
         let (task, run_task) = (args.experiment.task(), args.experiment.run_task());
         let run_args = RunArgs {
-            task: run_task,
+            task: Some(run_task),
+            deploy: None,
+            host: None,
             policy: Some(combos[0].to_string()),
             retrain: args.retrain,
             cache: Some(cache.clone()),

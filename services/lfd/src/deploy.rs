@@ -1,0 +1,726 @@
+//! Launch descriptors: which services of a task run on which machine, with which arguments and
+//! zenoh settings (`deploy/deployments/*.toml`, read by `lfd run --deploy FILE [--host NAME]`).
+//!
+//! A descriptor is TOML, read strictly: an unknown field, a missing one or a value of the wrong
+//! type is an error naming the file, the line and the field; so are the checks that need the
+//! whole file (a service that is not one of the task's, a service on two hosts or on none, no
+//! supervising host, a client without a router to connect to, a zenoh file that does not
+//! exist). `deploy/DEPLOY.md` documents the format; the files in `deploy/deployments/` are
+//! examples, checked by the tests below.
+//!
+//! The descriptor says *what runs where*; how many episodes, from which seed, and the logs stay
+//! flags of `lfd run` (the same deployment runs one episode or a thousand).
+
+use crate::pipeline::StageFiles;
+use crate::router::{Router, RouterArgs};
+use crate::run::{Controller, DeployedNetwork, RunArgs, Spec, Stop, Supervisor, Task};
+use anyhow::{Context, Result, anyhow, bail};
+use lfd_bus::BusArgs;
+use serde::Deserialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+use toml::Spanned;
+
+/// The clock of the simulator in a deployment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Clock {
+    /// A tick advances when its command arrives (the default).
+    #[default]
+    Lockstep,
+    /// Wall-clock ticks, the watchdog holds the arm when commands stop.
+    Realtime,
+}
+
+/// zenoh mode of a host's services.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ZenohMode {
+    /// Peers talk directly (one machine, or a LAN without a router).
+    #[default]
+    Peer,
+    /// Through a router (`connect` names it).
+    Client,
+}
+
+/// A host's zenoh settings: those of its services and of the supervisor if it runs there.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ZenohSettings {
+    /// `peer` (default) or `client`.
+    #[serde(default)]
+    pub mode: ZenohMode,
+    /// Endpoints to listen on (peer mode; default: loopback, an ephemeral port).
+    #[serde(default)]
+    pub listen: Vec<String>,
+    /// Endpoints to connect to: the router in client mode, other peers in peer mode.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 file (relative to the descriptor's directory), applied under the settings
+    /// above.
+    #[serde(default)]
+    pub config: Option<Spanned<PathBuf>>,
+}
+
+/// A zenoh router run by a host (`lfd router`, in the host's `lfd run --deploy` process).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RouterSettings {
+    /// Where it listens (at least one endpoint; give the addresses the other hosts reach).
+    pub listen: Spanned<Vec<String>>,
+    /// Other routers to connect to.
+    #[serde(default)]
+    pub connect: Vec<String>,
+    /// A zenoh JSON5 file (relative to the descriptor's directory).
+    #[serde(default)]
+    pub config: Option<Spanned<PathBuf>>,
+}
+
+/// One machine's part.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Host {
+    /// The task's services this host runs (`sim`, `vision`, `policy`, `expert`).
+    #[serde(default)]
+    pub services: Vec<Spanned<String>>,
+    /// Whether the supervisor (episodes, outcomes, the other hosts' services watched through
+    /// their liveliness and health) runs here. Exactly one host has it; with one host it is
+    /// that one.
+    #[serde(default)]
+    pub supervisor: Option<Spanned<bool>>,
+    /// The zenoh settings of this host's services and supervisor.
+    #[serde(default)]
+    pub zenoh: ZenohSettings,
+    /// A zenoh router this host runs.
+    #[serde(default)]
+    pub router: Option<RouterSettings>,
+    /// The stage files' directory on this host (the learned policy's models; default: the
+    /// usual cache, see `lfd run --help`).
+    #[serde(default)]
+    pub cache: Option<PathBuf>,
+}
+
+/// Per-service settings, whichever host runs the service.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceSettings {
+    /// Arguments appended to the service's own (e.g. `["--camera-hz", "25"]` for `sim`).
+    #[serde(default)]
+    pub args: Vec<String>,
+}
+
+/// A launch descriptor, as read.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Descriptor {
+    /// A name for messages.
+    #[serde(default)]
+    pub name: Option<String>,
+    /// The task: `smoke`, `obstacle`, `peg-in-hole`, `wiping`.
+    pub task: Task,
+    /// The controller, as `lfd run --policy` (default: the task's).
+    #[serde(default)]
+    pub policy: Option<Spanned<String>>,
+    /// The key prefix of every topic.
+    #[serde(default = "default_prefix")]
+    pub key_prefix: String,
+    /// The simulator's clock.
+    #[serde(default)]
+    pub clock: Clock,
+    /// How long a service may be out of sight (liveliness lost, e.g. while a router restarts)
+    /// before the supervisor counts it as dead (seconds). A local service that exits is
+    /// reported at once.
+    #[serde(default = "default_grace")]
+    pub liveliness_grace_secs: f64,
+    /// The machines, by name.
+    pub hosts: BTreeMap<String, Host>,
+    /// Per-service settings.
+    #[serde(default)]
+    pub services: BTreeMap<String, ServiceSettings>,
+}
+
+fn default_prefix() -> String {
+    lfd_msg::topics::DEFAULT_PREFIX.to_owned()
+}
+
+fn default_grace() -> f64 {
+    15.0
+}
+
+/// A descriptor read and checked, with the file it came from.
+#[derive(Debug, Clone)]
+pub struct Deployment {
+    /// The file.
+    pub path: PathBuf,
+    /// Its content.
+    pub descriptor: Descriptor,
+    /// The controller its `policy` gives.
+    pub controller: Controller,
+    /// The host of each service.
+    pub host_of: BTreeMap<String, String>,
+    /// The supervising host.
+    pub supervisor: String,
+}
+
+/// A 1-based line number of a byte offset in `text`.
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+/// The service names of `task` with `controller`, in start order.
+pub fn task_services(task: Task, controller: &Controller) -> Vec<&'static str> {
+    let control = match controller {
+        Controller::Expert => "expert",
+        Controller::Policy(_) => "policy",
+    };
+    match task {
+        Task::Smoke => vec!["vision", "sim"],
+        Task::Obstacle | Task::Wiping => vec![control, "sim"],
+        Task::PegInHole => vec!["vision", control, "sim"],
+    }
+}
+
+impl Deployment {
+    /// Reads and checks the descriptor at `path`.
+    pub fn load(path: &Path) -> Result<Deployment> {
+        let text = std::fs::read_to_string(path).with_context(|| {
+            format!(
+                "reading the launch descriptor {} (see deploy/deployments/ for examples)",
+                path.display()
+            )
+        })?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses and checks `text`, read from `path` (for messages and relative paths).
+    pub fn parse(path: &Path, text: &str) -> Result<Deployment> {
+        let file = path.display();
+        let descriptor: Descriptor =
+            toml::from_str(text).map_err(|e| anyhow!("{file}: {}", e.to_string().trim_end()))?;
+        let at = |offset: usize| format!("{file}:{}", line_of(text, offset));
+        let task = descriptor.task;
+        let policy = descriptor.policy.as_ref().map(|p| p.get_ref().as_str());
+        let controller =
+            crate::run::controller(task, policy).map_err(|e| match &descriptor.policy {
+                Some(p) => anyhow!("{}: policy: {e:#}", at(p.span().start)),
+                None => anyhow!("{file}: policy: {e:#}"),
+            })?;
+        if descriptor.hosts.is_empty() {
+            bail!("{file}: no [hosts.NAME] table: a deployment runs on at least one host");
+        }
+        lfd_msg::topics::check_prefix(&descriptor.key_prefix)
+            .map_err(|e| anyhow!("{file}: key_prefix: {e}"))?;
+        if !(descriptor.liveliness_grace_secs.is_finite()
+            && descriptor.liveliness_grace_secs >= 0.0)
+        {
+            bail!(
+                "{file}: liveliness_grace_secs = {}: give a number of seconds >= 0",
+                descriptor.liveliness_grace_secs
+            );
+        }
+        let needed = task_services(task, &controller);
+        let mut host_of: BTreeMap<String, String> = BTreeMap::new();
+        for (host_name, host) in &descriptor.hosts {
+            for s in &host.services {
+                let name = s.get_ref();
+                if !needed.contains(&name.as_str()) {
+                    bail!(
+                        "{}: hosts.{host_name}.services: `{name}` is not a service of {} with \
+                         this policy: its services are {}",
+                        at(s.span().start),
+                        task.name(),
+                        needed.join(", ")
+                    );
+                }
+                if let Some(other) = host_of.insert(name.clone(), host_name.clone()) {
+                    bail!(
+                        "{}: hosts.{host_name}.services: `{name}` is already on host \
+                         `{other}`: a service runs on one host",
+                        at(s.span().start)
+                    );
+                }
+            }
+            if host.zenoh.mode == ZenohMode::Client
+                && host.zenoh.connect.is_empty()
+                && host.zenoh.config.is_none()
+            {
+                bail!(
+                    "{file}: hosts.{host_name}.zenoh: mode \"client\" needs `connect` (the \
+                     router's endpoint, e.g. [\"tcp/10.0.0.1:7447\"]) or a `config` file"
+                );
+            }
+            if host.zenoh.mode == ZenohMode::Client && !host.zenoh.listen.is_empty() {
+                bail!(
+                    "{file}: hosts.{host_name}.zenoh: a client does not listen: remove \
+                     `listen` or use mode \"peer\""
+                );
+            }
+            if let Some(r) = &host.router
+                && r.listen.get_ref().is_empty()
+            {
+                bail!(
+                    "{}: hosts.{host_name}.router.listen: give at least one endpoint the \
+                     other hosts can reach (e.g. [\"tcp/10.0.0.1:7447\"])",
+                    at(r.listen.span().start)
+                );
+            }
+            let configs = [
+                host.zenoh.config.as_ref().map(|c| ("zenoh.config", c)),
+                host.router
+                    .as_ref()
+                    .and_then(|r| r.config.as_ref())
+                    .map(|c| ("router.config", c)),
+            ];
+            for (field, c) in configs.into_iter().flatten() {
+                let resolved = resolve(path, c.get_ref());
+                if !resolved.is_file() {
+                    bail!(
+                        "{}: hosts.{host_name}.{field}: {} does not exist",
+                        at(c.span().start),
+                        resolved.display()
+                    );
+                }
+            }
+        }
+        for name in &needed {
+            if !host_of.contains_key(*name) {
+                bail!(
+                    "{file}: service `{name}` of {} is on no host: add it to one host's \
+                     `services`",
+                    task.name()
+                );
+            }
+        }
+        for name in descriptor.services.keys() {
+            if !needed.contains(&name.as_str()) {
+                bail!(
+                    "{file}: [services.{name}]: `{name}` is not a service of {} with this \
+                     policy: its services are {}",
+                    task.name(),
+                    needed.join(", ")
+                );
+            }
+        }
+        let supervisors: Vec<(&String, &Spanned<bool>)> = descriptor
+            .hosts
+            .iter()
+            .filter_map(|(n, h)| {
+                h.supervisor
+                    .as_ref()
+                    .filter(|s| *s.get_ref())
+                    .map(|s| (n, s))
+            })
+            .collect();
+        let supervisor = match supervisors.as_slice() {
+            [(name, _)] => (*name).clone(),
+            [] if descriptor.hosts.len() == 1 => {
+                descriptor.hosts.keys().next().expect("one host").clone()
+            }
+            [] => bail!(
+                "{file}: no host has `supervisor = true`: choose the host that runs the \
+                 episodes (one of {})",
+                descriptor
+                    .hosts
+                    .keys()
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            [(first, _), (second, s), ..] => bail!(
+                "{}: hosts.{second}.supervisor: host `{first}` supervises already: exactly one \
+                 host has `supervisor = true`",
+                at(s.span().start)
+            ),
+        };
+        Ok(Deployment {
+            path: path.to_path_buf(),
+            controller,
+            host_of,
+            supervisor,
+            descriptor,
+        })
+    }
+
+    /// The host `--host` names, or the only one; the error lists the hosts.
+    pub fn host(&self, name: Option<&str>) -> Result<(&str, &Host)> {
+        let hosts = &self.descriptor.hosts;
+        let names = || hosts.keys().cloned().collect::<Vec<_>>().join(", ");
+        match name {
+            Some(n) => hosts
+                .get_key_value(n)
+                .map(|(k, h)| (k.as_str(), h))
+                .ok_or_else(|| {
+                    anyhow!(
+                        "--host {n}: {} has no host `{n}` (its hosts: {})",
+                        self.path.display(),
+                        names()
+                    )
+                }),
+            None if hosts.len() == 1 => {
+                let (k, h) = hosts.iter().next().expect("one host");
+                Ok((k.as_str(), h))
+            }
+            None => bail!(
+                "{} describes several hosts ({}): say which part runs here with --host NAME",
+                self.path.display(),
+                names()
+            ),
+        }
+    }
+
+    /// A path of the descriptor, relative to its directory.
+    pub fn resolve(&self, p: &Path) -> PathBuf {
+        resolve(&self.path, p)
+    }
+}
+
+fn resolve(descriptor: &Path, p: &Path) -> PathBuf {
+    if p.is_absolute() {
+        p.to_path_buf()
+    } else {
+        descriptor
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(p)
+    }
+}
+
+/// Runs this machine's part of the deployment `args.deploy` (`lfd run --deploy FILE
+/// [--host NAME]`): the router if the host has one, its services, and the supervision of the
+/// episodes if it is the supervising host; the exit code.
+pub fn run(mut args: RunArgs) -> Result<ExitCode> {
+    let path = args.deploy.clone().expect("called with --deploy");
+    let dep = Deployment::load(&path)?;
+    let (host_name, host) = dep.host(args.host.as_deref())?;
+    let (host_name, host) = (host_name.to_owned(), host.clone());
+    let dep = std::sync::Arc::new(dep);
+    let d = dep.descriptor.clone();
+    args.task = Some(d.task);
+    args.realtime = d.clock == Clock::Realtime;
+    args.lockstep = !args.realtime;
+    args.sup.bus.prefix = d.key_prefix.clone();
+    let controller = dep.controller.clone();
+    let files = match (&controller, d.task.learned()) {
+        (Controller::Policy(_), Some(task)) => Some(StageFiles::new(
+            &crate::pipeline::cache_dir(host.cache.clone())?,
+            task,
+        )),
+        _ => None,
+    };
+    let mut all = crate::run::specs(&args, &controller, files.as_ref());
+    for spec in &mut all {
+        if let Some(extra) = d.services.get(spec.name) {
+            spec.args.extend(extra.args.iter().cloned());
+        }
+    }
+    let (local, remote): (Vec<Spec>, Vec<Spec>) = all
+        .into_iter()
+        .partition(|s| dep.host_of.get(s.name) == Some(&host_name));
+    if let (Some(files), true) = (&files, local.iter().any(|s| s.name == "policy")) {
+        let mut needed = vec![&files.model];
+        if d.task == Task::PegInHole {
+            needed.push(&files.calibration);
+        }
+        for f in needed {
+            if !f.is_file() {
+                bail!(
+                    "host `{host_name}` runs the policy but {} does not exist: run `lfd run {}` \
+                     once on a machine with the simulator (it calibrates, records and trains \
+                     into its cache) and copy the files here, or set `cache` of \
+                     [hosts.{host_name}] in {}",
+                    f.display(),
+                    d.task.name(),
+                    path.display()
+                );
+            }
+        }
+    }
+    let supervising = dep.supervisor == host_name;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")?;
+    runtime.block_on(async move {
+        let who = format!("lfd run [{host_name}]");
+        let router = match &host.router {
+            Some(r) => Some(
+                Router::open(
+                    &RouterArgs {
+                        listen: r.listen.get_ref().clone(),
+                        connect: r.connect.clone(),
+                        zenoh_config: r.config.as_ref().map(|c| dep.resolve(c.get_ref())),
+                    },
+                    &who,
+                )
+                .await?,
+            ),
+            None => None,
+        };
+        if local.is_empty() && !supervising {
+            let router = router.expect("a host with nothing to run is rejected by the checks");
+            println!("{who}: this host runs the router only; stop it with Ctrl-C");
+            let (tx, rx) = tokio::sync::oneshot::channel();
+            let signals = tokio::spawn(async move {
+                let sig = crate::router::stop_signal().await;
+                let _ = tx.send(());
+                sig
+            });
+            router.watch(&who, rx).await?;
+            let sig = signals
+                .await
+                .map_err(|e| anyhow!("the signal task: {e}"))??;
+            println!("{who}: {sig}: stopping the router");
+            router.close().await;
+            return Ok(ExitCode::SUCCESS);
+        }
+        let network = network(&dep, &host, &args, supervising, &remote)?;
+        let mut sup =
+            Supervisor::open_with(&args.sup, &who, d.task == Task::Smoke, Some(network)).await?;
+        let result = async {
+            sup.check_bins(&local)?;
+            let names: Vec<&str> = local.iter().map(|s| s.name).collect();
+            sup.line(&format!(
+                "{who}: {} of {}: this host runs {}{}",
+                d.name.as_deref().unwrap_or("the deployment"),
+                path.display(),
+                if names.is_empty() {
+                    "no service".to_owned()
+                } else {
+                    names.join(", ")
+                },
+                if supervising {
+                    " and supervises the episodes"
+                } else {
+                    ""
+                }
+            ));
+            if supervising {
+                crate::run::supervise(&mut sup, &args, &controller, &local).await
+            } else {
+                for spec in &local {
+                    let smoke_sim = d.task == Task::Smoke && spec.name == "sim";
+                    sup.start(spec, smoke_sim, !smoke_sim).await?;
+                }
+                sup.line(&format!(
+                    "{who}: {} running; the supervising host `{}` runs the episodes; stop \
+                     this part with Ctrl-C",
+                    names.join(", "),
+                    dep.supervisor
+                ));
+                match sup.pump_until(None, "Ctrl-C", |_| false).await {
+                    Err(Stop::Interrupted(sig)) => {
+                        sup.line(&format!("{who}: {sig}: stopping this host's services"));
+                        Ok(())
+                    }
+                    other => other,
+                }
+            }
+        }
+        .await;
+        let code = sup.finish(result).await;
+        if let Some(router) = router {
+            router.close().await;
+        }
+        Ok(code)
+    })
+}
+
+/// The supervisor's session and the children's flags on `host`.
+fn network(
+    dep: &Deployment,
+    host: &Host,
+    args: &RunArgs,
+    supervising: bool,
+    remote: &[Spec],
+) -> Result<DeployedNetwork> {
+    let z = &host.zenoh;
+    let config = z.config.as_ref().map(|c| dep.resolve(c.get_ref()));
+    let mut bus = BusArgs {
+        mode: Some(match z.mode {
+            ZenohMode::Peer => lfd_bus::Mode::Peer,
+            ZenohMode::Client => lfd_bus::Mode::Client,
+        }),
+        zenoh_config: config.clone(),
+        listen: z.listen.clone(),
+        connect: z.connect.clone(),
+        prefix: args.sup.bus.prefix.clone(),
+    };
+    let mut child_bus = vec![
+        "--zenoh-mode".to_owned(),
+        bus.mode.expect("set above").as_str().to_owned(),
+    ];
+    if let Some(c) = &config {
+        child_bus.extend(["--zenoh-config".to_owned(), c.display().to_string()]);
+    }
+    match z.mode {
+        ZenohMode::Client => {
+            for c in &z.connect {
+                child_bus.extend(["--connect".to_owned(), c.clone()]);
+            }
+        }
+        ZenohMode::Peer => {
+            // The children connect to this host's supervisor session (which listens on
+            // loopback unless told where), and through it to the other peers.
+            if bus.listen.is_empty() {
+                bus.listen.push(lfd_bus::free_loopback_endpoint()?);
+            }
+            child_bus.extend(["--connect".to_owned(), bus.listen[0].clone()]);
+        }
+    }
+    Ok(DeployedNetwork {
+        bus,
+        child_bus,
+        grace: Duration::from_secs_f64(dep.descriptor.liveliness_grace_secs),
+        remote: if supervising {
+            remote.iter().map(|s| s.name.to_owned()).collect()
+        } else {
+            Vec::new()
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Deployment> {
+        Deployment::parse(Path::new("deploy/deployments/test.toml"), text)
+    }
+
+    fn err(text: &str) -> String {
+        format!("{:#}", parse(text).unwrap_err())
+    }
+
+    const THREE_HOSTS: &str = r#"
+task = "peg-in-hole"
+policy = "expert"
+
+[hosts.router]
+router = { listen = ["tcp/10.0.0.1:7447"] }
+
+[hosts.camera-pc]
+services = ["sim", "vision"]
+zenoh = { mode = "client", connect = ["tcp/10.0.0.1:7447"] }
+
+[hosts.brain]
+services = ["expert"]
+supervisor = true
+zenoh = { mode = "client", connect = ["tcp/10.0.0.1:7447"] }
+
+[services.sim]
+args = ["--camera-hz", "25"]
+"#;
+
+    #[test]
+    fn a_three_host_descriptor_places_each_service_and_the_supervisor() {
+        let d = parse(THREE_HOSTS).unwrap();
+        assert_eq!(d.controller, Controller::Expert);
+        assert_eq!(d.supervisor, "brain");
+        assert_eq!(d.host_of["sim"], "camera-pc");
+        assert_eq!(d.host_of["vision"], "camera-pc");
+        assert_eq!(d.host_of["expert"], "brain");
+        assert_eq!(d.descriptor.services["sim"].args, ["--camera-hz", "25"]);
+        assert_eq!(d.descriptor.clock, Clock::Lockstep);
+        assert_eq!(d.descriptor.key_prefix, "lfd");
+        let (name, host) = d.host(Some("router")).unwrap();
+        assert_eq!(name, "router");
+        assert!(host.services.is_empty() && host.router.is_some());
+        let e = format!("{:#}", d.host(None).unwrap_err());
+        assert!(
+            e.contains("--host NAME") && e.contains("brain, camera-pc, router"),
+            "{e}"
+        );
+        let e = format!("{:#}", d.host(Some("nope")).unwrap_err());
+        assert!(e.contains("no host `nope`"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_field_is_an_error_naming_its_line_and_the_field() {
+        let text = THREE_HOSTS.replace("supervisor = true", "supervisor = true\nservise = 1");
+        let e = err(&text);
+        assert!(e.contains("test.toml"), "{e}");
+        assert!(e.contains("line 15"), "{e}");
+        assert!(e.contains("unknown field `servise`"), "{e}");
+    }
+
+    #[test]
+    fn a_wrong_type_or_an_unknown_task_is_an_error_naming_the_line() {
+        let e = err(&THREE_HOSTS.replace("supervisor = true", "supervisor = \"yes\""));
+        assert!(e.contains("line 14") && e.contains("bool"), "{e}");
+        let e = err(&THREE_HOSTS.replace("peg-in-hole", "peg-in-a-hole"));
+        assert!(e.contains("line 2") && e.contains("peg-in-a-hole"), "{e}");
+    }
+
+    #[test]
+    fn the_whole_file_checks_name_the_line_and_the_fix() {
+        let e = err(&THREE_HOSTS.replace("[\"expert\"]", "[\"expert\", \"sim\"]"));
+        assert!(
+            // Hosts are read in name order: brain's `sim` first, camera-pc's (line 9) second.
+            e.contains("test.toml:9") && e.contains("`sim` is already on host `brain`"),
+            "{e}"
+        );
+        let e = err(&THREE_HOSTS.replace("[\"sim\", \"vision\"]", "[\"sim\", \"camera\"]"));
+        assert!(
+            e.contains("test.toml:9") && e.contains("`camera` is not a service"),
+            "{e}"
+        );
+        assert!(e.contains("vision, expert, sim"), "{e}");
+        let e = err(&THREE_HOSTS.replace("[\"sim\", \"vision\"]", "[\"sim\"]"));
+        assert!(e.contains("`vision` of peg-in-hole is on no host"), "{e}");
+        let e = err(&THREE_HOSTS.replace("supervisor = true", ""));
+        assert!(e.contains("no host has `supervisor = true`"), "{e}");
+        let e = err(&THREE_HOSTS.replace("[hosts.router]", "[hosts.router]\nsupervisor = true"));
+        assert!(e.contains("exactly one"), "{e}");
+        let e = err(&THREE_HOSTS.replace(
+            "zenoh = { mode = \"client\", connect = [\"tcp/10.0.0.1:7447\"] }\n\n[services",
+            "zenoh = { mode = \"client\" }\n\n[services",
+        ));
+        assert!(
+            e.contains("hosts.brain.zenoh") && e.contains("needs `connect`"),
+            "{e}"
+        );
+        let e = err(&THREE_HOSTS.replace("listen = [\"tcp/10.0.0.1:7447\"]", "listen = []"));
+        assert!(
+            e.contains("test.toml:6") && e.contains("router.listen"),
+            "{e}"
+        );
+        let e = err(&THREE_HOSTS.replace("policy = \"expert\"", "policy = \"im+gmr\""));
+        assert!(e.contains("test.toml:3: policy"), "{e}");
+        let e = err(&THREE_HOSTS.replace("[services.sim]", "[services.simulator]"));
+        assert!(e.contains("[services.simulator]"), "{e}");
+        let e = err(&THREE_HOSTS.replace(
+            "router = { listen",
+            "router = { config = \"zenoh/none.json5\", listen",
+        ));
+        assert!(
+            e.contains("router.config") && e.contains("does not exist"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn one_host_supervises_by_default() {
+        let d =
+            parse("task = \"obstacle\"\n[hosts.here]\nservices = [\"policy\", \"sim\"]\n").unwrap();
+        assert_eq!(d.supervisor, "here");
+        assert!(matches!(d.controller, Controller::Policy(_)));
+        assert_eq!(d.host(None).unwrap().0, "here");
+    }
+
+    #[test]
+    fn the_committed_descriptors_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/deployments");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Deployment::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
+                n += 1;
+            }
+        }
+        assert!(n >= 2, "{n} descriptors in {}", dir.display());
+    }
+}

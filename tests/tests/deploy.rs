@@ -1,0 +1,265 @@
+//! Deployments over several hosts: the services of a task split over Linux network namespaces
+//! (one "machine" each, joined by veth pairs to a bridge) through `lfd router`, each host's part
+//! started with `lfd run --deploy FILE --host NAME` as a user would on each machine.
+//!
+//! These tests need root for the namespaces; without it they say so and are skipped (they
+//! pass without checking anything, and print why).
+
+use lfd_tests::netns::{Lan, log_in, read_log};
+use lfd_tests::{bin_dir, poll, temp_dir, unique_prefix};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn zenoh_file(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/zenoh")
+        .join(name)
+        .canonicalize()
+        .expect("deploy/zenoh's files")
+        .display()
+        .to_string()
+}
+
+/// A descriptor: the router on the first host of the LAN, then `(host, services)` on the
+/// others (clients of the router); the last host supervises.
+fn descriptor(task: &str, clock: &str, prefix: &str, hosts: &[(&str, &[&str])]) -> String {
+    let router = Lan::addr(0);
+    let mut text = format!(
+        "name = \"test deployment\"\ntask = \"{task}\"\npolicy = \"expert\"\nclock = \
+         \"{clock}\"\nkey_prefix = \"{prefix}\"\nliveliness_grace_secs = 15\n\n[hosts.router]\n\
+         router = {{ listen = [\"tcp/{router}:7447\"], config = \"{}\" }}\n",
+        zenoh_file("router.json5")
+    );
+    for (i, (host, services)) in hosts.iter().enumerate() {
+        let list = services
+            .iter()
+            .map(|s| format!("\"{s}\""))
+            .collect::<Vec<_>>()
+            .join(", ");
+        text.push_str(&format!(
+            "\n[hosts.{host}]\nservices = [{list}]\nzenoh = {{ mode = \"client\", connect = \
+             [\"tcp/{router}:7447\"], config = \"{}\" }}\n",
+            zenoh_file("client.json5")
+        ));
+        if i + 1 == hosts.len() {
+            text.push_str("supervisor = true\n");
+        }
+    }
+    text
+}
+
+/// The arguments of `lfd run --deploy FILE --host HOST` with its logs in `dir`.
+fn part(file: &Path, host: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "run",
+        "--deploy",
+        &file.display().to_string(),
+        "--host",
+        host,
+        "--bin-dir",
+        &bin_dir().display().to_string(),
+        "--log-dir",
+        &dir.join(host).display().to_string(),
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    args.extend(extra.iter().map(|s| (*s).to_owned()));
+    args
+}
+
+struct Setup {
+    lan: Lan,
+    dir: PathBuf,
+    file: PathBuf,
+    lfd: PathBuf,
+}
+
+fn setup(test: &str, hosts: &[&str], descriptor: String) -> Option<Setup> {
+    // A short tag: namespace names stay readable in `ip netns list`.
+    let tag = format!("lfd{}{}", std::process::id(), &test[..3]);
+    let lan = match Lan::new(&tag, hosts) {
+        Ok(lan) => lan,
+        Err(why) => {
+            eprintln!("SKIPPED {test}: {why}");
+            return None;
+        }
+    };
+    let dir = temp_dir(test);
+    let file = dir.join("deployment.toml");
+    std::fs::write(&file, descriptor).unwrap();
+    Some(Setup {
+        lan,
+        dir,
+        file,
+        lfd: bin_dir().join("lfd"),
+    })
+}
+
+#[test]
+fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
+    let prefix = unique_prefix("deploy4");
+    let hosts = [
+        ("rig", &["sim"][..]),
+        ("eyes", &["vision"][..]),
+        ("brain", &["expert"][..]),
+    ];
+    let Some(mut s) = setup(
+        "four_hosts",
+        &["router", "rig", "eyes", "brain"],
+        descriptor("peg-in-hole", "lockstep", &prefix, &hosts),
+    ) else {
+        return;
+    };
+    let router_log = log_in(&s.dir, "router");
+    s.lan.spawn(
+        "router",
+        "router",
+        &s.lfd,
+        &part(&s.file, "router", &s.dir, &[]),
+        &router_log,
+    );
+    for host in ["rig", "eyes"] {
+        s.lan.spawn(
+            host,
+            host,
+            &s.lfd,
+            &part(&s.file, host, &s.dir, &[]),
+            &log_in(&s.dir, host),
+        );
+    }
+    let brain_log = log_in(&s.dir, "brain");
+    s.lan.spawn(
+        "brain",
+        "brain",
+        &s.lfd,
+        &part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
+        &brain_log,
+    );
+    let code = s.lan.wait("brain", Duration::from_secs(300));
+    let out = read_log(&brain_log);
+    let logs = format!(
+        "brain:\n{out}\nrouter:\n{}\nrig:\n{}\neyes:\n{}",
+        read_log(&router_log),
+        read_log(&log_in(&s.dir, "rig")),
+        read_log(&log_in(&s.dir, "eyes"))
+    );
+    assert_eq!(code, Some(0), "{logs}");
+    assert!(
+        out.contains("zenoh client connected to tcp/10.77.0.1:7447"),
+        "{logs}"
+    );
+    assert!(out.contains("sim is alive (on another host)"), "{logs}");
+    assert!(out.contains("vision is alive (on another host)"), "{logs}");
+    assert!(out.contains("episode 1 (seed 1): Success"), "{logs}");
+    // Every service reached the others through the router, from its own host.
+    let routed = read_log(&router_log);
+    for service in ["sim", "vision", "expert"] {
+        assert!(
+            routed.contains(&format!("{prefix}/alive/{service} is alive")),
+            "{service} never joined through the router:\n{logs}"
+        );
+    }
+    let rig = read_log(&log_in(&s.dir, "rig"));
+    assert!(rig.contains("this host runs sim"), "{logs}");
+}
+
+#[test]
+fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
+    let prefix = unique_prefix("restart");
+    let hosts = [("rig", &["sim"][..]), ("brain", &["expert"][..])];
+    let Some(mut s) = setup(
+        "restart",
+        &["router", "rig", "brain"],
+        descriptor("obstacle", "realtime", &prefix, &hosts),
+    ) else {
+        return;
+    };
+    let router_args = part(&s.file, "router", &s.dir, &[]);
+    s.lan.spawn(
+        "router",
+        "router",
+        &s.lfd,
+        &router_args,
+        &log_in(&s.dir, "router"),
+    );
+    s.lan.spawn(
+        "rig",
+        "rig",
+        &s.lfd,
+        &part(&s.file, "rig", &s.dir, &[]),
+        &log_in(&s.dir, "rig"),
+    );
+    let brain_log = log_in(&s.dir, "brain");
+    s.lan.spawn(
+        "brain",
+        "brain",
+        &s.lfd,
+        &part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
+        &brain_log,
+    );
+    // Mid-episode: once the status line shows tick 50 or more (1 s of the real-time episode).
+    let tick_before = poll(Duration::from_secs(120), || {
+        read_log(&brain_log)
+            .lines()
+            .rev()
+            .filter_map(|l| {
+                l.split("  tick ")
+                    .nth(1)?
+                    .split_whitespace()
+                    .next()?
+                    .parse()
+                    .ok()
+            })
+            .find(|t: &u64| *t >= 50)
+    })
+    .unwrap_or_else(|| panic!("the episode did not start:\n{}", read_log(&brain_log)));
+    s.lan.signal("router", "KILL");
+    // Reaped (killed by a signal: no exit code).
+    s.lan.wait("router", Duration::from_secs(5));
+    std::thread::sleep(Duration::from_secs(1));
+    let restarted = Instant::now();
+    let router2_log = log_in(&s.dir, "router2");
+    s.lan
+        .spawn("router", "router2", &s.lfd, &router_args, &router2_log);
+    let code = s.lan.wait("brain", Duration::from_secs(120));
+    let out = read_log(&brain_log);
+    let logs = format!(
+        "brain:\n{out}\nrouter after the restart:\n{}\nrig:\n{}",
+        read_log(&router2_log),
+        read_log(&log_in(&s.dir, "rig"))
+    );
+    assert_eq!(code, Some(0), "{logs}");
+    assert!(out.contains("sim is back (out of sight for"), "{logs}");
+    assert!(out.contains("expert is back (out of sight for"), "{logs}");
+    assert!(out.contains("episode 1 (seed 1): Success"), "{logs}");
+    let ticks: u64 = out
+        .lines()
+        .find(|l| l.starts_with("episode 1 (seed 1): Success"))
+        .and_then(|l| l.split("ticks ").nth(1)?.split(',').next()?.parse().ok())
+        .expect("the episode's ticks");
+    assert!(
+        ticks > tick_before,
+        "{ticks} ticks, {tick_before} before the restart\n{logs}"
+    );
+    // The reconnect time: from the new router's start to both services' tokens through it.
+    let back: Vec<f64> = ["sim", "expert"]
+        .iter()
+        .map(|service| {
+            read_log(&router2_log)
+                .lines()
+                .find(|l| l.contains(&format!("{prefix}/alive/{service} is alive")))
+                .and_then(|l| l.split(": ").nth(1)?.trim_end_matches(" s").parse().ok())
+                .unwrap_or_else(|| panic!("{service} did not reconnect:\n{logs}"))
+        })
+        .collect();
+    eprintln!(
+        "router restart: the services reconnected {:.2} s and {:.2} s after the new router \
+         started (the episode ended {:.1} s after the restart); episode of {ticks} ticks, {} \
+         before the restart",
+        back[0],
+        back[1],
+        restarted.elapsed().as_secs_f64(),
+        tick_before
+    );
+}
