@@ -263,3 +263,160 @@ fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
         tick_before
     );
 }
+
+/// The deployment tests that need no root: on loopback, one machine.
+mod loopback {
+    use super::*;
+    use lfd_tests::{ChildProcess, Endpoints, run_lfd};
+
+    #[test]
+    fn a_one_machine_descriptor_runs_the_episodes_like_lfd_run() {
+        let dir = temp_dir("one_machine");
+        let prefix = unique_prefix("one_machine");
+        let file = dir.join("here.toml");
+        std::fs::write(
+            &file,
+            format!(
+                "task = \"obstacle\"\npolicy = \"expert\"\nkey_prefix = \"{prefix}\"\n\n\
+                 [hosts.here]\nservices = [\"expert\", \"sim\"]\nzenoh = {{ mode = \"peer\", \
+                 config = \"{}\" }}\n",
+                zenoh_file("peer.json5")
+            ),
+        )
+        .unwrap();
+        let (status, out) = run_lfd(
+            &[
+                "run",
+                "--deploy",
+                &file.display().to_string(),
+                "--episodes",
+                "2",
+                "--log-dir",
+                &dir.join("logs").display().to_string(),
+            ],
+            Duration::from_secs(180),
+        );
+        assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+        assert!(
+            out.contains("this host runs expert, sim and supervises the episodes"),
+            "{out}"
+        );
+        assert!(
+            out.contains("zenoh peer listening on tcp/127.0.0.1:"),
+            "{out}"
+        );
+        assert!(
+            out.contains("lfd run obstacle: 2 episode(s): 2 Success"),
+            "{out}"
+        );
+    }
+
+    #[test]
+    fn lfd_router_on_loopback_carries_a_deployment_of_two_parts() {
+        let dir = temp_dir("router_loopback");
+        let prefix = unique_prefix("router_loopback");
+        let endpoint = Endpoints::next();
+        let mut router = ChildProcess::spawn(
+            "router",
+            "lfd",
+            &["router".into(), "--listen".into(), endpoint.clone()],
+        );
+        let client = format!(
+            "zenoh = {{ mode = \"client\", connect = [\"{endpoint}\"], config = \"{}\" }}",
+            zenoh_file("client.json5")
+        );
+        let file = dir.join("two.toml");
+        std::fs::write(
+            &file,
+            format!(
+                "task = \"obstacle\"\npolicy = \"expert\"\nkey_prefix = \"{prefix}\"\n\n\
+                 [hosts.rig]\nservices = [\"sim\"]\n{client}\n\n[hosts.brain]\nservices = \
+                 [\"expert\"]\nsupervisor = true\n{client}\n"
+            ),
+        )
+        .unwrap();
+        let mut rig = ChildProcess::spawn("rig", "lfd", &part(&file, "rig", &dir, &[]));
+        let (status, out) = run_lfd(
+            &part(&file, "brain", &dir, &["--episodes", "1"])
+                .iter()
+                .map(String::as_str)
+                .collect::<Vec<_>>(),
+            Duration::from_secs(180),
+        );
+        assert!(status.is_some_and(|s| s.success()), "{status:?}\n{out}");
+        assert!(out.contains("episode 1 (seed 1): Success"), "{out}");
+        assert!(out.contains("sim is alive (on another host)"), "{out}");
+        // The rig's part keeps its simulator until stopped, then stops it cleanly.
+        assert!(rig.is_running(), "{}", rig.log());
+        rig.signal("TERM");
+        assert_eq!(
+            rig.wait_timeout(Duration::from_secs(20))
+                .and_then(|s| s.code()),
+            Some(0),
+            "{}",
+            rig.log()
+        );
+        assert!(rig.log().contains("SIGTERM: stopping this host's services"));
+        router.signal("TERM");
+        router.wait_timeout(Duration::from_secs(10));
+        let routed = router.log();
+        assert!(
+            routed.contains(&format!("listening on {endpoint}")),
+            "{routed}"
+        );
+        assert!(
+            routed.contains(&format!("{prefix}/alive/sim is alive")),
+            "{routed}"
+        );
+    }
+
+    #[test]
+    fn a_bad_descriptor_is_refused_naming_the_line_and_field_and_starts_nothing() {
+        let dir = temp_dir("bad_descriptor");
+        let file = dir.join("bad.toml");
+        std::fs::write(
+            &file,
+            "task = \"obstacle\"\n\n[hosts.here]\nservices = [\"sim\", \"policy\"]\nsupervisor \
+             = true\nzenoh = { mode = \"client\", conect = [\"tcp/127.0.0.1:7447\"] }\n",
+        )
+        .unwrap();
+        let path = file.display().to_string();
+        let (status, out) = run_lfd(&["run", "--deploy", &path], Duration::from_secs(30));
+        assert!(status.is_some_and(|s| !s.success()), "{out}");
+        assert!(out.contains(&path) && out.contains("line 6"), "{out}");
+        assert!(out.contains("unknown field `conect`"), "{out}");
+        assert!(!out.contains("started"), "{out}");
+        // A whole-file check: the same service on two hosts.
+        std::fs::write(
+            &file,
+            "task = \"obstacle\"\n[hosts.a]\nservices = [\"sim\", \"policy\"]\nsupervisor = \
+             true\n[hosts.b]\nservices = [\"sim\"]\n",
+        )
+        .unwrap();
+        let (status, out) = run_lfd(
+            &["run", "--deploy", &path, "--host", "a"],
+            Duration::from_secs(30),
+        );
+        assert!(status.is_some_and(|s| !s.success()), "{out}");
+        assert!(
+            out.contains(&format!("{path}:6")) && out.contains("already on host `a`"),
+            "{out}"
+        );
+        // The descriptor names the task: a task on the command line too is refused.
+        let (status, out) = run_lfd(
+            &["run", "obstacle", "--deploy", &path],
+            Duration::from_secs(30),
+        );
+        assert!(status.is_some_and(|s| !s.success()), "{out}");
+        assert!(out.contains("cannot be used with"), "{out}");
+        let (status, out) = run_lfd(
+            &["run", "--deploy", "/nonexistent/deployment.toml"],
+            Duration::from_secs(30),
+        );
+        assert!(status.is_some_and(|s| !s.success()), "{out}");
+        assert!(
+            out.contains("reading the launch descriptor /nonexistent/deployment.toml"),
+            "{out}"
+        );
+    }
+}

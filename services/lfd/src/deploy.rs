@@ -477,8 +477,19 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
             return Ok(ExitCode::SUCCESS);
         }
         let network = network(&dep, &host, &args, supervising, &remote)?;
-        let mut sup =
-            Supervisor::open_with(&args.sup, &who, d.task == Task::Smoke, Some(network)).await?;
+        let connect = network.bus.connect.clone();
+        let mut sup = Supervisor::open_with(&args.sup, &who, d.task == Task::Smoke, Some(network))
+            .await
+            .with_context(|| match host.zenoh.mode {
+                ZenohMode::Client => format!(
+                    "host `{host_name}` reaches the others through the router at {}: is \
+                         it running (`lfd run --deploy {} --host ROUTER-HOST`, or `lfd \
+                         router --listen ...`) and reachable from here?",
+                    connect.join(", "),
+                    path.display()
+                ),
+                ZenohMode::Peer => format!("host `{host_name}`'s zenoh session"),
+            })?;
         let result = async {
             sup.check_bins(&local)?;
             let names: Vec<&str> = local.iter().map(|s| s.name).collect();

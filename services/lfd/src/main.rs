@@ -4,7 +4,9 @@
 //! `lfd-vision` service binaries), so that `lfd doctor` can run, and say what to do, on a
 //! machine where they are missing. `lfd run` starts and supervises the services (with the
 //! scripted expert or the learned policy); `lfd calibrate`, `lfd demos record` and `lfd train`
-//! run the learning stages through lfd-learner; `lfd topic` inspects the wire.
+//! run the learning stages through lfd-learner; `lfd topic` inspects the wire; `lfd run
+//! --deploy FILE` runs one machine's part of a launch descriptor and `lfd router` is the zenoh
+//! router of deployments over several machines.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

@@ -93,7 +93,7 @@ pub struct RunArgs {
     /// flags (`--episodes`, `--seed`, timeouts, logs) stay flags.
     #[arg(long, value_name = "FILE", conflicts_with_all = [
         "task", "policy", "retrain", "cache", "demos", "recipe", "lockstep", "realtime",
-        "listen", "connect", "mode", "zenoh_config", "camera_hz",
+        "listen", "connect", "mode", "zenoh_config", "prefix", "camera_hz",
     ])]
     pub deploy: Option<PathBuf>,
     /// With `--deploy`: the host whose part runs here (default: the only host).
