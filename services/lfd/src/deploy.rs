@@ -395,7 +395,6 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     let dep = Deployment::load(&path)?;
     let (host_name, host) = dep.host(args.host.as_deref())?;
     let (host_name, host) = (host_name.to_owned(), host.clone());
-    let dep = std::sync::Arc::new(dep);
     let d = dep.descriptor.clone();
     args.task = Some(d.task);
     args.realtime = d.clock == Clock::Realtime;
