@@ -343,7 +343,8 @@ impl Deployment {
         })
     }
 
-    /// The host `--host` names, or the only one; the error lists the hosts.
+    /// The host `--host` names, else the only one, else the one named like this machine; the
+    /// error lists the hosts.
     pub fn host(&self, name: Option<&str>) -> Result<(&str, &Host)> {
         let hosts = &self.descriptor.hosts;
         let names = || hosts.keys().cloned().collect::<Vec<_>>().join(", ");
@@ -362,11 +363,19 @@ impl Deployment {
                 let (k, h) = hosts.iter().next().expect("one host");
                 Ok((k.as_str(), h))
             }
-            None => bail!(
-                "{} describes several hosts ({}): say which part runs here with --host NAME",
-                self.path.display(),
-                names()
-            ),
+            None => {
+                let here = this_hostname();
+                match here.as_deref().and_then(|n| hosts.get_key_value(n)) {
+                    Some((k, h)) => Ok((k.as_str(), h)),
+                    None => bail!(
+                        "{} describes several hosts ({}) and none is named like this machine \
+                         ({}): say which part runs here with --host NAME",
+                        self.path.display(),
+                        names(),
+                        here.as_deref().unwrap_or("hostname unknown")
+                    ),
+                }
+            }
         }
     }
 
@@ -374,6 +383,14 @@ impl Deployment {
     pub fn resolve(&self, p: &Path) -> PathBuf {
         resolve(&self.path, p)
     }
+}
+
+/// This machine's host name (`/proc/sys/kernel/hostname`).
+fn this_hostname() -> Option<String> {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .ok()
+        .map(|s| s.trim().to_owned())
+        .filter(|s| !s.is_empty())
 }
 
 fn resolve(descriptor: &Path, p: &Path) -> PathBuf {

@@ -96,7 +96,8 @@ pub struct RunArgs {
         "listen", "connect", "mode", "zenoh_config", "prefix", "camera_hz",
     ])]
     pub deploy: Option<PathBuf>,
-    /// With `--deploy`: the host whose part runs here (default: the only host).
+    /// With `--deploy`: the host whose part runs here (default: the only host, else the one
+    /// named like this machine's host name).
     #[arg(long, value_name = "NAME", requires = "deploy")]
     pub host: Option<String>,
     /// The controller: `expert` (the scripted demonstrator lfd-expert; the default for smoke)
