@@ -242,6 +242,9 @@ fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
         ticks > tick_before,
         "{ticks} ticks, {tick_before} before the restart\n{logs}"
     );
+    // The outage did cut the commands off: the simulator's watchdog held the arm meanwhile.
+    let sim_log = read_log(&s.dir.join("rig").join("lfd-sim.log"));
+    assert!(sim_log.contains("holding (watchdog)"), "{sim_log}\n{logs}");
     // The reconnect time: from the new router's start to both services' tokens through it.
     let back: Vec<f64> = ["sim", "expert"]
         .iter()

@@ -1097,6 +1097,10 @@ impl Supervisor {
             alive_sub: session
                 .liveliness()
                 .declare_subscriber(topics::ALIVE.wildcard(&prefix)?)
+                // The tokens that exist already too: a token this subscriber never saw
+                // appear is not reliably reported when it goes away (a service on another
+                // host started before this supervisor).
+                .history(true)
                 .with(zenoh::handlers::FifoChannel::new(1024))
                 .await
                 .map_err(|e| anyhow!("subscribing to liveliness: {e}"))?,
