@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 pub const MAX_IMAGE_SIDE_PX: u32 = 4096;
 
 /// Pixel layout of [`Frame::data`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PixelEncoding {
     /// 8-bit RGB, row-major, top row first, 3 bytes per pixel, no padding.
@@ -26,7 +26,7 @@ impl PixelEncoding {
 
 /// One image of one camera. `header.seq` counts this camera's frames from 0; `header.stamp_ns`
 /// is the capture time (simulation time in simulation).
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Frame {
     /// Common header.
     pub header: Header,
@@ -40,6 +40,7 @@ pub struct Frame {
     pub encoding: PixelEncoding,
     /// Pixel bytes, `width * height * bytes_per_pixel` long.
     #[serde(with = "serde_bytes")]
+    #[schemars(schema_with = "crate::codec::byte_string_schema")]
     pub data: Vec<u8>,
 }
 

@@ -141,3 +141,14 @@ pub(crate) fn check_len(
         Ok(())
     }
 }
+
+/// The JSON Schema of a CBOR byte string field (`serde_bytes`): a string with
+/// `contentEncoding: base64`, which is how JSON tools show bytes; on the wire it is a CBOR byte
+/// string (major type 2), not text.
+pub fn byte_string_schema(_: &mut schemars::SchemaGenerator) -> schemars::Schema {
+    schemars::json_schema!({
+        "type": "string",
+        "contentEncoding": "base64",
+        "description": "bytes (a CBOR byte string on the wire)"
+    })
+}

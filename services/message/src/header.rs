@@ -12,7 +12,7 @@ pub const SCHEMA_VERSION: u32 = 1;
 pub const MAX_NAME_BYTES: usize = 64;
 
 /// Which clock a stamp was read from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ClockKind {
     /// Simulation time since the simulator started (nanoseconds); it does not jump back within
@@ -23,7 +23,7 @@ pub enum ClockKind {
 }
 
 /// Common header of every message.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Header {
     /// Wire schema version ([`SCHEMA_VERSION`]).
     pub schema: u32,

@@ -13,7 +13,7 @@ pub const MAX_REASON_BYTES: usize = 512;
 pub const MAX_COUNTERS: usize = 128;
 
 /// The life cycle of a service.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ServiceState {
     /// Declared its topics, waiting for its inputs (e.g. a model, the first state).
@@ -25,7 +25,7 @@ pub enum ServiceState {
 }
 
 /// One rejected input.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Rejection {
     /// Key expression of the rejected message (or of the query).
     pub key: String,
@@ -36,7 +36,7 @@ pub struct Rejection {
 }
 
 /// A service's counters.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Health {
     /// Common header (wall clock).
     pub header: Header,

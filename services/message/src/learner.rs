@@ -11,7 +11,7 @@ pub const MAX_MODEL_BYTES: usize = 16 << 20;
 
 /// A new version of a model, on `learner/model/{model}` (`obstacle`, `peg_in_hole`, `wiping`:
 /// the task models; `calibration`: the peg-in-hole camera model).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ModelUpdate {
     /// Common header (wall clock: when the model was written).
     pub header: Header,
@@ -23,13 +23,14 @@ pub struct ModelUpdate {
     /// The model file exactly as written to disk: an lfd file envelope (`lfd-model-task` or
     /// `lfd-model-calibration`, with its own CRC-32), CBOR byte string.
     #[serde(with = "serde_bytes")]
+    #[schemars(schema_with = "crate::codec::byte_string_schema")]
     pub file: Vec<u8>,
     /// Provenance for people: what it was fitted on, e.g. `19 demonstrations (tracker)`.
     pub summary: String,
 }
 
 /// Which job a [`LearnerProgress`] is about.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum LearnerJob {
     /// Random motion and the camera model (peg-in-hole).
@@ -42,7 +43,7 @@ pub enum LearnerJob {
 
 /// Progress of a learner job, on `learner/progress`: a few per second while it runs, and one
 /// with `finished` true at its end.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct LearnerProgress {
     /// Common header (wall clock).
     pub header: Header,

@@ -16,7 +16,7 @@ pub const MAX_COMMAND_DIM: usize = 16;
 pub const MAX_EXPERTS: usize = 8;
 
 /// A Gaussian over the command: mean and full precision (row-major, `n x n`).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CommandGaussian {
     /// Mean, in the command's unit (`n` values).
     pub mean: Vec<f64>,
@@ -25,7 +25,7 @@ pub struct CommandGaussian {
 }
 
 /// One expert's distribution in a [`PolicyOutput`].
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct ExpertOutput {
     /// The expert's short name: `im` (imitation), `cs` (conservative), `oc` (optimal
     /// control), `gmr` (GMM regression).
@@ -35,7 +35,7 @@ pub struct ExpertOutput {
 }
 
 /// What the policy server computed for one robot state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PolicyOutput {
     /// Common header (stamp and clock: the robot state's).
     pub header: Header,
@@ -64,7 +64,7 @@ pub struct PolicyOutput {
 }
 
 /// What a [`PolicyRequest`] asks.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PolicyAction {
     /// Report the status without changing anything.
@@ -74,7 +74,7 @@ pub enum PolicyAction {
 }
 
 /// The payload of a query on `policy/control`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PolicyRequest {
     /// Common header (wall clock).
     pub header: Header,
@@ -87,7 +87,7 @@ pub struct PolicyRequest {
 
 /// The policy server's answer to a [`PolicyRequest`] (a refused request is a query error
 /// whose text says why).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PolicyReply {
     /// Common header (wall clock).
     pub header: Header,

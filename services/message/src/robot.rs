@@ -65,7 +65,7 @@ impl CommandLimit {
 }
 
 /// A control mode of the arm, with the length and unit of its command values.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum ControlMode {
     /// Hold the current posture (no values). The safe command.
@@ -131,7 +131,7 @@ impl ControlMode {
 }
 
 /// The arm's state at one control tick.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RobotState {
     /// Common header (stamp: when the state was measured).
     pub header: Header,
@@ -171,7 +171,7 @@ pub struct RobotState {
 }
 
 /// A command to the arm, valid until the next one (or until the driver's watchdog expires).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct RobotCommand {
     /// Common header (stamp: when the command was computed; `clock` of the state it answers).
     pub header: Header,

@@ -14,7 +14,7 @@ pub const MAX_TEXT_BYTES: usize = 1024;
 pub const MAX_METRICS: usize = 64;
 
 /// The simulation clock, published at every control tick before the robot state.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SimClock {
     /// Common header (clock: sim; stamp: the simulation time).
     pub header: Header,
@@ -33,7 +33,7 @@ pub struct SimClock {
 }
 
 /// Privileged state of the scene (simulation only), at every control tick.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct SceneTruth {
     /// Common header (stamp: the simulation time, as the robot state of the same tick).
     pub header: Header,
@@ -76,7 +76,7 @@ pub struct SceneTruth {
 }
 
 /// Where an episode is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EpisodePhase {
     /// Reset done; the first state of the episode follows.
@@ -86,7 +86,7 @@ pub enum EpisodePhase {
 }
 
 /// The outcome classes of an ended episode (Table I of the paper for the peg-in-hole).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum OutcomeClass {
     /// Task done without touching what must not be touched.
@@ -102,7 +102,7 @@ pub enum OutcomeClass {
 }
 
 /// Start and end of an episode, with its outcome.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeStatus {
     /// Common header.
     pub header: Header,
@@ -130,7 +130,7 @@ pub struct EpisodeStatus {
 }
 
 /// A request to the simulator's episode-control queryable.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum EpisodeAction {
     /// End the current episode (if any) and start a new one from `seed`'s start posture or
@@ -148,7 +148,7 @@ pub enum EpisodeAction {
 }
 
 /// Episode control request (the payload of a query on the control key).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeRequest {
     /// Common header (wall clock).
     pub header: Header,
@@ -210,7 +210,7 @@ impl EpisodeRequest {
 
 /// The simulator's answer to an [`EpisodeRequest`] (a refused request is a query error whose
 /// text says why).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct EpisodeReply {
     /// Common header.
     pub header: Header,

@@ -7,7 +7,7 @@ use crate::header::Header;
 use serde::{Deserialize, Serialize};
 
 /// One detected blob.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Blob {
     /// Sub-pixel centroid, horizontal (pixels).
     pub u_px: f64,
@@ -25,7 +25,7 @@ pub struct Blob {
 
 /// What the tracker saw in one frame of one camera. A blob that was not seen is `None` (CBOR
 /// null), never a guess. `header.stamp_ns` is the frame's capture stamp.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct BlobObservation {
     /// Common header (stamp: the frame's).
     pub header: Header,
@@ -40,7 +40,7 @@ pub struct BlobObservation {
 }
 
 /// How one camera's part of the pixel state was obtained.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum PixelStatus {
     /// Measured in the camera's latest frame.
@@ -52,7 +52,7 @@ pub enum PixelStatus {
 }
 
 /// One camera's part of the pixel state.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct CameraPixels {
     /// `p_peg - p_hole` in this camera, `[du, dv]` (pixels); `None` when invalid.
     pub displacement_px: Option<[f64; 2]>,
@@ -68,7 +68,7 @@ pub struct CameraPixels {
 
 /// The peg-in-hole state `x = [du_1, dv_1, du_2, dv_2]` (pixels; paper Sec. V-B) from the two
 /// cameras, stamped with the newest frame it includes.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct PixelState {
     /// Common header (stamp: the newest frame's).
     pub header: Header,
@@ -81,7 +81,7 @@ pub struct PixelState {
 }
 
 /// Projected ground-truth pixels of the tracked objects (simulation only).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct GroundTruthPixels {
     /// Common header (stamp: the frame's).
     pub header: Header,

@@ -1,0 +1,447 @@
+//! Reading a recording back, front to back (what replay needs), as a streaming reader does: it
+//! needs no summary, so the file of a killed recorder reads up to its last complete chunk, and
+//! [`RecordingReader::ending`] says what was cut.
+//!
+//! Records are framed here (opcode, 64-bit length, body) so that the position of a cut is
+//! exact; each record is parsed, and each chunk decompressed, by the `mcap` crate. A chunk is
+//! taken whole or not at all: the messages of a chunk that does not parse are not returned.
+
+use crate::RecorderError;
+use mcap::records::{Record, op};
+use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A channel of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChannelInfo {
+    /// The channel id.
+    pub id: u16,
+    /// The topic: the full key the messages were received on.
+    pub key: String,
+    /// The message encoding (`cbor` for lfd recordings).
+    pub message_encoding: String,
+    /// The schema's name (the contract's type name), if the channel has a schema.
+    pub schema_name: Option<String>,
+    /// The channel's metadata (`lfd.prefix`, `lfd.pattern`, `lfd.qos`).
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// A message of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordedMessage {
+    /// Its channel.
+    pub channel: Arc<ChannelInfo>,
+    /// The MCAP sequence (the header's `seq` modulo 2^32).
+    pub sequence: u32,
+    /// The MCAP log time (the header's `stamp_ns`).
+    pub log_time: u64,
+    /// The MCAP publish time (wall clock when the recorder received it, ns since the epoch).
+    pub publish_time: u64,
+    /// The payload, byte for byte as received.
+    pub data: Vec<u8>,
+}
+
+/// How the file ended.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Ending {
+    /// Data end, summary and footer: the recording was closed cleanly.
+    Complete,
+    /// The file stops (or breaks) before its footer; what came before `offset` was read.
+    Truncated {
+        /// Bytes of the file read (up to the last complete record).
+        offset: u64,
+        /// The file's length.
+        file_len: u64,
+        /// What was cut, for people.
+        reason: String,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Section {
+    Data,
+    Summary,
+}
+
+/// A recording read front to back.
+#[derive(Debug)]
+pub struct RecordingReader {
+    file: BufReader<File>,
+    path: PathBuf,
+    len: u64,
+    pos: u64,
+    section: Section,
+    schemas: HashMap<u16, String>,
+    channels: HashMap<u16, Arc<ChannelInfo>>,
+    pending: VecDeque<RecordedMessage>,
+    ending: Option<Ending>,
+    chunks: u64,
+    messages: u64,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+fn describe_start(bytes: &[u8]) -> String {
+    let text: String = bytes
+        .iter()
+        .map(|&b| {
+            if b.is_ascii_graphic() || b == b' ' {
+                b as char
+            } else {
+                '.'
+            }
+        })
+        .collect();
+    let hex: Vec<String> = bytes.iter().map(|b| format!("{b:02x}")).collect();
+    format!("{} (\"{text}\")", hex.join(" "))
+}
+
+fn op_name(opcode: u8) -> String {
+    match opcode {
+        op::HEADER => "header".into(),
+        op::FOOTER => "footer".into(),
+        op::SCHEMA => "schema".into(),
+        op::CHANNEL => "channel".into(),
+        op::MESSAGE => "message".into(),
+        op::CHUNK => "chunk".into(),
+        op::MESSAGE_INDEX => "message index".into(),
+        op::CHUNK_INDEX => "chunk index".into(),
+        op::METADATA => "metadata".into(),
+        op::DATA_END => "data end".into(),
+        other => format!("opcode {other:#04x}"),
+    }
+}
+
+impl RecordingReader {
+    /// Opens `path`: a missing file, a directory, an empty file and a file that does not start
+    /// with the MCAP magic are errors naming the file and what was found.
+    pub fn open(path: &Path) -> Result<RecordingReader, RecorderError> {
+        let meta = std::fs::metadata(path).map_err(|e| {
+            if e.kind() == std::io::ErrorKind::NotFound {
+                RecorderError::NotFound {
+                    path: path.to_path_buf(),
+                }
+            } else {
+                RecorderError::Io {
+                    path: path.to_path_buf(),
+                    what: "reading the recording".into(),
+                    source: e,
+                }
+            }
+        })?;
+        let not_mcap = |reason: String| RecorderError::NotMcap {
+            path: path.to_path_buf(),
+            reason,
+        };
+        if meta.is_dir() {
+            return Err(not_mcap("it is a directory".into()));
+        }
+        let len = meta.len();
+        let io = |what: &str| {
+            let path = path.to_path_buf();
+            let what = what.to_owned();
+            move |source| RecorderError::Io { path, what, source }
+        };
+        let mut file = BufReader::with_capacity(
+            1 << 20,
+            File::open(path).map_err(io("opening the recording"))?,
+        );
+        if len == 0 {
+            return Err(not_mcap("the file is empty".into()));
+        }
+        let mut magic = vec![0u8; mcap::MAGIC.len().min(len as usize)];
+        file.read_exact(&mut magic)
+            .map_err(io("reading the recording"))?;
+        if magic != mcap::MAGIC {
+            return Err(not_mcap(format!(
+                "it starts with {} instead of the MCAP magic {}",
+                describe_start(&magic),
+                describe_start(mcap::MAGIC)
+            )));
+        }
+        Ok(RecordingReader {
+            file,
+            path: path.to_path_buf(),
+            len,
+            pos: mcap::MAGIC.len() as u64,
+            section: Section::Data,
+            schemas: HashMap::new(),
+            channels: HashMap::new(),
+            pending: VecDeque::new(),
+            ending: None,
+            chunks: 0,
+            messages: 0,
+            metadata: BTreeMap::new(),
+        })
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The channels seen so far.
+    pub fn channels(&self) -> Vec<Arc<ChannelInfo>> {
+        let mut v: Vec<_> = self.channels.values().cloned().collect();
+        v.sort_by_key(|c| c.id);
+        v
+    }
+
+    /// The metadata records seen so far (the recorder writes one named `lfd`).
+    pub fn metadata(&self) -> &BTreeMap<String, BTreeMap<String, String>> {
+        &self.metadata
+    }
+
+    /// How the file ended; `None` until [`RecordingReader::next_message`] returned `None`.
+    pub fn ending(&self) -> Option<&Ending> {
+        self.ending.as_ref()
+    }
+
+    /// Complete chunks read so far.
+    pub fn chunks_read(&self) -> u64 {
+        self.chunks
+    }
+
+    /// The next message in file order; `None` at the end of what is readable (then see
+    /// [`RecordingReader::ending`]). `Err` only for I/O errors.
+    pub fn next_message(&mut self) -> Result<Option<RecordedMessage>, RecorderError> {
+        loop {
+            if let Some(m) = self.pending.pop_front() {
+                self.messages += 1;
+                return Ok(Some(m));
+            }
+            if self.ending.is_some() {
+                return Ok(None);
+            }
+            self.step()?;
+        }
+    }
+
+    fn truncated(&mut self, offset: u64, reason: String) {
+        self.ending = Some(Ending::Truncated {
+            offset,
+            file_len: self.len,
+            reason: format!(
+                "{reason}; read {} complete chunks with {} messages, bytes {}..{} were not used",
+                self.chunks,
+                self.messages + self.pending.len() as u64,
+                offset,
+                self.len
+            ),
+        });
+    }
+
+    fn read_exact(&mut self, buf: &mut [u8]) -> Result<(), RecorderError> {
+        self.file
+            .read_exact(buf)
+            .map_err(|source| RecorderError::Io {
+                path: self.path.clone(),
+                what: "reading the recording".into(),
+                source,
+            })
+    }
+
+    /// Reads and handles one top-level record.
+    fn step(&mut self) -> Result<(), RecorderError> {
+        let start = self.pos;
+        let left = self.len - self.pos;
+        if left == 0 {
+            self.truncated(
+                start,
+                "the file ends without its data end, summary and footer: the recording was not \
+                 closed (the recorder was killed, crashed, or is still writing)"
+                    .into(),
+            );
+            return Ok(());
+        }
+        if left < 9 {
+            self.truncated(
+                start,
+                format!("the file ends {left} bytes into a record header"),
+            );
+            return Ok(());
+        }
+        let mut head = [0u8; 9];
+        self.read_exact(&mut head)?;
+        let opcode = head[0];
+        let body_len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        if body_len > left - 9 {
+            self.truncated(
+                start,
+                format!(
+                    "the {} record at byte {start} needs {body_len} bytes, only {} remain: it \
+                     was cut",
+                    op_name(opcode),
+                    left - 9
+                ),
+            );
+            return Ok(());
+        }
+        let mut body = vec![0u8; body_len as usize];
+        self.read_exact(&mut body)?;
+        self.pos += 9 + body_len;
+        if opcode == op::FOOTER {
+            let mut magic = [0u8; 8];
+            if self.len - self.pos < 8 || {
+                self.read_exact(&mut magic)?;
+                magic != mcap::MAGIC
+            } {
+                self.truncated(
+                    start,
+                    "the footer is not followed by the MCAP end magic".into(),
+                );
+            } else {
+                self.ending = Some(Ending::Complete);
+            }
+            return Ok(());
+        }
+        if opcode == op::DATA_END {
+            self.section = Section::Summary;
+            return Ok(());
+        }
+        if self.section == Section::Summary {
+            // Summary records repeat the schemas and channels and index the data: a front to
+            // back reader has them already.
+            return Ok(());
+        }
+        let record = match mcap::parse_record(opcode, &body) {
+            Ok(r) => r,
+            Err(e) => {
+                self.truncated(
+                    start,
+                    format!(
+                        "the {} record at byte {start} does not parse: {e}",
+                        op_name(opcode)
+                    ),
+                );
+                return Ok(());
+            }
+        };
+        match record {
+            Record::Chunk { header, data } => {
+                let mut messages = Vec::new();
+                let result: Result<(), String> = (|| {
+                    for r in
+                        mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?
+                    {
+                        if let Some(m) = self.take(r.map_err(|e| e.to_string())?)? {
+                            messages.push(m);
+                        }
+                    }
+                    Ok(())
+                })();
+                match result {
+                    Ok(()) => {
+                        self.chunks += 1;
+                        self.pending.extend(messages);
+                    }
+                    Err(e) => {
+                        self.truncated(start, format!("the chunk at byte {start} is corrupt: {e}"))
+                    }
+                }
+            }
+            other => {
+                if let Err(e) = self
+                    .take(other)
+                    .map(|m| m.map(|m| self.pending.push_back(m)))
+                {
+                    self.truncated(start, format!("the record at byte {start}: {e}"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles a record of the data section; a message, if it is one.
+    fn take(&mut self, record: Record<'_>) -> Result<Option<RecordedMessage>, String> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+                Ok(None)
+            }
+            Record::Channel(c) => {
+                let schema_name = if c.schema_id == 0 {
+                    None
+                } else {
+                    Some(self.schemas.get(&c.schema_id).cloned().ok_or_else(|| {
+                        format!(
+                            "channel {} refers to the unknown schema {}",
+                            c.topic, c.schema_id
+                        )
+                    })?)
+                };
+                self.channels.insert(
+                    c.id,
+                    Arc::new(ChannelInfo {
+                        id: c.id,
+                        key: c.topic,
+                        message_encoding: c.message_encoding,
+                        schema_name,
+                        metadata: c.metadata,
+                    }),
+                );
+                Ok(None)
+            }
+            Record::Message { header, data } => {
+                let channel = self
+                    .channels
+                    .get(&header.channel_id)
+                    .cloned()
+                    .ok_or_else(|| {
+                        format!(
+                            "a message refers to the unknown channel {}",
+                            header.channel_id
+                        )
+                    })?;
+                Ok(Some(RecordedMessage {
+                    channel,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: data.into_owned(),
+                }))
+            }
+            Record::Metadata(m) => {
+                self.metadata.insert(m.name, m.metadata);
+                Ok(None)
+            }
+            _ => Ok(None),
+        }
+    }
+}
+
+/// What a whole pass over a recording found (replay reads it first, to declare its
+/// publishers and say what it will send).
+#[derive(Debug, Clone)]
+pub struct Scan {
+    /// Every channel, by id.
+    pub channels: Vec<Arc<ChannelInfo>>,
+    /// Messages per key.
+    pub counts: BTreeMap<String, u64>,
+    /// Publish time of the first and last message.
+    pub publish_span: Option<(u64, u64)>,
+    /// How the file ended.
+    pub ending: Ending,
+}
+
+/// Reads the whole of `path` once.
+pub fn scan(path: &Path) -> Result<Scan, RecorderError> {
+    let mut r = RecordingReader::open(path)?;
+    let mut counts = BTreeMap::new();
+    let mut span: Option<(u64, u64)> = None;
+    while let Some(m) = r.next_message()? {
+        *counts.entry(m.channel.key.clone()).or_insert(0) += 1;
+        span = Some(match span {
+            None => (m.publish_time, m.publish_time),
+            Some((a, b)) => (a.min(m.publish_time), b.max(m.publish_time)),
+        });
+    }
+    Ok(Scan {
+        channels: r.channels(),
+        counts,
+        publish_span: span,
+        ending: r.ending().cloned().unwrap_or(Ending::Complete),
+    })
+}
