@@ -4,7 +4,8 @@
 //! `lfd-vision` service binaries), so that `lfd doctor` can run, and say what to do, on a
 //! machine where they are missing. `lfd run` starts and supervises the services (with the
 //! scripted expert or the learned policy); `lfd calibrate`, `lfd demos record` and `lfd train`
-//! run the learning stages through lfd-learner; `lfd topic` inspects the wire.
+//! run the learning stages through lfd-learner; `lfd topic` inspects the wire; `lfd record` and
+//! `lfd replay` write and replay MCAP recordings of it.
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -15,6 +16,7 @@ mod doctor;
 mod eval;
 mod figures;
 mod pipeline;
+mod record;
 mod run;
 mod topic;
 
@@ -55,6 +57,11 @@ enum Command {
         #[command(subcommand)]
         command: topic::TopicCommand,
     },
+    /// Record topics into an MCAP file (a channel per key, cbor messages, a JSON Schema per
+    /// message type); prints per-topic counts and MB at the end.
+    Record(record::RecordArgs),
+    /// Publish an MCAP recording again, in its recorded timing scaled by --rate.
+    Replay(record::ReplayArgs),
     /// The smoke demo: an alias of `lfd run smoke` (same flags).
     Demo {
         /// Flags of `lfd run smoke`.
@@ -95,6 +102,8 @@ fn main() -> ExitCode {
             }
         }
         Command::Topic { command } => topic::run(command),
+        Command::Record(args) => record::record(args),
+        Command::Replay(args) => record::replay(args),
         Command::Bgmm(args) => bgmm::run(args),
         Command::Figures(args) => figures::run(args),
     };

@@ -499,7 +499,9 @@ fn spawn_signal_handler(tx: watch::Sender<bool>, name: String) {
     });
 }
 
-fn qos_settings(qos: Qos) -> (CongestionControl, Priority, bool) {
+/// The zenoh publisher settings of a contract QoS: congestion control, priority, express (what
+/// every typed publisher uses; replay tools publish with the same).
+pub fn qos_settings(qos: Qos) -> (CongestionControl, Priority, bool) {
     match qos {
         Qos::Latest => (CongestionControl::Drop, Priority::DataLow, false),
         // Express (no batching delay): these are the control loop's messages; throughput-heavy
