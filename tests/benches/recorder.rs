@@ -5,8 +5,9 @@
 //! `lfd-sim --scene peg-in-hole --realtime` publishes, every 20 ms tick, the robot state, the
 //! clock, the scene truth and, for each of its two cameras, a 320x240 RGB frame and its
 //! ground-truth pixels. `lfd-recorder` records everything (`**`) for [`SHORT_SECS`] with
-//! uncompressed chunks, then with zstd chunks, then for a minute uncompressed (the size of a
-//! one-minute recording). Each row is measured from the file: the messages and payload bytes
+//! uncompressed chunks, then with zstd chunks, then for a minute with zstd (the default; the
+//! size of a one-minute recording), with the CPU time the recorder and the simulator used
+//! (`/proc/PID/stat`, in % of one core). Each row is measured from the file: the messages and payload bytes
 //! recorded over the span of their receive times, and what the simulator published in the
 //! same span, from the header sequence numbers (last - first + 1 on each key): a gap between
 //! the two is a message lost on the way (frames are latest-only in real time) or dropped by a
@@ -43,9 +44,27 @@ struct Row {
     recorded_frames: u64,
     file_bytes: u64,
     ending: Ending,
+    /// CPU seconds of the recorder and of the simulator during the run.
+    recorder_cpu: f64,
+    sim_cpu: f64,
 }
 
-fn measure(label: &str, path: &Path) -> Row {
+/// CPU time (user + system) of process `pid` so far, in seconds (Linux `/proc`).
+fn cpu_secs(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let rest = stat.rsplit(')').next().unwrap_or_default();
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // After the command: state is field 3, utime 14 and stime 15 (1-based) of the whole line.
+    let ticks = |i: usize| {
+        f.get(i - 3)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // The kernel's USER_HZ is 100 on Linux.
+    (ticks(14) + ticks(15)) / 100.0
+}
+
+fn measure(label: &str, path: &Path, recorder_cpu: f64, sim_cpu: f64) -> Row {
     let mut r = RecordingReader::open(path).expect("the recording");
     let mut keys: BTreeMap<String, KeyFigures> = BTreeMap::new();
     let (mut first, mut last) = (u64::MAX, 0u64);
@@ -89,6 +108,8 @@ fn measure(label: &str, path: &Path) -> Row {
         recorded_frames,
         file_bytes: std::fs::metadata(path).map(|m| m.len()).unwrap_or(0),
         ending: r.ending().cloned().unwrap_or(Ending::Complete),
+        recorder_cpu,
+        sim_cpu,
     }
 }
 
@@ -143,7 +164,7 @@ fn main() {
         for (i, (label, compression, secs)) in [
             ("none, 20 s", "none", SHORT_SECS),
             ("zstd, 20 s", "zstd", SHORT_SECS),
-            ("none, 60 s", "none", LONG_SECS),
+            ("zstd, 60 s", "zstd", LONG_SECS),
         ]
         .into_iter()
         .enumerate()
@@ -164,7 +185,9 @@ fn main() {
                     ],
                 )
                 .await;
+            let (rec0, sim0) = (cpu_secs(rec.pid()), cpu_secs(sim.pid()));
             tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+            let (rec_cpu, sim_cpu) = (cpu_secs(rec.pid()) - rec0, cpu_secs(sim.pid()) - sim0);
             rec.signal("TERM");
             let status = rec.wait_timeout(TIMEOUT);
             assert!(
@@ -179,7 +202,7 @@ fn main() {
                 .unwrap_or_default()
                 .to_owned();
             eprintln!("{label}: {dropped}");
-            rows.push(measure(label, &path));
+            rows.push(measure(label, &path, rec_cpu, sim_cpu));
             let _ = std::fs::remove_file(&path);
         }
         sim.kill();
@@ -187,13 +210,13 @@ fn main() {
     });
     println!();
     println!(
-        "| run | span s | recorded msg/s | recorded MB/s | sim published msg/s | missing msgs | frames recorded/published | file MB | file MB per minute | ending |"
+        "| run | span s | recorded msg/s | recorded MB/s | sim published msg/s | missing msgs | frames recorded/published | file MB | file MB per minute | recorder CPU | sim CPU | ending |"
     );
-    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
+    println!("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |");
     for r in &rows {
         let s = r.span_secs.max(1e-9);
         println!(
-            "| {} | {:.1} | {:.1} | {:.2} | {:.1} | {} | {}/{} | {:.1} | {:.1} | {} |",
+            "| {} | {:.1} | {:.1} | {:.2} | {:.1} | {} | {}/{} | {:.1} | {:.1} | {:.0} % | {:.0} % | {} |",
             r.label,
             r.span_secs,
             r.recorded as f64 / s,
@@ -204,6 +227,8 @@ fn main() {
             r.published_frames,
             r.file_bytes as f64 / 1e6,
             r.file_bytes as f64 / 1e6 / s * 60.0,
+            100.0 * r.recorder_cpu / s,
+            100.0 * r.sim_cpu / s,
             match &r.ending {
                 Ending::Complete => "complete".to_owned(),
                 Ending::Truncated { .. } => "truncated".to_owned(),

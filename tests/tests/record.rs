@@ -302,10 +302,10 @@ async fn lfd_record_writes_a_file_the_python_mcap_reader_reads() {
     }
     assert_eq!(v["counts"].as_object().unwrap().len(), printed.len(), "{v}");
 
-    // zstd chunks (`--compression zstd`) read the same.
-    let zstd = dir.join("zstd.mcap");
-    small_recording_with(&zstd, lfd_recorder::Compression::Zstd);
-    let v = run_python(PY_CHECK, &[zstd.to_str().unwrap()]);
+    // Uncompressed chunks (`--compression none`) read the same.
+    let raw = dir.join("uncompressed.mcap");
+    small_recording_with(&raw, lfd_recorder::Compression::None);
+    let v = run_python(PY_CHECK, &[raw.to_str().unwrap()]);
     assert_eq!(v["bad"], serde_json::json!([]), "{v}");
     assert_eq!(v["counts"]["lfd/sim/clock"], 5, "{v}");
     assert_eq!(v["stats"]["lfd/sim/clock"], 5, "{v}");
@@ -390,7 +390,7 @@ async fn kill_9_leaves_a_file_read_up_to_its_last_complete_chunk() {
 
 /// A small valid recording written with the library (no services needed).
 fn small_recording(path: &Path) {
-    small_recording_with(path, lfd_recorder::Compression::None);
+    small_recording_with(path, lfd_recorder::Compression::Zstd);
 }
 
 fn small_recording_with(path: &Path, compression: lfd_recorder::Compression) {

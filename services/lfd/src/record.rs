@@ -35,7 +35,7 @@ pub struct RecordArgs {
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
     /// Chunk compression.
-    #[arg(long, value_enum, default_value_t = Compression::None)]
+    #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     compression: Compression,
     /// Overwrite FILE if it exists.
     #[arg(long)]

@@ -40,7 +40,7 @@ struct Cli {
     #[arg(long, value_name = "S")]
     duration: Option<f64>,
     /// Chunk compression.
-    #[arg(long, value_enum, default_value_t = Compression::None)]
+    #[arg(long, value_enum, default_value_t = Compression::Zstd)]
     compression: Compression,
     /// Close a chunk once it holds this many MiB (uncompressed).
     #[arg(long, default_value_t = 4.0)]

@@ -42,7 +42,7 @@ pub struct WriterOptions {
 impl Default for WriterOptions {
     fn default() -> Self {
         WriterOptions {
-            compression: Compression::None,
+            compression: Compression::Zstd,
             chunk_bytes: 4 << 20,
             chunk_max_age: Duration::from_secs(1),
             fsync: true,
