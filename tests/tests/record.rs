@@ -98,7 +98,23 @@ async fn record_sim(bus: &TestBus, out: &Path, secs: f64) -> ChildProcess {
             &["--scene", "obstacle", "--realtime", "--seed", "1"],
         )
         .await;
+    let health = bus
+        .subscribe(&bus.key(lfd_msg::topics::HEALTH, &["recorder"]))
+        .await;
     tokio::time::sleep(Duration::from_secs_f64(secs)).await;
+    // The recorder's health counts what it wrote.
+    let h = lfd_tests::decode_all::<lfd_msg::health::Health>(&health)
+        .pop()
+        .expect("a health message of the recorder");
+    for counter in ["messages", "bytes", "chunks"] {
+        assert!(
+            h.counters.get(counter).is_some_and(|v| *v > 0.0),
+            "{counter}: {:?}",
+            h.counters
+        );
+    }
+    assert_eq!(h.counters.get("dropped"), Some(&0.0), "{:?}", h.counters);
+    assert!(h.received > 0, "{h:?}");
     stop(&mut recorder);
     stop(&mut sim);
     recorder

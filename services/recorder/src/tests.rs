@@ -213,6 +213,10 @@ fn what_is_not_a_contract_message_is_counted_and_skipped() {
 fn a_crash_loses_only_the_open_chunk_and_the_file_reads_up_to_it() {
     let path = temp("crash.mcap");
     let mut w = RecordingWriter::create(&path, "lfd", WriterOptions::default()).unwrap();
+    // Killed before any message: the file is already MCAP (magic, header), with no messages.
+    let (none, ending) = read_all(&path);
+    assert!(none.is_empty());
+    assert!(matches!(ending, Ending::Truncated { .. }), "{ending:?}");
     for i in 0..10 {
         w.write("lfd/sim/clock", &clock(i), i).unwrap();
     }

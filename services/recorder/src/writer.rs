@@ -283,6 +283,16 @@ impl RecordingWriter {
         w.out()?
             .write_metadata(&metadata)
             .map_err(mcap_err(&path, "writing the metadata record"))?;
+        // The magic, header and metadata on disk at once: even a recorder killed before its
+        // first chunk leaves a file that readers recognise as MCAP.
+        w.out()?
+            .flush()
+            .map_err(mcap_err(&path, "writing the MCAP header"))?;
+        if w.options.fsync {
+            w.sync
+                .sync_data()
+                .map_err(io_err(&path, "fsyncing the MCAP header"))?;
+        }
         Ok(w)
     }
 
