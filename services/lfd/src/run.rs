@@ -60,6 +60,26 @@ impl Task {
     }
 }
 
+/// Where the robot of `lfd run` is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RobotSource {
+    /// lfd-sim, started by `lfd run`.
+    Sim,
+    /// A driver started by someone else that speaks the topic contract (`deploy/CONTRACT.md`,
+    /// section 14): `lfd run` starts no simulator and waits for it.
+    External,
+}
+
+/// Where the peg-in-hole camera frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CameraSource {
+    /// lfd-sim renders them.
+    Sim,
+    /// External camera drivers publishing `camera/{cam1,cam2}/frame`, or the devices given
+    /// with `--camera-source`, read by lfd-vision itself; the simulator (if any) renders none.
+    External,
+}
+
 /// The flags of every command that starts and supervises services (`run`, `calibrate`,
 /// `demos record`, `train`).
 #[derive(Debug, Clone, clap::Args)]
@@ -131,6 +151,36 @@ pub struct RunArgs {
     /// How long each episode may take (seconds of wall time; 0: no limit).
     #[arg(long, default_value_t = 600)]
     pub episode_timeout_secs: u64,
+    /// The robot: `sim` (lfd-sim, started here) or `external` (a real robot's driver, or any
+    /// process speaking the topic contract of deploy/CONTRACT.md: `lfd run` starts everything
+    /// but the simulator, then waits for the driver's liveliness token `alive/NAME`, its
+    /// `running` health on `health/NAME` reporting its `robot/state` publisher matched, and an
+    /// answer of its episode-control queryable `sim/episode/control`). Not for smoke; the
+    /// learned policy only (lfd-expert needs the simulator's scene truth); the driver keeps its
+    /// own clock (no --lockstep, --realtime, --camera-hz). Peg-in-hole also needs `--cameras
+    /// external`.
+    #[arg(long, value_enum, default_value_t = RobotSource::Sim, value_name = "WHERE")]
+    pub robot: RobotSource,
+    /// With `--robot external`: the driver's service name (its liveliness token, health key and
+    /// `header.source`).
+    #[arg(long, default_value = "sim", value_name = "NAME")]
+    pub robot_name: String,
+    /// Peg-in-hole: the cameras, `sim` (rendered by lfd-sim) or `external` (lfd-vision takes
+    /// `camera/cam1/frame` and `camera/cam2/frame` from camera drivers, or reads the devices of
+    /// `--camera-source`; `lfd run` waits until it has tracked a frame of each camera). With a
+    /// simulated robot, the external frames must be stamped on the `sim` clock of `sim/clock`
+    /// (the policy pairs states and pixel states on one clock).
+    #[arg(long, value_enum, default_value_t = CameraSource::Sim, value_name = "WHERE")]
+    pub cameras: CameraSource,
+    /// With `--cameras external`: a camera lfd-vision reads itself instead of subscribing to
+    /// its frames, `CAMERA=SPEC` with CAMERA `cam1` or `cam2` and SPEC `v4l2:/dev/videoN`,
+    /// `v4l2:N`, `video:PATH` or `images:DIR` (repeatable; passed to lfd-vision `--source`).
+    #[arg(long = "camera-source", value_name = "CAMERA=SPEC")]
+    pub camera_sources: Vec<String>,
+    /// With `--robot external` or `--cameras external`: how long to wait for the external
+    /// devices (seconds; what is still missing is printed every 5 s).
+    #[arg(long, default_value_t = 300, value_name = "SECS")]
+    pub external_timeout_secs: u64,
     #[command(flatten)]
     pub sup: SuperviseArgs,
 }
@@ -281,18 +331,29 @@ fn specs(
     controller: &Controller,
     files: Option<&crate::pipeline::StageFiles>,
 ) -> Vec<Spec> {
+    let external_cameras = args.cameras == CameraSource::External;
     let control = match (controller, files) {
         (Controller::Policy(c), Some(files)) => policy_spec(args.task, c, files),
-        _ => expert_spec(args.task),
+        _ => {
+            let mut s = expert_spec(args.task);
+            // External frames are not the simulator's ticks: no pixel state to wait for.
+            if external_cameras {
+                s.args.retain(|a| a != "--wait-pixels");
+            }
+            s
+        }
     };
     let sim = |scene: &str| {
         let mut s = sim_spec(scene, args.realtime);
-        if let Some(hz) = args.camera_hz {
+        if external_cameras {
+            s.args.extend(["--camera-hz".into(), "0".into()]);
+        } else if let Some(hz) = args.camera_hz {
             s.args.extend(["--camera-hz".into(), hz.to_string()]);
         }
         s
     };
-    match args.task {
+    let external_robot = args.robot == RobotSource::External;
+    let mut specs = match args.task {
         Task::Smoke => {
             let mut s = sim("smoke");
             s.args.extend(["--frames".into(), args.frames.to_string()]);
@@ -300,8 +361,103 @@ fn specs(
         }
         Task::Obstacle => vec![control, sim("obstacle")],
         Task::Wiping => vec![control, sim("wiping")],
-        Task::PegInHole => vec![peg_vision_spec(), control, sim("peg-in-hole")],
+        Task::PegInHole => {
+            let mut vision = peg_vision_spec();
+            for source in &args.camera_sources {
+                vision.args.extend(["--source".into(), source.clone()]);
+            }
+            vec![vision, control, sim("peg-in-hole")]
+        }
+    };
+    if external_robot {
+        specs.retain(|s| s.bin != "lfd-sim");
     }
+    specs
+}
+
+/// The service names of `lfd run`'s own services (a driver may not take one).
+const OWN_NAMES: [&str; 5] = ["vision", "expert", "policy", "learner", "lfd-run"];
+
+/// Checks the `--robot`, `--cameras` and `--camera-source` flags against the task and the
+/// controller, before anything starts; the error says what is wrong and what to do.
+pub fn check_devices(args: &RunArgs, controller: &Controller) -> Result<()> {
+    let external_robot = args.robot == RobotSource::External;
+    let external_cameras = args.cameras == CameraSource::External;
+    if external_robot {
+        if args.task == Task::Smoke {
+            bail!(
+                "--robot external: the smoke task has no robot (the simulator's cameras film \
+                 moving balls); use obstacle, peg-in-hole or wiping"
+            );
+        }
+        if *controller == Controller::Expert {
+            bail!(
+                "--robot external --policy expert: lfd-expert, the scripted demonstrator, steers \
+                 by the simulator's scene truth (`sim/truth`: obstacle positions, the hole, the \
+                 board), which a real or external robot does not publish; use the learned \
+                 policy (leave --policy out, or give a combination such as im+cs)"
+            );
+        }
+        let sim_flags = [
+            (args.lockstep, "--lockstep"),
+            (args.realtime, "--realtime"),
+            (args.camera_hz.is_some(), "--camera-hz"),
+        ];
+        if let Some((_, flag)) = sim_flags.iter().find(|(set, _)| *set) {
+            bail!(
+                "{flag} sets the simulator's clock, and --robot external starts no simulator: \
+                 the external driver keeps its own clock (lockstep or real time); leave {flag} \
+                 out"
+            );
+        }
+        if args.task == Task::PegInHole && !external_cameras {
+            bail!(
+                "--robot external with peg-in-hole needs --cameras external: the simulator's \
+                 cameras film the simulated arm, not yours (give the cameras' drivers, or \
+                 --camera-source cam1=v4l2:/dev/videoN --camera-source cam2=...)"
+            );
+        }
+        lfd_msg::check_name("--robot-name", &args.robot_name).map_err(|e| anyhow!("{e}"))?;
+        if OWN_NAMES.contains(&args.robot_name.as_str()) {
+            bail!(
+                "--robot-name {}: that is the name of one of lfd run's own services ({}); the \
+                 driver needs a name of its own (default `sim`)",
+                args.robot_name,
+                OWN_NAMES.join(", ")
+            );
+        }
+    } else if args.robot_name != "sim" {
+        bail!(
+            "--robot-name {} names an external robot driver: give --robot external too (the \
+             simulator is always `sim`)",
+            args.robot_name
+        );
+    }
+    if external_cameras && args.task != Task::PegInHole {
+        bail!(
+            "--cameras external is for peg-in-hole, the only task whose controller uses cameras \
+             (not {})",
+            args.task.name()
+        );
+    }
+    if !args.camera_sources.is_empty() && !external_cameras {
+        bail!("--camera-source gives lfd-vision a camera device: it needs --cameras external");
+    }
+    let mut seen = Vec::new();
+    for source in &args.camera_sources {
+        let camera = source.split_once('=').map(|(c, _)| c);
+        match camera {
+            Some(c @ ("cam1" | "cam2")) if !seen.contains(&c) => seen.push(c),
+            Some(c @ ("cam1" | "cam2")) => {
+                bail!("--camera-source {source}: camera {c} is given twice")
+            }
+            _ => bail!(
+                "--camera-source {source}: expected CAMERA=SPEC with CAMERA cam1 or cam2 (the \
+                 pixel state's cameras), e.g. cam1=v4l2:/dev/video0"
+            ),
+        }
+    }
+    Ok(())
 }
 
 /// A started service.
@@ -1282,6 +1438,7 @@ fn number(x: f64) -> String {
 pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
     // Argument errors before anything starts.
     let controller = controller(args.task, args.policy.as_deref())?;
+    check_devices(&args, &controller)?;
     if let Some(hz) = args.camera_hz {
         if !matches!(args.task, Task::PegInHole | Task::Smoke) {
             bail!(
@@ -1346,7 +1503,20 @@ async fn supervise(
         Controller::Expert => "expert",
         Controller::Policy(_) => "policy",
     };
-    sup.wait_edges(&required_edges(args.task, control)).await?;
+    let external_robot = args.robot == RobotSource::External;
+    let external_cameras = args.cameras == CameraSource::External;
+    if external_robot || external_cameras {
+        wait_external(sup, args).await?;
+    }
+    // The external devices' edges were checked by `wait_external`.
+    let edges: Vec<_> = required_edges(args.task, control)
+        .into_iter()
+        .filter(|(service, key)| {
+            !(external_robot && *key == "robot/state"
+                || external_cameras && *service == "sim" && key.starts_with("camera/"))
+        })
+        .collect();
+    sup.wait_edges(&edges).await?;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =
@@ -1395,6 +1565,139 @@ async fn supervise(
         results.len()
     ));
     Ok(())
+}
+
+/// Waits, up to `--external-timeout-secs`, for the external devices of `args`: the robot
+/// driver (liveliness token, `running` health reporting `matched/robot/state`, an answer of
+/// the episode-control queryable to a `status` request) and the cameras (lfd-vision has tracked
+/// a frame of each). Says what is still missing every 5 s; the timeout's error lists it.
+async fn wait_external(sup: &mut Supervisor, args: &RunArgs) -> Result<(), Stop> {
+    let timeout = Duration::from_secs(args.external_timeout_secs);
+    let deadline = Instant::now() + timeout;
+    let robot = (args.robot == RobotSource::External).then_some(args.robot_name.as_str());
+    let cameras = args.cameras == CameraSource::External;
+    let prefix = sup.prefix.clone();
+    let mut what = Vec::new();
+    if let Some(name) = robot {
+        what.push(format!("the external robot driver `{name}`"));
+    }
+    if cameras {
+        what.push(if args.camera_sources.is_empty() {
+            format!("external frames on {prefix}/camera/cam1/frame and {prefix}/camera/cam2/frame")
+        } else {
+            "lfd-vision's frames from --camera-source".to_owned()
+        });
+    }
+    let what = what.join(" and ");
+    sup.line(&format!(
+        "{}: waiting for {what} (deploy/CONTRACT.md, section 14; at most {} s)",
+        sup.who,
+        timeout.as_secs()
+    ));
+    let mut last_said = Instant::now();
+    let mut queryable_ok = false;
+    loop {
+        sup.pump()?;
+        let mut missing: Vec<String> = Vec::new();
+        if let Some(name) = robot {
+            if !sup.is_alive(name).await {
+                missing.push(format!("its liveliness token {prefix}/alive/{name}"));
+            }
+            match sup.health.get(name) {
+                None => missing.push(format!("a health message on {prefix}/health/{name}")),
+                Some(h) if h.state != ServiceState::Running => missing.push(format!(
+                    "health state `running` on {prefix}/health/{name} (it says `{}`)",
+                    match h.state {
+                        ServiceState::Starting => "starting",
+                        ServiceState::Stopping => "stopping",
+                        ServiceState::Running => "running",
+                    }
+                )),
+                Some(h) => {
+                    let counter = lfd_msg::health::matched_counter("robot/state");
+                    if h.counters.get(&counter) != Some(&1.0) {
+                        missing.push(format!(
+                            "its {prefix}/robot/state publisher matched by the controller's \
+                             subscriber (health counter `{counter}` = 1)"
+                        ));
+                    }
+                }
+            }
+            if !queryable_ok {
+                queryable_ok = status_answered(sup).await;
+                if !queryable_ok {
+                    missing.push(format!(
+                        "an answer of its episode-control queryable {prefix}/sim/episode/control \
+                         to a `status` request"
+                    ));
+                }
+            }
+        }
+        if cameras {
+            let vision = sup.health.get("vision");
+            for cam in ["cam1", "cam2"] {
+                let tracked = vision
+                    .and_then(|h| h.counters.get(&format!("frames_tracked.{cam}")))
+                    .copied()
+                    .unwrap_or(0.0);
+                if tracked < 1.0 {
+                    missing.push(format!("a frame of {cam} tracked by lfd-vision"));
+                }
+            }
+        }
+        if missing.is_empty() {
+            sup.line(&format!("{}: {what}: connected", sup.who));
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            return Err(Stop::Error(anyhow!(
+                "{what} did not connect within {timeout:?} (--external-timeout-secs): missing {} \
+                 (deploy/CONTRACT.md, section 14, says what a driver must do)",
+                missing.join("; ")
+            )));
+        }
+        if last_said.elapsed() >= Duration::from_secs(5) {
+            last_said = Instant::now();
+            sup.line(&format!(
+                "{}: waiting for {what} ({} s left): missing {}",
+                sup.who,
+                deadline.saturating_duration_since(Instant::now()).as_secs(),
+                missing.join("; ")
+            ));
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Whether the episode-control queryable answers a `status` request (with a reply that
+/// decodes as an `EpisodeReply`) within 2 s.
+async fn status_answered(sup: &Supervisor) -> bool {
+    let Ok(key) = topics::SIM_EPISODE_CONTROL.key(&sup.prefix, &[]) else {
+        return false;
+    };
+    let req = EpisodeRequest::new(
+        Header::new("lfd-run", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
+        EpisodeAction::Status,
+    );
+    let Ok(payload) = lfd_msg::encode(&req) else {
+        return false;
+    };
+    let Ok(replies) = sup
+        .session
+        .get(key)
+        .payload(payload)
+        .timeout(Duration::from_secs(2))
+        .await
+    else {
+        return false;
+    };
+    match tokio::time::timeout(Duration::from_secs(3), replies.recv_async()).await {
+        Ok(Ok(reply)) => reply
+            .result()
+            .ok()
+            .is_some_and(|s| lfd_msg::decode::<EpisodeReply>(&s.payload().to_bytes()).is_ok()),
+        _ => false,
+    }
 }
 
 async fn run_smoke(sup: &mut Supervisor, args: &RunArgs) -> Result<(), Stop> {

@@ -304,10 +304,10 @@ pub fn all() -> Vec<TopicInfo> {
         ),
         info(
             SIM_EPISODE,
-            "lfd-sim",
+            "lfd-sim (or a robot driver that runs episodes)",
             "lfd run, controllers (reset on a new episode)",
             "at the start and at the end of each episode",
-            true,
+            false,
         ),
         TopicInfo {
             pattern: SIM_EPISODE_CONTROL.pattern,
@@ -315,10 +315,10 @@ pub fn all() -> Vec<TopicInfo> {
             reply: Some(EpisodeReply::NAME),
             kind: Kind::Query,
             qos: SIM_EPISODE_CONTROL.qos,
-            publisher: "lfd-sim (queryable)",
+            publisher: "lfd-sim (or a robot driver that runs episodes; queryable)",
             subscribers: "lfd run, evaluation, tools",
             rate: "on request",
-            sim_only: true,
+            sim_only: false,
         },
         info(
             POLICY_OUTPUT,

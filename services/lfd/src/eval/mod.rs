@@ -599,6 +599,11 @@ async fn run_async(
             frames: 0,
             camera_hz: None,
             episode_timeout_secs: args.episode_timeout_secs,
+            robot: run::RobotSource::Sim,
+            robot_name: "sim".into(),
+            cameras: run::CameraSource::Sim,
+            camera_sources: Vec::new(),
+            external_timeout_secs: 0,
             sup: args.sup.clone(),
         };
         let files = pipeline::ensure_stages(&mut sups[0], task, &cache, &run_args).await?;

@@ -1,0 +1,679 @@
+//! `lfd run --robot external` and `--cameras external` against drivers written from
+//! `deploy/CONTRACT.md` alone (`deploy/drivers/`), the contract's driver tables checked
+//! against the simulator, and a Python zenoh client decoding every topic of a running system
+//! against the contract's message tables (`tests/python/contract_topics.py`).
+//!
+//! The Python tests need `deploy/python-env.sh` (eclipse-zenoh 1.10.2 and cbor2 in a venv).
+
+use lfd_msg::health::Health;
+use lfd_msg::robot::RobotState;
+use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
+use lfd_msg::topics;
+use lfd_tests::{ChildProcess, Endpoints, TestBus, decode_all, run_lfd, temp_dir, unique_prefix};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::{Duration, Instant};
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("the workspace")
+        .to_path_buf()
+}
+
+fn contract() -> String {
+    std::fs::read_to_string(repo().join("deploy/CONTRACT.md")).expect("deploy/CONTRACT.md")
+}
+
+fn driver_path() -> String {
+    repo()
+        .join("deploy/drivers/kinematic_robot.py")
+        .display()
+        .to_string()
+}
+
+/// The interpreter of the interoperability venv (`deploy/python-env.sh`).
+fn python() -> String {
+    static PY: OnceLock<String> = OnceLock::new();
+    PY.get_or_init(|| {
+        let out = Command::new(repo().join("deploy/python-env.sh"))
+            .output()
+            .expect("running deploy/python-env.sh");
+        assert!(
+            out.status.success(),
+            "deploy/python-env.sh failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout)
+            .expect("a UTF-8 path")
+            .trim()
+            .to_owned()
+    })
+    .clone()
+}
+
+/// The rows `| seed | q, q, ... |` of the contract's start-posture table.
+fn contract_postures() -> Vec<(u64, Vec<f64>)> {
+    let doc = contract();
+    let start = doc
+        .find("| seed | `q_rad` |")
+        .expect("CONTRACT.md section 14 has the start-posture table");
+    doc[start..]
+        .lines()
+        .skip(2)
+        .take_while(|l| l.starts_with('|'))
+        .map(|l| {
+            let cells: Vec<&str> = l.split('|').map(str::trim).collect();
+            let seed = cells[1].parse().expect("a seed");
+            let q = cells[2]
+                .split(',')
+                .map(|v| v.trim().parse().expect("a number"))
+                .collect();
+            (seed, q)
+        })
+        .collect()
+}
+
+#[test]
+fn the_contract_start_postures_are_the_simulator_s_and_the_driver_s() {
+    let rows = contract_postures();
+    assert_eq!(
+        rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+        (1..=8).collect::<Vec<_>>()
+    );
+    for (seed, q) in &rows {
+        let sim =
+            robot_sim::episodes::start_posture(robot_sim::scenes::Scene::ObstacleNavigation, *seed)
+                .expect("a start posture");
+        for (a, b) in q.iter().zip(sim.iter()) {
+            assert!(
+                (a - b).abs() < 6e-7,
+                "seed {seed}: contract {q:?}, simulator {sim:?}"
+            );
+        }
+    }
+    // The driver's table is the contract's.
+    let out = Command::new(python())
+        .args(["-c", "import sys, json; sys.path.insert(0, sys.argv[1]); import kinematic_robot as k; print(json.dumps(k.START_POSTURES))"])
+        .arg(repo().join("deploy/drivers"))
+        .output()
+        .expect("python");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let table: serde_json::Value = serde_json::from_slice(&out.stdout).expect("JSON");
+    for (seed, q) in &rows {
+        let row: Vec<f64> = table[seed.to_string()]
+            .as_array()
+            .unwrap_or_else(|| panic!("the driver has no posture for seed {seed}"))
+            .iter()
+            .map(|v| v.as_f64().expect("a number"))
+            .collect();
+        assert_eq!(
+            &row, q,
+            "seed {seed}: the driver's posture is not the contract's"
+        );
+    }
+}
+
+/// The contract's kinematics (section 14), as the driver implements them, give the simulator's
+/// peg-tip pose, and the driver's goal orientation is the tip's at home.
+#[test]
+fn the_driver_kinematics_from_the_contract_are_the_simulator_s() {
+    let mut postures: Vec<[f64; 7]> = contract_postures()
+        .into_iter()
+        .map(|(_, q)| q.try_into().expect("7 joints"))
+        .collect();
+    postures.push(robot_sim::panda::Q_HOME_RAD);
+    let script = "import sys, json; sys.path.insert(0, sys.argv[1]); import kinematic_robot as k\n\
+                  qs = json.loads(sys.argv[2])\n\
+                  print(json.dumps([[k.tip_pose(q)[0], k.quat_wxyz(k.tip_pose(q)[1])] for q in qs] + [k.quat_wxyz(k.GOAL_ROT)]))";
+    let out = Command::new(python())
+        .args(["-c", script])
+        .arg(repo().join("deploy/drivers"))
+        .arg(serde_json::to_string(&postures).expect("JSON"))
+        .output()
+        .expect("python");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let poses: Vec<serde_json::Value> = serde_json::from_slice(&out.stdout).expect("JSON");
+    let number = |v: &serde_json::Value| v.as_f64().expect("a number");
+    for (q, pose) in postures.iter().zip(&poses) {
+        let sim = robot_sim::panda::ee_pose(q);
+        let p: Vec<f64> = pose[0]
+            .as_array()
+            .expect("a position")
+            .iter()
+            .map(number)
+            .collect();
+        let w: Vec<f64> = pose[1]
+            .as_array()
+            .expect("a quaternion")
+            .iter()
+            .map(number)
+            .collect();
+        let t = sim.translation.vector;
+        for i in 0..3 {
+            assert!(
+                (p[i] - t[i]).abs() < 1e-9,
+                "q {q:?}: driver tip {p:?}, simulator {t:?}"
+            );
+        }
+        let r = sim.rotation;
+        let dot = (w[0] * r.w + w[1] * r.i + w[2] * r.j + w[3] * r.k).abs();
+        assert!(
+            dot > 1.0 - 1e-9,
+            "q {q:?}: driver orientation {w:?}, simulator {r:?}"
+        );
+    }
+    let goal: Vec<f64> = poses
+        .last()
+        .and_then(|g| g.as_array())
+        .expect("the goal orientation")
+        .iter()
+        .map(number)
+        .collect();
+    let r = robot_sim::postures::tip_down_rotation();
+    let dot = (goal[0] * r.w + goal[1] * r.i + goal[2] * r.j + goal[3] * r.k).abs();
+    assert!(dot > 1.0 - 1e-9, "driver goal {goal:?}, simulator {r:?}");
+}
+
+/// A stage cache with an obstacle dataset and model (robot_sim's scripted demonstrations),
+/// made once per test process.
+fn obstacle_cache() -> &'static PathBuf {
+    static CACHE: OnceLock<PathBuf> = OnceLock::new();
+    CACHE.get_or_init(|| {
+        let dir = temp_dir("external_cache");
+        let task = lfd_tasks::Task::Obstacle;
+        let (data, _) = robot_sim::demos::obstacle::demonstrations(0).expect("demonstrations");
+        data.save(&dir.join("obstacle.dataset")).expect("saving");
+        let model = lfd_tasks::train(&[data], &lfd_tasks::Recipe::default_for(task), &mut |_| {})
+            .expect("training");
+        model.save(&dir.join("obstacle.model")).expect("saving");
+        dir
+    })
+}
+
+/// Polls `child`'s output until it contains `text` (at most `timeout`).
+fn wait_output(child: &mut ChildProcess, text: &str, timeout: Duration) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if child.log().contains(text) {
+            return true;
+        }
+        if !child.is_running() {
+            return child.log().contains(text);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    false
+}
+
+fn outcome_word(o: Option<OutcomeClass>) -> &'static str {
+    match o {
+        Some(OutcomeClass::Success) => "Success",
+        Some(OutcomeClass::SuccessTouch) => "SuccessTouch",
+        Some(OutcomeClass::Failure) => "Failure",
+        Some(OutcomeClass::Timeout) => "Timeout",
+        Some(OutcomeClass::Aborted) => "Aborted",
+        None => "-",
+    }
+}
+
+/// `lfd run obstacle --robot external` with the learned policy against the Python driver
+/// (`clock`: `--lockstep` or `--realtime`): the run waits for the driver, the episode runs to
+/// the driver's own outcome, the commands move the arm, and the driver rejected nothing.
+async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
+    let cache = obstacle_cache().display().to_string();
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix(test);
+    let args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--robot",
+        "external",
+        "--cache",
+        &cache,
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+        "--external-timeout-secs",
+        "120",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(
+            &mut lfd,
+            "waiting for the external robot driver `sim`",
+            Duration::from_secs(60)
+        ),
+        "lfd run did not say it waits for the driver:\n{}",
+        lfd.log()
+    );
+    // The test's own view of the bus, then the driver.
+    let bus = TestBus::connect(&endpoint, &prefix).await;
+    let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
+    let episodes = bus.subscribe(&bus.key(topics::SIM_EPISODE, &[])).await;
+    let health = bus.subscribe(&bus.key(topics::HEALTH, &["sim"])).await;
+    let mut driver_args = vec![
+        driver_path(),
+        "--connect".into(),
+        endpoint.clone(),
+        "--key-prefix".into(),
+        prefix.clone(),
+        clock.into(),
+        "--health-period-ms".into(),
+        "200".into(),
+    ];
+    driver_args.extend(extra.iter().map(|s| (*s).to_owned()));
+    let mut driver = ChildProcess::spawn("kinematic_robot", &python(), &driver_args);
+    let status = lfd.wait_timeout(Duration::from_secs(300));
+    let out = lfd.log();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "lfd run failed ({status:?}):\n{out}\n---- driver ----\n{}",
+        driver.log()
+    );
+    assert!(
+        out.contains("the external robot driver `sim`: connected"),
+        "{out}"
+    );
+    assert!(
+        !out.contains("started sim"),
+        "lfd run started a simulator:\n{out}"
+    );
+    // The driver's own outcome is the one lfd run reports.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let statuses: Vec<EpisodeStatus> = decode_all(&episodes);
+    let ended = statuses
+        .iter()
+        .find(|s| s.episode == 1 && s.phase == EpisodePhase::Ended)
+        .unwrap_or_else(|| panic!("no end of episode 1 on sim/episode: {statuses:?}"));
+    assert!(
+        statuses
+            .iter()
+            .any(|s| s.episode == 1 && s.phase == EpisodePhase::Started)
+    );
+    assert_eq!(ended.header.source, "sim");
+    assert_ne!(ended.outcome, Some(OutcomeClass::Aborted), "{ended:?}");
+    let line = format!(
+        "episode 1 (seed 1): {} — {}",
+        outcome_word(ended.outcome),
+        ended.reason
+    );
+    assert!(
+        out.contains(&line),
+        "lfd run's output lacks `{line}`:\n{out}"
+    );
+    assert!(
+        ended.metrics.contains_key("position_error_metres"),
+        "{ended:?}"
+    );
+    // The commands moved the arm: the episode's states start at seed 1's posture and end
+    // elsewhere.
+    let states: Vec<RobotState> = decode_all(&states);
+    // (In real time the driver ticks before the episode too: its tick restarts at 0 with it.)
+    let first = states
+        .iter()
+        .rposition(|s| s.tick == 0)
+        .expect("the episode's tick 0");
+    let q0 = states[first].q_rad;
+    let seed1 = &contract_postures()[0].1;
+    for (a, b) in q0.iter().zip(seed1) {
+        assert!(
+            (a - b).abs() < 1e-9,
+            "tick 0 at {q0:?}, not seed 1's {seed1:?}"
+        );
+    }
+    let last = states.last().expect("states");
+    let moved = q0
+        .iter()
+        .zip(last.q_rad.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 0.05,
+        "the arm moved by at most {moved} rad: commands were not applied"
+    );
+    assert!(
+        states[first..]
+            .iter()
+            .any(|s| s.mode == lfd_msg::robot::ControlMode::JointVelocity),
+        "no state reports a joint-velocity command applied"
+    );
+    // Stop the driver; its last health: commands applied, nothing rejected.
+    driver.signal("TERM");
+    let exit = driver.wait_timeout(Duration::from_secs(10));
+    assert!(
+        exit.is_some_and(|s| s.success()),
+        "driver exit {exit:?}:\n{}",
+        driver.log()
+    );
+    let healths: Vec<Health> = decode_all(&health);
+    let h = healths.last().expect("the driver's health");
+    assert_eq!(h.state, lfd_msg::health::ServiceState::Stopping, "{h:?}");
+    assert_eq!(
+        h.rejected, 0,
+        "the driver rejected: {:?}",
+        h.recent_rejections
+    );
+    assert!(h.counters["commands_applied"] > 0.0, "{h:?}");
+    assert_eq!(h.counters["episodes_ended"], 1.0, "{h:?}");
+    if clock == "--lockstep" {
+        assert_eq!(h.counters["lockstep_timeouts"], 0.0, "{h:?}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lfd_run_obstacle_against_the_python_driver_in_lockstep() {
+    external_obstacle_episode("external_lockstep", "--lockstep", &[]).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lfd_run_obstacle_against_the_python_driver_in_real_time() {
+    external_obstacle_episode(
+        "external_realtime",
+        "--realtime",
+        &["--time-limit-secs", "4"],
+    )
+    .await;
+}
+
+/// Without a driver, `lfd run --robot external` says what it waits for, periodically, and
+/// fails at its timeout naming what is missing.
+#[test]
+fn lfd_run_without_the_driver_says_what_is_missing_and_times_out() {
+    let cache = obstacle_cache().display().to_string();
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix("external_missing");
+    let started = Instant::now();
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "obstacle",
+            "--robot",
+            "external",
+            "--robot-name",
+            "panda",
+            "--cache",
+            &cache,
+            "--listen",
+            &endpoint,
+            "--key-prefix",
+            &prefix,
+            "--external-timeout-secs",
+            "11",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(status.is_some_and(|s| !s.success()), "{status:?}\n{out}");
+    assert!(started.elapsed() >= Duration::from_secs(11), "{out}");
+    let waiting = out
+        .matches("waiting for the external robot driver `panda`")
+        .count();
+    assert!(
+        waiting >= 3,
+        "expected the first and two periodic waiting lines:\n{out}"
+    );
+    for missing in [
+        format!("its liveliness token {prefix}/alive/panda"),
+        format!("a health message on {prefix}/health/panda"),
+        format!("{prefix}/sim/episode/control"),
+        "did not connect within 11s (--external-timeout-secs)".to_owned(),
+    ] {
+        assert!(out.contains(&missing), "no `{missing}` in:\n{out}");
+    }
+    assert!(!out.contains("started sim"), "{out}");
+}
+
+/// The device flags are checked before anything starts, and the errors say why.
+#[test]
+fn external_device_errors_name_what_is_wrong_and_start_nothing() {
+    let cases: [(&[&str], &[&str]); 8] = [
+        (
+            &[
+                "run", "obstacle", "--robot", "external", "--policy", "expert",
+            ],
+            &[
+                "--robot external --policy expert",
+                "scene truth",
+                "`sim/truth`",
+            ],
+        ),
+        (
+            &["run", "peg-in-hole", "--robot", "external"],
+            &["needs --cameras external", "film the simulated arm"],
+        ),
+        (
+            &["run", "obstacle", "--robot", "external", "--lockstep"],
+            &[
+                "--lockstep sets the simulator's clock",
+                "keeps its own clock",
+            ],
+        ),
+        (
+            &["run", "smoke", "--robot", "external"],
+            &["the smoke task has no robot"],
+        ),
+        (
+            &["run", "obstacle", "--cameras", "external"],
+            &["--cameras external is for peg-in-hole", "not obstacle"],
+        ),
+        (
+            &[
+                "run",
+                "peg-in-hole",
+                "--camera-source",
+                "cam1=v4l2:/dev/video0",
+            ],
+            &["--camera-source", "needs --cameras external"],
+        ),
+        (
+            &[
+                "run",
+                "peg-in-hole",
+                "--cameras",
+                "external",
+                "--camera-source",
+                "cam3=v4l2:0",
+            ],
+            &["expected CAMERA=SPEC with CAMERA cam1 or cam2"],
+        ),
+        (
+            &[
+                "run",
+                "obstacle",
+                "--robot",
+                "external",
+                "--robot-name",
+                "policy",
+            ],
+            &["--robot-name policy", "lfd run's own services"],
+        ),
+    ];
+    for (args, expected) in cases {
+        let (status, out) = run_lfd(args, Duration::from_secs(30));
+        assert!(
+            status.is_some_and(|s| !s.success()),
+            "{args:?}: {status:?}\n{out}"
+        );
+        for e in expected {
+            assert!(out.contains(e), "{args:?}: no `{e}` in:\n{out}");
+        }
+        assert!(
+            !out.contains("zenoh peer listening") && !out.contains("started"),
+            "{args:?} started something:\n{out}"
+        );
+    }
+}
+
+/// `--cameras external`: the simulator renders no frame, lfd-vision tracks a Python camera
+/// driver's synthetic frames (stamped on the simulator's clock, as section 14 asks), and the
+/// episode runs once both cameras are tracked.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lfd_run_peg_in_hole_with_external_cameras_tracks_the_camera_driver() {
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix("external_cameras");
+    let args: Vec<String> = [
+        "run",
+        "peg-in-hole",
+        "--policy",
+        "expert",
+        "--cameras",
+        "external",
+        "--realtime",
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+        "--external-timeout-secs",
+        "120",
+        "--episode-timeout-secs",
+        "120",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(
+            &mut lfd,
+            "waiting for external frames",
+            Duration::from_secs(60)
+        ),
+        "lfd run did not say it waits for the cameras:\n{}",
+        lfd.log()
+    );
+    let bus = TestBus::connect(&endpoint, &prefix).await;
+    let pixels = bus
+        .subscribe(&bus.key(topics::VISION_PIXEL_STATE, &[]))
+        .await;
+    let frames = bus
+        .subscribe(&topics::CAMERA_FRAME.wildcard(&prefix).expect("a key"))
+        .await;
+    let camera = ChildProcess::spawn(
+        "camera",
+        &python(),
+        &[
+            repo()
+                .join("deploy/drivers/synthetic_cameras.py")
+                .display()
+                .to_string(),
+            "--connect".into(),
+            endpoint.clone(),
+            "--key-prefix".into(),
+            prefix.clone(),
+            "--clock".into(),
+            "sim".into(),
+        ],
+    );
+    let status = lfd.wait_timeout(Duration::from_secs(240));
+    let out = lfd.log();
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "lfd run failed ({status:?}):\n{out}\n---- camera ----\n{}",
+        camera.log()
+    );
+    assert!(out.contains("connected"), "{out}");
+    assert!(out.contains("episode 1 (seed 1): "), "{out}");
+    let frames: Vec<lfd_msg::camera::Frame> = decode_all(&frames);
+    assert!(!frames.is_empty(), "no frame seen");
+    assert!(
+        frames
+            .iter()
+            .all(|f| f.header.source == "synthetic-cameras"),
+        "a frame not from the camera driver (the simulator rendered some?)"
+    );
+    let pixels: Vec<lfd_msg::vision::PixelState> = decode_all(&pixels);
+    let tracked = pixels.iter().filter(|p| p.x_px.is_some()).count();
+    assert!(
+        tracked > 10,
+        "{tracked} pixel states with x_px of {}",
+        pixels.len()
+    );
+}
+
+/// A Python `eclipse-zenoh` 1.10.2 client with the generic `cbor2` decoder subscribes to a
+/// running `lfd run peg-in-hole --policy expert` and decodes every topic's messages into
+/// exactly the fields of CONTRACT.md's section 5 tables (parsed from the document by the
+/// script), and sees every message type the system publishes.
+#[test]
+fn a_python_zenoh_client_decodes_every_topic_into_the_contract_s_fields() {
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix("interop");
+    let args: Vec<String> = [
+        "run",
+        "peg-in-hole",
+        "--policy",
+        "expert",
+        "--episodes",
+        "0",
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(&mut lfd, "zenoh peer listening", Duration::from_secs(30)),
+        "{}",
+        lfd.log()
+    );
+    let script = repo().join("tests/python/contract_topics.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .args([
+            "--connect",
+            &endpoint,
+            "--key-prefix",
+            &prefix,
+            "--timeout-secs",
+            "150",
+        ])
+        .arg("--contract")
+        .arg(repo().join("deploy/CONTRACT.md"))
+        .output()
+        .expect("running the Python client");
+    lfd.signal("TERM");
+    let lfd_exit = lfd.wait_timeout(Duration::from_secs(30));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "the Python client failed:\n{text}\n---- lfd run ----\n{}",
+        lfd.log()
+    );
+    for t in [
+        "Frame",
+        "GroundTruthPixels",
+        "BlobObservation",
+        "PixelState",
+        "SceneTruth",
+        "SimClock",
+        "RobotState",
+        "RobotCommand",
+        "EpisodeStatus",
+        "EpisodeReply",
+        "Health",
+        "liveliness",
+    ] {
+        assert!(text.contains(&format!("ok {t}")), "no `ok {t}` in:\n{text}");
+    }
+    assert!(lfd_exit.is_some(), "lfd run did not stop on SIGTERM");
+}
