@@ -677,3 +677,105 @@ fn a_python_zenoh_client_decodes_every_topic_into_the_contract_s_fields() {
     }
     assert!(lfd_exit.is_some(), "lfd run did not stop on SIGTERM");
 }
+
+/// The first Python block after `heading` in CONTRACT.md.
+fn contract_example(heading: &str) -> String {
+    let doc = contract();
+    let at = doc
+        .find(heading)
+        .unwrap_or_else(|| panic!("no `{heading}` in CONTRACT.md"));
+    let start = at + doc[at..].find("```python\n").expect("a Python block") + "```python\n".len();
+    let end = start + doc[start..].find("```").expect("the block's end");
+    doc[start..end].to_owned()
+}
+
+/// Section 12's minimal robot driver, as written (endpoint and prefix replaced), against
+/// lfd-policy: the policy answers its states with joint-velocity commands, the driver applies
+/// them (the arm leaves home), and neither rejects anything.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_contract_s_minimal_robot_driver_runs_against_lfd_policy() {
+    let bus = TestBus::open("contract_example").await;
+    let example = contract_example("### A minimal kinematic robot driver (real time)");
+    assert!(
+        example.contains(r#"'["tcp/127.0.0.1:7447"]'"#) && example.contains(r#""lfd", "robot""#)
+    );
+    let script = example
+        .replace(
+            r#"'["tcp/127.0.0.1:7447"]'"#,
+            &format!(r#"'["{}"]'"#, bus.endpoint),
+        )
+        .replace(
+            r#""lfd", "robot""#,
+            &format!(r#""{}", "robot""#, bus.prefix),
+        );
+    let path = temp_dir("contract_example").join("minimal_driver.py");
+    std::fs::write(&path, script).expect("writing the example");
+    let model = obstacle_cache()
+        .join("obstacle.model")
+        .display()
+        .to_string();
+    let _policy = bus
+        .start(
+            "policy",
+            "lfd-policy",
+            &[
+                "--task",
+                "obstacle",
+                "--combination",
+                "im+cs",
+                "--model",
+                &model,
+            ],
+        )
+        .await;
+    let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
+    let commands = bus.subscribe(&bus.key(topics::ROBOT_COMMAND, &[])).await;
+    let driver_health = bus.subscribe(&bus.key(topics::HEALTH, &["robot"])).await;
+    let policy_health = bus.subscribe(&bus.key(topics::HEALTH, &["policy"])).await;
+    let mut driver =
+        ChildProcess::spawn("minimal_driver", &python(), &[path.display().to_string()]);
+    assert!(
+        bus.wait_alive("robot", Duration::from_secs(30)).await,
+        "{}",
+        driver.log()
+    );
+    tokio::time::sleep(Duration::from_secs(4)).await;
+    assert!(driver.is_running(), "the example exited:\n{}", driver.log());
+    let states: Vec<RobotState> = decode_all(&states);
+    let commands: Vec<lfd_msg::robot::RobotCommand> = decode_all(&commands);
+    assert!(
+        states.len() > 100,
+        "{} states in 4 s at 50 Hz",
+        states.len()
+    );
+    assert!(
+        commands
+            .iter()
+            .any(|c| c.mode == lfd_msg::robot::ControlMode::JointVelocity),
+        "lfd-policy sent no joint-velocity command ({} commands)",
+        commands.len()
+    );
+    let home = robot_sim::panda::Q_HOME_RAD;
+    let last = states.last().expect("states").q_rad;
+    let moved = home
+        .iter()
+        .zip(last.iter())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        moved > 0.01,
+        "the arm moved by {moved} rad: the commands were not applied"
+    );
+    let d: Vec<Health> = decode_all(&driver_health);
+    let d = d.last().expect("the example's health");
+    assert_eq!(d.rejected, 0, "{:?}", d.recent_rejections);
+    assert_eq!(d.counters.get("matched/robot/state"), Some(&1.0), "{d:?}");
+    let p: Vec<Health> = decode_all(&policy_health);
+    let p = p.last().expect("the policy's health");
+    assert!(p.received > 100, "{p:?}");
+    assert_eq!(
+        p.rejected, 0,
+        "lfd-policy rejected: {:?}",
+        p.recent_rejections
+    );
+}
