@@ -10,6 +10,11 @@
 //! run` fails. Stopping (at the end, on Ctrl-C or SIGTERM, on an error) sends SIGTERM to each
 //! child's process group, waits, then SIGKILLs what is left; a guard kills every child when
 //! this process unwinds.
+//!
+//! `--robot external` starts everything but the simulator and waits for a driver speaking the
+//! topic contract (`deploy/CONTRACT.md`, section 14) before the episodes; `--cameras external`
+//! (peg-in-hole) has lfd-vision take external frames (or `--camera-source` devices) and the
+//! simulator render none. Flags that need the simulator are refused before anything starts.
 
 use anyhow::{Context, Result, anyhow, bail};
 use lfd_bus::BusArgs;
