@@ -779,3 +779,212 @@ async fn the_contract_s_minimal_robot_driver_runs_against_lfd_policy() {
         p.recent_rejections
     );
 }
+
+/// A `RobotCommand` as raw CBOR (so that invalid ones can be sent too).
+fn raw_command(tick: u64, mode: &str, values: &[f64]) -> Vec<u8> {
+    use serde_cbor::Value;
+    let text = |s: &str| Value::Text(s.to_owned());
+    let header = Value::Map(
+        [
+            (text("schema"), Value::Integer(1)),
+            (text("source"), text("test")),
+            (text("seq"), Value::Integer(0)),
+            (text("stamp_ns"), Value::Integer(1)),
+            (text("clock"), text("wall")),
+        ]
+        .into_iter()
+        .collect(),
+    );
+    let msg = Value::Map(
+        [
+            (text("header"), header),
+            (text("tick"), Value::Integer(i128::from(tick))),
+            (text("mode"), text(mode)),
+            (
+                text("values"),
+                Value::Array(values.iter().map(|v| Value::Float(*v)).collect()),
+            ),
+        ]
+        .into_iter()
+        .collect(),
+    );
+    serde_cbor::to_vec(&msg).expect("CBOR")
+}
+
+/// The Python driver in lockstep rejects what section 9 says (counted, with the reason on its
+/// health), keeps waiting, applies the valid command of the awaited tick, refuses a push and a
+/// seed without a start posture with an error reply, and ends an episode on `end`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract_says() {
+    let bus = TestBus::open("driver_rejects").await;
+    let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
+    let episodes = bus.subscribe(&bus.key(topics::SIM_EPISODE, &[])).await;
+    let health = bus.subscribe(&bus.key(topics::HEALTH, &["arm"])).await;
+    let _driver = ChildProcess::spawn(
+        "kinematic_robot",
+        &python(),
+        &[
+            driver_path(),
+            "--connect".into(),
+            bus.endpoint.clone(),
+            "--key-prefix".into(),
+            bus.prefix.clone(),
+            "--name".into(),
+            "arm".into(),
+            "--lockstep".into(),
+            "--health-period-ms".into(),
+            "100".into(),
+            "--lockstep-timeout-ms".into(),
+            "60000".into(),
+        ],
+    );
+    assert!(bus.wait_running("arm", Duration::from_secs(30)).await);
+    let control = bus.key(topics::SIM_EPISODE_CONTROL, &[]);
+    let command_key = bus.key(topics::ROBOT_COMMAND, &[]);
+    let commands = bus
+        .matched_publisher(&command_key, Duration::from_secs(30))
+        .await;
+    // Idle: commands are rejected.
+    commands
+        .put(raw_command(0, "hold", &[]))
+        .await
+        .expect("put");
+    // Requests it cannot serve.
+    let mut push =
+        lfd_msg::sim::EpisodeRequest::new(bus.header(), lfd_msg::sim::EpisodeAction::Push);
+    push.force_newtons = Some([1.0, 0.0, 0.0]);
+    push.duration_secs = Some(0.5);
+    let err = bus
+        .query::<lfd_msg::sim::EpisodeReply>(&control, lfd_msg::encode(&push).expect("encode"))
+        .await
+        .expect_err("a push is refused");
+    assert!(err.contains("rejected push"), "{err}");
+    let err = bus
+        .query::<lfd_msg::sim::EpisodeReply>(
+            &control,
+            lfd_msg::encode(&bus.reset(99)).expect("encode"),
+        )
+        .await
+        .expect_err("seed 99 has no start posture");
+    assert!(err.contains("seed 99 has no start posture"), "{err}");
+    // A reset: started, the reply, then tick 0 at seed 2's posture.
+    let reply = bus
+        .query::<lfd_msg::sim::EpisodeReply>(
+            &control,
+            lfd_msg::encode(&bus.reset(2)).expect("encode"),
+        )
+        .await
+        .expect("a reset");
+    assert_eq!(
+        (reply.status.episode, reply.status.phase),
+        (1, EpisodePhase::Started)
+    );
+    let s0: RobotState = lfd_tests::next_msg(&states, Duration::from_secs(10))
+        .await
+        .expect("tick 0");
+    assert_eq!(s0.tick, 0);
+    assert_eq!(s0.q_rad.to_vec(), contract_postures()[1].1);
+    // Invalid commands: each rejected, none applied.
+    let bad: [(Vec<u8>, &str); 6] = [
+        (
+            raw_command(5, "hold", &[]),
+            "command for tick 5 while waiting for tick 0",
+        ),
+        (
+            raw_command(0, "joint_velocity", &[0.1; 3]),
+            "takes 7 values",
+        ),
+        (
+            raw_command(
+                0,
+                "joint_velocity",
+                &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
+            "not a finite number",
+        ),
+        (
+            raw_command(0, "joint_velocity", &[5.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            "beyond 2 x the limit",
+        ),
+        (
+            raw_command(0, "cartesian_force", &[0.0; 3]),
+            "not used in the obstacle scene",
+        ),
+        (vec![0xff, 0x00], "cannot decode RobotCommand"),
+    ];
+    for (payload, _) in &bad {
+        commands.put(payload.clone()).await.expect("put");
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        decode_all::<RobotState>(&states).is_empty(),
+        "a state followed an invalid command"
+    );
+    // The valid one for tick 0: tick 1 follows, moved.
+    commands
+        .put(raw_command(
+            0,
+            "joint_velocity",
+            &[0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        ))
+        .await
+        .expect("put");
+    let s1: RobotState = lfd_tests::next_msg(&states, Duration::from_secs(10))
+        .await
+        .expect("tick 1");
+    assert_eq!(
+        (s1.tick, s1.mode),
+        (1, lfd_msg::robot::ControlMode::JointVelocity)
+    );
+    assert!(
+        s1.q_rad[0] > s0.q_rad[0],
+        "joint 1 did not move: {:?}",
+        s1.q_rad
+    );
+    assert!(
+        s1.command_clamped,
+        "0.5 rad/s from rest in 20 ms is above the acceleration limit"
+    );
+    // End: aborted, and idle.
+    let mut end = lfd_msg::sim::EpisodeRequest::new(bus.header(), lfd_msg::sim::EpisodeAction::End);
+    end.seed = None;
+    let reply = bus
+        .query::<lfd_msg::sim::EpisodeReply>(&control, lfd_msg::encode(&end).expect("encode"))
+        .await
+        .expect("an end");
+    assert_eq!(reply.status.outcome, Some(OutcomeClass::Aborted));
+    let ended: Vec<EpisodeStatus> = decode_all(&episodes);
+    assert!(
+        ended
+            .iter()
+            .any(|s| s.phase == EpisodePhase::Ended && s.reason == "ended on request"),
+        "{ended:?}"
+    );
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let h: Vec<Health> = decode_all(&health);
+    let h = h.last().expect("health");
+    // 1 idle command + 2 refused requests + 6 invalid commands.
+    assert_eq!(h.rejected, 9, "{:?}", h.recent_rejections);
+    assert_eq!(
+        h.rejected_by_key.get(&command_key),
+        Some(&7),
+        "{:?}",
+        h.rejected_by_key
+    );
+    let reasons: Vec<&str> = h
+        .recent_rejections
+        .iter()
+        .map(|r| r.reason.as_str())
+        .collect();
+    assert!(
+        reasons.iter().any(|r| r.contains("no episode is running")),
+        "{reasons:?}"
+    );
+    for (_, why) in &bad {
+        assert!(
+            reasons.iter().any(|r| r.contains(why)),
+            "no rejection `{why}` in {reasons:?}"
+        );
+    }
+    assert_eq!(h.counters["commands_applied"], 1.0, "{h:?}");
+}
