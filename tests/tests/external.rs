@@ -988,3 +988,29 @@ async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract
     }
     assert_eq!(h.counters["commands_applied"], 1.0, "{h:?}");
 }
+
+/// `--camera-source` reaches lfd-vision's `--source`: a folder that does not exist makes
+/// lfd-vision fail at its start, and `lfd run` reports it by name with its log.
+#[test]
+fn camera_sources_are_passed_to_lfd_vision() {
+    let missing = temp_dir("camera_source").join("no-such-folder");
+    let source = format!("cam1=images:{}", missing.display());
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "peg-in-hole",
+            "--policy",
+            "expert",
+            "--cameras",
+            "external",
+            "--camera-source",
+            &source,
+            "--key-prefix",
+            &unique_prefix("camera_source"),
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(status.is_some_and(|s| !s.success()), "{status:?}\n{out}");
+    assert!(out.contains("vision (pid"), "{out}");
+    assert!(out.contains(&missing.display().to_string()), "{out}");
+}
