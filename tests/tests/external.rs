@@ -1014,3 +1014,69 @@ fn camera_sources_are_passed_to_lfd_vision() {
     assert!(out.contains("vision (pid"), "{out}");
     assert!(out.contains(&missing.display().to_string()), "{out}");
 }
+
+/// A driver that dies during an episode ends `lfd run` at once, naming it (not at the
+/// episode's wall-time limit).
+#[test]
+fn a_driver_that_dies_mid_episode_is_reported_by_name() {
+    let cache = obstacle_cache().display().to_string();
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix("external_dies");
+    let args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--robot",
+        "external",
+        "--cache",
+        &cache,
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(
+            &mut lfd,
+            "waiting for the external robot driver",
+            Duration::from_secs(60)
+        ),
+        "{}",
+        lfd.log()
+    );
+    let mut driver = ChildProcess::spawn(
+        "kinematic_robot",
+        &python(),
+        &[
+            driver_path(),
+            "--connect".into(),
+            endpoint.clone(),
+            "--key-prefix".into(),
+            prefix.clone(),
+            "--realtime".into(),
+            "--time-limit-secs".into(),
+            "120".into(),
+        ],
+    );
+    assert!(
+        wait_output(&mut lfd, "`sim`: connected", Duration::from_secs(60)),
+        "{}",
+        lfd.log()
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    driver.kill();
+    let killed = Instant::now();
+    let status = lfd.wait_timeout(Duration::from_secs(30));
+    let out = lfd.log();
+    assert!(status.is_some_and(|s| !s.success()), "{status:?}\n{out}");
+    assert!(killed.elapsed() < Duration::from_secs(10), "{out}");
+    assert!(
+        out.contains(&format!(
+            "the external device `sim` lost its liveliness ({prefix}/alive/sim)"
+        )),
+        "{out}"
+    );
+}

@@ -616,6 +616,8 @@ pub(crate) struct Supervisor {
     last_status: Instant,
     pub(crate) episode_label: String,
     smoke: Smoke,
+    /// External devices (not children) whose liveliness loss ends the run (`--robot external`).
+    pub(crate) watched: Vec<String>,
 }
 
 #[derive(Default)]
@@ -702,6 +704,13 @@ impl Supervisor {
                     return Err(Stop::ChildDied(report));
                 }
             }
+        }
+        if let Some(name) = lost.iter().find(|n| self.watched.contains(n)) {
+            return Err(Stop::Error(anyhow!(
+                "the external device `{name}` lost its liveliness ({}/alive/{name}): it stopped, \
+                 or its link dropped (after the zenoh lease, 1 s with the contract's settings)",
+                self.prefix
+            )));
         }
         for name in lost {
             if let Some(r) = self.children.0.iter_mut().find(|r| r.name == name) {
@@ -1176,6 +1185,7 @@ impl Supervisor {
             last_status: Instant::now(),
             episode_label: "starting".into(),
             smoke: Smoke::default(),
+            watched: Vec::new(),
         })
     }
 
@@ -1512,6 +1522,9 @@ async fn supervise(
     let external_cameras = args.cameras == CameraSource::External;
     if external_robot || external_cameras {
         wait_external(sup, args).await?;
+    }
+    if external_robot {
+        sup.watched.push(args.robot_name.clone());
     }
     // The external devices' edges were checked by `wait_external`.
     let edges: Vec<_> = required_edges(args.task, control)
