@@ -1080,3 +1080,107 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
         "{out}"
     );
 }
+
+/// The same Python client against `lfd run obstacle --robot external` with the learned policy
+/// and the Python driver in real time: the driver's states and episode messages and the policy
+/// server's commands and outputs all have exactly the contract's fields.
+#[test]
+fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_fields() {
+    let cache = obstacle_cache().display().to_string();
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix("interop_external");
+    let args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--robot",
+        "external",
+        "--cache",
+        &cache,
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+        "--episodes",
+        "2",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(
+            &mut lfd,
+            "waiting for the external robot driver",
+            Duration::from_secs(60)
+        ),
+        "{}",
+        lfd.log()
+    );
+    let client = Command::new(python())
+        .arg(repo().join("tests/python/contract_topics.py"))
+        .args([
+            "--connect",
+            &endpoint,
+            "--key-prefix",
+            &prefix,
+            "--timeout-secs",
+            "90",
+        ])
+        .args([
+            "--require",
+            "RobotState,RobotCommand,PolicyOutput,EpisodeStatus,Health,EpisodeReply",
+        ])
+        .args(["--alive", "sim,policy", "--min-count", "4"])
+        .arg("--contract")
+        .arg(repo().join("deploy/CONTRACT.md"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("the Python client");
+    std::thread::sleep(Duration::from_secs(2));
+    let mut driver = ChildProcess::spawn(
+        "kinematic_robot",
+        &python(),
+        &[
+            driver_path(),
+            "--connect".into(),
+            endpoint.clone(),
+            "--key-prefix".into(),
+            prefix.clone(),
+            "--realtime".into(),
+            "--time-limit-secs".into(),
+            "2".into(),
+        ],
+    );
+    let out = client
+        .wait_with_output()
+        .expect("the Python client's output");
+    let status = lfd.wait_timeout(Duration::from_secs(60));
+    driver.signal("TERM");
+    let _ = driver.wait_timeout(Duration::from_secs(10));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "the Python client failed:\n{text}\n---- lfd run ----\n{}",
+        lfd.log()
+    );
+    for t in [
+        "RobotState",
+        "RobotCommand",
+        "PolicyOutput",
+        "EpisodeStatus",
+        "EpisodeReply",
+        "Health",
+    ] {
+        assert!(text.contains(&format!("ok {t}")), "no `ok {t}` in:\n{text}");
+    }
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{}",
+        lfd.log()
+    );
+}
