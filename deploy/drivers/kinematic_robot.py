@@ -348,6 +348,7 @@ class Driver:
         self.ep = {"seed": seed if seed is not None else 0,
                    "limit": float(limit) if limit is not None else self.args.time_limit_secs, "ticks": 0}
         self.q, self.dq, self.mode, self.tick = q, [0.0] * 7, "hold", 0
+        self.prev_q, self.target = list(q), [0.0] * 7  # at rest: no velocity across the reset
         self.flags = dict.fromkeys(self.flags, False)
         self.last_cmd = time.monotonic()
         self.running = True
