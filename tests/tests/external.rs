@@ -1184,3 +1184,33 @@ fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_f
         lfd.log()
     );
 }
+
+/// Without camera drivers, `lfd run --cameras external` fails at its timeout naming the
+/// cameras lfd-vision has no frame of.
+#[test]
+fn lfd_run_without_the_cameras_names_the_missing_cameras() {
+    let (status, out) = run_lfd(
+        &[
+            "run",
+            "peg-in-hole",
+            "--policy",
+            "expert",
+            "--cameras",
+            "external",
+            "--key-prefix",
+            &unique_prefix("external_no_cameras"),
+            "--external-timeout-secs",
+            "6",
+        ],
+        Duration::from_secs(120),
+    );
+    assert!(status.is_some_and(|s| !s.success()), "{status:?}\n{out}");
+    for text in [
+        "waiting for external frames on",
+        "a frame of cam1 tracked by lfd-vision",
+        "a frame of cam2 tracked by lfd-vision",
+        "did not connect within 6s",
+    ] {
+        assert!(out.contains(text), "no `{text}` in:\n{out}");
+    }
+}
