@@ -454,11 +454,7 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
         }
     }
     let supervising = dep.supervisor == host_name;
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let runtime = crate::runtime()?;
     runtime.block_on(async move {
         let who = format!("lfd run [{host_name}]");
         let router = match &host.router {
@@ -478,18 +474,7 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
         if local.is_empty() && !supervising {
             let router = router.expect("a host with nothing to run is rejected by the checks");
             println!("{who}: this host runs the router only; stop it with Ctrl-C");
-            let (tx, rx) = tokio::sync::oneshot::channel();
-            let signals = tokio::spawn(async move {
-                let sig = crate::router::stop_signal().await;
-                let _ = tx.send(());
-                sig
-            });
-            router.watch(&who, rx).await?;
-            let sig = signals
-                .await
-                .map_err(|e| anyhow!("the signal task: {e}"))??;
-            println!("{who}: {sig}: stopping the router");
-            router.close().await;
+            router.serve(&who).await?;
             return Ok(ExitCode::SUCCESS);
         }
         let network = network(&dep, &host, &args, supervising, &remote)?;

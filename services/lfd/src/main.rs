@@ -125,6 +125,16 @@ fn main() -> ExitCode {
     }
 }
 
+/// The async runtime of every command that talks to the bus (two worker threads).
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
+    use anyhow::Context;
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("starting the async runtime")
+}
+
 fn exit_code(result: Result<ExitCode>) -> ExitCode {
     result.unwrap_or_else(|e| {
         eprintln!("lfd: error: {e:#}");

@@ -145,13 +145,7 @@ pub struct TrainArgs {
     pub sup: SuperviseArgs,
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
+use crate::runtime;
 
 fn create_dir(dir: &Path) -> Result<(), Stop> {
     std::fs::create_dir_all(dir)

@@ -9,7 +9,7 @@
 //! with `--key-prefix`), with the QoS the registry gives the key's topic, spaced as the
 //! recorder received them (publish times) divided by `--rate`.
 
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
 use lfd_bus::{BusArgs, Mode};
 use lfd_recorder::live::{LiveOptions, LiveRecorder};
 use lfd_recorder::reader::{Ending, RecordingReader, scan};
@@ -78,13 +78,7 @@ pub struct ReplayArgs {
     connect: Vec<String>,
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
-}
+use crate::runtime;
 
 async fn stop_signal() {
     #[cfg(unix)]
@@ -331,14 +325,7 @@ async fn publish(
 ) -> Result<(BTreeMap<u16, Target>, Ending)> {
     let mut targets: BTreeMap<u16, Target> = BTreeMap::new();
     for (id, (key, qos)) in plan {
-        let (cc, priority, express) = lfd_service::qos_settings(*qos);
-        let publisher = session
-            .declare_publisher(key.clone())
-            .congestion_control(cc)
-            .priority(priority)
-            .express(express)
-            .await
-            .map_err(|e| anyhow!("declaring a publisher on {key}: {e}"))?;
+        let publisher = lfd_service::declare_publisher(session, key.clone(), *qos).await?;
         targets.insert(
             *id,
             Target {

@@ -131,6 +131,23 @@ impl Router {
         }
     }
 
+    /// Prints the services as they come and go until Ctrl-C or SIGTERM, then closes.
+    pub async fn serve(self, who: &str) -> Result<()> {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        let signals = tokio::spawn(async move {
+            let sig = stop_signal().await;
+            let _ = tx.send(());
+            sig
+        });
+        self.watch(who, rx).await?;
+        let sig = signals
+            .await
+            .map_err(|e| anyhow!("the signal task: {e}"))??;
+        println!("{who}: {sig}: stopping the router");
+        self.close().await;
+        Ok(())
+    }
+
     /// Closes the session.
     pub async fn close(self) {
         let _ = self.session.close().await;
@@ -138,7 +155,7 @@ impl Router {
 }
 
 /// Ctrl-C or SIGTERM.
-pub async fn stop_signal() -> Result<&'static str> {
+async fn stop_signal() -> Result<&'static str> {
     use tokio::signal::unix::{SignalKind, signal};
     let mut int = signal(SignalKind::interrupt()).context("installing the SIGINT handler")?;
     let mut term = signal(SignalKind::terminate()).context("installing the SIGTERM handler")?;
@@ -150,26 +167,12 @@ pub async fn stop_signal() -> Result<&'static str> {
 
 /// Runs `lfd router` until Ctrl-C or SIGTERM.
 pub fn run(args: RouterArgs) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let runtime = crate::runtime()?;
     runtime.block_on(async {
-        let router = Router::open(&args, "lfd router").await?;
-        let (tx, rx) = tokio::sync::oneshot::channel();
-        let signals = tokio::spawn(async move {
-            let sig = stop_signal().await;
-            let _ = tx.send(());
-            sig
-        });
-        router.watch("lfd router", rx).await?;
-        let sig = signals
+        Router::open(&args, "lfd router")
+            .await?
+            .serve("lfd router")
             .await
-            .map_err(|e| anyhow!("the signal task: {e}"))??;
-        println!("lfd router: {sig}: stopping");
-        router.close().await;
-        Ok(())
     })
 }
 

@@ -1596,11 +1596,7 @@ pub fn run(args: RunArgs) -> Result<std::process::ExitCode> {
             bail!("--camera-hz {hz}: give a positive rate that divides 50 Hz (e.g. 25 or 10)");
         }
     }
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let runtime = crate::runtime()?;
     runtime.block_on(run_async(args, controller))
 }
 

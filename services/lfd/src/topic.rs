@@ -4,7 +4,7 @@
 //! against the patterns (under `--key-prefix`, else by its last segments) to pick the message
 //! type.
 
-use anyhow::{Context, Result, anyhow};
+use anyhow::{Result, anyhow};
 use lfd_bus::BusArgs;
 use lfd_msg::camera::Frame;
 use lfd_msg::health::Health;
@@ -60,11 +60,7 @@ pub enum TopicCommand {
 
 /// Runs `lfd topic`.
 pub fn run(cmd: TopicCommand) -> Result<()> {
-    let runtime = tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")?;
+    let runtime = crate::runtime()?;
     runtime.block_on(async move {
         match cmd {
             TopicCommand::List { listen_secs, bus } => list(&bus, listen_secs).await,

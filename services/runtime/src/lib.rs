@@ -511,6 +511,23 @@ pub fn qos_settings(qos: Qos) -> (CongestionControl, Priority, bool) {
     }
 }
 
+/// A raw publisher on `key` with the settings of `qos` ([`qos_settings`]): what the typed
+/// publishers declare, and what replay tools publish recorded bytes with.
+pub async fn declare_publisher(
+    session: &zenoh::Session,
+    key: String,
+    qos: Qos,
+) -> Result<zenoh::pubsub::Publisher<'static>> {
+    let (cc, priority, express) = qos_settings(qos);
+    session
+        .declare_publisher(key.clone())
+        .congestion_control(cc)
+        .priority(priority)
+        .express(express)
+        .await
+        .map_err(|e| anyhow!("declaring a publisher on {key}: {e}"))
+}
+
 /// A typed publisher: validates, encodes, counts; numbers its headers.
 #[derive(Debug)]
 pub struct Publisher<T> {
@@ -537,14 +554,7 @@ impl<T: Message> Publisher<T> {
         names: &[&str],
     ) -> Result<Self> {
         let key = topic.key(prefix, names)?;
-        let (cc, priority, express) = qos_settings(topic.qos);
-        let publisher = session
-            .declare_publisher(key.clone())
-            .congestion_control(cc)
-            .priority(priority)
-            .express(express)
-            .await
-            .map_err(|e| anyhow!("declaring a publisher on {key}: {e}"))?;
+        let publisher = declare_publisher(session, key.clone(), topic.qos).await?;
         let inner = Arc::new(PublisherInner {
             publisher,
             key,

@@ -429,11 +429,7 @@ fn prepare(args: &EvalArgs) -> Result<tokio::runtime::Runtime> {
     }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating the output directory {}", args.out.display()))?;
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("starting the async runtime")
+    crate::runtime()
 }
 
 /// The experiments of `lfd eval all`, in order.
