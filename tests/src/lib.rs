@@ -15,6 +15,7 @@
 //! The binaries are built by `cargo build --release --workspace --bins` (the README's test
 //! command does it before `cargo test`).
 
+pub mod bad_input;
 pub mod netns;
 
 use lfd_bus::BusArgs;
@@ -25,6 +26,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::sync::atomic::{AtomicU16, Ordering};
 use std::time::{Duration, Instant};
+
+/// A raw subscriber with a queue (what [`TestBus::subscribe`] returns).
+pub type Fifo =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
 /// The default bound of every wait in the tests.
 pub const TIMEOUT: Duration = Duration::from_secs(60);

@@ -44,7 +44,7 @@ fn lfd_run_obstacle_one_episode_succeeds_and_exits_0() {
 }
 
 #[test]
-fn a_killed_child_is_reported_and_the_rest_stopped() {
+fn with_restarts_0_a_killed_child_is_reported_and_the_rest_stopped() {
     let prefix = unique_prefix("run_killed");
     let args: Vec<String> = [
         "run",
@@ -52,6 +52,8 @@ fn a_killed_child_is_reported_and_the_rest_stopped() {
         "--policy",
         "expert",
         "--episodes",
+        "0",
+        "--restarts",
         "0",
         "--key-prefix",
         &prefix,

@@ -22,7 +22,9 @@ use lfd_msg::topics;
 use lfd_msg::vision::{CameraPixels, PixelState, PixelStatus};
 use lfd_msg::{ClockKind, Header};
 use lfd_tasks::{CalibrationModel, Recipe, Task, TaskModel};
+use lfd_tests::bad_input::{Cases, at, flood, flood_poked, print_rows};
 use lfd_tests::{ChildProcess, TIMEOUT, TestBus, decode_all, next_msg};
+use serde_cbor::Value;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
@@ -261,12 +263,13 @@ async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
     );
 }
 
-/// A robot state of tick `tick` at `stamp_ns` with joint positions `q` (the rest at rest).
-fn state(tick: u64, stamp_ns: u64, q: &[f64]) -> RobotState {
+/// A robot state number `seq` (its header's) of tick `tick` at `stamp_ns` with joint positions
+/// `q` (the rest at rest).
+fn state(seq: u64, tick: u64, stamp_ns: u64, q: &[f64]) -> RobotState {
     let mut q_rad = [0.0; 7];
     q_rad.copy_from_slice(&q[..7]);
     RobotState::at_rest(
-        Header::new("test-robot", tick, stamp_ns, ClockKind::Sim),
+        Header::new("test-robot", seq, stamp_ns, ClockKind::Sim),
         tick,
         ControlMode::Hold,
         q_rad,
@@ -282,6 +285,8 @@ struct FakeRobot {
     commands: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     _policy: ChildProcess,
     tick: u64,
+    /// The header seq of the next state (+1 per state put, whatever the tick).
+    seq: u64,
 }
 
 impl FakeRobot {
@@ -302,6 +307,7 @@ impl FakeRobot {
             commands,
             _policy: policy,
             tick: 0,
+            seq: 0,
         }
     }
 
@@ -311,8 +317,9 @@ impl FakeRobot {
 
     /// Puts the next state and returns the policy's output and command for it.
     async fn step(&mut self, q: &[f64]) -> (PolicyOutput, RobotCommand) {
-        let s = state(self.tick, self.stamp(), q);
+        let s = state(self.seq, self.tick, self.stamp(), q);
         self.tick += 1;
+        self.seq += 1;
         self.states
             .put(lfd_msg::encode(&s).expect("encode"))
             .await
@@ -340,11 +347,13 @@ impl FakeRobot {
     }
 }
 
+/// A model update of `version` (its header numbered by a counter: the publisher's seq).
 fn update(model: &str, version: u64, file: Vec<u8>) -> Vec<u8> {
+    static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
     lfd_msg::encode(&ModelUpdate {
         header: Header::new(
             "test-learner",
-            version,
+            SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
             lfd_msg::wall_clock_ns(),
             ClockKind::Wall,
         ),
@@ -432,8 +441,8 @@ async fn model_updates_are_taken_when_newer_and_corrupt_ones_rejected() {
     models.put(update("obstacle", 2, bytes)).await.expect("put");
     let out = step_until_version(&mut robot, &q, 2).await;
     assert!(out.safe_reason.is_none());
-    // A stale robot state (stamped before the last answered one): hold.
-    robot.tick -= 2;
+    // A stale robot state (a new seq, but stamped like the last answered one): hold.
+    robot.tick -= 1;
     let (out, cmd) = robot.step(&q).await;
     assert_eq!(cmd.mode, ControlMode::Hold);
     assert!(
@@ -675,4 +684,156 @@ async fn peg_between_camera_frames_holds_the_last_pixel_state_up_to_its_maximum_
             }
         }
     }
+}
+
+/// Bad input on every topic lfd-policy subscribes to in obstacle (`robot/state`, `sim/episode`,
+/// `learner/model/obstacle`): each is rejected once with its reason (see `bad_input.rs` for the
+/// classes); every valid state is answered with a finite command within the mode's limit, also
+/// an absurd but finite one; nothing non-finite is ever published.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_on_every_topic_is_rejected_and_every_command_published_is_finite() {
+    let t = trained(Task::Obstacle);
+    let robot = FakeRobot::start(
+        "policy_bad_input",
+        &["--task", "obstacle", "--model", path_str(&t.model_path)],
+    )
+    .await;
+    let bus = &robot.bus;
+    let mut q = [0.0; 7];
+    q.copy_from_slice(&t.first_x[..7]);
+    let base = RobotState::at_rest(
+        Header::new("flood", 1, 1_000_000_000, ClockKind::Sim),
+        0,
+        ControlMode::Hold,
+        q,
+        [0.5, 0.0, 0.4],
+    );
+    let mut s = Cases::new(&base);
+    s.generic(Some("q_rad/0"), Some("q_rad"));
+    s.edited(
+        "a quaternion of norm 2",
+        |v| *at(v, "ee_quat_wxyz/0") = Value::Float(2.0),
+        &["not a unit quaternion"],
+    )
+    .edited(
+        "a tick as a float",
+        |v| *at(v, "tick") = Value::Float(1.5),
+        &["cannot decode"],
+    )
+    .edited(
+        "an unknown mode",
+        |v| *at(v, "mode") = Value::Text("fly".into()),
+        &["cannot decode"],
+    );
+    let cases = s.build();
+    let mut answered: u64 = cases.iter().map(|c| c.prelude.len() as u64).sum();
+    let mut rows = flood(bus, "policy", "robot/state", &cases).await;
+
+    // The policy reads `sim/episode` when a state comes: each case is followed by a valid
+    // state of another source, stamped after every state before.
+    let pokes = bus
+        .matched_publisher(&bus.key(topics::ROBOT_STATE, &[]), TIMEOUT)
+        .await;
+    let poke_seq = std::cell::Cell::new(0u64);
+    let poke = || {
+        let n = poke_seq.get();
+        poke_seq.set(n + 1);
+        let mut st = base.clone();
+        st.header = Header::new(
+            "poker",
+            n,
+            2_000_000_000_000 + n * 20_000_000,
+            ClockKind::Sim,
+        );
+        st.tick = n;
+        let bytes = lfd_msg::encode(&st).expect("encode");
+        let pokes = &pokes;
+        async move { pokes.put(bytes).await.expect("put") }
+    };
+    let status = EpisodeStatus {
+        header: Header::new("flood", 1, 1_000, ClockKind::Sim),
+        episode: 1,
+        seed: 1,
+        scene: "obstacle".into(),
+        phase: EpisodePhase::Started,
+        ticks: 0,
+        time_secs: 0.0,
+        outcome: None,
+        reason: String::new(),
+        metrics: Default::default(),
+    };
+    let mut e = Cases::new(&status);
+    e.generic(Some("time_secs"), None);
+    e.edited(
+        "started with an outcome",
+        |v| *at(v, "outcome") = Value::Text("success".into()),
+        &["outcome"],
+    );
+    let cases = e.build();
+    rows.extend(flood_poked(bus, "policy", "sim/episode", &cases, poke).await);
+    answered += poke_seq.get();
+
+    let file = t.model.to_bytes().expect("model bytes");
+    let update = ModelUpdate {
+        header: Header::new("flood", 1, 1_000, ClockKind::Wall),
+        model: "obstacle".into(),
+        version: 1,
+        file: file.clone(),
+        summary: "flood".into(),
+    };
+    let mut m = Cases::new(&update);
+    m.generic(None, None);
+    m.edited(
+        "a model file of random bytes",
+        |v| {
+            *at(v, "version") = Value::Integer(9);
+            *at(v, "file") = Value::Bytes((0..4096u32).map(|i| (i * 7919 % 251) as u8).collect());
+        },
+        &["the old model stays"],
+    )
+    .edited(
+        "a model file cut in half",
+        |v| {
+            *at(v, "version") = Value::Integer(10);
+            *at(v, "file") = Value::Bytes(file[..file.len() / 2].to_vec());
+        },
+        &["the old model stays"],
+    );
+    rows.extend(flood(bus, "policy", "learner/model/obstacle", &m.build()).await);
+    print_rows(&rows);
+
+    // An absurd but finite state: answered, with a finite command within the limits.
+    let mut absurd = base.clone();
+    absurd.header = Header::new("absurd", 0, 3_000_000_000_000, ClockKind::Sim);
+    absurd.q_rad = [1e300; 7];
+    absurd.dq_rad_per_sec = [-1e300; 7];
+    pokes
+        .put(lfd_msg::encode(&absurd).expect("encode"))
+        .await
+        .expect("put");
+    answered += 1;
+
+    // Every valid state was answered once, every command is finite and within the limit.
+    let deadline = Instant::now() + TIMEOUT;
+    let mut commands: Vec<RobotCommand> = Vec::new();
+    while (commands.len() as u64) < answered && Instant::now() < deadline {
+        commands.extend(decode_all::<RobotCommand>(&robot.commands));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    assert_eq!(
+        commands.len() as u64,
+        answered,
+        "one command per valid state"
+    );
+    let lfd_msg::robot::CommandLimit::PerValue(limits) = ControlMode::JointVelocity.limit() else {
+        unreachable!("joint velocities are limited per joint")
+    };
+    for c in &commands {
+        assert!(c.values.iter().all(|v| v.is_finite()), "{c:?}");
+        for (v, l) in c.values.iter().zip(limits) {
+            assert!(v.abs() <= l * (1.0 + 1e-9), "beyond the limit {l}: {c:?}");
+        }
+    }
+    let last = commands.last().expect("the absurd state's answer");
+    assert_eq!(last.header.stamp_ns, absurd.header.stamp_ns);
 }

@@ -522,6 +522,9 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
                     names.join(", "),
                     dep.supervisor
                 ));
+                // This host restarts its own services; the supervising host sees them out of
+                // sight for less than its grace.
+                sup.max_restarts = args.restarts;
                 match sup.pump_until(None, "Ctrl-C", |_| false).await {
                     Err(Stop::Interrupted(sig)) => {
                         sup.line(&format!("{who}: {sig}: stopping this host's services"));

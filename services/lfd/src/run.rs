@@ -201,6 +201,13 @@ pub struct RunArgs {
     /// devices (seconds; what is still missing is printed every 5 s).
     #[arg(long, default_value_t = 300, value_name = "SECS")]
     pub external_timeout_secs: u64,
+    /// How many times each service started here is restarted when it dies or freezes (loses
+    /// its liveliness) during the episodes; 0: a dead service ends the run. The episode goes on
+    /// after a controller or lfd-vision restart (the simulator holds the arm meanwhile); a
+    /// restarted simulator cannot resume its episode, which ends as `aborted`, and the next
+    /// one starts.
+    #[arg(long, default_value_t = 3, value_name = "N")]
+    pub restarts: u32,
     #[command(flatten)]
     pub sup: SuperviseArgs,
 }
@@ -492,6 +499,8 @@ pub fn check_devices(args: &RunArgs, controller: &Controller) -> Result<()> {
 #[derive(Debug)]
 struct Running {
     name: &'static str,
+    /// What it was started with (to restart it).
+    spec: Spec,
     child: Child,
     log: PathBuf,
     /// An exit with success is the normal end (the smoke simulator after its frames).
@@ -648,6 +657,16 @@ pub(crate) struct Supervisor {
     smoke: Smoke,
     /// External devices (not children) whose liveliness loss ends the run (`--robot external`).
     pub(crate) external_devices: Vec<String>,
+    /// How many restarts each child may have (0 during the learning stages: a dead child ends
+    /// the stage), and how many each had.
+    pub(crate) max_restarts: u32,
+    restarts: BTreeMap<&'static str, u32>,
+    /// Children that died and are to be started again.
+    to_restart: Vec<Spec>,
+    /// The (publisher, key) edges the episodes need (checked again after a restart).
+    pub(crate) edges: Vec<(&'static str, &'static str)>,
+    /// The simulator was restarted during the episode being waited for.
+    sim_restarted: bool,
 }
 
 #[derive(Default)]
@@ -699,6 +718,22 @@ impl Supervisor {
         }
         while let Ok(Some(s)) = self.health_sub.try_recv() {
             if let Ok(h) = lfd_msg::decode::<Health>(&s.payload().to_bytes()) {
+                // A simulator whose uptime went back was restarted (on another host: its own
+                // `lfd run --deploy` restarts it): the episode it ran is lost.
+                if h.service == "sim"
+                    && self.remote.iter().any(|r| r == "sim")
+                    && self
+                        .health
+                        .get("sim")
+                        .is_some_and(|old| h.uptime_secs + 0.5 < old.uptime_secs)
+                {
+                    let who = self.who.clone();
+                    self.line(&format!(
+                        "{who}: sim (on another host) was restarted: {}",
+                        "the episode it was running cannot be resumed"
+                    ));
+                    self.sim_restarted = true;
+                }
                 self.health.insert(h.service.clone(), h);
             }
         }
@@ -767,7 +802,8 @@ impl Supervisor {
                         r.log.display(),
                         tail(&r.log, 15)
                     );
-                    return Err(Stop::ChildDied(report));
+                    let spec = r.spec.clone();
+                    self.died(spec, report)?;
                 }
             }
         }
@@ -802,11 +838,116 @@ impl Supervisor {
                     r.log.display(),
                     tail(&r.log, 15)
                 );
-                return Err(Stop::ChildDied(report));
+                if r.exited.is_none() && self.max_restarts > 0 {
+                    // Frozen or cut off: it is replaced, so it must not come back as well.
+                    kill_group(r.child.id(), "KILL");
+                    let _ = r.child.kill();
+                    r.exited = r.child.wait().ok();
+                }
+                let spec = r.spec.clone();
+                self.lost_since.remove(&name);
+                self.died(spec, report)?;
             }
         }
         self.show_status();
         Ok(())
+    }
+
+    /// A child died (`report` says how): queued for a restart while it has restarts left,
+    /// else the run stops with the report.
+    fn died(&mut self, spec: Spec, report: String) -> Result<(), Stop> {
+        let done = self.restarts.get(spec.name).copied().unwrap_or(0);
+        if done >= self.max_restarts {
+            if self.max_restarts > 0 {
+                return Err(Stop::ChildDied(format!(
+                    "{report}\n(restarted {done} time(s) already, --restarts {})",
+                    self.max_restarts
+                )));
+            }
+            return Err(Stop::ChildDied(report));
+        }
+        let who = self.who.clone();
+        self.line(&format!(
+            "{who}: a service died: {report}\n{who}: restarting {} (restart {} of {})",
+            spec.name,
+            done + 1,
+            self.max_restarts
+        ));
+        self.restarts.insert(spec.name, done + 1);
+        self.lost_since.remove(spec.name);
+        if !self.to_restart.iter().any(|s| s.name == spec.name) {
+            self.to_restart.push(spec);
+        }
+        Ok(())
+    }
+
+    /// Starts again the children that died, waits until each is running and the episodes'
+    /// edges are connected again.
+    async fn restart_pending(&mut self) -> Result<(), Stop> {
+        while let Some(spec) = self.to_restart.pop() {
+            let started = Instant::now();
+            self.children.0.retain(|r| r.name != spec.name);
+            // The old process's token must be gone (a frozen one's after the lease) before the
+            // new one starts, or its disappearance would be taken for the new one's.
+            let gone_by = Instant::now() + Duration::from_secs(5);
+            while self.is_alive(spec.name).await && Instant::now() < gone_by {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+            }
+            self.pump()?;
+            self.lost_since.remove(spec.name);
+            // Its old health (`running`, matched publishers) and the health of those that
+            // publish to it no longer tell anything: wait for new ones.
+            self.health.remove(spec.name);
+            for (publisher, _) in self.edges.clone() {
+                self.health.remove(publisher);
+            }
+            self.start(&spec, false, true).await?;
+            let deadline = Instant::now() + self.start_timeout;
+            let edges = self.edges.clone();
+            loop {
+                self.pump()?;
+                let connected = edges.iter().all(|(service, key)| {
+                    self.health.get(*service).is_some_and(|h| {
+                        h.counters.get(&lfd_msg::health::matched_counter(key)) == Some(&1.0)
+                    })
+                });
+                if connected {
+                    break;
+                }
+                if Instant::now() >= deadline {
+                    return Err(Stop::Error(anyhow!(
+                        "{} was restarted but the services did not connect to it again within \
+                         {:?}",
+                        spec.name,
+                        self.start_timeout
+                    )));
+                }
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+            let who = self.who.clone();
+            let what = if spec.name == "sim" {
+                self.sim_restarted = true;
+                "the simulator cannot resume the episode it was running: it ends as aborted and \
+                 the next one starts"
+            } else {
+                "the episode goes on"
+            };
+            self.line(&format!(
+                "{who}: {} is running again ({:.1} s after the restart began); {what}",
+                spec.name,
+                started.elapsed().as_secs_f64()
+            ));
+        }
+        Ok(())
+    }
+
+    /// The restarts so far, for the summary (`policy 1, sim 1`; empty if none).
+    pub(crate) fn restart_summary(&self) -> String {
+        self.restarts
+            .iter()
+            .map(|(name, n)| format!("{name} {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     fn pump_smoke(&mut self) {
@@ -920,6 +1061,9 @@ impl Supervisor {
         let deadline = timeout.map(|t| Instant::now() + t);
         loop {
             self.pump()?;
+            if !self.to_restart.is_empty() {
+                self.restart_pending().await?;
+            }
             if done(self) {
                 return Ok(());
             }
@@ -1076,13 +1220,30 @@ impl Supervisor {
             Some(req) => Some(self.episode_request(req).await?),
             None => None,
         };
+        self.sim_restarted = false;
         self.pump_until(timeout, &format!("the end of episode {number}"), |s| {
             each_pump();
-            s.statuses
-                .iter()
-                .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
+            s.sim_restarted
+                || s.statuses
+                    .iter()
+                    .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
         })
         .await?;
+        if std::mem::take(&mut self.sim_restarted) {
+            // The new simulator numbers its episodes from 1 again: the old statuses go.
+            self.statuses.clear();
+            let mut end = reply.status.clone();
+            end.phase = EpisodePhase::Ended;
+            end.outcome = Some(OutcomeClass::Aborted);
+            end.reason = "the simulator died during the episode and was restarted; a new \
+                          simulator cannot resume it"
+                .into();
+            return Ok(EpisodeRun {
+                reset: reply,
+                end,
+                after_reset: after,
+            });
+        }
         let end = self
             .statuses
             .iter()
@@ -1293,6 +1454,11 @@ impl Supervisor {
             remote,
             grace,
             lost_since: HashMap::new(),
+            max_restarts: 0,
+            restarts: BTreeMap::new(),
+            to_restart: Vec::new(),
+            edges: Vec::new(),
+            sim_restarted: false,
             log_dir,
             bin_dir,
             log_tag: String::new(),
@@ -1369,6 +1535,7 @@ impl Supervisor {
         self.line(&text);
         self.children.0.push(Running {
             name: spec.name,
+            spec: spec.clone(),
             child,
             log,
             may_finish,
@@ -1670,6 +1837,8 @@ pub(crate) async fn supervise(
         })
         .collect();
     sup.wait_edges(&edges).await?;
+    sup.edges = edges;
+    sup.max_restarts = args.restarts;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =
@@ -1712,8 +1881,14 @@ pub(crate) async fn supervise(
         .map(|(k, v)| format!("{v} {k}"))
         .collect::<Vec<_>>()
         .join(", ");
+    let restarts = sup.restart_summary();
+    let restarts = if restarts.is_empty() {
+        String::new()
+    } else {
+        format!("; services restarted: {restarts}")
+    };
     sup.line(&format!(
-        "lfd run {}: {} episode(s): {summary}",
+        "lfd run {}: {} episode(s): {summary}{restarts}",
         args.task().name(),
         results.len()
     ));

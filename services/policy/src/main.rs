@@ -190,7 +190,11 @@ async fn run(cli: Cli) -> Result<()> {
     let mut episode_start_ns: Option<u64> = None;
     let mut start_pending = false;
     loop {
-        let Received { msg: state, .. } = tokio::select! {
+        let Received {
+            msg: state,
+            first_from_source,
+            ..
+        } = tokio::select! {
             r = states.recv() => match r { Some(r) => r, None => break },
             _ = service.shutdown_requested() => break,
         };
@@ -206,6 +210,10 @@ async fn run(cli: Cli) -> Result<()> {
             }
         }
         let stamp = state.header.stamp_ns;
+        if first_from_source {
+            // A new or restarted robot (its clock may have started again): nothing answered yet.
+            last_answered = None;
+        }
         if let Some(last) = last_answered.filter(|last| stamp <= *last) {
             let reason = format!(
                 "robot state tick {} stamped {stamp} ns is not newer than the last one answered \
@@ -367,7 +375,7 @@ async fn take_models(
     health: HealthCounters,
     kind: ModelKind,
 ) {
-    while let Some(Received { key, msg }) = sub.recv().await {
+    while let Some(Received { key, msg, .. }) = sub.recv().await {
         let name = format!("{key} version {}", msg.version);
         let offered = match kind {
             ModelKind::Task => TaskModel::from_bytes(&msg.file, &name)

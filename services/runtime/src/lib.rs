@@ -25,6 +25,10 @@
 //! [`lfd_msg::topics::Topic`]: the key comes from the contract, the QoS from the topic, every
 //! outgoing message is validated and counted, and every incoming one is decoded and validated;
 //! a message that fails is counted as rejected with its reason (and logged), never passed on.
+//! Each subscriber also keeps the newest header of every source on every key ([`Freshness`]):
+//! a replayed or duplicated message (its `seq` not above the last one's) and a stale one (its
+//! stamp older on the same clock) are rejected the same way; a source whose liveliness token
+//! goes away, or whose `seq` starts again from 0, starts over (a restarted publisher).
 //! The maths and the simulation stay out of this crate: services wrap libraries.
 
 use anyhow::{Context, Result, anyhow};
@@ -261,6 +265,8 @@ pub struct Service {
     health_task: tokio::task::JoinHandle<()>,
     token: Option<zenoh::liveliness::LivelinessToken>,
     shutdown: watch::Receiver<bool>,
+    trackers: Trackers,
+    _alive_sub: zenoh::pubsub::Subscriber<()>,
 }
 
 impl Service {
@@ -282,6 +288,25 @@ impl Service {
             .map_err(|e| anyhow!("declaring the liveliness token {token_key}: {e}"))?;
         let health_pub =
             Publisher::declare(&session, &name, &health, topics::HEALTH, &prefix, &[&name]).await?;
+        // A source whose token goes away (stopped, killed, frozen past the lease) starts over
+        // in every subscriber's freshness check: a restarted publisher numbers from 0 again.
+        let trackers = Trackers::default();
+        let alive_key = topics::ALIVE.wildcard(&prefix)?;
+        let alive_sub = {
+            let trackers = trackers.clone();
+            session
+                .liveliness()
+                .declare_subscriber(alive_key.clone())
+                .callback(move |sample: Sample| {
+                    if sample.kind() == zenoh::sample::SampleKind::Delete
+                        && let Some(source) = sample.key_expr().as_str().rsplit('/').next()
+                    {
+                        trackers.forget_source(source);
+                    }
+                })
+                .await
+                .map_err(|e| anyhow!("declaring a liveliness subscriber on {alive_key}: {e}"))?
+        };
         let (tx, shutdown) = watch::channel(false);
         spawn_signal_handler(tx, name.clone());
         let period = Duration::from_millis(args.health_period_ms.max(10));
@@ -313,6 +338,8 @@ impl Service {
             health_task,
             token: Some(token),
             shutdown,
+            trackers,
+            _alive_sub: alive_sub,
         })
     }
 
@@ -390,7 +417,7 @@ impl Service {
             Some(n) => topic.key(&self.prefix, n)?,
             None => topic.wildcard(&self.prefix)?,
         };
-        Subscriber::declare(&self.session, &self.health, key, topic.qos).await
+        Subscriber::declare(&self.session, &self.health, &self.trackers, key, topic.qos).await
     }
 
     /// A typed subscriber that calls `on_message` on zenoh's receiving thread for each valid
@@ -411,17 +438,13 @@ impl Service {
             None => topic.wildcard(&self.prefix)?,
         };
         let health = self.health.clone();
+        let freshness = self.trackers.add();
         let subscriber = self
             .session
             .declare_subscriber(key.clone())
             .callback(move |sample: Sample| {
-                let k = sample.key_expr().as_str().to_owned();
-                match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
-                    Ok(msg) => {
-                        health.received();
-                        on_message(Received { key: k, msg });
-                    }
-                    Err(e) => health.reject(&k, &e.to_string()),
+                if let Some(r) = accept_sample::<T>(&sample, &health, &freshness) {
+                    on_message(r);
                 }
             })
             .await
@@ -643,6 +666,7 @@ pub struct Subscriber<T> {
     handle: SubscriberHandle,
     key: String,
     health: HealthCounters,
+    freshness: Arc<Mutex<Freshness>>,
     _message: PhantomData<fn() -> T>,
 }
 
@@ -655,6 +679,7 @@ impl<T: Message> Subscriber<T> {
     async fn declare(
         session: &zenoh::Session,
         health: &HealthCounters,
+        trackers: &Trackers,
         key: String,
         qos: Qos,
     ) -> Result<Self> {
@@ -679,6 +704,7 @@ impl<T: Message> Subscriber<T> {
             handle,
             key,
             health: health.clone(),
+            freshness: trackers.add(),
             _message: PhantomData,
         })
     }
@@ -689,17 +715,7 @@ impl<T: Message> Subscriber<T> {
     }
 
     fn accept(&self, sample: Sample) -> Option<Received<T>> {
-        let key = sample.key_expr().as_str().to_owned();
-        match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
-            Ok(msg) => {
-                self.health.received();
-                Some(Received { key, msg })
-            }
-            Err(e) => {
-                self.health.reject(&key, &e.to_string());
-                None
-            }
-        }
+        accept_sample(&sample, &self.health, &self.freshness)
     }
 
     /// The next valid message; invalid ones are rejected and skipped. `None` when the session
@@ -751,6 +767,174 @@ pub struct Received<T> {
     pub key: String,
     /// The message.
     pub msg: T,
+    /// The first message this subscriber accepted from the message's source on this key, or
+    /// the first since that source restarted (its liveliness token went away, or its `seq`
+    /// started again from 0): state kept about the source (e.g. its latest stamp) is stale.
+    pub first_from_source: bool,
+}
+
+// ---------------------------------------------------------------------------------------------
+// Replayed and stale messages
+// ---------------------------------------------------------------------------------------------
+
+/// Most (key, source) pairs a subscriber keeps the newest header of (a flood of made-up
+/// sources cannot grow it further; the oldest entries are forgotten).
+pub const MAX_TRACKED_SOURCES: usize = 1024;
+
+#[derive(Debug, Clone, Copy)]
+struct LastAccepted {
+    seq: u64,
+    stamp_ns: u64,
+    clock: ClockKind,
+    order: u64,
+}
+
+/// The newest header a subscriber accepted from each source on each key: what tells a
+/// replayed, duplicated or stale message from a new one (contract section 9).
+///
+/// A message from `source` on `key` is accepted when its `seq` is above the last accepted
+/// one's and its stamp is not older on the same clock. Two cases start the source over: its
+/// liveliness token `alive/{source}` went away (the process stopped or was killed; every
+/// service's subscribers forget it), or its `seq` is 0 after a higher one (a restarted
+/// publisher that was not seen going).
+#[derive(Debug, Default)]
+pub struct Freshness {
+    last: std::collections::HashMap<(String, String), LastAccepted>,
+    next_order: u64,
+}
+
+impl Freshness {
+    /// Checks `header` received on `key`; `Ok(true)` for the first message of its source (or
+    /// of a restarted source), `Ok(false)` for a newer one, `Err(reason)` for a replayed,
+    /// duplicated or stale one. Accepted headers become the newest.
+    pub fn check(&mut self, key: &str, header: &Header) -> Result<bool, String> {
+        let id = (key.to_owned(), header.source.clone());
+        let order = self.next_order;
+        self.next_order += 1;
+        let new = LastAccepted {
+            seq: header.seq,
+            stamp_ns: header.stamp_ns,
+            clock: header.clock,
+            order,
+        };
+        let Some(last) = self.last.get(&id).copied() else {
+            if self.last.len() >= MAX_TRACKED_SOURCES
+                && let Some(oldest) = self
+                    .last
+                    .iter()
+                    .min_by_key(|(_, l)| l.order)
+                    .map(|(k, _)| k.clone())
+            {
+                self.last.remove(&oldest);
+            }
+            self.last.insert(id, new);
+            return Ok(true);
+        };
+        if header.seq == 0 && last.seq > 0 {
+            self.last.insert(id, new);
+            return Ok(true);
+        }
+        if header.seq <= last.seq {
+            return Err(format!(
+                "replayed or duplicated: seq {} from `{}` is not above the last accepted seq {} \
+                 (a publisher numbers its messages on a key +1 from 0)",
+                header.seq, header.source, last.seq
+            ));
+        }
+        if header.clock != last.clock {
+            return Err(format!(
+                "clock changed: `{}` sent seq {} on the {} clock after messages on the {} clock",
+                header.source,
+                header.seq,
+                clock_name(header.clock),
+                clock_name(last.clock)
+            ));
+        }
+        if header.stamp_ns < last.stamp_ns {
+            return Err(format!(
+                "stale: stamped {} ns ({} clock), older than the last accepted from `{}` \
+                 ({} ns, seq {})",
+                header.stamp_ns,
+                clock_name(header.clock),
+                header.source,
+                last.stamp_ns,
+                last.seq
+            ));
+        }
+        self.last.insert(id, new);
+        Ok(false)
+    }
+
+    /// Forgets every message of `source` (its liveliness token went away).
+    pub fn forget_source(&mut self, source: &str) {
+        self.last.retain(|(_, s), _| s != source);
+    }
+}
+
+fn clock_name(clock: ClockKind) -> &'static str {
+    match clock {
+        ClockKind::Sim => "sim",
+        ClockKind::Wall => "wall",
+    }
+}
+
+/// The freshness trackers of a service's subscribers, told when a source's liveliness token
+/// goes away.
+#[derive(Debug, Clone, Default)]
+struct Trackers(Arc<Mutex<Vec<std::sync::Weak<Mutex<Freshness>>>>>);
+
+impl Trackers {
+    fn add(&self) -> Arc<Mutex<Freshness>> {
+        let t = Arc::new(Mutex::new(Freshness::default()));
+        let mut list = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        list.retain(|w| w.strong_count() > 0);
+        list.push(Arc::downgrade(&t));
+        t
+    }
+
+    fn forget_source(&self, source: &str) {
+        let list = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        for t in list.iter().filter_map(|w| w.upgrade()) {
+            t.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .forget_source(source);
+        }
+    }
+}
+
+/// Decodes, validates and checks the freshness of one sample: the message, or the rejection
+/// counted on `health` (with its reason, logged).
+fn accept_sample<T: Message>(
+    sample: &Sample,
+    health: &HealthCounters,
+    freshness: &Mutex<Freshness>,
+) -> Option<Received<T>> {
+    let key = sample.key_expr().as_str().to_owned();
+    let msg = match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
+        Ok(msg) => msg,
+        Err(e) => {
+            health.reject(&key, &e.to_string());
+            return None;
+        }
+    };
+    let checked = freshness
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .check(&key, msg.header());
+    match checked {
+        Ok(first) => {
+            health.received();
+            Some(Received {
+                key,
+                msg,
+                first_from_source: first,
+            })
+        }
+        Err(reason) => {
+            health.reject(&key, &reason);
+            None
+        }
+    }
 }
 
 /// Runs `body` on a multi-threaded tokio runtime with 2 worker threads, printing an error chain
@@ -778,5 +962,80 @@ where
             eprintln!("{service}: error: {e:#}");
             std::process::ExitCode::FAILURE
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn h(source: &str, seq: u64, stamp_ns: u64) -> Header {
+        Header::new(source, seq, stamp_ns, ClockKind::Sim)
+    }
+
+    #[test]
+    fn newer_messages_pass_and_replayed_or_stale_ones_are_refused_with_the_reason() {
+        let mut f = Freshness::default();
+        assert_eq!(
+            f.check("k", &h("sim", 5, 100)),
+            Ok(true),
+            "first of its source"
+        );
+        assert_eq!(
+            f.check("k", &h("sim", 6, 100)),
+            Ok(false),
+            "same stamp, newer seq"
+        );
+        assert_eq!(f.check("k", &h("sim", 9, 200)), Ok(false), "a gap is fine");
+        let e = f.check("k", &h("sim", 9, 200)).unwrap_err();
+        assert!(e.contains("replayed") && e.contains("seq 9"), "{e}");
+        let e = f.check("k", &h("sim", 7, 300)).unwrap_err();
+        assert!(
+            e.contains("replayed") && e.contains("last accepted seq 9"),
+            "{e}"
+        );
+        let e = f.check("k", &h("sim", 10, 150)).unwrap_err();
+        assert!(e.contains("stale") && e.contains("150"), "{e}");
+        let e = f
+            .check("k", &Header::new("sim", 11, 400, ClockKind::Wall))
+            .unwrap_err();
+        assert!(e.contains("clock changed"), "{e}");
+        // Refused messages changed nothing: seq 10 stamped 200 is still new.
+        assert_eq!(f.check("k", &h("sim", 10, 200)), Ok(false));
+        // Other keys and other sources are tracked apart.
+        assert_eq!(f.check("other", &h("sim", 0, 0)), Ok(true));
+        assert_eq!(f.check("k", &h("policy", 0, 0)), Ok(true));
+    }
+
+    #[test]
+    fn a_restarted_source_starts_over_by_seq_0_or_by_its_liveliness() {
+        let mut f = Freshness::default();
+        assert_eq!(f.check("k", &h("sim", 40, 1_000)), Ok(true));
+        // A restarted simulator: seq and clock from 0 again.
+        assert_eq!(f.check("k", &h("sim", 0, 0)), Ok(true));
+        assert_eq!(f.check("k", &h("sim", 1, 20)), Ok(false));
+        // Seq 0 twice is a duplicate, not a restart.
+        let mut g = Freshness::default();
+        assert_eq!(g.check("k", &h("x", 0, 5)), Ok(true));
+        assert!(g.check("k", &h("x", 0, 5)).is_err());
+        // Its token went away: anything from it is new again.
+        f.forget_source("sim");
+        assert_eq!(f.check("k", &h("sim", 1, 20)), Ok(true));
+        assert_eq!(f.check("k", &h("other", 3, 1)), Ok(true));
+        f.forget_source("sim");
+        assert!(f.check("k", &h("other", 3, 1)).is_err(), "others are kept");
+    }
+
+    #[test]
+    fn a_flood_of_sources_is_bounded() {
+        let mut f = Freshness::default();
+        for i in 0..(MAX_TRACKED_SOURCES as u64 + 50) {
+            assert_eq!(f.check("k", &h(&format!("s{i}"), 1, 1)), Ok(true));
+        }
+        assert_eq!(f.last.len(), MAX_TRACKED_SOURCES);
+        // The oldest were forgotten, the newest kept.
+        assert_eq!(f.check("k", &h("s0", 1, 1)), Ok(true));
+        let newest = format!("s{}", MAX_TRACKED_SOURCES as u64 + 49);
+        assert!(f.check("k", &h(&newest, 1, 1)).is_err());
     }
 }

@@ -174,7 +174,12 @@ fn camera_inputs(cli: &Cli) -> Result<(Vec<String>, Vec<CameraInput>)> {
 #[derive(Debug)]
 enum Input {
     /// A frame received on the frame topic.
-    Wire { camera: usize, frame: Frame },
+    Wire {
+        camera: usize,
+        frame: Frame,
+        /// The first frame of its source (or of a restarted source).
+        first: bool,
+    },
     /// An event of an in-process source.
     Source(SourceEvent),
 }
@@ -293,17 +298,28 @@ async fn serve(
             biased;
             _ = service.shutdown_requested() => break Ok(()),
             f = next_wire_frame(subs.first()) => match f {
-                Some(frame) => Input::Wire { camera: 0, frame },
+                Some((frame, first)) => Input::Wire { camera: 0, frame, first },
                 None => break Ok(()),
             },
             f = next_wire_frame(subs.get(1)) => match f {
-                Some(frame) => Input::Wire { camera: 1, frame },
+                Some((frame, first)) => Input::Wire { camera: 1, frame, first },
                 None => break Ok(()),
             },
             Some(event) = source_rx.recv() => Input::Source(event),
         };
         let (camera, frame) = match input {
-            Input::Wire { camera, frame } => (camera, frame),
+            Input::Wire {
+                camera,
+                frame,
+                first,
+            } => {
+                if first && pipeline.has_seen(camera) {
+                    tracing::info!(camera = %cameras[camera], source = %frame.header.source,
+                        "the camera's source restarted: the pipeline starts over");
+                    pipeline.restart();
+                }
+                (camera, frame)
+            }
             Input::Source(SourceEvent::Frame {
                 camera,
                 width,
@@ -371,11 +387,12 @@ async fn serve(
     }
 }
 
-/// The next valid frame of a subscribed camera; never resolves for a camera read in-process.
+/// The next valid frame of a subscribed camera, and whether it is the first of its source (or
+/// of a restarted source); never resolves for a camera read in-process.
 /// `None` when the session closed. Cancel-safe (a frame is taken only when it resolves).
-async fn next_wire_frame(sub: Option<&Option<Subscriber<Frame>>>) -> Option<Frame> {
+async fn next_wire_frame(sub: Option<&Option<Subscriber<Frame>>>) -> Option<(Frame, bool)> {
     match sub {
-        Some(Some(s)) => s.recv().await.map(|r| r.msg),
+        Some(Some(s)) => s.recv().await.map(|r| (r.msg, r.first_from_source)),
         _ => std::future::pending().await,
     }
 }

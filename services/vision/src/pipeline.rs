@@ -90,6 +90,7 @@ pub struct Pipeline {
     state: Option<StateBuilder>,
     latest_ns: Vec<Option<u64>>,
     clock: Option<ClockKind>,
+    max_hold_ns: u64,
 }
 
 impl Pipeline {
@@ -109,7 +110,25 @@ impl Pipeline {
             latest_ns: vec![None; n],
             cameras,
             clock: None,
+            max_hold_ns,
         })
+    }
+
+    /// Whether camera number `camera` has had a frame tracked (since the start or the last
+    /// [`Self::restart`]).
+    pub fn has_seen(&self, camera: usize) -> bool {
+        self.latest_ns.get(camera).is_some_and(|l| l.is_some())
+    }
+
+    /// Forgets the frames seen so far (their stamps, clock and held values): a camera's
+    /// source restarted (e.g. a restarted simulator, whose clock starts again from 0), so
+    /// what was kept about the old stream no longer applies.
+    pub fn restart(&mut self) {
+        self.latest_ns.iter_mut().for_each(|l| *l = None);
+        self.clock = None;
+        if self.state.is_some() {
+            self.state = Some(StateBuilder::new(self.max_hold_ns));
+        }
     }
 
     /// The cameras, in state order.

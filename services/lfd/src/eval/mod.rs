@@ -602,6 +602,7 @@ async fn run_async(
             cameras: run::CameraSource::Sim,
             camera_sources: Vec::new(),
             external_timeout_secs: 0,
+            restarts: 0,
             sup: args.sup.clone(),
         };
         let files = pipeline::ensure_stages(&mut sups[0], task, &cache, &run_args).await?;
