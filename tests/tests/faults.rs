@@ -8,6 +8,7 @@
 
 use lfd_msg::robot::{ControlMode, RobotState};
 use lfd_msg::topics;
+use lfd_msg::vision::PixelState;
 use lfd_tasks::{Recipe, Task};
 use lfd_tests::{
     ChildProcess, Endpoints, TestBus, decode_all, poll, process_exists, temp_dir, unique_prefix,
@@ -63,7 +64,7 @@ fn obstacle_cache() -> PathBuf {
 /// session connected to it.
 struct Run {
     lfd: ChildProcess,
-    _bus: TestBus,
+    bus: TestBus,
     states: lfd_tests::Fifo,
     /// Every state received, and the number of episodes they span.
     all: Vec<RobotState>,
@@ -106,7 +107,7 @@ impl Run {
         let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
         Run {
             lfd,
-            _bus: bus,
+            bus,
             states,
             all: Vec::new(),
             episodes: 0,
@@ -153,6 +154,25 @@ impl Run {
         }
     }
 
+    /// Prints what `lfd run` said about the services and the episodes (shown with
+    /// `--nocapture`).
+    fn print_log(&self) {
+        for line in self.lfd.log().lines().filter(|l| {
+            [
+                "died",
+                "restart",
+                "running again",
+                "episode",
+                "lost its liveliness",
+                "cannot resume",
+            ]
+            .iter()
+            .any(|w| l.contains(w))
+        }) {
+            eprintln!("    {line}");
+        }
+    }
+
     /// The newest pid of `name`.
     fn pid(&self, name: &str) -> u32 {
         *pids(&self.lfd.log(), name)
@@ -162,8 +182,16 @@ impl Run {
 }
 
 /// Kills (or freezes, `sig`) `name` at tick >= 25 of the running episode, then checks that
-/// `lfd run` names it, restarts it, and that the arm held meanwhile and moves again after.
-async fn fault_and_recover(run: &mut Run, episode: usize, name: &str, sig: &str, report: &str) {
+/// `lfd run` names it and restarts it, and that the episode goes on; for the controller
+/// (`controller`), that the arm held meanwhile and is commanded again after.
+async fn fault_and_recover(
+    run: &mut Run,
+    episode: usize,
+    name: &str,
+    sig: &str,
+    report: &str,
+    controller: bool,
+) {
     let at = run.wait_tick(episode, 25, Duration::from_secs(120)).await;
     let moving = run.all[at].clone();
     let old = run.pid(name);
@@ -194,6 +222,9 @@ async fn fault_and_recover(run: &mut Run, episode: usize, name: &str, sig: &str,
         .wait_tick(episode, moving.tick + 40, Duration::from_secs(120))
         .await;
     let after = &run.all[at + 1..=end];
+    if !controller {
+        return;
+    }
     let held: Vec<&RobotState> = after.iter().filter(|s| s.watchdog_hold).collect();
     assert!(
         !held.is_empty(),
@@ -231,7 +262,7 @@ async fn a_killed_policy_server_and_simulator_are_restarted_and_the_episodes_go_
     )
     .await;
     // Episode 1: the policy server is killed; the episode goes on to its own end.
-    fault_and_recover(&mut run, 1, "policy", "KILL", "signal: 9").await;
+    fault_and_recover(&mut run, 1, "policy", "KILL", "signal: 9", true).await;
     run.wait_log("episode 1 (seed 1): ", Duration::from_secs(300));
     let log = run.lfd.log();
     let line = log
@@ -250,6 +281,7 @@ async fn a_killed_policy_server_and_simulator_are_restarted_and_the_episodes_go_
         .lfd
         .wait_timeout(Duration::from_secs(400))
         .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
+    run.print_log();
     let log = run.lfd.log();
     assert!(status.success(), "{status:?}\n{log}");
     assert!(log.contains("cannot resume"), "{log}");
@@ -267,12 +299,29 @@ async fn a_killed_policy_server_and_simulator_are_restarted_and_the_episodes_go_
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn peg_in_hole_survives_a_killed_vision_and_a_killed_controller() {
     let mut run = Run::start("faults_peg", "peg-in-hole", 2, &["--policy", "expert"]).await;
-    fault_and_recover(&mut run, 1, "vision", "KILL", "signal: 9").await;
-    fault_and_recover(&mut run, 2, "expert", "KILL", "signal: 9").await;
+    // The expert steers by the scene truth, so it goes on without lfd-vision (counting pixel
+    // state timeouts); the restarted lfd-vision tracks the frames again.
+    let pixels = run
+        .bus
+        .subscribe(&run.bus.key(topics::VISION_PIXEL_STATE, &[]))
+        .await;
+    fault_and_recover(&mut run, 1, "vision", "KILL", "signal: 9", false).await;
+    let _ = decode_all::<PixelState>(&pixels);
+    let fresh = poll(Duration::from_secs(60), || {
+        decode_all::<PixelState>(&pixels)
+            .into_iter()
+            .find(|p| p.x_px.is_some())
+    });
+    assert!(
+        fresh.is_some(),
+        "no pixel state from the restarted lfd-vision"
+    );
+    fault_and_recover(&mut run, 2, "expert", "KILL", "signal: 9", true).await;
     let status = run
         .lfd
         .wait_timeout(Duration::from_secs(400))
         .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
+    run.print_log();
     let log = run.lfd.log();
     assert!(status.success(), "{status:?}\n{log}");
     for line in log
@@ -296,12 +345,14 @@ async fn a_frozen_controller_is_detected_by_its_liveliness_replaced_and_the_epis
         "expert",
         "STOP",
         "lost its liveliness; process: still running (frozen or disconnected)",
+        true,
     )
     .await;
     let status = run
         .lfd
         .wait_timeout(Duration::from_secs(300))
         .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
+    run.print_log();
     let log = run.lfd.log();
     assert!(status.success(), "{status:?}\n{log}");
     assert!(log.contains("episode 1 (seed 1): Success"), "{log}");
