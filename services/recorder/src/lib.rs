@@ -98,6 +98,33 @@ pub enum RecorderError {
         /// The crate's message.
         reason: String,
     },
+    /// Writing the recording failed (a full disk, an I/O error): the file was ended where its
+    /// last complete chunk ends, and the recording stopped.
+    #[error(
+        "recording {}: {what} failed: {reason}; the recording was stopped and the file ends after \
+         its last complete chunk ({kept_chunks} chunks, {kept_messages} messages, {kept_bytes} \
+         bytes{}); the {lost} messages of the open chunk were lost",
+        path.display(),
+        if *closed { ", closed with a data end and footer" } else { ", without a footer: no room left for it" }
+    )]
+    WriteFailed {
+        /// The file.
+        path: PathBuf,
+        /// What was being done.
+        what: String,
+        /// The error (e.g. `No space left on device`).
+        reason: String,
+        /// Messages in the file.
+        kept_messages: u64,
+        /// Complete chunks in the file.
+        kept_chunks: u64,
+        /// The file's length.
+        kept_bytes: u64,
+        /// Messages accepted for the open chunk that could not be written.
+        lost: u64,
+        /// Whether the data end, footer and end magic could be appended.
+        closed: bool,
+    },
     /// The recording does not exist.
     #[error("the recording {} does not exist", path.display())]
     NotFound {

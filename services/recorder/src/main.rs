@@ -10,6 +10,13 @@
 //! fsynced), `skipped` (not contract messages, with the reasons as rejections), `dropped`
 //! (the writer could not keep up), `queued_bytes`, `file_bytes`. The recorder does not record
 //! its own health.
+//!
+//! A write that fails (a full disk, an I/O error) ends the recording: the file is cut back to
+//! its last complete chunk and closed there (data end and footer, when they fit), the error is
+//! logged naming the file, what was kept and what was lost, the last health carries
+//! `write_failures` 1 and `lost` (the open chunk's messages), and the recorder exits with
+//! status 1. It does not wait for space to come back: a recording with a hole in it would look
+//! complete.
 
 use anyhow::{Result, bail};
 use clap::Parser;
@@ -173,7 +180,22 @@ async fn run(cli: Cli) -> Result<()> {
                 );
             }
         }
-        Err(e) => tracing::error!(error = %e, "closing the recording failed"),
+        Err(e) => {
+            if let lfd_recorder::RecorderError::WriteFailed {
+                kept_messages,
+                kept_chunks,
+                lost,
+                ..
+            } = e
+            {
+                let h = service.health();
+                h.set("messages", *kept_messages as f64);
+                h.set("chunks", *kept_chunks as f64);
+                h.set("lost", *lost as f64);
+                h.set("write_failures", 1.0);
+            }
+            tracing::error!(error = %e, "the recording failed");
+        }
     }
     service.stop().await?;
     result?;

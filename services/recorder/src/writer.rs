@@ -152,6 +152,10 @@ pub struct RecordingWriter {
     channels: HashMap<String, (u16, &'static MessageType)>,
     chunk: Option<OpenChunk>,
     stats: Stats,
+    /// The counters as of the last chunk on disk.
+    committed: Stats,
+    /// The file's length after the last chunk on disk (or the header).
+    committed_len: u64,
 }
 
 impl std::fmt::Debug for RecordingWriter {
@@ -260,6 +264,8 @@ impl RecordingWriter {
             channels: HashMap::new(),
             chunk: None,
             stats: Stats::default(),
+            committed: Stats::default(),
+            committed_len: 0,
         };
         let metadata = mcap::records::Metadata {
             name: METADATA_NAME.into(),
@@ -293,6 +299,11 @@ impl RecordingWriter {
                 .sync_data()
                 .map_err(io_err(&path, "fsyncing the MCAP header"))?;
         }
+        w.committed_len = w
+            .sync
+            .metadata()
+            .map_err(io_err(&path, "reading the recording's length"))?
+            .len();
         Ok(w)
     }
 
@@ -474,25 +485,85 @@ impl RecordingWriter {
     }
 
     /// Closes the open chunk now: written whole with its message indexes, flushed, fsynced.
+    ///
+    /// If that fails (a full disk, an I/O error), the recording is ended where its last
+    /// complete chunk ends: see [`RecorderError::WriteFailed`]; the writer takes nothing more.
     pub fn close_chunk(&mut self) -> Result<(), RecorderError> {
         if self.chunk.take().is_none() {
             return Ok(());
         }
-        let path = self.path.clone();
-        self.out()?
-            .flush()
-            .map_err(mcap_err(&path, "writing a chunk"))?;
-        if self.options.fsync {
-            self.sync
-                .sync_data()
-                .map_err(io_err(&path, "fsyncing a chunk"))?;
+        if let Err(e) = self.out()?.flush() {
+            return Err(self.fail("writing a chunk", e.to_string()));
+        }
+        if self.options.fsync
+            && let Err(e) = self.sync.sync_data()
+        {
+            return Err(self.fail("fsyncing a chunk", e.to_string()));
+        }
+        match self.sync.metadata() {
+            Ok(m) => self.committed_len = m.len(),
+            Err(e) => return Err(self.fail("reading the recording's length", e.to_string())),
         }
         self.stats.chunks += 1;
+        self.committed = self.stats.clone();
         Ok(())
+    }
+
+    /// Ends a recording that cannot be written any more: the `mcap` writer is abandoned (its
+    /// `Drop` would append the summary after a partly written chunk), the file is cut back to
+    /// the end of its last complete chunk, and a data end record (data section CRC 0, "not
+    /// computed"), a footer without summary and the end magic are appended when they fit, so
+    /// that the file is a complete MCAP file of the chunks on disk. Without room for those 50
+    /// bytes it ends after the last chunk, as a killed recorder's file does.
+    fn fail(&mut self, what: &str, reason: String) -> RecorderError {
+        if let Some(mcap) = self.mcap.take() {
+            std::mem::forget(mcap);
+        }
+        self.chunk = None;
+        let lost = self.stats.messages - self.committed.messages;
+        let skipped = std::mem::take(&mut self.stats.skipped);
+        self.stats = self.committed.clone();
+        self.stats.skipped = skipped;
+        let closed = self.end_at_committed().is_ok();
+        RecorderError::WriteFailed {
+            path: self.path.clone(),
+            what: what.to_owned(),
+            reason,
+            kept_messages: self.stats.messages,
+            kept_chunks: self.stats.chunks,
+            kept_bytes: self.committed_len + if closed { END_BYTES } else { 0 },
+            lost,
+            closed,
+        }
+    }
+
+    fn end_at_committed(&mut self) -> std::io::Result<()> {
+        use std::io::{Seek, SeekFrom, Write};
+        self.sync.set_len(self.committed_len)?;
+        self.sync.seek(SeekFrom::Start(self.committed_len))?;
+        let mut tail = Vec::with_capacity(END_BYTES as usize);
+        tail.push(mcap::records::op::DATA_END);
+        tail.extend(4u64.to_le_bytes());
+        tail.extend(0u32.to_le_bytes()); // data_section_crc: 0, not computed
+        tail.push(mcap::records::op::FOOTER);
+        tail.extend(20u64.to_le_bytes());
+        tail.extend([0u8; 20]); // summary_start, summary_offset_start, summary_crc: no summary
+        tail.extend(mcap::MAGIC);
+        let written = self
+            .sync
+            .write_all(&tail)
+            .and_then(|()| self.sync.sync_all());
+        if written.is_err() {
+            let _ = self.sync.set_len(self.committed_len);
+            let _ = self.sync.sync_all();
+        }
+        written
     }
 
     /// Closes the last chunk, writes the summary (schemas, channels, statistics, chunk
     /// indexes) and the footer, and fsyncs the file. The counters of the whole recording.
+    /// If writing fails, the file is ended at its last complete chunk
+    /// ([`RecorderError::WriteFailed`]).
     pub fn finish(mut self) -> Result<Stats, RecorderError> {
         self.close_chunk()?;
         let path = self.path.clone();
@@ -501,13 +572,27 @@ impl RecordingWriter {
             what: "finishing".into(),
             reason: "the recording was finished already".into(),
         })?;
-        mcap.finish()
-            .map_err(mcap_err(&path, "writing the summary and footer"))?;
+        if let Err(e) = mcap.finish() {
+            std::mem::forget(mcap);
+            return Err(self.fail("writing the summary and footer", e.to_string()));
+        }
         let out = mcap.into_inner().into_inner();
-        out.into_inner()
-            .map_err(|e| io_err(&path, "writing the footer")(e.into_error()))?
-            .sync_all()
-            .map_err(io_err(&path, "fsyncing the recording"))?;
+        let file = match out.into_inner() {
+            Ok(f) => f,
+            Err(e) => {
+                let (e, buffered) = e.into_parts();
+                // Its `Drop` would try the write again, after the cut.
+                std::mem::forget(buffered);
+                return Err(self.fail("writing the footer", e.to_string()));
+            }
+        };
+        if let Err(e) = file.sync_all() {
+            return Err(self.fail("fsyncing the recording", e.to_string()));
+        }
         Ok(std::mem::take(&mut self.stats))
     }
 }
+
+/// Bytes of the data end record, the footer and the end magic that [`RecordingWriter`] appends
+/// to a recording it has to end early.
+const END_BYTES: u64 = 13 + 29 + 8;
