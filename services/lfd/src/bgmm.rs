@@ -262,7 +262,7 @@ fn predict(a: PredictArgs) -> Result<()> {
     }
     let text = to_csv(&header, &out);
     match &a.out {
-        Some(path) => std::fs::write(path, text)
+        Some(path) => lfd_data::write_atomic(path, text.as_bytes())
             .with_context(|| format!("writing --out {}", path.display()))?,
         None => std::io::stdout()
             .lock()

@@ -342,9 +342,36 @@ fn modified(path: &Path) -> Option<std::time::SystemTime> {
     std::fs::metadata(path).and_then(|m| m.modified()).ok()
 }
 
+/// Reads every file of the cache that `lfd run` would use as it is (envelope, format, version,
+/// checksum, payload): a damaged one is an error naming it and what is wrong, before anything
+/// starts and without touching the cache (it is never rebuilt behind the user's back, nor used).
+fn check_cached(task: lfd_tasks::Task, files: &StageFiles) -> Result<()> {
+    let unusable = |what: &str, path: &Path, e: &dyn std::fmt::Display| {
+        anyhow!(
+            "the cached {what} {} is unusable: {e}; the cache was left as it is: run again with \
+             --retrain to rebuild it (or delete the file)",
+            path.display()
+        )
+    };
+    if task == lfd_tasks::Task::PegInHole && files.calibration.exists() {
+        lfd_tasks::CalibrationModel::load(&files.calibration)
+            .map_err(|e| unusable("calibration model", &files.calibration, &e))?;
+    }
+    if files.dataset.exists() {
+        lfd_data::Dataset::load(&files.dataset)
+            .map_err(|e| unusable("demonstrations", &files.dataset, &e))?;
+    }
+    if files.model.exists() {
+        lfd_tasks::TaskModel::load(&files.model)
+            .map_err(|e| unusable("model", &files.model, &e))?;
+    }
+    Ok(())
+}
+
 /// The stages `lfd run TASK --policy COMBO` needs first: each whose file the cache lacks (or
 /// every one with `--retrain`; training also when the dataset is newer than the model); the
-/// files for the policy server.
+/// files for the policy server. Without `--retrain`, a cached file that does not read back
+/// (truncated, corrupt, another format or version) is an error naming it ([`check_cached`]).
 pub(crate) async fn ensure_stages(
     sup: &mut Supervisor,
     task: lfd_tasks::Task,
@@ -353,6 +380,9 @@ pub(crate) async fn ensure_stages(
 ) -> Result<StageFiles, Stop> {
     let files = StageFiles::new(dir, task);
     let who = sup.who.clone();
+    if !args.retrain {
+        check_cached(task, &files).map_err(Stop::Error)?;
+    }
     if task == lfd_tasks::Task::PegInHole {
         if args.retrain || !files.calibration.exists() {
             sup.line(&format!(
