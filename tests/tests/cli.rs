@@ -448,6 +448,106 @@ fn lfd_run_with_a_policy_and_an_empty_cache_records_and_trains_first() {
     episode_line(&out);
 }
 
+/// The names and bytes of the files in `dir`.
+fn snapshot(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            (
+                e.file_name().to_string_lossy().into_owned(),
+                std::fs::read(e.path()).unwrap(),
+            )
+        })
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn lfd_run_with_a_damaged_cached_file_refuses_naming_it_and_leaves_the_cache_alone() {
+    use lfd_data::{Dataset, Demo, FileKind, encode_file};
+    let mut ds = Dataset::new("obstacle", None, &["x_metres"], &["vx_metres_per_sec"]);
+    let mut demo = Demo::default();
+    demo.push(0.0, vec![0.0], vec![0.5]);
+    demo.push(0.02, vec![0.01], vec![0.5]);
+    ds.demos.push(demo);
+    let dataset = encode_file(FileKind::Dataset, &ds);
+    // Any task model envelope: each case below breaks the envelope before its payload is read.
+    let model = encode_file(FileKind::TaskModel, &vec![1.5f64; 64]);
+    let version2 = |bytes: &[u8]| {
+        let at = bytes
+            .windows(9)
+            .position(|w| w == b"\x67version\x01")
+            .expect("the envelope's version field");
+        let mut v = bytes.to_vec();
+        v[at + 8] = 0x02;
+        v
+    };
+    let flipped = |bytes: &[u8]| {
+        let mut v = bytes.to_vec();
+        let i = v.len() - 10;
+        v[i] ^= 0x10;
+        v
+    };
+    let cases: Vec<(&str, Vec<u8>, Vec<u8>, &str, &str)> = vec![
+        (
+            "dataset flipped",
+            flipped(&dataset),
+            model.clone(),
+            "obstacle.dataset",
+            "checksum mismatch",
+        ),
+        (
+            "model truncated",
+            dataset.clone(),
+            model[..model.len() / 2].to_vec(),
+            "obstacle.model",
+            "truncated",
+        ),
+        (
+            "model version 2",
+            dataset.clone(),
+            version2(&model),
+            "obstacle.model",
+            "version 2 is not supported",
+        ),
+        (
+            "dataset as model",
+            dataset.clone(),
+            dataset.clone(),
+            "obstacle.model",
+            "wrong kind of file",
+        ),
+    ];
+    for (case, d, m, bad, says) in cases {
+        let cache = temp_dir("damaged_cache");
+        std::fs::write(cache.join("obstacle.dataset"), &d).unwrap();
+        std::fs::write(cache.join("obstacle.model"), &m).unwrap();
+        let before = snapshot(&cache);
+        let (status, out) = run_lfd_cached(
+            &["run", "obstacle", "--episodes", "1"],
+            &cache,
+            &unique_prefix("damaged_cache"),
+            Duration::from_secs(60),
+        );
+        assert!(
+            status.is_some_and(|s| !s.success()),
+            "{case}: {status:?}\n{out}"
+        );
+        let path = cache.join(bad).display().to_string();
+        for w in [path.as_str(), says, "is unusable", "--retrain"] {
+            assert!(out.contains(w), "{case}: `{w}` missing:\n{out}");
+        }
+        assert!(
+            !out.contains("started "),
+            "{case}: started a service:\n{out}"
+        );
+        assert!(!out.contains("stage "), "{case}: ran a stage:\n{out}");
+        assert_eq!(snapshot(&cache), before, "{case}: the cache changed");
+    }
+}
+
 /// The README's main command on an empty cache, once per test process (the eval test reuses
 /// its cache): the exit status, the output and the cache directory.
 fn readme_peg_run() -> &'static (Option<std::process::ExitStatus>, String, std::path::PathBuf) {

@@ -385,6 +385,36 @@ async fn trains_versions_and_refuses_a_corrupt_dataset() {
     )
     .await;
     assert!(status.is_some_and(|s| !s.success()), "{log}");
-    assert!(log.contains(&name), "{log}");
+    assert!(
+        log.contains(&name) && log.contains("checksum mismatch"),
+        "{log}"
+    );
     assert_eq!(std::fs::read(&model_path).unwrap(), before);
+    // A dataset of a newer format version (the envelope's `version` 1 made 2): refused as such.
+    let at = bytes
+        .windows(9)
+        .position(|w| w == b"\x67version\x01")
+        .expect("the envelope's version field");
+    let mut v2 = bytes.clone();
+    v2[at + 8] = 0x02;
+    std::fs::write(&dataset_path, &v2).unwrap();
+    let (status, log) = run_learner(
+        &bus,
+        &["train", "--task", "obstacle", "--dir", d],
+        Duration::from_secs(300),
+    )
+    .await;
+    assert!(status.is_some_and(|s| !s.success()), "{log}");
+    assert!(
+        log.contains(&name) && log.contains("version 2 is not supported"),
+        "{log}"
+    );
+    assert_eq!(std::fs::read(&model_path).unwrap(), before);
+    // No temporary file was left behind by any of the failed jobs.
+    let left: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp."))
+        .collect();
+    assert!(left.is_empty(), "temporary files left: {left:?}");
 }

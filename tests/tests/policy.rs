@@ -185,6 +185,87 @@ fn a_bad_spec_is_refused_at_start_naming_the_field() {
     assert!(child.log().contains("--task"), "{}", child.log());
 }
 
+/// Damaged copies of an lfd file: (case, bytes, what the error must say).
+fn damaged(bytes: &[u8]) -> Vec<(&'static str, Vec<u8>, &'static str)> {
+    let mut flipped = bytes.to_vec();
+    let i = flipped.len() - 10;
+    flipped[i] ^= 0x10;
+    // The envelope's `version` key (CBOR text of 7 bytes) and its value 1, made 2.
+    let at = bytes
+        .windows(9)
+        .position(|w| w == b"\x67version\x01")
+        .expect("the envelope's version field");
+    let mut v2 = bytes.to_vec();
+    v2[at + 8] = 0x02;
+    vec![
+        ("flipped", flipped, "checksum mismatch"),
+        ("truncated", bytes[..bytes.len() / 2].to_vec(), "truncated"),
+        ("version2", v2, "version 2 is not supported"),
+    ]
+}
+
+/// The names of the files in `dir`.
+fn listing(dir: &std::path::Path) -> Vec<String> {
+    let mut v: Vec<String> = std::fs::read_dir(dir)
+        .expect("listing the directory")
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn a_damaged_model_or_calibration_file_is_refused_at_start_naming_the_file() {
+    let t = trained(Task::PegInHole);
+    let dir = model_dir().join("damaged");
+    std::fs::create_dir_all(&dir).unwrap();
+    let model = std::fs::read(&t.model_path).unwrap();
+    let calibration = std::fs::read(t.calibration_path.as_ref().unwrap()).unwrap();
+    let mut cases: Vec<(&str, String, Vec<u8>, &str)> = Vec::new();
+    for (case, bytes, says) in damaged(&model) {
+        cases.push(("--model", format!("{case}.model"), bytes, says));
+    }
+    for (case, bytes, says) in damaged(&calibration) {
+        cases.push(("--calibration", format!("{case}.calibration"), bytes, says));
+    }
+    // Each given in place of the other: a valid file of another kind.
+    cases.push((
+        "--model",
+        "calibration-as.model".into(),
+        calibration.clone(),
+        "wrong kind of file",
+    ));
+    cases.push((
+        "--calibration",
+        "model-as.calibration".into(),
+        model.clone(),
+        "wrong kind of file",
+    ));
+    for (_, name, bytes, _) in &cases {
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+    let files = listing(&dir);
+    for (flag, name, bytes, says) in &cases {
+        let path = dir.join(name);
+        let args: Vec<String> = vec![
+            "--task".into(),
+            "peg-in-hole".into(),
+            (*flag).into(),
+            path_str(&path).into(),
+        ];
+        let mut child = ChildProcess::spawn("policy", "lfd-policy", &args);
+        let status = child.wait_timeout(TIMEOUT).expect("lfd-policy exits");
+        let log = child.log();
+        assert!(!status.success(), "{flag} {name}: {log}");
+        assert!(
+            log.contains(path_str(&path)) && log.contains(says),
+            "{flag} {name}: the error does not name the file and `{says}`:\n{log}"
+        );
+        assert_eq!(&std::fs::read(&path).unwrap(), bytes, "{name} changed");
+    }
+    assert_eq!(listing(&dir), files, "files appeared or went");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "the obstacle policy does not reach the goal reliably yet: from seed 1000 it stalls \
             18 cm from the goal (in-process im+cs reaches it from 6 of the starts 1000-1009 and \

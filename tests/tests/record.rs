@@ -410,18 +410,22 @@ fn small_recording(path: &Path) {
 }
 
 fn small_recording_with(path: &Path, compression: lfd_recorder::Compression) {
-    use lfd_msg::sim::SimClock;
-    use lfd_msg::{ClockKind, Header, encode};
-    let mut w = lfd_recorder::writer::RecordingWriter::create(
+    recording_of(
         path,
-        "lfd",
+        5,
         lfd_recorder::WriterOptions {
             compression,
             ..lfd_recorder::WriterOptions::default()
         },
-    )
-    .unwrap();
-    for i in 0..5 {
+    );
+}
+
+/// `n` clock messages on `lfd/sim/clock`.
+fn recording_of(path: &Path, n: u64, options: lfd_recorder::WriterOptions) {
+    use lfd_msg::sim::SimClock;
+    use lfd_msg::{ClockKind, Header, encode};
+    let mut w = lfd_recorder::writer::RecordingWriter::create(path, "lfd", options).unwrap();
+    for i in 0..n {
         let clock = SimClock {
             header: Header::new("sim", i, 20_000_000 * i, ClockKind::Sim),
             episode: 1,
@@ -527,4 +531,258 @@ fn bad_arguments_and_bad_files_are_errors_that_say_what_is_wrong() {
         &["--topics `a//b`"],
     );
     assert!(!dir.join("x.mcap").exists() && !dir.join("y.mcap").exists());
+}
+
+/// A tmpfs of a given size mounted on a new directory, unmounted (and removed) when dropped.
+struct Tmpfs {
+    dir: PathBuf,
+}
+
+impl Tmpfs {
+    /// Mounts it; `Err(why)` when this machine does not allow it (not root, no `mount`).
+    fn mount(test: &str, size: &str) -> Result<Tmpfs, String> {
+        let uid = Command::new("id")
+            .arg("-u")
+            .output()
+            .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_owned())
+            .unwrap_or_default();
+        if uid != "0" {
+            return Err(format!(
+                "mounting a tmpfs needs root (running as uid {uid}); run the tests as root"
+            ));
+        }
+        let dir = temp_dir(test);
+        let out = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "tmpfs"])
+            .arg(&dir)
+            .output()
+            .map_err(|e| format!("running mount: {e}"))?;
+        if !out.status.success() {
+            return Err(format!(
+                "mount -t tmpfs failed: {}",
+                String::from_utf8_lossy(&out.stderr).trim()
+            ));
+        }
+        Ok(Tmpfs { dir })
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg(&self.dir).status();
+        let _ = std::fs::remove_dir(&self.dir);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_full_disk_ends_the_recording_keeping_every_complete_chunk() {
+    let fs = match Tmpfs::mount("record_full", "2m") {
+        Ok(fs) => fs,
+        Err(why) => {
+            println!("SKIPPED: needs root to mount a 2 MB tmpfs: {why}");
+            return;
+        }
+    };
+    let file = fs.dir.join("full.mcap");
+    let bus = TestBus::open("record_full").await;
+    let health = bus
+        .subscribe(&bus.key(lfd_msg::topics::HEALTH, &["recorder"]))
+        .await;
+    // Uncompressed peg-in-hole frames (two 230 kB images a tick) in 256 KiB chunks: a few
+    // chunks fill the 2 MB at once.
+    let mut recorder = bus
+        .start(
+            "recorder",
+            "lfd-recorder",
+            &[
+                "--out",
+                file.to_str().unwrap(),
+                "--compression",
+                "none",
+                "--chunk-mib",
+                "0.25",
+            ],
+        )
+        .await;
+    let mut sim = bus
+        .start(
+            "sim",
+            "lfd-sim",
+            &["--scene", "peg-in-hole", "--realtime", "--seed", "1"],
+        )
+        .await;
+    // The recorder stops by itself, with an error.
+    let status = recorder
+        .wait_timeout(Duration::from_secs(180))
+        .unwrap_or_else(|| panic!("the recorder did not stop:\n{}", recorder.log()));
+    stop(&mut sim);
+    let log = recorder.log();
+    assert!(!status.success(), "{log}");
+    for expected in [
+        "full.mcap",
+        "No space left on device",
+        "ends after its last complete chunk",
+        "messages of the open chunk were lost",
+    ] {
+        assert!(log.contains(expected), "`{expected}` not in:\n{log}");
+    }
+    // Its last health says so.
+    let last = lfd_tests::decode_all::<lfd_msg::health::Health>(&health)
+        .pop()
+        .expect("a health message of the recorder");
+    assert_eq!(
+        last.counters.get("write_failures"),
+        Some(&1.0),
+        "{:?}",
+        last.counters
+    );
+    let kept = last.counters["messages"];
+
+    // The file holds every message up to its end, consecutive on each key.
+    let (messages, ending) = read_all(&file);
+    assert!(!messages.is_empty(), "{ending:?}\n{log}");
+    assert_eq!(messages.len() as f64, kept, "{ending:?}");
+    let mut seqs: BTreeMap<String, Vec<u32>> = BTreeMap::new();
+    for m in &messages {
+        seqs.entry(m.channel.key.clone())
+            .or_default()
+            .push(m.sequence);
+    }
+    for (key, s) in &seqs {
+        assert!(
+            s.windows(2).all(|w| w[1] == w[0] + 1),
+            "{key}: a gap in {s:?}"
+        );
+    }
+    assert!(
+        seqs.keys().any(|k| k.ends_with("/frame")),
+        "frames were recorded: {:?}",
+        seqs.keys()
+    );
+    // Closed where its last chunk ends (the truncation freed the room for the footer), and
+    // Foxglove's reader reads the same messages and the footer without an error.
+    assert_eq!(ending, Ending::Complete, "{log}");
+    let v = run_python(PY_STREAM, &[file.to_str().unwrap()]);
+    assert_eq!(v["error"], serde_json::Value::Null, "{v}");
+    assert_eq!(v["footer"], true, "{v}");
+    let total: usize = v["seqs"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|s| s.as_array().unwrap().len())
+        .sum();
+    assert_eq!(total, messages.len(), "{v}");
+}
+
+/// MCAP opcodes (spec, "Records").
+const OP_FOOTER: u8 = 0x02;
+const OP_CHUNK: u8 = 0x06;
+
+/// The top-level records of an MCAP file: (opcode, start, end), after the 8-byte magic.
+fn records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((bytes[pos], pos, pos + 9 + len));
+        pos += 9 + len;
+        if bytes[out.last().unwrap().1] == OP_FOOTER {
+            break;
+        }
+    }
+    out
+}
+
+/// Replays `file` into `bus`; its exit status, its output and the clock messages received.
+async fn replay_into(bus: &TestBus, file: &Path) -> (bool, String, usize) {
+    let sub = bus
+        .subscribe(&bus.key(lfd_msg::topics::SIM_CLOCK, &[]))
+        .await;
+    let args = [
+        "replay".to_owned(),
+        file.to_str().unwrap().to_owned(),
+        "--rate".to_owned(),
+        "0".to_owned(),
+        "--key-prefix".to_owned(),
+        bus.prefix.clone(),
+        "--connect".to_owned(),
+        bus.endpoint.clone(),
+    ];
+    let (status, out) = tokio::task::spawn_blocking(move || {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        run_lfd(&args, TIMEOUT)
+    })
+    .await
+    .unwrap();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let got = lfd_tests::decode_all::<lfd_msg::sim::SimClock>(&sub).len();
+    (status.is_some_and(|s| s.success()), out, got)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replay_of_a_cut_or_corrupt_recording_sends_the_chunks_before_and_names_the_damage() {
+    let dir = temp_dir("record_damaged");
+    let bus = TestBus::open("record_damaged").await;
+    // Six messages, one chunk each, uncompressed (a flipped byte is then a CRC mismatch, not
+    // a zstd error).
+    let good = dir.join("good.mcap");
+    recording_of(
+        &good,
+        6,
+        lfd_recorder::WriterOptions {
+            compression: lfd_recorder::Compression::None,
+            chunk_bytes: 1,
+            ..lfd_recorder::WriterOptions::default()
+        },
+    );
+    let bytes = std::fs::read(&good).unwrap();
+    let chunks: Vec<(usize, usize)> = records(&bytes)
+        .into_iter()
+        .filter(|r| r.0 == OP_CHUNK)
+        .map(|r| (r.1, r.2))
+        .collect();
+    assert_eq!(chunks.len(), 6, "one chunk a message");
+
+    // Cut in the middle of the fourth chunk: the three before are replayed, the cut is named,
+    // and the exit status is success (a killed recorder's file is still worth replaying).
+    let cut = dir.join("cut.mcap");
+    let (start, end) = chunks[3];
+    std::fs::write(&cut, &bytes[..(start + end) / 2]).unwrap();
+    let before = std::fs::read(&cut).unwrap();
+    let (ok, out, got) = replay_into(&bus, &cut).await;
+    assert!(ok, "{out}");
+    assert!(out.contains("total: 3 messages replayed"), "{out}");
+    assert!(
+        out.contains("the recording is truncated") && out.contains("was cut"),
+        "{out}"
+    );
+    assert_eq!(got, 3, "{out}");
+    assert_eq!(
+        std::fs::read(&cut).unwrap(),
+        before,
+        "replay changed the file"
+    );
+
+    // One flipped bit in the third chunk's message: its CRC does not match; the two chunks
+    // before are replayed, none after (the reader stops at the first damaged record).
+    let flipped = dir.join("flipped.mcap");
+    let mut bad = bytes.clone();
+    let (_, end) = chunks[2];
+    bad[end - 3] ^= 0x04;
+    std::fs::write(&flipped, &bad).unwrap();
+    let (ok, out, got) = replay_into(&bus, &flipped).await;
+    assert!(ok, "{out}");
+    assert!(out.contains("total: 2 messages replayed"), "{out}");
+    assert!(
+        out.contains(&format!("the chunk at byte {} is corrupt", chunks[2].0))
+            && out.to_lowercase().contains("crc"),
+        "{out}"
+    );
+    assert_eq!(got, 2, "{out}");
+    assert_eq!(
+        std::fs::read(&flipped).unwrap(),
+        bad,
+        "replay changed the file"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
