@@ -385,7 +385,8 @@ impl World {
                         break;
                     }
                 }
-                if !self.running() || self.episodes_started != waiting_in {
+                // Stopped while waiting: not a lockstep timeout (the loop ends).
+                if !self.running() || self.episodes_started != waiting_in || *shutdown.borrow() {
                     continue;
                 }
                 match got {
