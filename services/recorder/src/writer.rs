@@ -493,7 +493,7 @@ impl RecordingWriter {
             return Ok(());
         }
         if let Err(e) = self.out()?.flush() {
-            return Err(self.fail("writing a chunk", e.to_string()));
+            return Err(self.fail("writing a chunk", with_causes(&e)));
         }
         if self.options.fsync
             && let Err(e) = self.sync.sync_data()
@@ -574,7 +574,7 @@ impl RecordingWriter {
         })?;
         if let Err(e) = mcap.finish() {
             std::mem::forget(mcap);
-            return Err(self.fail("writing the summary and footer", e.to_string()));
+            return Err(self.fail("writing the summary and footer", with_causes(&e)));
         }
         let out = mcap.into_inner().into_inner();
         let file = match out.into_inner() {
@@ -591,6 +591,21 @@ impl RecordingWriter {
         }
         Ok(std::mem::take(&mut self.stats))
     }
+}
+
+/// An error's message followed by its causes' (the `mcap` crate's I/O error says only "I/O
+/// error from writing"; its source says "No space left on device").
+fn with_causes(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        let more = c.to_string();
+        if !text.contains(&more) {
+            text = format!("{text}: {more}");
+        }
+        cause = c.source();
+    }
+    text
 }
 
 /// Bytes of the data end record, the footer and the end magic that [`RecordingWriter`] appends
