@@ -270,7 +270,7 @@ def report(args, rss, final, prestop, episodes, health_msgs):
             sum(h.get("rejected", 0) for h in hs.values()),
         ]
     names = [
-        f"states published by sim (ticks) - commands by {ctrl_name}",
+        f"sim steps (ticks) - commands by {ctrl_name}",
         f"commands by {ctrl_name} - commands applied by sim",
         "frames rendered by sim - frames handled by vision",
         "sim lockstep_timeouts",
@@ -285,9 +285,10 @@ def report(args, rss, final, prestop, episodes, health_msgs):
         print(f"  {what:<62} {'-' if b is None else b:>10} {a:>12}")
     print("  (before stop: the health snapshots of the last sample, taken at slightly different\n"
           "   instants, so a tick or two in flight may show; at the end: each service's last\n"
-          "   health, published as it stopped. The tick in flight when the services were stopped\n"
-          "   (its state and its two frames published, no command) shows as 1 state, 2 frames\n"
-          "   and possibly 1 lockstep timeout at the end: that is the stop, not a loss.)")
+          "   health, published as it stopped. `ticks` counts the steps taken (a command or a\n"
+          "   hold applied); each step follows a published state and its two frames. The state\n"
+          "   published last, when the services were stopped, gets no command and no step: its\n"
+          "   two frames show at the end as 2. That is the stop, not a loss.)")
     print(f"\nsamples: {os.path.join(args.out, 'samples.csv')}; lfd run output: "
           f"{os.path.join(args.out, 'run.log')}; service logs: {os.path.join(args.out, 'logs')}")
 

@@ -30,6 +30,19 @@
 //! `lfd_tasks::TaskModel`, a calibration's of `lfd_tasks::CalibrationModel`. Changing any
 //! encoding is a format migration: bump the version (the golden-bytes test in `tests/codec.rs` pins it).
 //!
+//! ## Which files are written this way
+//!
+//! Every model and dataset: `lfd bgmm fit`'s model, the learner's `{task}.dataset`,
+//! `{task}.model`, `calibration.dataset` and `calibration.model` (the `lfd run --policy` cache),
+//! through [`save_file`] / [`Dataset::save`] / `lfd_tasks` `save`, so with the envelope's
+//! checksum and [`write_atomic`]; readers go through [`decode_file`], so a truncated, damaged,
+//! wrong-kind or wrong-version file is an error naming it and nothing is used. `lfd eval`'s
+//! reports and JSON results and `lfd bgmm predict --out` are written with [`write_atomic`] too
+//! (no envelope: they are text for people and tools). Not through here: the PNG figures
+//! (written in place by `plotters`; a failed run may leave a partial one, run it again), the
+//! services' logs, and MCAP recordings (written in place chunk by chunk, each chunk with a
+//! CRC-32 and `fsync`ed: `deploy/CONTRACT.md` section 15).
+//!
 //! ## Example
 //!
 //! ```
