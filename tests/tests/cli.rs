@@ -490,7 +490,9 @@ fn lfd_run_with_a_damaged_cached_file_refuses_naming_it_and_leaves_the_cache_alo
         v[i] ^= 0x10;
         v
     };
-    let cases: Vec<(&str, Vec<u8>, Vec<u8>, &str, &str)> = vec![
+    // (case, dataset bytes, model bytes, the damaged file, what the error says)
+    type Case = (&'static str, Vec<u8>, Vec<u8>, &'static str, &'static str);
+    let cases: Vec<Case> = vec![
         (
             "dataset flipped",
             flipped(&dataset),
