@@ -109,6 +109,11 @@ pub struct ServiceSettings {
     /// Arguments appended to the service's own (e.g. `["--camera-hz", "25"]` for `sim`).
     #[serde(default)]
     pub args: Vec<String>,
+    /// The service's own zenoh JSON5 file (relative to the descriptor's directory), in place
+    /// of its host's `zenoh.config`: e.g. its credentials in the secure profile
+    /// (`deploy/make-credentials.sh`).
+    #[serde(default)]
+    pub zenoh_config: Option<Spanned<PathBuf>>,
 }
 
 /// A launch descriptor, as read.
@@ -293,7 +298,7 @@ impl Deployment {
                 );
             }
         }
-        for name in descriptor.services.keys() {
+        for (name, settings) in &descriptor.services {
             if !needed.contains(&name.as_str()) {
                 bail!(
                     "{file}: [services.{name}]: `{name}` is not a service of {} with this \
@@ -301,6 +306,16 @@ impl Deployment {
                     task.name(),
                     needed.join(", ")
                 );
+            }
+            if let Some(c) = &settings.zenoh_config {
+                let resolved = resolve(path, c.get_ref());
+                if !resolved.is_file() {
+                    bail!(
+                        "{}: services.{name}.zenoh_config: {} does not exist",
+                        at(c.span().start),
+                        resolved.display()
+                    );
+                }
             }
         }
         let supervisors: Vec<(&String, &Spanned<bool>)> = descriptor
@@ -379,6 +394,17 @@ impl Deployment {
         }
     }
 
+    /// The zenoh file of the service `name` on `host`: its `[services.NAME] zenoh_config`,
+    /// else the host's `zenoh.config`, else none.
+    pub fn zenoh_config_of(&self, host: &Host, name: &str) -> Option<PathBuf> {
+        self.descriptor
+            .services
+            .get(name)
+            .and_then(|s| s.zenoh_config.as_ref())
+            .or(host.zenoh.config.as_ref())
+            .map(|c| self.resolve(c.get_ref()))
+    }
+
     /// A path of the descriptor, relative to its directory.
     pub fn resolve(&self, p: &Path) -> PathBuf {
         resolve(&self.path, p)
@@ -429,6 +455,10 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     for spec in &mut all {
         if let Some(extra) = d.services.get(spec.name) {
             spec.args.extend(extra.args.iter().cloned());
+        }
+        if let Some(config) = dep.zenoh_config_of(&host, spec.name) {
+            spec.args
+                .extend(["--zenoh-config".to_owned(), config.display().to_string()]);
         }
     }
     let (local, remote): (Vec<Spec>, Vec<Spec>) = all
@@ -555,7 +585,7 @@ fn network(
             ZenohMode::Peer => lfd_bus::Mode::Peer,
             ZenohMode::Client => lfd_bus::Mode::Client,
         }),
-        zenoh_config: config.clone(),
+        zenoh_config: config,
         listen: z.listen.clone(),
         connect: z.connect.clone(),
         prefix: args.sup.bus.prefix.clone(),
@@ -564,9 +594,8 @@ fn network(
         "--zenoh-mode".to_owned(),
         bus.mode.expect("set above").as_str().to_owned(),
     ];
-    if let Some(c) = &config {
-        child_bus.extend(["--zenoh-config".to_owned(), c.display().to_string()]);
-    }
+    // The children's `--zenoh-config` (the host's, or a service's own) is in their arguments
+    // (`Deployment::zenoh_config_of`).
     match z.mode {
         ZenohMode::Client => {
             for c in &z.connect {
@@ -728,11 +757,85 @@ args = ["--camera-hz", "25"]
         let mut n = 0;
         for entry in std::fs::read_dir(&dir).unwrap() {
             let path = entry.unwrap().path();
-            if path.extension().is_some_and(|e| e == "toml") {
+            let secure = path
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("secure-"));
+            // The secure descriptors name credentials made by deploy/make-credentials.sh:
+            // checked below with freshly made ones.
+            if path.extension().is_some_and(|e| e == "toml") && !secure {
                 Deployment::load(&path).unwrap_or_else(|e| panic!("{e:#}"));
                 n += 1;
             }
         }
         assert!(n >= 2, "{n} descriptors in {}", dir.display());
+    }
+
+    #[test]
+    fn the_secure_descriptor_gives_each_service_its_credentials() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let tmp =
+            std::env::temp_dir().join(format!("lfd-secure-descriptor-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        std::fs::create_dir_all(tmp.join("deployments")).unwrap();
+        let made = std::process::Command::new(root.join("deploy/make-credentials.sh"))
+            .arg(tmp.join("secrets"))
+            .output()
+            .unwrap();
+        assert!(made.status.success(), "{made:?}");
+        let name = "secure-one-machine.toml";
+        let text = std::fs::read_to_string(root.join("deploy/deployments").join(name)).unwrap();
+        let file = tmp.join("deployments").join(name);
+        std::fs::write(&file, &text).unwrap();
+        let d = Deployment::load(&file).unwrap_or_else(|e| panic!("{e:#}"));
+        let (_, host) = d.host(None).unwrap();
+        let secrets = tmp.join("deployments/../secrets");
+        assert_eq!(
+            d.zenoh_config_of(host, "sim"),
+            Some(secrets.join("robot.json5"))
+        );
+        assert_eq!(
+            d.zenoh_config_of(host, "expert"),
+            Some(secrets.join("controller.json5"))
+        );
+        assert_eq!(host.zenoh.mode, ZenohMode::Client);
+        let supervisor = host.zenoh.config.as_ref().map(|c| d.resolve(c.get_ref()));
+        assert_eq!(supervisor, Some(secrets.join("supervisor.json5")));
+        let router = host.router.as_ref().and_then(|r| r.config.as_ref());
+        assert_eq!(
+            router.map(|c| d.resolve(c.get_ref())),
+            Some(secrets.join("router.json5"))
+        );
+        std::fs::remove_dir_all(&tmp).unwrap();
+    }
+
+    #[test]
+    fn a_service_zenoh_config_replaces_the_host_one_and_must_exist() {
+        let dir = std::env::temp_dir().join(format!("lfd-service-config-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("host.json5"), "{}").unwrap();
+        std::fs::write(dir.join("sim.json5"), "{}").unwrap();
+        let text = "task = \"obstacle\"\npolicy = \"expert\"\n[hosts.here]\nservices =                     [\"expert\", \"sim\"]\nzenoh = { config = \"host.json5\" }\n\
+                    [services.sim]\nzenoh_config = \"sim.json5\"\n";
+        let d = Deployment::parse(&dir.join("d.toml"), text).unwrap();
+        let (_, host) = d.host(None).unwrap();
+        assert_eq!(d.zenoh_config_of(host, "sim"), Some(dir.join("sim.json5")));
+        assert_eq!(
+            d.zenoh_config_of(host, "expert"),
+            Some(dir.join("host.json5"))
+        );
+        let e = format!(
+            "{:#}",
+            Deployment::parse(
+                &dir.join("d.toml"),
+                &text.replace("sim.json5", "none.json5")
+            )
+            .unwrap_err()
+        );
+        assert!(
+            e.contains("d.toml:7") && e.contains("services.sim.zenoh_config"),
+            "{e}"
+        );
+        assert!(e.contains("none.json5 does not exist"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
