@@ -543,3 +543,50 @@ pub async fn run_learner(
     let status = child.wait_timeout(Duration::from_secs(1));
     (status, child.log())
 }
+
+// ---------------------------------------------------------------------------------------------
+// The secure profile (deploy/make-credentials.sh): a router that authenticates every session
+// and enforces access-control rules, and sessions with a role's credentials.
+// ---------------------------------------------------------------------------------------------
+
+/// Runs `deploy/make-credentials.sh` into `dir` for the key prefix `prefix` and the router
+/// endpoint `router` (clients wait at most `timeout_ms` for it); panics with the script's
+/// output when it fails.
+pub fn make_credentials(dir: &Path, prefix: &str, router: &str, timeout_ms: u64) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/make-credentials.sh");
+    let out = Command::new(&script)
+        .args(["--key-prefix", prefix, "--router", router])
+        .args(["--connect-timeout-ms", &timeout_ms.to_string()])
+        .arg(dir)
+        .output()
+        .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
+    assert!(
+        out.status.success(),
+        "{} failed: {}{}",
+        script.display(),
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+impl TestBus {
+    /// A client session opened with the zenoh file `config` (e.g. a role's credentials from
+    /// [`make_credentials`]), connecting to the router at `router`; zenoh's error when the
+    /// session cannot be opened.
+    pub async fn client(config: &Path, router: &str, prefix: &str) -> Result<TestBus, String> {
+        let args = BusArgs {
+            mode: Some(lfd_bus::Mode::Client),
+            zenoh_config: Some(config.to_path_buf()),
+            connect: vec![router.to_owned()],
+            ..BusArgs::default()
+        };
+        let session = lfd_bus::open_async(&args)
+            .await
+            .map_err(|e| e.to_string())?;
+        Ok(TestBus {
+            session,
+            prefix: prefix.to_owned(),
+            endpoint: router.to_owned(),
+        })
+    }
+}
