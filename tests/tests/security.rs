@@ -119,6 +119,14 @@ async fn next_health(sub: &RawSubscriber, timeout: Duration) -> Health {
         .expect("a health message")
 }
 
+/// A health message published after this call: the queued ones dropped, then the second
+/// one to arrive (the first may have been on its way already).
+async fn settled(sub: &RawSubscriber) -> Health {
+    drain(sub);
+    next_health(sub, TIMEOUT).await;
+    next_health(sub, TIMEOUT).await
+}
+
 /// Health messages until `done` holds for one (at most [`TIMEOUT`]); that one.
 async fn health_until(sub: &RawSubscriber, what: &str, done: impl Fn(&Health) -> bool) -> Health {
     let deadline = Instant::now() + TIMEOUT;
@@ -237,9 +245,10 @@ async fn only_the_controller_commands_and_only_the_robot_publishes_states() {
     let seen_commands = drain(&commands);
     let seen_states = drain(&states);
     assert!(seen_commands.len() > 100 && seen_states.len() > 100);
-    // Quiet now (the episode ended): the counters to compare with.
-    let sim_before = next_health(&sim_health, TIMEOUT).await;
-    let expert_before = next_health(&expert_health, TIMEOUT).await;
+    // Quiet now (the episode ended): the counters to compare with, from health messages
+    // published after the end (the queued ones may be older).
+    let sim_before = settled(&sim_health).await;
+    let expert_before = settled(&expert_health).await;
     let applied = sim_before.counters["commands_applied"];
 
     // Intruders: valid credentials of roles that may not publish on the robot's keys.
