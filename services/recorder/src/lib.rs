@@ -24,7 +24,8 @@
 //!
 //! Modules: [`messages`] (the types' schemas and checks, the key's registry row), [`writer`]
 //! and [`reader`] (MCAP only, no zenoh: testable alone), [`live`] (the zenoh subscribers and
-//! the writer thread, shared by the `lfd-recorder` service and `lfd record`).
+//! the writer thread, shared by the `lfd-recorder` service and `lfd record`; feature `live`, on
+//! by default: without it the crate builds without zenoh and tokio).
 //!
 //! ```
 //! use lfd_msg::{encode, sim::SimClock, ClockKind, Header};
@@ -47,6 +48,7 @@
 //! assert_eq!((m.channel.key.as_str(), m.log_time), ("lfd/sim/clock", 20_000_000));
 //! ```
 
+#[cfg(feature = "live")]
 pub mod live;
 pub mod messages;
 pub mod reader;
@@ -57,7 +59,8 @@ pub use writer::WriterOptions;
 use std::path::PathBuf;
 
 /// Chunk compression.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "live", derive(clap::ValueEnum))]
 pub enum Compression {
     /// Uncompressed chunks.
     None,

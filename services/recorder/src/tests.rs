@@ -367,6 +367,7 @@ fn an_existing_file_is_not_overwritten_unless_asked() {
     assert!(e.to_string().contains("key prefix"), "{e}");
 }
 
+#[cfg(feature = "live")]
 #[test]
 fn topic_patterns_are_checked_and_included_ones_dropped() {
     use crate::live::key_expressions;
