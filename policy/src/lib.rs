@@ -17,6 +17,7 @@ pub mod mixture;
 mod numerics;
 pub mod policies;
 pub mod riccati;
+pub mod serde_matrix;
 pub mod student_t;
 
 pub use bgmm::{

@@ -44,6 +44,7 @@ pub struct StudentT {
 struct StudentTRaw {
     nu: f64,
     mean: DVector<f64>,
+    #[serde(deserialize_with = "crate::serde_matrix::deserialize")]
     scale: DMatrix<f64>,
 }
 

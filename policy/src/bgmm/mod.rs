@@ -44,6 +44,7 @@ pub struct BayesianGmm {
     kappa0: f64,
     nu0: f64,
     mean_prior: DVector<f64>,
+    #[serde(deserialize_with = "crate::serde_matrix::deserialize")]
     cov_prior: DMatrix<f64>,
     /// Dirichlet: `α_k`; Dirichlet process: the Beta parameters `a_k`.
     conc_a: Vec<f64>,
@@ -53,6 +54,7 @@ pub struct BayesianGmm {
     degrees_of_freedom: Vec<f64>,
     means: Vec<DVector<f64>>,
     /// `T_k` (the paper's posterior Wishart matrix; scikit-learn's `covariances_[k] * ν_k`).
+    #[serde(deserialize_with = "crate::serde_matrix::deserialize_vec")]
     scatter: Vec<DMatrix<f64>>,
     lower_bound: f64,
     n_iter: usize,

@@ -35,7 +35,7 @@ pub enum CovPrior {
     /// `T0 = s I`.
     Isotropic(f64),
     /// `T0` given explicitly (symmetric positive definite, `d x d`).
-    Matrix(DMatrix<f64>),
+    Matrix(#[serde(deserialize_with = "crate::serde_matrix::deserialize")] DMatrix<f64>),
 }
 
 /// Hyperparameters of the variational Bayesian GMM (full covariances, normal-Wishart prior).

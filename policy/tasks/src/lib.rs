@@ -395,6 +395,7 @@ pub struct TaskModel {
     /// Peg-in-hole: the OC horizon, the longest demonstration (steps).
     pub horizon_steps: usize,
     /// The control cost R of the OC and conservative policies (`command_dim` square).
+    #[serde(deserialize_with = "policy::serde_matrix::deserialize")]
     pub control_cost: DMatrix<f64>,
     /// Names of the datasets it was trained on, with their demonstration counts and pixel
     /// sources (provenance).
