@@ -352,8 +352,22 @@ impl Validate for EpisodeRequest {
 
 impl Validate for EpisodeReply {
     fn validate(&self) -> Result<(), CodecError> {
-        self.header.validate("EpisodeReply")?;
-        self.status.validate()
+        const T: &str = "EpisodeReply";
+        self.header.validate(T)?;
+        // The error names the reply, not only the status inside it.
+        self.status.validate().map_err(|e| match e {
+            CodecError::Version {
+                found, supported, ..
+            } => CodecError::Version {
+                type_name: T,
+                found,
+                supported,
+            },
+            e => CodecError::Invalid {
+                type_name: T,
+                reason: format!("status: {e}"),
+            },
+        })
     }
 }
 

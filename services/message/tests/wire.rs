@@ -276,6 +276,38 @@ fn episode_requests_need_their_fields() {
 }
 
 #[test]
+fn an_invalid_status_in_a_reply_is_an_error_naming_the_reply() {
+    // Found by the `message` fuzz target: the error named only the EpisodeStatus inside.
+    let mut status = episode_status();
+    status.outcome = None;
+    let reply = EpisodeReply {
+        header: h(),
+        status,
+    };
+    let bytes = serde_cbor::to_vec(&reply).unwrap();
+    let err = decode::<EpisodeReply>(&bytes).unwrap_err().to_string();
+    assert!(
+        err.contains("invalid EpisodeReply: status: invalid EpisodeStatus"),
+        "{err}"
+    );
+    let mut reply = reply;
+    reply.status.header.schema = 7;
+    let bytes = serde_cbor::to_vec(&reply).unwrap();
+    let err = decode::<EpisodeReply>(&bytes).unwrap_err();
+    assert!(
+        matches!(
+            err,
+            CodecError::Version {
+                type_name: "EpisodeReply",
+                found: 7,
+                ..
+            }
+        ),
+        "{err}"
+    );
+}
+
+#[test]
 fn rejects_malformed_truncated_trailing_and_wrong_type() {
     let frame = Frame::rgb8(h(), "cam1", 2, 2, vec![9; 12]).unwrap();
     let bytes = encode(&frame).unwrap();
