@@ -32,7 +32,7 @@ for t in "${targets[@]}"; do
     set +e
     cargo +nightly fuzz run --fuzz-dir tests/fuzz -a "$t" "$work/$t" "$here/corpus/$t" -- \
         -max_total_time="$secs" -timeout=5 -rss_limit_mb=2048 -malloc_limit_mb=2048 \
-        -print_final_stats=1 -jobs=1 -workers=1 >"$logs/$t.log" 2>&1
+        -print_final_stats=1 >"$logs/$t.log" 2>&1
     status=$?
     set -e
     after=$(ls "$here/artifacts/$t" | wc -l)

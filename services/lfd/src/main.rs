@@ -15,6 +15,8 @@ use std::process::ExitCode;
 
 mod bgmm;
 mod deploy;
+#[cfg(test)]
+mod deploy_props;
 mod doctor;
 mod eval;
 mod figures;
