@@ -14,6 +14,11 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// Largest uncompressed chunk the reader takes (bytes): two of the largest messages
+/// (`lfd_msg::codec::MAX_MESSAGE_BYTES`); the recorder closes its chunks at 4 MiB or after one
+/// larger message.
+pub const MAX_CHUNK_BYTES: u64 = 2 * lfd_msg::codec::MAX_MESSAGE_BYTES as u64;
+
 /// A channel of the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChannelInfo {
@@ -323,6 +328,24 @@ impl RecordingReader {
             Record::Chunk { header, data } => {
                 let mut messages = Vec::new();
                 let result: Result<(), String> = (|| {
+                    // The mcap crate allocates the claimed uncompressed size before
+                    // decompressing: a damaged or forged size would be an allocation bomb.
+                    if header.uncompressed_size > MAX_CHUNK_BYTES {
+                        return Err(format!(
+                            "the chunk claims {} bytes uncompressed, more than the {} a \
+                             recording's chunk may hold",
+                            header.uncompressed_size, MAX_CHUNK_BYTES
+                        ));
+                    }
+                    if header.compression.is_empty()
+                        && header.uncompressed_size != data.len() as u64
+                    {
+                        return Err(format!(
+                            "the uncompressed chunk claims {} bytes but holds {}",
+                            header.uncompressed_size,
+                            data.len()
+                        ));
+                    }
                     for r in
                         mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?
                     {

@@ -387,3 +387,58 @@ fn topic_patterns_are_checked_and_included_ones_dropped() {
     assert!(e.contains("below the key prefix"), "{e}");
     assert!(k(&[]).is_err());
 }
+
+/// The byte offsets of the chunk records of an MCAP file (after the magic, record by record).
+fn chunk_offsets(bytes: &[u8]) -> Vec<usize> {
+    let mut at = 8;
+    let mut chunks = Vec::new();
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            chunks.push(at);
+        }
+        at += 9 + len;
+    }
+    chunks
+}
+
+#[test]
+fn a_chunk_claiming_a_huge_uncompressed_size_is_refused_not_allocated() {
+    for (name, compression) in [("zstd", Compression::Zstd), ("none", Compression::None)] {
+        let path = temp(&format!("bomb-{name}.mcap"));
+        let options = WriterOptions {
+            compression,
+            chunk_bytes: 500,
+            ..WriterOptions::default()
+        };
+        let mut w = RecordingWriter::create(&path, "lfd", options).unwrap();
+        for i in 0..60 {
+            w.write("lfd/sim/clock", &clock(i), i).unwrap();
+        }
+        w.finish().unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        let chunks = chunk_offsets(&bytes);
+        assert!(chunks.len() > 2, "{chunks:?}");
+        // The third chunk's uncompressed_size (after the start and end times) claims 2^62 bytes.
+        let size_at = chunks[2] + 9 + 16;
+        bytes[size_at..size_at + 8].copy_from_slice(&(1u64 << 62).to_le_bytes());
+        let bomb = temp(&format!("bomb-{name}-forged.mcap"));
+        std::fs::write(&bomb, &bytes).unwrap();
+        let (messages, ending) = read_all(&bomb);
+        assert!(!messages.is_empty(), "the chunks before it are read");
+        for (i, m) in messages.iter().enumerate() {
+            assert_eq!(
+                m.data,
+                clock(i as u64),
+                "{name}: in order, none from the forged chunk"
+            );
+        }
+        let Ending::Truncated { reason, .. } = ending else {
+            panic!("{name}: {ending:?}")
+        };
+        assert!(
+            reason.contains("claims 4611686018427387904 bytes uncompressed"),
+            "{name}: {reason}"
+        );
+    }
+}
