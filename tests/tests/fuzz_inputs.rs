@@ -49,9 +49,11 @@ fn seeds(target: &str) -> Vec<(String, Vec<u8>)> {
     out
 }
 
+/// The seeds' bytes of each target, read once.
+type SeedCache = std::sync::Mutex<std::collections::HashMap<String, &'static [Vec<u8>]>>;
+
 fn seed_bytes(target: &str) -> &'static [Vec<u8>] {
-    static ALL: OnceLock<std::sync::Mutex<std::collections::HashMap<String, &'static [Vec<u8>]>>> =
-        OnceLock::new();
+    static ALL: OnceLock<SeedCache> = OnceLock::new();
     let mut map = ALL.get_or_init(Default::default).lock().unwrap();
     map.entry(target.to_owned()).or_insert_with(|| {
         let v: Vec<Vec<u8>> = seeds(target).into_iter().map(|(_, b)| b).collect();

@@ -84,11 +84,11 @@ proptest! {
         let (path, text) = &all[which % all.len()];
         let bytes = mutate(text, &muts);
         // `Deployment::load` reads with read_to_string: what is not UTF-8 never gets parsed.
-        if let Ok(text) = std::str::from_utf8(&bytes) {
-            if let Err(e) = Deployment::parse(path, text) {
-                let e = format!("{e:#}");
-                prop_assert!(e.contains(&path.display().to_string()), "{}", e);
-            }
+        if let Ok(text) = std::str::from_utf8(&bytes)
+            && let Err(e) = Deployment::parse(path, text)
+        {
+            let e = format!("{e:#}");
+            prop_assert!(e.contains(&path.display().to_string()), "{}", e);
         }
     }
 }
