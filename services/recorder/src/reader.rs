@@ -14,6 +14,64 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+/// The chunk's records uncompressed, and a header saying so: at most its claimed size
+/// (already bounded by [`MAX_CHUNK_BYTES`]), which the content must fill exactly.
+fn plain_chunk(
+    header: mcap::records::ChunkHeader,
+    data: Vec<u8>,
+) -> Result<(mcap::records::ChunkHeader, Vec<u8>), String> {
+    let claimed = header.uncompressed_size;
+    let plain = match header.compression.as_str() {
+        "" => data,
+        "zstd" => zstd::bulk::decompress(&data, claimed as usize)
+            .map_err(|e| format!("the zstd chunk does not decompress: {e}"))?,
+        other => {
+            return Err(format!(
+                "chunks compressed with `{other}` are not supported"
+            ));
+        }
+    };
+    if plain.len() as u64 != claimed {
+        return Err(format!(
+            "the chunk claims {claimed} bytes uncompressed but holds {}",
+            plain.len()
+        ));
+    }
+    let header = mcap::records::ChunkHeader {
+        compression: String::new(),
+        compressed_size: plain.len() as u64,
+        ..header
+    };
+    Ok((header, plain))
+}
+
+/// A chunk holds schema, channel and message records only (MCAP specification); the mcap
+/// crate would also open a chunk record nested in one, reserving the size it claims.
+fn check_chunk_records(data: &[u8]) -> Result<(), String> {
+    let mut at = 0usize;
+    while at < data.len() {
+        let Some(head) = data.get(at..at + 9) else {
+            return Err(format!("the chunk's record at byte {at} is cut"));
+        };
+        let opcode = head[0];
+        if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+            return Err(format!(
+                "the chunk holds a record of opcode {opcode:#04x} at byte {at}: a chunk holds \
+                 schemas, channels and messages only"
+            ));
+        }
+        let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+        at = usize::try_from(len)
+            .ok()
+            .and_then(|len| at.checked_add(9)?.checked_add(len))
+            .filter(|end| *end <= data.len())
+            .ok_or_else(|| {
+                format!("the chunk's record at byte {at} claims {len} bytes, past its end")
+            })?;
+    }
+    Ok(())
+}
+
 /// Largest uncompressed chunk the reader takes (bytes): two of the largest messages
 /// (`lfd_msg::codec::MAX_MESSAGE_BYTES`); the recorder closes its chunks at 4 MiB or after one
 /// larger message.
@@ -337,15 +395,10 @@ impl RecordingReader {
                             header.uncompressed_size, MAX_CHUNK_BYTES
                         ));
                     }
-                    if header.compression.is_empty()
-                        && header.uncompressed_size != data.len() as u64
-                    {
-                        return Err(format!(
-                            "the uncompressed chunk claims {} bytes but holds {}",
-                            header.uncompressed_size,
-                            data.len()
-                        ));
-                    }
+                    // Decompressed here, into at most the claimed (bounded) size, and checked
+                    // before the mcap crate reads the records.
+                    let (header, data) = plain_chunk(header, data.into_owned())?;
+                    check_chunk_records(&data)?;
                     for r in
                         mcap::read::ChunkReader::new(header, &data).map_err(|e| e.to_string())?
                     {
