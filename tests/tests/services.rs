@@ -208,9 +208,12 @@ async fn realtime_watchdog_holds_the_arm_when_commands_stop() {
 
 /// A command's CBOR bytes built by hand (so that NaN and wrong lengths can be sent; `encode`
 /// refuses them).
+/// Each gets the next sequence number: the simulator rejects a repeated one as replayed.
 fn raw_command(tick: u64, mode: &str, values: &[f64]) -> Vec<u8> {
+    static SEQ: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
+    let seq = SEQ.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     let header =
-        serde_cbor::value::to_value(Header::new("test", 0, 0, ClockKind::Sim)).expect("header");
+        serde_cbor::value::to_value(Header::new("test", seq, 0, ClockKind::Sim)).expect("header");
     let mut map = BTreeMap::new();
     map.insert(Value::Text("header".into()), header);
     map.insert(Value::Text("tick".into()), Value::Integer(tick as i128));
