@@ -173,6 +173,19 @@ impl Run {
         }
     }
 
+    /// Waits for `lfd run` to end, prints its log's summary lines and checks it succeeded;
+    /// its whole output.
+    fn finish(&mut self, timeout: Duration) -> String {
+        let status = self
+            .lfd
+            .wait_timeout(timeout)
+            .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", self.lfd.log()));
+        self.print_log();
+        let log = self.lfd.log();
+        assert!(status.success(), "{status:?}\n{log}");
+        log
+    }
+
     /// The newest pid of `name`.
     fn pid(&self, name: &str) -> u32 {
         *pids(&self.lfd.log(), name)
@@ -277,13 +290,7 @@ async fn a_killed_policy_server_and_simulator_are_restarted_and_the_episodes_go_
     run.wait_log("restarting sim (restart 1 of 3)", Duration::from_secs(60));
     run.wait_log("sim is running again", Duration::from_secs(120));
     run.wait_log("episode 2 (seed 2): Aborted", Duration::from_secs(60));
-    let status = run
-        .lfd
-        .wait_timeout(Duration::from_secs(400))
-        .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
-    run.print_log();
-    let log = run.lfd.log();
-    assert!(status.success(), "{status:?}\n{log}");
+    let log = run.finish(Duration::from_secs(400));
     assert!(log.contains("cannot resume"), "{log}");
     let line = log
         .lines()
@@ -317,13 +324,7 @@ async fn peg_in_hole_survives_a_killed_vision_and_a_killed_controller() {
         "no pixel state from the restarted lfd-vision"
     );
     fault_and_recover(&mut run, 2, "expert", "KILL", "signal: 9", true).await;
-    let status = run
-        .lfd
-        .wait_timeout(Duration::from_secs(400))
-        .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
-    run.print_log();
-    let log = run.lfd.log();
-    assert!(status.success(), "{status:?}\n{log}");
+    let log = run.finish(Duration::from_secs(400));
     for line in log
         .lines()
         .filter(|l| l.contains(" (seed ") && l.contains("ticks"))
@@ -348,12 +349,6 @@ async fn a_frozen_controller_is_detected_by_its_liveliness_replaced_and_the_epis
         true,
     )
     .await;
-    let status = run
-        .lfd
-        .wait_timeout(Duration::from_secs(300))
-        .unwrap_or_else(|| panic!("lfd run did not finish:\n{}", run.lfd.log()));
-    run.print_log();
-    let log = run.lfd.log();
-    assert!(status.success(), "{status:?}\n{log}");
+    let log = run.finish(Duration::from_secs(300));
     assert!(log.contains("episode 1 (seed 1): Success"), "{log}");
 }
