@@ -186,7 +186,8 @@ async fn bad_frames_are_rejected_and_counted_and_the_service_goes_on_then_stops_
         "{:?}",
         h.recent_rejections
     );
-    // A frame older than cam1's latest.
+    // A frame older than the last one from the same source: refused by the runtime's
+    // freshness check (CONTRACT section 9) before the pipeline sees it.
     put(
         &cam1,
         &frame("cam1", 2, 50 * MS, Some((50, 50)), Some((150, 150))),
@@ -196,18 +197,26 @@ async fn bad_frames_are_rejected_and_counted_and_the_service_goes_on_then_stops_
     assert!(
         h.recent_rejections
             .iter()
-            .any(|r| r.key == key && r.reason.contains("out of order")),
+            .any(|r| r.key == key && r.reason.starts_with("stale")),
         "{:?}",
         h.recent_rejections
     );
-    assert_eq!(counter(&h, "frames_out_of_order"), 1.0);
-    assert_eq!(h.rejected_by_key.get(&key), Some(&3));
+    assert_eq!(counter(&h, "frames_out_of_order"), 0.0);
     assert!(
         blobs1.silent_for(Duration::from_millis(200)).await,
         "a rejected frame was tracked"
     );
 
-    // Still answering.
+    // A new source starts the camera's stream over (a restarted or swapped camera): its first
+    // frame is tracked though older than the last one of `test`.
+    let mut other = frame("cam1", 0, 60 * MS, Some((70, 50)), Some((150, 150)));
+    other.header.source = "test2".into();
+    put(&cam1, &other).await;
+    let o: BlobObservation = blobs1.next().await;
+    assert_eq!(o.header.stamp_ns, 60 * MS);
+    assert!(near((o.red.unwrap().u_px, o.red.unwrap().v_px), (70, 50)));
+
+    // Still answering the first source.
     put(
         &cam1,
         &frame("cam1", 3, 150 * MS, Some((60, 50)), Some((150, 150))),
@@ -216,12 +225,32 @@ async fn bad_frames_are_rejected_and_counted_and_the_service_goes_on_then_stops_
     let o: BlobObservation = blobs1.next().await;
     assert_eq!(o.frame_seq, 3);
     assert!(near((o.red.unwrap().u_px, o.red.unwrap().v_px), (60, 50)));
+
+    // The second source again, fresh for itself but older than the camera's latest frame: the
+    // pipeline refuses it as out of order.
+    let mut late = frame("cam1", 1, 120 * MS, Some((70, 50)), Some((150, 150)));
+    late.header.source = "test2".into();
+    put(&cam1, &late).await;
+    let h = rejected_at_least(&health, 4).await;
+    assert!(
+        h.recent_rejections
+            .iter()
+            .any(|r| r.key == key && r.reason.contains("out of order")),
+        "{:?}",
+        h.recent_rejections
+    );
+    assert_eq!(counter(&h, "frames_out_of_order"), 1.0);
+    assert_eq!(h.rejected_by_key.get(&key), Some(&4));
+    assert!(
+        blobs1.silent_for(Duration::from_millis(200)).await,
+        "a rejected frame was tracked"
+    );
     let h = health
-        .until(|h: &Health| counter(h, "frames_tracked") >= 2.0)
+        .until(|h: &Health| counter(h, "frames_tracked") >= 3.0)
         .await;
-    assert_eq!(counter(&h, "frames_tracked.cam1"), 2.0);
+    assert_eq!(counter(&h, "frames_tracked.cam1"), 3.0);
     assert_eq!(counter(&h, "frames_tracked.cam2"), 0.0);
-    assert_eq!(h.rejected, 3);
+    assert_eq!(h.rejected, 4);
     assert!(counter(&h, "tracking_ms_mean") > 0.0);
 
     let status = service.terminate(Duration::from_secs(5));
