@@ -61,16 +61,143 @@ fn check_chunk_records(data: &[u8]) -> Result<(), String> {
             ));
         }
         let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
-        at = usize::try_from(len)
+        let end = usize::try_from(len)
             .ok()
             .and_then(|len| at.checked_add(9)?.checked_add(len))
             .filter(|end| *end <= data.len())
             .ok_or_else(|| {
                 format!("the chunk's record at byte {at} claims {len} bytes, past its end")
             })?;
+        check_layout(opcode, &data[at + 9..end])
+            .map_err(|e| format!("the chunk's record at byte {at}: {e}"))?;
+        at = end;
     }
     Ok(())
 }
+
+/// Walks the length-prefixed fields of a record body, checking each claimed length against
+/// what is left: the `mcap` crate reserves a string's or a map's claimed length before reading
+/// it, so a forged `u32` length (up to 4 GiB) would be an allocation, not an error.
+struct Fields<'a> {
+    body: &'a [u8],
+    at: usize,
+    record: &'static str,
+}
+
+impl<'a> Fields<'a> {
+    fn new(record: &'static str, body: &'a [u8]) -> Self {
+        Fields {
+            body,
+            at: 0,
+            record,
+        }
+    }
+
+    fn take(&mut self, n: u64, field: &str) -> Result<&'a [u8], String> {
+        let left = (self.body.len() - self.at) as u64;
+        if n > left {
+            return Err(format!(
+                "the {} record's {field} claims {n} bytes at byte {} of its body, only {left} \
+                 remain",
+                self.record, self.at
+            ));
+        }
+        let bytes = &self.body[self.at..self.at + n as usize];
+        self.at += n as usize;
+        Ok(bytes)
+    }
+
+    fn fixed(&mut self, n: u64, field: &str) -> Result<(), String> {
+        self.take(n, field).map(|_| ())
+    }
+
+    fn len32(&mut self, field: &str) -> Result<u64, String> {
+        let b = self.take(4, field)?;
+        Ok(u64::from(u32::from_le_bytes(
+            b.try_into().expect("4 bytes"),
+        )))
+    }
+
+    /// A string or byte array with a `u32` length.
+    fn bytes32(&mut self, field: &str) -> Result<(), String> {
+        let n = self.len32(field)?;
+        self.fixed(n, field)
+    }
+
+    /// A byte array with a `u64` length.
+    fn bytes64(&mut self, field: &str) -> Result<(), String> {
+        let b = self.take(8, field)?;
+        let n = u64::from_le_bytes(b.try_into().expect("8 bytes"));
+        self.fixed(n, field)
+    }
+
+    /// A map of strings to strings: a `u32` byte length, then key and value strings that
+    /// fill it exactly.
+    fn string_map(&mut self, field: &str) -> Result<(), String> {
+        let n = self.len32(field)?;
+        let map = self.take(n, field)?;
+        let mut inner = Fields {
+            body: map,
+            at: 0,
+            record: self.record,
+        };
+        while inner.at < map.len() {
+            inner.bytes32(field)?;
+            inner.bytes32(field)?;
+        }
+        Ok(())
+    }
+}
+
+/// Checks the lengths claimed inside a record of one of the opcodes this reader hands to the
+/// `mcap` crate (see [`PARSED`]).
+fn check_layout(opcode: u8, body: &[u8]) -> Result<(), String> {
+    match opcode {
+        op::HEADER => {
+            let mut f = Fields::new("header", body);
+            f.bytes32("profile")?;
+            f.bytes32("library")
+        }
+        op::SCHEMA => {
+            let mut f = Fields::new("schema", body);
+            f.fixed(2, "id")?;
+            f.bytes32("name")?;
+            f.bytes32("encoding")?;
+            f.bytes32("data")
+        }
+        op::CHANNEL => {
+            let mut f = Fields::new("channel", body);
+            f.fixed(4, "ids")?;
+            f.bytes32("topic")?;
+            f.bytes32("message encoding")?;
+            f.string_map("metadata")
+        }
+        op::MESSAGE => Fields::new("message", body).fixed(22, "header"),
+        op::CHUNK => {
+            let mut f = Fields::new("chunk", body);
+            f.fixed(28, "header")?;
+            f.bytes32("compression")?;
+            f.bytes64("records")
+        }
+        op::METADATA => {
+            let mut f = Fields::new("metadata", body);
+            f.bytes32("name")?;
+            f.string_map("metadata")
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The data-section records this reader parses (with the `mcap` crate, after
+/// [`check_layout`]); the others (indexes, attachments, statistics) are skipped unparsed.
+const PARSED: [u8; 6] = [
+    op::HEADER,
+    op::SCHEMA,
+    op::CHANNEL,
+    op::MESSAGE,
+    op::CHUNK,
+    op::METADATA,
+];
 
 /// Largest uncompressed chunk the reader takes (bytes): two of the largest messages
 /// (`lfd_msg::codec::MAX_MESSAGE_BYTES`); the recorder closes its chunks at 4 MiB or after one
@@ -367,6 +494,13 @@ impl RecordingReader {
         if self.section == Section::Summary {
             // Summary records repeat the schemas and channels and index the data: a front to
             // back reader has them already.
+            return Ok(());
+        }
+        if !PARSED.contains(&opcode) {
+            return Ok(());
+        }
+        if let Err(e) = check_layout(opcode, &body) {
+            self.truncated(start, format!("the record at byte {start} is damaged: {e}"));
             return Ok(());
         }
         let record = match mcap::parse_record(opcode, &body) {

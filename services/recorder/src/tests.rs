@@ -442,3 +442,128 @@ fn a_chunk_claiming_a_huge_uncompressed_size_is_refused_not_allocated() {
         );
     }
 }
+
+/// The offsets (in `bytes`) of the records of the chunk at `chunk`, with their opcodes.
+fn records_in_chunk(bytes: &[u8], chunk: usize) -> Vec<(u8, usize)> {
+    let body = chunk + 9;
+    let compression_len = u32::from_le_bytes(bytes[body + 28..body + 32].try_into().unwrap());
+    assert_eq!(compression_len, 0, "an uncompressed chunk");
+    let records_len = u64::from_le_bytes(bytes[body + 32..body + 40].try_into().unwrap()) as usize;
+    let (mut at, end) = (body + 40, body + 40 + records_len);
+    let mut out = Vec::new();
+    while at < end {
+        out.push((bytes[at], at));
+        at += 9 + u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+    }
+    out
+}
+
+#[test]
+fn strings_and_maps_claiming_more_than_their_record_are_refused_not_allocated() {
+    let path = temp("strings.mcap");
+    let options = WriterOptions {
+        compression: Compression::None,
+        chunk_bytes: 500,
+        ..WriterOptions::default()
+    };
+    let mut w = RecordingWriter::create(&path, "lfd", options).unwrap();
+    for i in 0..60 {
+        w.write("lfd/sim/clock", &clock(i), i).unwrap();
+    }
+    w.finish().unwrap();
+    let good = std::fs::read(&path).unwrap();
+    let huge = u32::MAX.to_le_bytes();
+    let check = |name: &str, bytes: &[u8], expected: &[&str], some_messages: bool| {
+        let forged = temp(&format!("strings-{name}.mcap"));
+        std::fs::write(&forged, bytes).unwrap();
+        let (messages, ending) = read_all(&forged);
+        assert_eq!(!messages.is_empty(), some_messages, "{name}");
+        for (i, m) in messages.iter().enumerate() {
+            assert_eq!(m.data, clock(i as u64), "{name}: in order");
+        }
+        let Ending::Truncated { reason, .. } = ending else {
+            panic!("{name}: {ending:?}")
+        };
+        for e in expected {
+            assert!(reason.contains(e), "{name}: `{e}` not in: {reason}");
+        }
+    };
+
+    // The header record (right after the magic): its profile string claims 4 GiB.
+    let mut bytes = good.clone();
+    assert_eq!(bytes[8], mcap::records::op::HEADER);
+    bytes[17..21].copy_from_slice(&huge);
+    check(
+        "header",
+        &bytes,
+        &[
+            "header record's profile claims 4294967295 bytes",
+            "at byte 8",
+        ],
+        false,
+    );
+
+    // In the first chunk: the channel's topic, then its metadata map.
+    let chunks = chunk_offsets(&good);
+    let records = records_in_chunk(&good, chunks[0]);
+    let (_, channel) = *records
+        .iter()
+        .find(|(op, _)| *op == mcap::records::op::CHANNEL)
+        .expect("the first chunk declares the channel");
+    let mut bytes = good.clone();
+    bytes[channel + 13..channel + 17].copy_from_slice(&huge);
+    check(
+        "topic",
+        &bytes,
+        &["channel record's topic claims 4294967295 bytes", "corrupt"],
+        false,
+    );
+    let topic_len =
+        u32::from_le_bytes(good[channel + 13..channel + 17].try_into().unwrap()) as usize;
+    let encoding_at = channel + 17 + topic_len;
+    let encoding_len =
+        u32::from_le_bytes(good[encoding_at..encoding_at + 4].try_into().unwrap()) as usize;
+    let map_at = encoding_at + 4 + encoding_len;
+    let mut bytes = good.clone();
+    bytes[map_at..map_at + 4].copy_from_slice(&huge);
+    check(
+        "metadata",
+        &bytes,
+        &["channel record's metadata claims 4294967295 bytes"],
+        false,
+    );
+    // A key inside the map claiming more than the map.
+    let mut bytes = good.clone();
+    bytes[map_at + 4..map_at + 8].copy_from_slice(&huge);
+    check(
+        "metadata key",
+        &bytes,
+        &["channel record's metadata claims 4294967295 bytes"],
+        false,
+    );
+
+    // A message of a later chunk: the chunks before it are read.
+    let records = records_in_chunk(&good, chunks[2]);
+    let (_, message) = *records
+        .iter()
+        .find(|(op, _)| *op == mcap::records::op::MESSAGE)
+        .unwrap();
+    let mut bytes = good.clone();
+    bytes[message + 1..message + 9].copy_from_slice(&10u64.to_le_bytes());
+    check("message", &bytes, &["the chunk at byte"], true);
+}
+
+/// The allocation found by the fuzzer (tests/fuzz/README.md): a 1.5 kB file whose metadata
+/// map claims 2.3 GB.
+#[test]
+fn the_fuzzers_string_map_bomb_is_a_damaged_record() {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/fuzz/corpus/recording/invalid-string-map-claims-2e9");
+    let (messages, ending) = read_all(&path);
+    assert!(messages.is_empty());
+    let Ending::Truncated { reason, .. } = ending else {
+        panic!("{ending:?}")
+    };
+    assert!(reason.contains("is damaged"), "{reason}");
+    assert!(reason.contains("only"), "{reason}");
+}
