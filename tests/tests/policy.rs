@@ -767,6 +767,94 @@ async fn peg_between_camera_frames_holds_the_last_pixel_state_up_to_its_maximum_
     }
 }
 
+/// The fused mean a library controller for the trained peg-in-hole models gives at `t_secs`
+/// of an episode, for `state` and pixels `x`: joined under way (`joined`) or started fresh.
+fn library_oc_mean(joined: bool, t_secs: f64, state: &RobotState, x: [f64; 4]) -> Vec<f64> {
+    let t = trained(Task::PegInHole);
+    let cal = CalibrationModel::load(t.calibration_path.as_ref().expect("a calibration"))
+        .expect("the calibration");
+    let mut c = lfd_tasks::Controller::new(&t.model, Some(&cal), &"oc".parse().expect("oc"))
+        .expect("a controller");
+    if joined {
+        c.join_episode();
+    } else {
+        c.reset();
+    }
+    let obs = lfd_policy::observation(state, t_secs, Some(x));
+    c.step(&obs)
+        .expect("a step")
+        .fused
+        .mean()
+        .as_slice()
+        .to_vec()
+}
+
+/// A server restarted in the middle of an episode (its first state has tick > 0) takes the
+/// episode's time from the simulator's clock of that tick: the OC expert, whose law depends on
+/// the steps left to its horizon, goes on where it was. Without a clock it counts from the
+/// state (and says so).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_policy_joining_an_episode_under_way_goes_on_at_the_episodes_time() {
+    let k = (trained(Task::PegInHole).model.horizon_steps / 2) as u64;
+    for with_clock in [true, false] {
+        let test = format!("policy_peg_join_{with_clock}");
+        let (mut robot, pixels, x) = peg_robot(&test, &["--combination", "oc"]).await;
+        let clocks = robot
+            .bus
+            .matched_publisher(&robot.bus.key(topics::SIM_CLOCK, &[]), TIMEOUT)
+            .await;
+        robot.tick = k;
+        let stamp = robot.stamp();
+        let clock = SimClock {
+            camera_period_ns: 20_000_000,
+            ..half_rate_clock(k, stamp)
+        };
+        if with_clock {
+            put(&clocks, &clock).await;
+        }
+        put(&pixels, &pixel_state(stamp, [stamp, stamp], Some(x))).await;
+        let (out, cmd) = robot.step(&PEG_Q).await;
+        assert_eq!(cmd.mode, ControlMode::CartesianVelocity, "{out:?}");
+        let fused = out.fused.expect("the policy's distribution").mean;
+        let st = state(0, k, stamp, &PEG_Q);
+        let t_secs = clock.episode_time_ns as f64 * 1e-9;
+        let joined = library_oc_mean(true, t_secs, &st, x);
+        let fresh = library_oc_mean(false, t_secs, &st, x);
+        let gap: f64 = joined
+            .iter()
+            .zip(&fresh)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!(gap > 1e-6, "the OC command depends on the time ({gap})");
+        let expected = if with_clock { &joined } else { &fresh };
+        for (a, b) in fused.iter().zip(expected) {
+            assert!(
+                (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                "{fused:?} vs {expected:?}"
+            );
+        }
+        // The next tick goes on from there (one control period later).
+        robot.tick = k + 1;
+        let stamp = robot.stamp();
+        if with_clock {
+            put(&clocks, &half_rate_clock(k + 1, stamp)).await;
+        }
+        put(&pixels, &pixel_state(stamp, [stamp, stamp], Some(x))).await;
+        let (out, _) = robot.step(&PEG_Q).await;
+        let fused = out.fused.expect("the policy's distribution").mean;
+        let st = state(0, k + 1, stamp, &PEG_Q);
+        let t_next = if with_clock { t_secs + 0.02 } else { 0.02 };
+        let expected = library_oc_mean(true, t_next, &st, x);
+        for (a, b) in fused.iter().zip(&expected) {
+            assert!(
+                (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                "{fused:?} vs {expected:?}"
+            );
+        }
+    }
+}
+
 /// Bad input on every topic lfd-policy subscribes to in obstacle (`robot/state`, `sim/episode`,
 /// `learner/model/obstacle`): each is rejected once with its reason (see `bad_input.rs` for the
 /// classes); every valid state is answered with a finite command within the mode's limit, also

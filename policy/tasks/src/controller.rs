@@ -325,6 +325,13 @@ impl Controller {
         self.episode_start_secs = None;
     }
 
+    /// Joins an episode under way: the observations' `t_secs` are the time since the episode
+    /// started (the OC policy goes on from there), not restarted at the next step as after
+    /// [`Controller::reset`].
+    pub fn join_episode(&mut self) {
+        self.episode_start_secs = Some(0.0);
+    }
+
     /// The task state x of an observation (`None` when it has none: peg-in-hole without
     /// pixels).
     pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {

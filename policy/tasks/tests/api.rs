@@ -136,3 +136,34 @@ fn controller_errors_on_missing_pixels_and_non_finite_states_and_never_returns_n
     o.q_rad[3] = f64::NAN;
     assert!(oc.step(&o).is_err());
 }
+
+#[test]
+fn a_controller_joining_an_episode_goes_on_with_the_episodes_time() {
+    // The OC expert's law depends on the steps left to its horizon: a server restarted in the
+    // middle of an episode must go on at the episode's time, not start its horizon again.
+    let (model, calibration) = peg_models();
+    let combo: Combination = "oc".parse().unwrap();
+    let new = || Controller::new(&model, Some(&calibration), &combo).unwrap();
+    let at = |t_secs: f64| Observation {
+        t_secs,
+        ..obs(Some([180.0, 140.0, 200.0, 150.0]))
+    };
+    let mid = (model.horizon_steps / 2) as f64 * model.dt_secs;
+    let mut from_start = new();
+    let first = from_start.step(&at(0.0)).unwrap();
+    let later = from_start.step(&at(mid)).unwrap();
+    let gap = (first.fused.mean() - later.fused.mean()).norm();
+    assert!(gap > 1e-6, "the OC command depends on the time ({gap})");
+
+    let mut joined = new();
+    joined.join_episode();
+    let s = joined.step(&at(mid)).unwrap();
+    assert_eq!(s.fused.mean(), later.fused.mean());
+    assert_eq!(s.fused.precision(), later.fused.precision());
+
+    // After reset, the first step is the episode's start, whatever its time.
+    let mut reset = new();
+    reset.reset();
+    let s = reset.step(&at(mid)).unwrap();
+    assert_eq!(s.fused.mean(), first.fused.mean());
+}

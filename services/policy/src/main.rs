@@ -2,7 +2,7 @@
 //! section 10b).
 //!
 //! For each `robot/state` it builds the controller's observation (time since the episode
-//! started; peg-in-hole: the pixel state of the state's tick when a frame is due, else the
+//! started: from `sim/clock` when it joins an episode under way; peg-in-hole: the pixel state of the state's tick when a frame is due, else the
 //! newest one not older than `--pixel-max-age-ms`: [`lfd_policy::pixels`]),
 //! steps [`lfd_tasks::Controller`], and publishes one `robot/command` naming the state's tick
 //! (the fused mean clamped to the mode's limit) and one `policy/output`. A state it cannot act
@@ -19,7 +19,7 @@ use anyhow::{Context, Result, anyhow};
 use clap::Parser;
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyReply, PolicyRequest};
-use lfd_msg::robot::RobotCommand;
+use lfd_msg::robot::{RobotCommand, RobotState};
 use lfd_msg::sim::{EpisodePhase, SimClock};
 use lfd_msg::topics;
 use lfd_msg::vision::PixelState;
@@ -139,18 +139,18 @@ async fn run(cli: Cli) -> Result<()> {
     publish_gauges(service.health(), &lock(&core));
     let states = service.subscriber(topics::ROBOT_STATE, Some(&[])).await?;
     let episodes = service.subscriber(topics::SIM_EPISODE, Some(&[])).await?;
-    let (pixels, clocks) = if task == Task::PegInHole {
-        (
-            Some(
-                service
-                    .subscriber(topics::VISION_PIXEL_STATE, Some(&[]))
-                    .await?,
-            ),
-            Some(service.subscriber(topics::SIM_CLOCK, Some(&[])).await?),
+    let pixels = if task == Task::PegInHole {
+        Some(
+            service
+                .subscriber(topics::VISION_PIXEL_STATE, Some(&[]))
+                .await?,
         )
     } else {
-        (None, None)
+        None
     };
+    // The simulator's clock: when frames are due (peg-in-hole), and where the episode started
+    // when this server joins one under way (restarted mid-episode).
+    let clocks = service.subscriber(topics::SIM_CLOCK, Some(&[])).await?;
     let mut last_clock: Option<SimClock> = None;
     let mut model_tasks = Vec::new();
     let models = service
@@ -226,19 +226,46 @@ async fn run(cli: Cli) -> Result<()> {
             continue;
         }
         last_answered = Some(stamp);
+        while let Some(r) = clocks.try_recv() {
+            last_clock = Some(r.msg);
+        }
         if state.tick == 0 || start_pending || episode_start_ns.is_none() {
-            episode_start_ns = Some(stamp);
+            let mut start = stamp;
+            let mut joined = false;
+            if state.tick > 0 && !start_pending && state.header.clock == ClockKind::Sim {
+                // Joined an episode under way: its start from the simulator's clock of this
+                // tick (published just before the state), so time-dependent experts go on
+                // where they were instead of starting again.
+                let clock = clock_of(&clocks, &mut last_clock, &state, timeout).await;
+                match clock {
+                    Some(c) => {
+                        start = stamp.saturating_sub(c.episode_time_ns);
+                        joined = true;
+                        tracing::info!(
+                            episode = c.episode,
+                            tick = state.tick,
+                            episode_time_secs = c.episode_time_ns as f64 * 1e-9,
+                            "joined an episode under way"
+                        );
+                    }
+                    None => tracing::warn!(
+                        tick = state.tick,
+                        "joined an episode under way but no simulator clock names its tick: \
+                         episode time counted from this state"
+                    ),
+                }
+            }
+            episode_start_ns = Some(start);
             start_pending = false;
-            lock(&core).reset_episode();
+            if joined {
+                lock(&core).join_episode();
+            } else {
+                lock(&core).reset_episode();
+            }
         }
         let t_secs = stamp.saturating_sub(episode_start_ns.unwrap_or(stamp)) as f64 * 1e-9;
         let mut x_px = None;
         if let Some(px) = &pixels {
-            if let Some(c) = &clocks {
-                while let Some(r) = c.try_recv() {
-                    last_clock = Some(r.msg);
-                }
-            }
             drain(px, &mut pixels_at);
             let got = if pixels::frame_due(last_clock.as_ref(), &state) {
                 wait_for(px, &mut pixels_at, stamp, timeout)
@@ -501,6 +528,33 @@ fn drain(sub: &Subscriber<PixelState>, into: &mut BTreeMap<u64, PixelState>) {
 
 /// The pixel state complete at `stamp` (both cameras' frames at it), waiting up to
 /// `timeout`; `None` when it does not come (or a newer one came first).
+/// The simulator clock of `state`'s tick (same tick and stamp): the last one received, or the
+/// next ones within `timeout` (the clock and the state travel on different keys).
+async fn clock_of(
+    clocks: &Subscriber<SimClock>,
+    last: &mut Option<SimClock>,
+    state: &RobotState,
+    timeout: Duration,
+) -> Option<SimClock> {
+    let matches = |c: &SimClock| c.tick == state.tick && c.header.stamp_ns == state.header.stamp_ns;
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        if let Some(c) = last.as_ref().filter(|c| matches(c)) {
+            return Some(c.clone());
+        }
+        if last
+            .as_ref()
+            .is_some_and(|c| c.header.stamp_ns > state.header.stamp_ns)
+        {
+            return None;
+        }
+        match tokio::time::timeout_at(deadline, clocks.recv()).await {
+            Ok(Some(r)) => *last = Some(r.msg),
+            _ => return None,
+        }
+    }
+}
+
 async fn wait_for(
     sub: &Subscriber<PixelState>,
     into: &mut BTreeMap<u64, PixelState>,

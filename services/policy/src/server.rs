@@ -226,6 +226,14 @@ impl PolicyCore {
         }
     }
 
+    /// Joins an episode under way: the observations' `t_secs` count from its start (a server
+    /// restarted mid-episode goes on with the time-dependent experts where they were).
+    pub fn join_episode(&mut self) {
+        if let Some(c) = &mut self.controller {
+            c.join_episode();
+        }
+    }
+
     /// The safe command for a state the server cannot act on, and why (counted).
     pub fn safe(&mut self, reason: String) -> Decision {
         self.safe_commands += 1;
