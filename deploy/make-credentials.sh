@@ -4,7 +4,7 @@
 # rules (deploy/DEPLOY.md, "Authentication and access control").
 #
 #   deploy/make-credentials.sh [--key-prefix P] [--router ENDPOINT] [--connect-timeout-ms N]
-#                              [--rotate] OUT_DIR
+#                              [--names ROLE=NAME[,NAME...]]... [--rotate] OUT_DIR
 #
 # Writes into OUT_DIR (created with mode 0700; every file mode 0600):
 #   dictionary.txt      user:password, one line per role (read by the router only)
@@ -12,6 +12,11 @@
 #                       access control with default_permission "deny"
 #   ROLE.json5          a client configuration per role (robot, controller, vision, learner,
 #                       supervisor, tools): connects to ENDPOINT with the role's user/password
+#
+# Each role may publish `health/NAME` and hold the liveliness token `alive/NAME` only for its
+# own services' names (their --name): robot=sim, controller=expert,policy, vision=vision,
+# learner=learner, tools=recorder, supervisor none. --names ROLE=NAME,... replaces a role's
+# list (e.g. --names robot=panda for a driver named `panda`; --names supervisor= for none).
 #
 # Idempotent: an existing dictionary.txt keeps its passwords (missing roles are added); the
 # .json5 files are written again from it (so a new --key-prefix or --router takes effect).
@@ -24,6 +29,9 @@ router=tcp/127.0.0.1:7447
 timeout_ms=30000
 rotate=0
 out=
+# role -> the names of its services (space-separated).
+declare -A names=([robot]="sim" [controller]="expert policy" [vision]="vision"
+    [learner]="learner" [supervisor]="" [tools]="recorder")
 
 usage() {
     sed -n '2,20p' "$0" | sed 's/^# \{0,1\}//'
@@ -40,6 +48,21 @@ while [ $# -gt 0 ]; do
     --key-prefix) [ $# -ge 2 ] || die "--key-prefix needs a value"; prefix=$2; shift 2 ;;
     --router) [ $# -ge 2 ] || die "--router needs a value"; router=$2; shift 2 ;;
     --connect-timeout-ms) [ $# -ge 2 ] || die "--connect-timeout-ms needs a value"; timeout_ms=$2; shift 2 ;;
+    --names)
+        [ $# -ge 2 ] || die "--names needs ROLE=NAME[,NAME...]"
+        [[ "$2" == *=* ]] || die "--names '$2': give ROLE=NAME[,NAME...]"
+        role=${2%%=*}
+        [[ " ${ROLES[*]} " == *" $role "* ]] || die "--names '$2': unknown role '$role' (roles: ${ROLES[*]})"
+        list=${2#*=}
+        names[$role]=""
+        IFS=, read -r -a given <<<"$list"
+        for n in "${given[@]}"; do
+            [[ "$n" =~ ^[A-Za-z0-9_.-]{1,64}$ ]] ||
+                die "--names '$2': name '$n' must have 1 to 64 letters, digits, '_', '-' or '.'"
+            names[$role]+="${names[$role]:+ }$n"
+        done
+        shift 2
+        ;;
     --rotate) rotate=1; shift ;;
     -h | --help) usage 0 ;;
     -*) die "unknown option $1 (see --help)" ;;
@@ -100,6 +123,26 @@ for r in "${ROLES[@]}"; do
 done | write "$dict"
 
 P=$prefix
+# The health and liveliness rules of every role with service names; `own ROLE`: their ids, as
+# `, "a", "b"` to append to the role's rule list.
+service_rules() {
+    local r n keys
+    for r in "${ROLES[@]}"; do
+        [ -n "${names[$r]}" ] || continue
+        keys=""
+        for n in ${names[$r]}; do keys+="${keys:+, }\"$P/health/$n\""; done
+        printf '      { id: "%s-health", permission: "allow", flows: ["ingress"],\n' "$r"
+        printf '        messages: ["put"], key_exprs: [%s] },\n' "$keys"
+        keys=""
+        for n in ${names[$r]}; do keys+="${keys:+, }\"$P/alive/$n\""; done
+        printf '      { id: "%s-alive", permission: "allow", flows: ["ingress"],\n' "$r"
+        printf '        messages: ["liveliness_token"], key_exprs: [%s] },\n' "$keys"
+    done
+}
+own() {
+    [ -n "${names[$1]}" ] && printf ', "%s-health", "%s-alive"' "$1" "$1"
+    return 0
+}
 write "$out/router.json5" <<EOF
 // lfd's secure router profile, written by deploy/make-credentials.sh (key prefix "$P").
 // Start it with: lfd router --zenoh-config $out/router.json5
@@ -127,11 +170,9 @@ write "$out/router.json5" <<EOF
       { id: "observe", permission: "allow", flows: ["ingress"],
         messages: ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"],
         key_exprs: ["**"] },
-      // Every service publishes its health and holds a liveliness token.
-      { id: "service", permission: "allow", flows: ["ingress"],
-        messages: ["put"], key_exprs: ["$P/health/*"] },
-      { id: "alive", permission: "allow", flows: ["ingress"],
-        messages: ["liveliness_token"], key_exprs: ["$P/alive/*"] },
+      // Each role's services publish their health and hold their liveliness tokens, under
+      // their own names only (--names).
+$(service_rules)
       // The robot (lfd-sim or a driver): the only publisher of robot/state, the simulator's
       // topics and its episode-control queryable.
       { id: "robot-publish", permission: "allow", flows: ["ingress"],
@@ -157,15 +198,17 @@ write "$out/router.json5" <<EOF
 $(for r in "${ROLES[@]}"; do printf '      { id: "%s", usernames: ["%s"] },\n' "$r" "$r"; done)
     ],
     policies: [
-      { id: "every-role", rules: ["receive", "observe", "service", "alive"],
+      { id: "every-role", rules: ["receive", "observe"],
         subjects: [$(printf '"%s", ' "${ROLES[@]}" | sed 's/, $//')] },
-      { id: "robot", rules: ["robot-publish", "robot-serve"], subjects: ["robot"] },
-      { id: "controller", rules: ["controller-publish", "controller-serve", "controller-query"],
+      { id: "robot", rules: ["robot-publish", "robot-serve"$(own robot)], subjects: ["robot"] },
+      { id: "controller", rules: ["controller-publish", "controller-serve", "controller-query"$(own controller)],
         subjects: ["controller"] },
-      { id: "vision", rules: ["vision-publish"], subjects: ["vision"] },
-      { id: "learner", rules: ["learner-publish"], subjects: ["learner"] },
-      { id: "supervisor", rules: ["supervisor-query"], subjects: ["supervisor"] },
-      // tools (recorders, lfd topic): the every-role rules only (read-only).
+      { id: "vision", rules: ["vision-publish"$(own vision)], subjects: ["vision"] },
+      { id: "learner", rules: ["learner-publish"$(own learner)], subjects: ["learner"] },
+      { id: "supervisor", rules: ["supervisor-query"$(own supervisor)], subjects: ["supervisor"] },
+      // tools (recorders, lfd topic): read-only, but for the health and liveliness of its
+      // services (lfd-recorder).
+$( [ -n "${names[tools]}" ] && printf '      { id: "tools", rules: [%s], subjects: ["tools"] },\n' "$(own tools | sed 's/^, //')")
     ],
   },
 }

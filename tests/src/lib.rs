@@ -558,10 +558,22 @@ pub async fn run_learner(
 /// endpoint `router` (clients wait at most `timeout_ms` for it); panics with the script's
 /// output when it fails.
 pub fn make_credentials(dir: &Path, prefix: &str, router: &str, timeout_ms: u64) {
+    make_credentials_with(dir, prefix, router, timeout_ms, &[]);
+}
+
+/// [`make_credentials`] with more options of the script (e.g. `--names vision=cam`).
+pub fn make_credentials_with(
+    dir: &Path,
+    prefix: &str,
+    router: &str,
+    timeout_ms: u64,
+    extra: &[&str],
+) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/make-credentials.sh");
     let out = Command::new(&script)
         .args(["--key-prefix", prefix, "--router", router])
         .args(["--connect-timeout-ms", &timeout_ms.to_string()])
+        .args(extra)
         .arg(dir)
         .output()
         .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));

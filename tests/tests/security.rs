@@ -8,7 +8,10 @@
 //!   nobody: the router drops them, the simulator and the expert never count them, a subscriber
 //!   never sees them; nor can it drive the episodes or impersonate the simulator's queryable;
 //! - a session without credentials, with a wrong password or an unknown user cannot join: its
-//!   client open fails.
+//!   client open fails;
+//! - a role publishes health and holds liveliness tokens only under its own services' names:
+//!   another role cannot fake a service's health or its liveliness (which `lfd run` and the
+//!   services supervise).
 
 use lfd_msg::health::Health;
 use lfd_msg::robot::{ControlMode, N_JOINTS, RobotCommand, RobotState};
@@ -16,7 +19,8 @@ use lfd_msg::sim::{EpisodeAction, EpisodePhase, EpisodeReply, EpisodeRequest, Ep
 use lfd_msg::topics;
 use lfd_msg::{ClockKind, Header};
 use lfd_tests::{
-    ChildProcess, Endpoints, TIMEOUT, TestBus, make_credentials, next_msg, temp_dir, unique_prefix,
+    ChildProcess, Endpoints, TIMEOUT, TestBus, make_credentials_with, next_msg, temp_dir,
+    unique_prefix,
 };
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -38,10 +42,15 @@ impl Secure {
     /// Makes the credentials and starts `lfd router` with them; returns once a `tools` session
     /// can open (the router accepts authenticated clients).
     async fn start(test: &str) -> Secure {
+        Secure::start_with(test, &[]).await
+    }
+
+    /// [`Secure::start`] with more options of `make-credentials.sh`.
+    async fn start_with(test: &str, options: &[&str]) -> Secure {
         let dir = temp_dir(test);
         let router = Endpoints::next();
         let prefix = unique_prefix(test);
-        make_credentials(&dir.join("secrets"), &prefix, &router, 20_000);
+        make_credentials_with(&dir.join("secrets"), &prefix, &router, 20_000, options);
         let dir = dir.join("secrets");
         let child = ChildProcess::spawn(
             "router",
@@ -391,6 +400,128 @@ async fn only_the_controller_commands_and_only_the_robot_publishes_states() {
         );
     }
     assert!(expert.is_running() && sim.is_running());
+}
+
+/// The liveliness tokens under `prefix/alive/*` the router knows, by name.
+async fn alive_names(bus: &TestBus) -> Vec<String> {
+    let replies = bus
+        .session
+        .liveliness()
+        .get(format!("{}/alive/*", bus.prefix))
+        .timeout(Duration::from_secs(10))
+        .await
+        .expect("a liveliness query");
+    let mut names = Vec::new();
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(s) = reply.result() {
+            names.push(
+                s.key_expr()
+                    .as_str()
+                    .rsplit('/')
+                    .next()
+                    .unwrap_or("")
+                    .to_owned(),
+            );
+        }
+    }
+    names.sort();
+    names
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_role_publishes_health_and_holds_liveliness_only_under_its_own_names() {
+    // vision's services: `vision` and a camera driver named `cam-driver` (--names).
+    let secure = Secure::start_with("acl_names", &["--names", "vision=vision,cam-driver"]).await;
+    let watch = secure.session("tools").await.expect("a tools session");
+    let p = secure.prefix.clone();
+    let health = watch.subscribe(&format!("{p}/health/*")).await;
+    let alive = watch
+        .session
+        .liveliness()
+        .declare_subscriber(format!("{p}/alive/*"))
+        .await
+        .expect("a liveliness subscriber");
+
+    // Impersonations first, then the role's own names, from the same sessions: the router
+    // handles a session's messages in order, so once the own ones arrived the others would
+    // have.
+    let mut tokens = Vec::new();
+    let mut sessions = Vec::new();
+    for (role, others, own) in [
+        (
+            "vision",
+            &["sim", "policy", "expert", "recorder"][..],
+            &["vision", "cam-driver"][..],
+        ),
+        ("learner", &["sim", "vision"][..], &["learner"][..]),
+        ("supervisor", &["sim", "policy"][..], &[][..]),
+    ] {
+        let bus = secure.session(role).await.expect("a session");
+        for name in others {
+            tokens.push(
+                bus.session
+                    .liveliness()
+                    .declare_token(format!("{p}/alive/{name}"))
+                    .await
+                    .expect("declaring a token (the router drops it)"),
+            );
+            put_matched(&bus, &format!("{p}/health/{name}"), INTRUDER_BYTES.to_vec()).await;
+        }
+        for name in own {
+            tokens.push(
+                bus.session
+                    .liveliness()
+                    .declare_token(format!("{p}/alive/{name}"))
+                    .await
+                    .expect("a token"),
+            );
+            put_matched(
+                &bus,
+                &format!("{p}/health/{name}"),
+                format!("{role}: own health").into_bytes(),
+            )
+            .await;
+        }
+        round_trip(&bus).await;
+        sessions.push(bus);
+    }
+    let own = ["cam-driver", "learner", "vision"];
+    let deadline = Instant::now() + TIMEOUT;
+    let mut seen_health: Vec<(String, Vec<u8>)> = Vec::new();
+    while seen_health.len() < own.len() && Instant::now() < deadline {
+        seen_health.extend(drain(&health));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    seen_health.extend(drain(&health));
+    let mut health_names: Vec<String> = seen_health
+        .iter()
+        .map(|(k, _)| k.rsplit('/').next().unwrap_or("").to_owned())
+        .collect();
+    health_names.sort();
+    assert_eq!(health_names, own, "{seen_health:?}");
+    assert!(seen_health.iter().all(|(_, b)| b != INTRUDER_BYTES));
+
+    let mut seen_alive = Vec::new();
+    while let Ok(Some(s)) = alive.try_recv() {
+        seen_alive.push(
+            s.key_expr()
+                .as_str()
+                .rsplit('/')
+                .next()
+                .unwrap_or("")
+                .to_owned(),
+        );
+    }
+    seen_alive.sort();
+    assert_eq!(seen_alive, own, "liveliness tokens announced");
+    assert_eq!(
+        alive_names(&watch).await,
+        own,
+        "liveliness tokens the router answers for"
+    );
+    drop(tokens);
+    drop(sessions);
 }
 
 /// A client configuration for `router` without credentials, waiting at most 3 s.
