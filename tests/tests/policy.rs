@@ -852,6 +852,57 @@ async fn a_policy_joining_an_episode_under_way_goes_on_at_the_episodes_time() {
                 "{fused:?} vs {expected:?}"
             );
         }
+        if !with_clock {
+            continue;
+        }
+        // A model update during the episode: the new controller goes on at the episode's time
+        // too (the same model's bytes as version 2, so the answer is comparable).
+        let models = robot
+            .bus
+            .matched_publisher(
+                &robot.bus.key(topics::LEARNER_MODEL, &["peg_in_hole"]),
+                TIMEOUT,
+            )
+            .await;
+        let bytes = trained(Task::PegInHole)
+            .model
+            .to_bytes()
+            .expect("model bytes");
+        models
+            .put(update("peg_in_hole", 2, bytes))
+            .await
+            .expect("put");
+        let mut taken = false;
+        for tick in k + 2..k + 200 {
+            robot.tick = tick;
+            let stamp = robot.stamp();
+            put(
+                &clocks,
+                &SimClock {
+                    camera_period_ns: 20_000_000,
+                    ..half_rate_clock(tick, stamp)
+                },
+            )
+            .await;
+            put(&pixels, &pixel_state(stamp, [stamp, stamp], Some(x))).await;
+            let (out, _) = robot.step(&PEG_Q).await;
+            if out.model_version != 2 {
+                tokio::time::sleep(Duration::from_millis(20)).await;
+                continue;
+            }
+            let fused = out.fused.expect("the policy's distribution").mean;
+            let st = state(0, tick, stamp, &PEG_Q);
+            let expected = library_oc_mean(true, tick as f64 * 0.02, &st, x);
+            for (a, b) in fused.iter().zip(&expected) {
+                assert!(
+                    (a - b).abs() <= 1e-9 * (1.0 + b.abs()),
+                    "after the update: {fused:?} vs {expected:?}"
+                );
+            }
+            taken = true;
+            break;
+        }
+        assert!(taken, "model version 2 never in use");
     }
 }
 

@@ -156,9 +156,13 @@ impl PolicyCore {
         if self.task == Task::PegInHole && calibration.is_none() {
             return Ok(None); // waits for the calibration
         }
-        Controller::new(model, calibration, &self.combination)
-            .map(Some)
-            .map_err(|e| format!("cannot build the {} policy: {e}", self.combination))
+        // The observations' `t_secs` count from the episode's start (the service's clock): a
+        // controller built during an episode (a model update) goes on at the episode's time;
+        // `reset_episode` restarts it at the next episode's first state.
+        let mut c = Controller::new(model, calibration, &self.combination)
+            .map_err(|e| format!("cannot build the {} policy: {e}", self.combination))?;
+        c.join_episode();
+        Ok(Some(c))
     }
 
     /// Offers a task model of `version`: taken if newer than the one in use, for this task,
