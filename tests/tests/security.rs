@@ -457,30 +457,19 @@ async fn a_role_publishes_health_and_holds_liveliness_only_under_its_own_names()
         ("supervisor", &["sim", "policy"][..], &[][..]),
     ] {
         let bus = secure.session(role).await.expect("a session");
-        for name in others {
+        let impersonated = others.iter().map(|n| (n, INTRUDER_BYTES.to_vec()));
+        let owned = own
+            .iter()
+            .map(|n| (n, format!("{role}: own health").into_bytes()));
+        for (name, bytes) in impersonated.chain(owned) {
             tokens.push(
                 bus.session
                     .liveliness()
                     .declare_token(format!("{p}/alive/{name}"))
                     .await
-                    .expect("declaring a token (the router drops it)"),
+                    .expect("declaring a token (the router drops another role's)"),
             );
-            put_matched(&bus, &format!("{p}/health/{name}"), INTRUDER_BYTES.to_vec()).await;
-        }
-        for name in own {
-            tokens.push(
-                bus.session
-                    .liveliness()
-                    .declare_token(format!("{p}/alive/{name}"))
-                    .await
-                    .expect("a token"),
-            );
-            put_matched(
-                &bus,
-                &format!("{p}/health/{name}"),
-                format!("{role}: own health").into_bytes(),
-            )
-            .await;
+            put_matched(&bus, &format!("{p}/health/{name}"), bytes).await;
         }
         round_trip(&bus).await;
         sessions.push(bus);
