@@ -34,6 +34,6 @@ pub use mixture::GaussianMixture;
 pub use nalgebra;
 pub use policies::{
     ConservativePolicy, GmrPolicy, ImitationPolicy, LqrPolicy, LqtPolicy, MixturePolicy, Policy,
-    ProductPolicy, fuse, fuse_mixtures, optimal_control_policy,
+    ProductPolicy, StateCost, fuse, fuse_mixtures, optimal_control_policy,
 };
 pub use student_t::{StudentT, StudentTMixture};

@@ -208,3 +208,87 @@ fn more_restarts_never_lower_the_bound() {
     // The first restart of both uses the same generator state.
     assert!(five.lower_bound() >= one.lower_bound() - 1e-9);
 }
+
+/// `sample_weight = 1/m` on data in which every point appears `m` times is the fit of the
+/// data without the copies (the tempered likelihood counts each copy for `1/m`): same
+/// weights, means, covariances, degrees of freedom and mean precisions, from the same
+/// initial responsibilities.
+#[test]
+fn a_sample_weight_of_one_over_m_undoes_m_copies_of_each_point() {
+    let fx = fixtures();
+    let data = mat(&fx["cases"][0]["data"]);
+    let (n, d) = data.shape();
+    let m = 4;
+    let copies = DMatrix::from_fn(n * m, d, |i, j| data[(i / m, j)]);
+    let k = 3;
+    // One-hot initial responsibilities from the first coordinate's terciles.
+    let mut sorted: Vec<f64> = data.column(0).iter().copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    let (a, b) = (sorted[n / 3], sorted[2 * n / 3]);
+    let label = |x: f64| usize::from(x > a) + usize::from(x > b);
+    let resp = DMatrix::from_fn(n, k, |i, c| f64::from(u8::from(label(data[(i, 0)]) == c)));
+    let resp_copies = DMatrix::from_fn(n * m, k, |i, c| resp[(i / m, c)]);
+    let params = || {
+        BgmmParams::new(k)
+            .weight_prior(WeightPrior::DirichletProcess)
+            .alpha0(1.0)
+            .kappa0(0.01)
+            .cov_prior(CovPrior::Isotropic(0.5))
+            .tol(0.0)
+            .max_iter(30)
+    };
+    let plain = params()
+        .check()
+        .unwrap()
+        .fit_from_responsibilities(&data, &resp)
+        .unwrap();
+    let weighted = params()
+        .sample_weight(1.0 / m as f64)
+        .check()
+        .unwrap()
+        .fit_from_responsibilities(&copies, &resp_copies)
+        .unwrap();
+    let unweighted = params()
+        .check()
+        .unwrap()
+        .fit_from_responsibilities(&copies, &resp_copies)
+        .unwrap();
+    for c in 0..k {
+        close("weight", weighted.weights()[c], plain.weights()[c]);
+        close(
+            "dof",
+            weighted.degrees_of_freedom()[c],
+            plain.degrees_of_freedom()[c],
+        );
+        close(
+            "kappa",
+            weighted.mean_precision()[c],
+            plain.mean_precision()[c],
+        );
+        for (g, w) in weighted.means()[c].iter().zip(plain.means()[c].iter()) {
+            close("mean", *g, *w);
+        }
+        for (g, w) in weighted.covariances()[c]
+            .iter()
+            .zip(plain.covariances()[c].iter())
+        {
+            close("covariance", *g, *w);
+        }
+    }
+    close("lower bound", weighted.lower_bound(), plain.lower_bound());
+    // Without the weight, the copies count m times: m times the degrees of freedom gained.
+    let gained = |g: &policy::BayesianGmm, c: usize| g.degrees_of_freedom()[c] - (d as f64 + 2.0);
+    for c in 0..k {
+        let want = m as f64 * gained(&plain, c);
+        assert!(
+            (gained(&unweighted, c) - want).abs() < 1e-6 * want.max(1.0),
+            "component {c}: {} vs {want}",
+            gained(&unweighted, c)
+        );
+    }
+    // A weight outside (0, 1] is refused with a message.
+    for w in [0.0, -1.0, 1.5, f64::NAN] {
+        let e = params().sample_weight(w).check().unwrap_err().to_string();
+        assert!(e.contains("sample_weight"), "{e}");
+    }
+}

@@ -145,6 +145,7 @@ impl<R: Rng + Clone> ValidBgmmParams<R> {
             mean,
             t0,
             reg_covar: p.reg_covar,
+            sample_weight: p.sample_weight,
         })
     }
 

@@ -67,6 +67,7 @@ pub enum CovPrior {
 /// | `reg_covar` | `reg_covar` | 1e-6 (as scikit-learn) |
 /// | `max_iter`, `n_init` | `max_iter`, `n_init` | 100, 1 |
 /// | `kmeans_iter` | (`KMeans(max_iter=300)` inside `init_params='kmeans'`) | 10 |
+/// | `sample_weight` | (none: scikit-learn counts every sample once) | 1 |
 /// | `tol` | `tol` | 1e-3 **per data point**, like scikit-learn's `GaussianMixture` (its `BayesianGaussianMixture` applies `tol` to the total lower bound) |
 ///
 /// `covariance_prior` in scikit-learn is exactly `T0`, the matrix *added* to the scatter
@@ -124,6 +125,7 @@ pub struct BgmmParams<R = ChaCha8Rng> {
     pub(crate) max_iter: usize,
     pub(crate) n_init: usize,
     pub(crate) kmeans_iter: usize,
+    pub(crate) sample_weight: f64,
     pub(crate) rng: R,
 }
 
@@ -147,6 +149,7 @@ impl BgmmParams<ChaCha8Rng> {
             max_iter: 100,
             n_init: 1,
             kmeans_iter: 10,
+            sample_weight: 1.0,
             rng: ChaCha8Rng::seed_from_u64(DEFAULT_SEED),
         }
     }
@@ -174,6 +177,7 @@ impl<R: Rng + Clone> BgmmParams<R> {
             max_iter: self.max_iter,
             n_init: self.n_init,
             kmeans_iter: self.kmeans_iter,
+            sample_weight: self.sample_weight,
             rng,
         }
     }
@@ -241,6 +245,26 @@ impl<R: Rng + Clone> BgmmParams<R> {
         self
     }
 
+    /// How many observations each data point counts for, `w` in `(0, 1]` (default 1): the
+    /// likelihood of the data is raised to the power `w` (a tempered, or "power", likelihood),
+    /// so the soft counts become `N_k = w Σ_n r_nk` and everything the posterior gets from
+    /// them shrinks with it (`κ_k = κ0 + N_k`, `ν_k = ν0 + N_k`, the weights), while the
+    /// components' means and scatter matrices per count are unchanged.
+    ///
+    /// Why: samples taken along a trajectory are not independent. A demonstration sampled at
+    /// 50 Hz whose commands decorrelate in 0.5 s holds about one independent observation per
+    /// 25 samples; counting all 25 makes the posterior 25 times too sure (the Student-t
+    /// degrees of freedom `ν_k - d + 1` grow with the count, so the predictive hardly widens
+    /// off the data). With `w` = one over the samples per correlation time, `N_k` is the
+    /// number of effectively independent observations (the effective sample size) and the
+    /// uncertainty away from the data grows as it would for that many independent points.
+    /// `w = 1/m` on data in which each point appears `m` times gives the fit of the data
+    /// without the copies (a test checks this identity).
+    pub fn sample_weight(mut self, w: f64) -> Self {
+        self.sample_weight = w;
+        self
+    }
+
     /// Rejects out-of-range values with a message that says what to do.
     pub fn check(self) -> Result<ValidBgmmParams<R>> {
         let bad = |name: &'static str, reason: String| {
@@ -299,6 +323,16 @@ impl<R: Rng + Clone> BgmmParams<R> {
             return bad(
                 "max_iter",
                 "max_iter = 0: run at least one iteration".into(),
+            );
+        }
+        if !(self.sample_weight > 0.0 && self.sample_weight <= 1.0) {
+            return bad(
+                "sample_weight",
+                format!(
+                    "sample_weight = {}: must be in (0, 1] (1: every sample is an independent \
+                     observation; 1/m: m consecutive samples count as one)",
+                    self.sample_weight
+                ),
             );
         }
         if self.n_init == 0 {

@@ -61,6 +61,8 @@ pub(crate) struct Prior {
     pub mean: DVector<f64>,
     pub t0: DMatrix<f64>,
     pub reg_covar: f64,
+    /// Observations each data point counts for (the tempered likelihood's power, in (0, 1]).
+    pub sample_weight: f64,
 }
 
 /// Variational posterior parameters.
@@ -569,10 +571,19 @@ pub(crate) fn run(
     tol_per_point: f64,
     max_iter: usize,
 ) -> Result<(Posterior, f64, usize, bool)> {
-    let n = x.nrows() as f64;
+    let w = prior.sample_weight;
+    let n = x.nrows() as f64 * w;
     let d = x.ncols();
     let data = Data::new(x);
-    let (nk, xk, sk) = stats(&data, &data.split(resp0), prior.reg_covar);
+    // With a sample weight w the soft counts are w Σ_n r_nk; the means and scatters per count
+    // do not change (see `BgmmParams::sample_weight`).
+    let weighted = |(mut nk, xk, sk): (Vec<f64>, Vec<DVector<f64>>, Vec<DMatrix<f64>>)| {
+        if w != 1.0 {
+            nk.iter_mut().for_each(|v| *v *= w);
+        }
+        (nk, xk, sk)
+    };
+    let (nk, xk, sk) = weighted(stats(&data, &data.split(resp0), prior.reg_covar));
     let mut post = update(prior, &nk, &xk, &sk)?;
     let mut lb = f64::NEG_INFINITY;
     let mut converged = false;
@@ -581,9 +592,9 @@ pub(crate) fn run(
         n_iter = it;
         let prev = lb;
         let (resp, ent) = e_step(&data, prior, &post);
-        let (nk, xk, sk) = stats(&data, &resp, prior.reg_covar);
+        let (nk, xk, sk) = weighted(stats(&data, &resp, prior.reg_covar));
         post = update(prior, &nk, &xk, &sk)?;
-        lb = lower_bound(prior, &post, ent, d);
+        lb = lower_bound(prior, &post, ent * w, d);
         if !lb.is_finite() {
             return Err(PolicyError::NonFinite {
                 context: format!(
@@ -654,6 +665,7 @@ mod tests {
             mean: DVector::zeros(2),
             t0: DMatrix::identity(2, 2) * 1e-6,
             reg_covar: 1e-12,
+            sample_weight: 1.0,
         };
         let (nk, xk, sk) = stats(&data, &data.split(&r), prior.reg_covar);
         let post = update(&prior, &nk, &xk, &sk).unwrap();

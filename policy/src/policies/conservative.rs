@@ -96,6 +96,31 @@ struct Component {
     precision: DMatrix<f64>,
     /// `S_k⁻¹ μ_k`.
     eta: DVector<f64>,
+    /// `S_k`.
+    scale: DMatrix<f64>,
+    /// `π_k`.
+    weight: f64,
+    /// `ln π_k - 1/2 ln|S_k|` (the Gaussian kernel's constant, for [`StateCost::Responsible`]).
+    log_c_gauss: f64,
+}
+
+/// How the conservative policy's state cost is built from the state density at `x` (see the
+/// [module docs](self)).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum StateCost {
+    /// The local quadratic majoriser of `-log p(x)` of the Student-t mixture,
+    /// `Q = Σ_k r_k w_k S_k⁻¹`, `x* = Q⁻¹ Σ_k r_k w_k S_k⁻¹ μ_k` (the default).
+    #[default]
+    Majoriser,
+    /// The authors' form (pbdlib-python, `pop/` notebooks): the components whose weight is at
+    /// least `min_weight`, responsibilities `r_k ∝ π_k N(x | μ_k, S_k)` (Gaussian kernels on
+    /// the Student-t scales, so a far state is still owned by the nearest components and the
+    /// pull back does not fade with the distance as a heavy tail's gradient does), the target
+    /// `x* = Σ_k r_k μ_k` and `Q = (Σ_k r_k S_k)⁻¹`.
+    Responsible {
+        /// Components of smaller weight are left out (the authors: 0.01).
+        min_weight: f64,
+    },
 }
 
 /// Conservative policy (paper "Conservative policy"): at each call, the local quadratic model
@@ -122,6 +147,11 @@ pub struct ConservativePolicy {
     uncontrollable: f64,
     /// Whether the dynamics' offset `c` is zero (then the feedforward is `K x*`).
     no_offset: bool,
+    /// How the state cost is built.
+    state_cost: StateCost,
+    /// `None`: the infinite-horizon LQR; `Some(n)`: the `n`-step finite-horizon LQT with the
+    /// state cost at every step (the first command of the receding horizon).
+    horizon: Option<usize>,
     /// Buffers of [`Policy::act`], reused from call to call.
     scratch: Scratch,
 }
@@ -255,7 +285,11 @@ impl ConservativePolicy {
             let l = chol.unpack();
             let log_det = 2.0 * l.diagonal().iter().map(|v| v.ln()).sum::<f64>();
             let nu = t.nu();
+            let scale = t.scale().clone();
             components.push(Component {
+                scale,
+                weight: *w,
+                log_c_gauss: w.ln() - 0.5 * log_det,
                 log_c: w.ln() + ln_gamma(0.5 * (nu + df))
                     - ln_gamma(0.5 * nu)
                     - 0.5 * df * (nu * std::f64::consts::PI).ln()
@@ -313,6 +347,8 @@ impl ConservativePolicy {
             g,
             integrator,
             uncontrollable,
+            state_cost: StateCost::Majoriser,
+            horizon: None,
             scratch,
         })
     }
@@ -336,6 +372,55 @@ impl ConservativePolicy {
         }
         self.discount = gamma;
         Ok(self)
+    }
+
+    /// The same policy with another state cost ([`StateCost`]; default
+    /// [`StateCost::Majoriser`]).
+    ///
+    /// Errors: a `min_weight` not in `[0, 1)`, or one that leaves out every component
+    /// ([`PolicyError::InvalidParameter`]).
+    pub fn with_state_cost(mut self, cost: StateCost) -> Result<Self> {
+        if let StateCost::Responsible { min_weight } = cost {
+            let max = self.components.iter().map(|c| c.weight).fold(0.0, f64::max);
+            if !(min_weight.is_finite() && (0.0..1.0).contains(&min_weight)) || max < min_weight {
+                return Err(PolicyError::InvalidParameter {
+                    name: "min_weight",
+                    reason: format!(
+                        "min_weight = {min_weight}: must be in [0, 1) and at most the largest \
+                         component weight ({max}); the authors use 0.01"
+                    ),
+                });
+            }
+        }
+        self.state_cost = cost;
+        Ok(self)
+    }
+
+    /// The same policy as the first command of an `steps`-step finite-horizon LQT (the state
+    /// cost at every step and at the end, re-solved at every call: a receding horizon, as in
+    /// the authors' notebooks, 10 steps) instead of the infinite-horizon LQR. The finite
+    /// horizon needs no stabilisable `(A, B)` and no discount.
+    ///
+    /// Errors: `steps = 0` ([`PolicyError::InvalidParameter`]).
+    pub fn with_horizon(mut self, steps: usize) -> Result<Self> {
+        if steps == 0 {
+            return Err(PolicyError::InvalidParameter {
+                name: "horizon",
+                reason: "a horizon of 0 steps: give at least 1".into(),
+            });
+        }
+        self.horizon = Some(steps);
+        Ok(self)
+    }
+
+    /// The state cost in use.
+    pub fn state_cost(&self) -> StateCost {
+        self.state_cost
+    }
+
+    /// The finite horizon in steps, if any.
+    pub fn horizon(&self) -> Option<usize> {
+        self.horizon
     }
 
     /// Replaces the dynamics (same state and command dimensions) and re-derives what depends on
@@ -489,6 +574,9 @@ impl ConservativePolicy {
     fn quadratic_model_into(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<()> {
         let n = self.dynamics.state_dim();
         check_state(x, n, "ConservativePolicy")?;
+        if let StateCost::Responsible { min_weight } = self.state_cost {
+            return self.responsible_model_into(x, min_weight, s);
+        }
         let (x, y) = (x.as_slice(), &mut s.y);
         for ((c, f), tw) in self.components.iter().zip(&mut s.f).zip(&mut s.tw) {
             let (l, mean) = (&c.chol_rows, c.mean.as_slice());
@@ -535,8 +623,101 @@ impl ConservativePolicy {
         Ok(())
     }
 
+    /// [`StateCost::Responsible`]'s target and curvature into `s.target` and `s.q`.
+    fn responsible_model_into(
+        &self,
+        x: &DVector<f64>,
+        min_weight: f64,
+        s: &mut Scratch,
+    ) -> Result<()> {
+        let (xs, y) = (x.as_slice(), &mut s.y);
+        let n = xs.len();
+        for (c, f) in self.components.iter().zip(&mut s.f) {
+            *f = if c.weight >= min_weight {
+                let (l, mean) = (&c.chol_rows, c.mean.as_slice());
+                let delta = small::with_const_dim!(n, N => mahalanobis_sq_fixed::<N>(l, xs, mean),
+                    _ => mahalanobis_sq(l, xs, mean, y));
+                c.log_c_gauss - 0.5 * delta
+            } else {
+                f64::NEG_INFINITY
+            };
+        }
+        let max = s.f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        if !max.is_finite() {
+            return Err(PolicyError::NonFinite {
+                context: "the conservative policy's responsibilities at this state".into(),
+            });
+        }
+        let mut sum = 0.0;
+        for v in &mut s.f {
+            *v = (*v - max).exp();
+            sum += *v;
+        }
+        let mut cov = DMatrix::<f64>::zeros(n, n);
+        s.target.fill(0.0);
+        for (c, f) in self.components.iter().zip(&mut s.f) {
+            *f /= sum;
+            if *f < 1e-17 {
+                continue;
+            }
+            cov += &c.scale * *f;
+            s.target.axpy(*f, &c.mean, 1.0);
+        }
+        let chol = cov
+            .cholesky()
+            .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                context: "the responsible components' covariance of the conservative policy".into(),
+                advice: "increase the covariance prior of the model".into(),
+            })?;
+        let q = chol.inverse();
+        s.q.copy_from(&((&q + q.transpose()) * 0.5));
+        Ok(())
+    }
+
+    /// The first command of the `steps`-step LQT of the state cost `(x*, Q)` in `s`:
+    /// `P_N = Q`, `v_N = Q x*`; `H = R + γ B'P B`, `K = γ H⁻¹ B'P A`,
+    /// `P_t = Q + γ A'P (A - B K)`, `v_t = Q x* + γ (A - B K)'(v_{t+1} - P_{t+1} c)`; the command
+    /// `u = -K_0 x + γ H_0⁻¹ B'(v_1 - P_1 c)` with precision `H_0`.
+    fn finite_horizon(&self, x: &DVector<f64>, steps: usize, s: &Scratch) -> Result<Gaussian> {
+        let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
+        let gamma = self.discount;
+        let qz = &s.q * &s.target;
+        let mut p = s.q.clone();
+        let mut v = qz.clone();
+        let mut first = None;
+        for t in (0..steps).rev() {
+            let pb = &p * b;
+            let h = &self.control_cost + b.tr_mul(&pb) * gamma;
+            let h = (&h + h.transpose()) * 0.5;
+            let hc = h
+                .clone()
+                .cholesky()
+                .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                    context: "R + B'PB of the conservative policy's finite horizon".into(),
+                    advice: "R must be positive definite".into(),
+                })?;
+            let k = hc.solve(&(pb.transpose() * a)) * gamma;
+            let w = &v - &p * c;
+            if t == 0 {
+                let ff = hc.solve(&(b.transpose() * &w)) * gamma;
+                first = Some((ff - &k * x, h));
+                break;
+            }
+            let acl = a - b * &k;
+            let p_next = &s.q + (a.transpose() * &p * &acl) * gamma;
+            v = &qz + acl.transpose() * w * gamma;
+            p = (&p_next + p_next.transpose()) * 0.5;
+        }
+        let (mean, h) = first.expect("steps >= 1");
+        Gaussian::from_precision(mean, h)
+    }
+
     /// [`Policy::act`] with the buffers `s`.
     fn act_with(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<Gaussian> {
+        if let Some(steps) = self.horizon {
+            self.quadratic_model_into(x, s)?;
+            return self.finite_horizon(x, steps, s);
+        }
         riccati::check_stabilisable(
             self.uncontrollable,
             self.discount,
@@ -794,5 +975,140 @@ mod tests {
             got.mean(),
             want.mean()
         );
+    }
+
+    fn two_component_density() -> StudentTMixture {
+        StudentTMixture {
+            weights: vec![0.3, 0.695, 0.005],
+            components: vec![
+                crate::StudentT::new(
+                    6.0,
+                    DVector::from_vec(vec![0.5, -0.5]),
+                    DMatrix::from_row_slice(2, 2, &[0.2, 0.05, 0.05, 0.1]),
+                )
+                .unwrap(),
+                crate::StudentT::new(
+                    4.0,
+                    DVector::from_vec(vec![-0.5, 0.2]),
+                    DMatrix::from_row_slice(2, 2, &[0.3, 0.1, 0.1, 0.2]),
+                )
+                .unwrap(),
+                crate::StudentT::new(
+                    0.3,
+                    DVector::from_vec(vec![5.0, 5.0]),
+                    DMatrix::identity(2, 2) * 0.01,
+                )
+                .unwrap(),
+            ],
+        }
+    }
+
+    #[test]
+    fn responsible_cost_is_the_weighted_mean_and_covariance_of_the_heavy_components() {
+        let density = two_component_density();
+        let dynamics = LinearDynamics::new(
+            DMatrix::identity(2, 2),
+            DMatrix::identity(2, 2) * 0.05,
+            None,
+        )
+        .unwrap();
+        let policy = ConservativePolicy::new(density.clone(), dynamics, DMatrix::identity(2, 2))
+            .unwrap()
+            .with_state_cost(StateCost::Responsible { min_weight: 0.01 })
+            .unwrap();
+        // The third component (weight 0.005 < 0.01) sits on x: it is left out all the same.
+        let x = DVector::from_vec(vec![5.0, 5.0]);
+        let (target, q) = policy.quadratic_model(&x).unwrap();
+        let gauss = |k: usize| {
+            let t = &density.components[k];
+            let g = crate::Gaussian::new(t.mean().clone(), t.scale().clone()).unwrap();
+            density.weights[k].ln() + g.log_pdf(&x)
+        };
+        let (l0, l1) = (gauss(0), gauss(1));
+        let m = l0.max(l1);
+        let (r0, r1) = ((l0 - m).exp(), (l1 - m).exp());
+        let (r0, r1) = (r0 / (r0 + r1), r1 / (r0 + r1));
+        let c = &density.components;
+        let want_target = c[0].mean() * r0 + c[1].mean() * r1;
+        let want_cov = c[0].scale() * r0 + c[1].scale() * r1;
+        assert!(
+            (&target - &want_target).norm() < 1e-12,
+            "{target} vs {want_target}"
+        );
+        let cov = q.clone().try_inverse().unwrap();
+        assert!((&cov - &want_cov).norm() < 1e-10, "{cov} vs {want_cov}");
+        // A min_weight above every component's weight is refused.
+        let dynamics = policy.dynamics().clone();
+        let e = ConservativePolicy::new(density, dynamics, DMatrix::identity(2, 2))
+            .unwrap()
+            .with_state_cost(StateCost::Responsible { min_weight: 0.8 })
+            .unwrap_err();
+        assert!(e.to_string().contains("min_weight"), "{e}");
+    }
+
+    #[test]
+    fn finite_horizon_is_the_first_command_of_the_lqt_with_the_cost_at_every_step() {
+        let density = two_component_density();
+        let damped = LinearDynamics::new(
+            DMatrix::from_row_slice(2, 2, &[1.0, 0.05, -0.02, 0.97]),
+            DMatrix::from_row_slice(2, 1, &[0.0, 0.05]),
+            Some(DVector::from_vec(vec![0.01, -0.02])),
+        )
+        .unwrap();
+        let integrator = LinearDynamics::new(
+            DMatrix::identity(2, 2),
+            DMatrix::identity(2, 2) * 0.05,
+            None,
+        )
+        .unwrap();
+        for dynamics in [damped, integrator] {
+            let m = dynamics.control_dim();
+            let r = DMatrix::identity(m, m) * 0.3;
+            for cost in [
+                StateCost::Majoriser,
+                StateCost::Responsible { min_weight: 0.01 },
+            ] {
+                for steps in [1usize, 10] {
+                    let mut policy =
+                        ConservativePolicy::new(density.clone(), dynamics.clone(), r.clone())
+                            .unwrap()
+                            .with_state_cost(cost)
+                            .unwrap()
+                            .with_horizon(steps)
+                            .unwrap();
+                    let x = DVector::from_vec(vec![1.0, -2.0]);
+                    let (target, q) = policy.quadratic_model(&x).unwrap();
+                    let lqt = crate::lqt::Lqt::solve(
+                        &dynamics,
+                        &crate::lqt::TrackingCost::new(
+                            vec![q; steps + 1],
+                            vec![target; steps + 1],
+                            r.clone(),
+                        )
+                        .unwrap(),
+                    )
+                    .unwrap();
+                    let want = lqt.policy(0, &x).unwrap();
+                    let got = policy.act(0, &x).unwrap();
+                    assert!(
+                        (got.mean() - want.mean()).norm() < 1e-9 * (1.0 + want.mean().norm()),
+                        "{cost:?} {steps}: {} vs {}",
+                        got.mean(),
+                        want.mean()
+                    );
+                    assert!(
+                        (got.precision_ref() - want.precision_ref()).norm()
+                            < 1e-9 * want.precision_ref().norm()
+                    );
+                }
+            }
+        }
+        let p = ConservativePolicy::new(
+            density,
+            LinearDynamics::new(DMatrix::identity(2, 2), DMatrix::identity(2, 2), None).unwrap(),
+            DMatrix::identity(2, 2),
+        )
+        .unwrap();
+        assert!(p.with_horizon(0).is_err());
     }
 }

@@ -53,7 +53,7 @@ use std::fmt::Debug;
 
 use nalgebra::{DMatrix, DVector};
 
-pub use conservative::ConservativePolicy;
+pub use conservative::{ConservativePolicy, StateCost};
 pub use control::{LqrPolicy, LqtPolicy, optimal_control_policy};
 pub use imitation::{GmrPolicy, ImitationPolicy};
 

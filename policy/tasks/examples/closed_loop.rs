@@ -48,7 +48,49 @@ fn main() {
     if let Some(s) = env("LFD_COV_SCALE") {
         recipe.imitation.cov_prior_scale = s;
     }
+    // LFD_COV_FORM=block|data, LFD_CMD_PRIOR_SCALE, LFD_WEIGHT=corr|all, LFD_ALPHA0,
+    // LFD_NU0_OFFSET override the same fields of the imitation recipe.
+    match std::env::var("LFD_COV_FORM").as_deref() {
+        Ok("block") => recipe.imitation.cov_prior_form = lfd_tasks::CovPriorForm::BlockDiagonal,
+        Ok("data") => recipe.imitation.cov_prior_form = lfd_tasks::CovPriorForm::DataCovariance,
+        _ => {}
+    }
+    if let Some(s) = env("LFD_CMD_PRIOR_SCALE") {
+        recipe.imitation.command_prior_scale = s;
+    }
+    match std::env::var("LFD_WEIGHT").as_deref() {
+        Ok("corr") => recipe.imitation.sample_weight = lfd_tasks::SampleWeight::CorrelationTime,
+        Ok("all") => recipe.imitation.sample_weight = lfd_tasks::SampleWeight::All,
+        _ => {}
+    }
+    if let Some(a) = env("LFD_ALPHA0") {
+        recipe.imitation.alpha0 = a;
+    }
+    if let Some(o) = env("LFD_NU0_OFFSET") {
+        recipe.imitation.nu0_offset = o;
+    }
+    if let Some(s) = env("LFD_FIT_SEED") {
+        recipe.imitation.seed = s as u64;
+    }
     let (mut model, mut calibration) = common::trained(task, data_seed, &recipe);
+    {
+        let d = common::demonstrations(task, data_seed);
+        let demos: Vec<&lfd_data::Demo> = d.demos.iter().collect();
+        let dof: Vec<String> = model
+            .imitation
+            .degrees_of_freedom()
+            .iter()
+            .zip(model.imitation.weights())
+            .filter(|(_, w)| *w > 0.01)
+            .map(|(n, w)| format!("{n:.0}@{w:.2}"))
+            .collect();
+        println!(
+            "model: correlation time {:.0} samples, {} samples; components (nu@weight) {}",
+            lfd_tasks::correlation_time_samples(&demos),
+            demos.iter().map(|d| d.len()).sum::<usize>(),
+            dof.join(" ")
+        );
+    }
     // Tuning aid: LFD_MODEL=FILE evaluates that task model instead (e.g. the one `lfd train`
     // wrote from service-recorded demonstrations, to compare with the services' episodes).
     if let Ok(path) = std::env::var("LFD_MODEL") {
@@ -81,8 +123,32 @@ fn main() {
     if let Some(fit) = &model.wiping_dynamics {
         println!("wiping dynamics: {fit:?}");
     }
+    // Tuning aids: LFD_CS_COST=responsible[:min_weight]|majoriser, LFD_CS_HORIZON_SECS,
+    // LFD_CS_R_SCALE build the conservative expert.
+    let mut cs_options = lfd_tasks::ConservativeOptions::default_for(task);
+    if let Ok(v) = std::env::var("LFD_CS_COST") {
+        let mut parts = v.split(':');
+        cs_options.state_cost = match parts.next() {
+            Some("responsible") => policy::StateCost::Responsible {
+                min_weight: parts
+                    .next()
+                    .map_or(0.01, |w| w.parse().expect("min weight")),
+            },
+            _ => policy::StateCost::Majoriser,
+        };
+    }
+    if let Some(h) = env("LFD_CS_HORIZON_SECS") {
+        cs_options.horizon_secs = (h > 0.0).then_some(h);
+    }
+    if let Some(r) = env("LFD_CS_R_SCALE") {
+        cs_options.control_cost_scale = r;
+    }
+    if std::env::var("LFD_CS_R_DIAG").is_ok() {
+        cs_options.diagonal_control_cost = true;
+    }
     let mut controller =
-        Controller::new(&model, calibration.as_ref(), &combo).unwrap_or_else(|e| panic!("{e}"));
+        Controller::with_options(&model, calibration.as_ref(), &combo, &cs_options)
+            .unwrap_or_else(|e| panic!("{e}"));
     // Tuning aid: LFD_W_IM, LFD_W_CS, LFD_W_OC, LFD_W_GMR scale the experts' precisions.
     for (var, kind) in [
         ("LFD_W_IM", lfd_tasks::ExpertKind::Imitation),
@@ -102,8 +168,82 @@ fn main() {
         controller.set_fusion(lfd_tasks::Fusion::MomentMatch);
     }
     let mut results = Vec::new();
+    // Tuning aid: LFD_TRACE=SEED prints every second of that episode: each expert's mean
+    // norm and precision trace, the fused mean norm.
+    let trace_seed = env("LFD_TRACE").map(|v| v as u64);
     for s in seed..seed + episodes {
-        let ep = common::run_episode(&mut controller, s);
+        let ep = if trace_seed == Some(s) {
+            let q0 = robot_sim::episodes::start_posture(common::scene(task), s).unwrap();
+            let mut k = 0usize;
+            common::run_episode_traced(&mut controller, s, q0, &mut |obs, step| {
+                if k.is_multiple_of(25) {
+                    let parts: Vec<String> = step
+                        .experts
+                        .iter()
+                        .map(|(e, g)| {
+                            format!(
+                                "{} |m| {:.3} trP {:.2e}",
+                                e.short(),
+                                g.mean().norm(),
+                                g.precision_ref().trace()
+                            )
+                        })
+                        .collect();
+                    // Along the imitation mean's direction: each expert's precision and mean.
+                    let dir = step.experts[0].1.mean().normalize();
+                    let along: Vec<String> = step
+                        .experts
+                        .iter()
+                        .map(|(e, g)| {
+                            format!(
+                                "{} {:.3}@{:.1e}",
+                                e.short(),
+                                g.mean().dot(&dir),
+                                dir.dot(&(g.precision_ref() * &dir))
+                            )
+                        })
+                        .collect();
+                    println!("ALONG {}", along.join(" "));
+                    if task == Task::Obstacle {
+                        use policy::MixturePolicy;
+                        let mut im = policy::ImitationPolicy::new(
+                            &model.imitation,
+                            &(0..7).collect::<Vec<_>>(),
+                        )
+                        .unwrap();
+                        let x = nalgebra::DVector::from_column_slice(&obs.q_rad);
+                        let mix = im.act_mixture(0, &x).unwrap();
+                        let comps: Vec<String> = mix
+                            .weights()
+                            .iter()
+                            .zip(mix.components())
+                            .enumerate()
+                            .filter(|(_, (w, _))| **w > 0.05)
+                            .map(|(k, (w, g))| {
+                                format!(
+                                    "k{k} w{w:.2} m{:.3} sd{:.3}",
+                                    g.mean().dot(&dir),
+                                    dir.dot(&(g.cov() * &dir)).sqrt()
+                                )
+                            })
+                            .collect();
+                        println!("MIX {}", comps.join(" | "));
+                    }
+                    println!(
+                        "TRACE t {:.2} ee [{:.3} {:.3} {:.3}] {} | fused |m| {:.3}",
+                        obs.t_secs,
+                        obs.ee_pos_metres[0],
+                        obs.ee_pos_metres[1],
+                        obs.ee_pos_metres[2],
+                        parts.join(" | "),
+                        step.fused.mean().norm()
+                    );
+                }
+                k += 1;
+            })
+        } else {
+            common::run_episode(&mut controller, s)
+        };
         println!(
             "{task} {combo} seed {s}: {} after {:.2} s, touched {}, peak command {:.3}, peak joint \
              speed {:.2} rad/s, step errors {}",

@@ -3,7 +3,7 @@
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix4, Matrix4x3, Vector4};
 use policy::{
     ConditionalWorkspace, Conditioner, ConservativePolicy, Gaussian, GaussianMixture, GmrPolicy,
-    ImitationPolicy, LinearDynamics, MixturePolicy, Policy, fuse,
+    ImitationPolicy, LinearDynamics, MixturePolicy, Policy, StateCost, fuse,
 };
 
 use crate::pixel::{Law, OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT, final_state_lqt};
@@ -52,17 +52,71 @@ pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
 /// Obstacle: the conservative expert's precision scale (see [`default_precision_scale`] and
 /// the crate docs' evidence: with the demonstrators' rest-free via-paths, 1 is best on the
 /// tuning seeds, 9/10; 0.5 and below stall at the goal's approach, 1.5 hits the pillar).
-pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 1.0;
+pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 2.0;
 
 /// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MomentMatch`]
 /// (the paper's) for every task; [`Fusion::MixtureMode`] tied with it on the obstacle tuning
 /// seeds (see the crate docs).
-pub fn default_fusion(_task: Task) -> Fusion {
-    Fusion::MomentMatch
+pub fn default_fusion(task: Task) -> Fusion {
+    match task {
+        Task::Obstacle => Fusion::MixtureMode,
+        Task::PegInHole | Task::Wiping => Fusion::MomentMatch,
+    }
 }
 
 /// Peg-in-hole: the conservative expert's precision scale (see [`default_precision_scale`]).
 pub const PEG_CS_PRECISION_SCALE: f64 = 0.1;
+
+/// How the conservative expert is built (see [`ConservativeOptions::default_for`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConservativeOptions {
+    /// The state cost from the state density (`policy::StateCost`).
+    pub state_cost: StateCost,
+    /// `None`: the infinite-horizon LQR; `Some(secs)`: the finite-horizon LQT over that many
+    /// seconds of the model's control period (a receding horizon re-solved at every step).
+    pub horizon_secs: Option<f64>,
+    /// Multiplies the model's `control_cost` (on top of [`CS_CONTROL_COST_SCALE`]).
+    pub control_cost_scale: f64,
+    /// `true`: the control cost is the inverse of the commands' variances alone,
+    /// `diag(1 / var u_i)` (the authors' `inv(diag(cov u))`), not the inverse of their
+    /// covariance: the latter is large along the directions in which the demonstrated
+    /// commands hardly vary (correlated joints), which makes the expert sure there.
+    pub diagonal_control_cost: bool,
+}
+
+impl ConservativeOptions {
+    /// The defaults of `task`. Obstacle: the authors' conservative policy (pbdlib-python's
+    /// `pop/` notebooks): the responsible components' weighted mean and covariance as the
+    /// state cost ([`StateCost::Responsible`], weights >= 0.01), a 0.5 s receding horizon
+    /// (their 10 steps at 20 Hz) and `R = inv(8 diag(var u))`. Peg-in-hole and wiping: the
+    /// infinite-horizon LQR on the majoriser of `-log p(x)` with `R = (cov u)⁻¹`.
+    pub fn default_for(task: Task) -> Self {
+        match task {
+            Task::Obstacle => ConservativeOptions {
+                state_cost: StateCost::Responsible { min_weight: 0.01 },
+                horizon_secs: Some(0.5),
+                control_cost_scale: 1.0 / 8.0,
+                diagonal_control_cost: true,
+            },
+            Task::PegInHole | Task::Wiping => ConservativeOptions {
+                state_cost: StateCost::Majoriser,
+                horizon_secs: None,
+                control_cost_scale: 1.0,
+                diagonal_control_cost: false,
+            },
+        }
+    }
+
+    /// Applies the state cost and the horizon to a policy built with the control period
+    /// `dt_secs`.
+    fn apply(&self, cs: ConservativePolicy, dt_secs: f64) -> Result<ConservativePolicy> {
+        let cs = cs.with_state_cost(self.state_cost)?;
+        Ok(match self.horizon_secs {
+            Some(h) => cs.with_horizon(((h / dt_secs).round() as usize).max(1))?,
+            None => cs,
+        })
+    }
+}
 
 fn cs_scale(task: Task) -> f64 {
     match task {
@@ -164,6 +218,21 @@ impl Controller {
         calibration: Option<&CalibrationModel>,
         combination: &Combination,
     ) -> Result<Self> {
+        Self::with_options(
+            model,
+            calibration,
+            combination,
+            &ConservativeOptions::default_for(model.task),
+        )
+    }
+
+    /// [`Controller::new`] with the conservative expert built as `cs` says.
+    pub fn with_options(
+        model: &TaskModel,
+        calibration: Option<&CalibrationModel>,
+        combination: &Combination,
+        cs_options: &ConservativeOptions,
+    ) -> Result<Self> {
         let task = model.task;
         combination.check_for(task)?;
         crate::model::check_task_model(model, "the task model")?;
@@ -171,7 +240,20 @@ impl Controller {
         let dt = model.dt_secs;
         let state_dims: Vec<usize> = (0..dx).collect();
         let im = ImitationPolicy::new(&model.imitation, &state_dims)?;
-        let mut r_cs = &model.control_cost * cs_scale(task);
+        let r_model = if cs_options.diagonal_control_cost {
+            let cov = model
+                .control_cost
+                .clone()
+                .cholesky()
+                .ok_or_else(|| {
+                    TaskError::Model("the control cost is not positive definite".into())
+                })?
+                .inverse();
+            DMatrix::from_diagonal(&cov.diagonal().map(|v| 1.0 / v))
+        } else {
+            model.control_cost.clone()
+        };
+        let mut r_cs = r_model * (cs_scale(task) * cs_options.control_cost_scale);
         if task == Task::Wiping {
             let d = DMatrix::from_diagonal(&DVector::from_vec(vec![
                 1.0,
@@ -187,8 +269,10 @@ impl Controller {
                     DMatrix::identity(dx, du) * dt,
                     None,
                 )?;
-                let cs =
-                    ConservativePolicy::from_bgmm(&model.imitation, &state_dims, dynamics, r_cs)?;
+                let cs = cs_options.apply(
+                    ConservativePolicy::from_bgmm(&model.imitation, &state_dims, dynamics, r_cs)?,
+                    dt,
+                )?;
                 let gmm = model.gmr.as_ref().ok_or_else(|| {
                     TaskError::Model("the obstacle model has no GMR model".into())
                 })?;
@@ -217,6 +301,7 @@ impl Controller {
                         r_cs,
                     )?
                 };
+                let cs = cs_options.apply(cs, dt)?;
                 Experts::Wiping { im, cs }
             }
             Task::PegInHole => {
@@ -244,6 +329,7 @@ impl Controller {
                     r_cs,
                 )?
                 .with_discount(PIXEL_CS_DISCOUNT)?;
+                let cs = cs_options.apply(cs, dt)?;
                 let r_oc = to_matrix3(&model.control_cost) * OC_CONTROL_COST_SCALE;
                 let cov = final_state.cov();
                 Experts::Peg(Box::new(PegExperts {

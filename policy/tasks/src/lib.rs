@@ -40,9 +40,11 @@ pub use controller::{
     WIPING_CS_NORMAL_COST_SCALE, WIPING_CS_WITH_PRIOR_COMPONENT, default_fusion,
     default_precision_scale,
 };
-pub use controller::{Controller, Fusion};
+pub use controller::{ConservativeOptions, Controller, Fusion};
 pub use error::{Result, TaskError};
+pub use model::correlation_time_samples;
 pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
+pub use recipe::OBSTACLE_COMMAND_PRIOR_SCALE;
 pub use wiping::{DEMONSTRATED_FORCE_AFTER_SECS, PointMassFit, demonstrated_normal_force};
 
 use std::fmt;
@@ -268,12 +270,75 @@ pub struct FitRecipe {
     pub kappa0: f64,
     /// Wishart degrees of freedom nu0, as an offset above the dimension (nu0 = d + offset).
     pub nu0_offset: f64,
-    /// The covariance prior as a multiple of the data's covariance.
+    /// The covariance prior as a multiple of the data's covariance (of its state and command
+    /// blocks apart with [`CovPriorForm::BlockDiagonal`]).
     pub cov_prior_scale: f64,
     /// Regularisation added to each scatter's diagonal.
     pub reg_covar: f64,
     /// Seed of the initialisation.
     pub seed: u64,
+    /// The shape of the covariance prior `T0` (absent in older files: the data's covariance).
+    #[serde(default)]
+    pub cov_prior_form: CovPriorForm,
+    /// With [`CovPriorForm::BlockDiagonal`], the command block of `T0` is further multiplied by
+    /// this (1 in older files).
+    #[serde(default = "one")]
+    pub command_prior_scale: f64,
+    /// How many observations each sample counts for (absent in older files: every sample).
+    #[serde(default)]
+    pub sample_weight: SampleWeight,
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl FitRecipe {
+    /// The checked BGMM parameters this recipe fits the rows of `data` with: the covariance
+    /// prior built from `data` as [`FitRecipe::cov_prior_form`] says (the first `split`
+    /// columns are the state), each row counting for `sample_weight` observations (what
+    /// [`SampleWeight`] resolves to for a dataset). [`train`] fits with exactly these.
+    pub fn bgmm_params(
+        &self,
+        data: &DMatrix<f64>,
+        split: usize,
+        sample_weight: f64,
+    ) -> Result<policy::bgmm::ValidBgmmParams> {
+        recipe::bgmm_params(data, self, split, sample_weight)
+    }
+}
+
+/// The shape of a recipe's covariance prior `T0` (the Wishart matrix added to every
+/// component's scatter; paper Sec. III-A, `T`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CovPriorForm {
+    /// `cov_prior_scale` times the covariance of the rows `[x, u]`, state-command coupling
+    /// included: the prior component's conditional then carries the data's global linear
+    /// regression of `u` on `x`.
+    #[default]
+    DataCovariance,
+    /// `cov_prior_scale` times `blockdiag(cov x, command_prior_scale cov u)`: no state-command
+    /// coupling in the prior (the authors' notebooks set that block to 0), so a component
+    /// with few observations, and the Dirichlet process's prior component, predict the
+    /// command without regressing it on the state: far from the data the conditional is the
+    /// broad prior over commands and the imitation policy's precision collapses.
+    BlockDiagonal,
+}
+
+/// How many observations each sample of a demonstration counts for in the fit
+/// (`policy::BgmmParams::sample_weight`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SampleWeight {
+    /// Every sample is an independent observation (weight 1).
+    #[default]
+    All,
+    /// One over the demonstrations' correlation time in samples
+    /// ([`correlation_time_samples`]): consecutive samples of a trajectory hold about one
+    /// observation per correlation time, so the soft counts are the effective sample sizes
+    /// and the posterior's certainty does not grow with the sampling rate.
+    CorrelationTime,
 }
 
 /// How a task's models are fitted (see [`Recipe::default_for`] for the chosen values and the
@@ -289,10 +354,37 @@ pub struct Recipe {
     pub calibration: Option<FitRecipe>,
 }
 
+/// Version of the code that turns a dataset and a recipe into a [`TaskModel`] (training, the
+/// fits' parameters): part of [`Recipe::fingerprint`], bumped when that code changes what a
+/// model is, so that a cached model made by older code is not taken for a current one.
+pub const MODEL_CODE_VERSION: u32 = 2;
+
 impl Recipe {
     /// The recipe of `task` (the values and the evidence are in the docs of each task).
     pub fn default_for(task: Task) -> Self {
         recipe::default_for(task)
+    }
+
+    /// Sets the fit seed of every BGMM of the recipe.
+    pub fn with_seed(mut self, seed: u64) -> Self {
+        self.imitation.seed = seed;
+        if let Some(c) = self.calibration.as_mut() {
+            c.seed = seed;
+        }
+        self
+    }
+
+    /// A short text that changes whenever the recipe or [`MODEL_CODE_VERSION`] does
+    /// (`v{version}-{64-bit FNV-1a of the recipe, hex}`): the key a cache of trained models
+    /// is kept under.
+    pub fn fingerprint(&self) -> String {
+        let text = format!("{self:?}");
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for b in text.bytes() {
+            h ^= u64::from(b);
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+        format!("v{MODEL_CODE_VERSION}-{h:016x}")
     }
 }
 

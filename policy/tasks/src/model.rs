@@ -7,7 +7,9 @@ use policy::{BayesianGmm, Gaussian, GmmParams};
 
 use crate::recipe::{covariance, fit_bgmm};
 use crate::wiping::PointMassFit;
-use crate::{CalibrationModel, FitRecipe, Progress, Recipe, Result, Task, TaskError, TaskModel};
+use crate::{
+    CalibrationModel, FitRecipe, Progress, Recipe, Result, SampleWeight, Task, TaskError, TaskModel,
+};
 
 /// Commands' covariance floor on the diagonal, relative to its largest diagonal entry, before
 /// it is inverted into the control cost.
@@ -65,6 +67,53 @@ fn check_datasets(datasets: &[Dataset], task: Task) -> Result<f64> {
         }
     }
     Ok(dt)
+}
+
+/// Lags at which a correlation time is looked for, at most (samples).
+const MAX_CORRELATION_LAG: usize = 1000;
+
+/// The demonstrations' correlation time, in samples: for every demonstration and command
+/// column (the imitation policy's output), the first lag at which the autocorrelation of the
+/// column (its own mean removed) falls below `1/e`; the median over all of them. A column
+/// that does not vary in a demonstration is left out; with none left, 1.
+///
+/// Samples closer together than this are far from independent observations of the policy:
+/// `1 / correlation_time_samples` is the weight [`SampleWeight::CorrelationTime`] gives each.
+pub fn correlation_time_samples(demos: &[&Demo]) -> f64 {
+    let mut times = Vec::new();
+    for demo in demos {
+        let n = demo.u.len();
+        let du = demo.u.first().map_or(0, Vec::len);
+        for c in 0..du {
+            let col: Vec<f64> = demo.u.iter().map(|u| u[c]).collect();
+            if col.iter().any(|v| !v.is_finite()) || n < 4 {
+                continue;
+            }
+            let mean = col.iter().sum::<f64>() / n as f64;
+            let dev: Vec<f64> = col.iter().map(|v| v - mean).collect();
+            let var: f64 = dev.iter().map(|v| v * v).sum();
+            if var <= 1e-12 * (1.0 + mean * mean) * n as f64 {
+                continue;
+            }
+            let lag = (1..n.min(MAX_CORRELATION_LAG))
+                .find(|&lag| {
+                    let c: f64 = dev.iter().zip(&dev[lag..]).map(|(a, b)| a * b).sum();
+                    c / var < (-1f64).exp()
+                })
+                .unwrap_or(n.min(MAX_CORRELATION_LAG));
+            times.push(lag as f64);
+        }
+    }
+    if times.is_empty() {
+        return 1.0;
+    }
+    times.sort_by(f64::total_cmp);
+    let m = times.len();
+    if m % 2 == 1 {
+        times[m / 2]
+    } else {
+        0.5 * (times[m / 2 - 1] + times[m / 2])
+    }
 }
 
 /// The inverse covariance of the commands: the negative log-likelihood's quadratic form of
@@ -132,7 +181,11 @@ pub(crate) fn train(
         1,
         format!("{} samples of dimension {}", data.nrows(), dx + du),
     );
-    let imitation = fit_bgmm(&data, &recipe.imitation)?;
+    let weight = match recipe.imitation.sample_weight {
+        SampleWeight::All => 1.0,
+        SampleWeight::CorrelationTime => 1.0 / correlation_time_samples(&demos).max(1.0),
+    };
+    let imitation = fit_bgmm(&data, &recipe.imitation, dx, weight)?;
     report(
         progress,
         "imitation bgmm",
@@ -247,7 +300,7 @@ pub(crate) fn fit_calibration(
     let n = xs.len() / 7;
     let data = DMatrix::from_row_slice(n, 7, &xs);
     report(progress, "calibration bgmm", 0, 1, format!("{n} samples"));
-    let bgmm = fit_bgmm(&data, recipe)?;
+    let bgmm = fit_bgmm(&data, recipe, 3, 1.0)?;
     report(
         progress,
         "calibration bgmm",

@@ -3,9 +3,10 @@
 
 use nalgebra::DMatrix;
 use policy::bgmm::CovPrior;
+use policy::bgmm::ValidBgmmParams;
 use policy::{BayesianGmm, BgmmParams, WeightPrior};
 
-use crate::{FitRecipe, Recipe, Result, Task, TaskError};
+use crate::{CovPriorForm, FitRecipe, Recipe, Result, Task, TaskError};
 
 /// VI iterations at most per fit (the fits here converge in well under this).
 pub(crate) const MAX_ITER: usize = 300;
@@ -23,14 +24,26 @@ fn small_priors(n_components: usize) -> FitRecipe {
         cov_prior_scale: 0.01,
         reg_covar: 1e-6,
         seed: 1,
+        cov_prior_form: CovPriorForm::DataCovariance,
+        command_prior_scale: 1.0,
+        sample_weight: crate::SampleWeight::All,
     }
 }
+
+/// Obstacle: the command block of the block-diagonal covariance prior is this times the
+/// state block's scale (see the crate docs' evidence).
+pub const OBSTACLE_COMMAND_PRIOR_SCALE: f64 = 100.0;
 
 pub(crate) fn default_for(task: Task) -> Recipe {
     match task {
         Task::Obstacle => Recipe {
             task,
-            imitation: small_priors(15),
+            imitation: FitRecipe {
+                cov_prior_form: CovPriorForm::BlockDiagonal,
+                command_prior_scale: OBSTACLE_COMMAND_PRIOR_SCALE,
+                sample_weight: crate::SampleWeight::CorrelationTime,
+                ..small_priors(15)
+            },
             calibration: None,
         },
         Task::PegInHole => Recipe {
@@ -70,9 +83,26 @@ pub(crate) fn covariance(data: &DMatrix<f64>) -> DMatrix<f64> {
 }
 
 /// Fits a BGMM to the rows of `data` with `recipe`: the covariance prior is
-/// `cov_prior_scale` times the data's covariance, `nu0 = d + nu0_offset`, the mean prior the
-/// data's mean.
-pub(crate) fn fit_bgmm(data: &DMatrix<f64>, recipe: &FitRecipe) -> Result<BayesianGmm> {
+/// `cov_prior_scale` times the data's covariance (with [`CovPriorForm::BlockDiagonal`], of
+/// its first `split` columns and of the others apart, the latter times
+/// `command_prior_scale`), `nu0 = d + nu0_offset`, the mean prior the data's mean, each row
+/// counting for `sample_weight` observations.
+pub(crate) fn fit_bgmm(
+    data: &DMatrix<f64>,
+    recipe: &FitRecipe,
+    split: usize,
+    sample_weight: f64,
+) -> Result<BayesianGmm> {
+    Ok(bgmm_params(data, recipe, split, sample_weight)?.fit(data)?)
+}
+
+/// The checked BGMM parameters [`fit_bgmm`] fits with.
+pub(crate) fn bgmm_params(
+    data: &DMatrix<f64>,
+    recipe: &FitRecipe,
+    split: usize,
+    sample_weight: f64,
+) -> Result<ValidBgmmParams> {
     let d = data.ncols();
     if data.nrows() < 2 * d {
         return Err(TaskError::Data(format!(
@@ -87,13 +117,29 @@ pub(crate) fn fit_bgmm(data: &DMatrix<f64>, recipe: &FitRecipe) -> Result<Bayesi
             recipe.cov_prior_scale
         )));
     }
+    if !(recipe.command_prior_scale > 0.0 && recipe.command_prior_scale.is_finite()) {
+        return Err(TaskError::Parse(format!(
+            "command_prior_scale = {}: must be positive and finite (1: the commands' covariance)",
+            recipe.command_prior_scale
+        )));
+    }
     if !(recipe.nu0_offset > -1.0 && recipe.nu0_offset.is_finite()) {
         return Err(TaskError::Parse(format!(
             "nu0_offset = {}: must be > -1 (nu0 = d + offset > d - 1)",
             recipe.nu0_offset
         )));
     }
-    let mut cov = covariance(data) * recipe.cov_prior_scale;
+    let full = covariance(data);
+    let mut cov = match recipe.cov_prior_form {
+        CovPriorForm::DataCovariance => full * recipe.cov_prior_scale,
+        CovPriorForm::BlockDiagonal => {
+            DMatrix::from_fn(d, d, |i, j| match (i < split, j < split) {
+                (true, true) => full[(i, j)],
+                (false, false) => full[(i, j)] * recipe.command_prior_scale,
+                _ => 0.0,
+            }) * recipe.cov_prior_scale
+        }
+    };
     // A constant column would make the prior singular: give it a tiny spread.
     for i in 0..d {
         cov[(i, i)] = cov[(i, i)].max(1e-12);
@@ -105,8 +151,8 @@ pub(crate) fn fit_bgmm(data: &DMatrix<f64>, recipe: &FitRecipe) -> Result<Bayesi
         .nu0(d as f64 + recipe.nu0_offset)
         .cov_prior(CovPrior::Matrix(cov))
         .reg_covar(recipe.reg_covar)
+        .sample_weight(sample_weight)
         .max_iter(MAX_ITER)
         .seed(recipe.seed)
-        .check()?
-        .fit(data)?)
+        .check()?)
 }

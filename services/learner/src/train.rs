@@ -23,6 +23,9 @@ pub struct TrainArgs {
     /// A recipe (TOML, the fields of `lfd_tasks::Recipe`) instead of the task's default.
     #[arg(long)]
     pub recipe: Option<PathBuf>,
+    /// The fit seed of the recipe's BGMMs (default: the recipe's own).
+    #[arg(long)]
+    pub fit_seed: Option<u64>,
     /// Service flags.
     #[command(flatten)]
     pub service: ServiceArgs,
@@ -61,6 +64,10 @@ async fn job(service: &Service, reporter: &mut Reporter, args: &TrainArgs) -> Re
     let recipe = match &args.recipe {
         Some(p) => load_recipe(p, task)?,
         None => Recipe::default_for(task),
+    };
+    let recipe = match args.fit_seed {
+        Some(s) => recipe.with_seed(s),
+        None => recipe,
     };
     reporter
         .force(

@@ -283,6 +283,7 @@ async fn train_stage(
     task: lfd_tasks::Task,
     dir: &Path,
     recipe: Option<&Path>,
+    fit_seed: Option<u64>,
 ) -> Result<(), Stop> {
     check_dataset(task, dir)?;
     let mut args = vec![
@@ -294,6 +295,9 @@ async fn train_stage(
     ];
     if let Some(r) = recipe {
         args.extend(["--recipe".to_owned(), r.display().to_string()]);
+    }
+    if let Some(s) = fit_seed {
+        args.extend(["--fit-seed".to_owned(), s.to_string()]);
     }
     let learner = learner_spec(args);
     sup.check_bins(std::slice::from_ref(&learner))?;
@@ -333,7 +337,7 @@ pub fn train(args: TrainArgs) -> Result<ExitCode> {
     check_dataset(args.task, &dir)?;
     runtime()?.block_on(async {
         let mut sup = Supervisor::open(&args.sup, "lfd train", false).await?;
-        let result = train_stage(&mut sup, args.task, &dir, args.recipe.as_deref()).await;
+        let result = train_stage(&mut sup, args.task, &dir, args.recipe.as_deref(), None).await;
         Ok(sup.finish(result).await)
     })
 }
@@ -372,6 +376,69 @@ fn check_cached(task: lfd_tasks::Task, files: &StageFiles) -> Result<()> {
 /// every one with `--retrain`; training also when the dataset is newer than the model); the
 /// files for the policy server. Without `--retrain`, a cached file that does not read back
 /// (truncated, corrupt, another format or version) is an error naming it ([`check_cached`]).
+/// What a cached stage file was made from: the `.key` file beside it holds one line, and a
+/// file whose key is missing or different is made again (a changed recipe, learn seed or
+/// model code is never silently ignored).
+fn key_path(file: &Path) -> PathBuf {
+    let mut name = file.file_name().unwrap_or_default().to_os_string();
+    name.push(".key");
+    file.with_file_name(name)
+}
+
+/// Version of how demonstrations are recorded (the simulator's demonstration episodes, the
+/// experts), part of the dataset's cache key: 2, obstacle demonstrations settle 0.6 s at the
+/// goal after their success.
+const DEMONSTRATIONS_VERSION: u32 = 2;
+
+/// `Some(why)` when `file` is missing or its key is not `key`.
+fn stale_key(file: &Path, key: &str, what: &str) -> Option<String> {
+    if !file.exists() {
+        return Some("not in the cache".into());
+    }
+    match std::fs::read_to_string(key_path(file)) {
+        Ok(k) if k.trim() == key => None,
+        Ok(k) => Some(format!(
+            "the cached {what} was made from `{}`, now `{key}`",
+            k.trim()
+        )),
+        Err(_) => Some(format!(
+            "the cached {what} has no key file (made by an older version): made again for `{key}`"
+        )),
+    }
+}
+
+fn write_key(file: &Path, key: &str) -> Result<(), Stop> {
+    let path = key_path(file);
+    std::fs::write(&path, format!("{key}\n"))
+        .map_err(|e| Stop::Error(anyhow!("writing {}: {e}", path.display())))
+}
+
+/// The keys of the stage files for `args`: calibration, dataset, model.
+fn stage_keys(task: lfd_tasks::Task, args: &RunArgs) -> Result<[String; 3], Stop> {
+    let seed = args.learn_seed;
+    let recipe = match &args.recipe {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .map_err(|e| Stop::Error(anyhow!("reading {}: {e}", p.display())))?;
+            toml::from_str::<lfd_tasks::Recipe>(&text)
+                .map_err(|e| Stop::Error(anyhow!("{}: not a valid recipe: {e}", p.display())))?
+        }
+        None => lfd_tasks::Recipe::default_for(task),
+    }
+    .with_seed(seed);
+    let demos = args
+        .demos
+        .map_or_else(|| "default".to_owned(), |n| n.to_string());
+    Ok([
+        format!("calibration learn-seed {seed}"),
+        format!("demonstrations v{DEMONSTRATIONS_VERSION} learn-seed {seed} demos {demos}"),
+        format!(
+            "model recipe {} learn-seed {seed} demos {demos} v{DEMONSTRATIONS_VERSION}",
+            recipe.fingerprint()
+        ),
+    ])
+}
+
 pub(crate) async fn ensure_stages(
     sup: &mut Supervisor,
     task: lfd_tasks::Task,
@@ -383,19 +450,24 @@ pub(crate) async fn ensure_stages(
     if !args.retrain {
         check_cached(task, &files).map_err(Stop::Error)?;
     }
+    let [calibration_key, dataset_key, model_key] = stage_keys(task, args)?;
+    let seed = args.learn_seed;
+    let mut calibrated = false;
     if task == lfd_tasks::Task::PegInHole {
-        if args.retrain || !files.calibration.exists() {
+        let why = if args.retrain {
+            Some("--retrain".to_owned())
+        } else {
+            stale_key(&files.calibration, &calibration_key, "calibration model")
+        };
+        if let Some(why) = why {
             sup.line(&format!(
-                "{who}: stage calibrate ({}): {}",
+                "{who}: stage calibrate ({}): {why}",
                 files.calibration.display(),
-                if args.retrain {
-                    "--retrain"
-                } else {
-                    "not in the cache"
-                }
             ));
             sup.log_tag = "calibrate-".into();
-            calibrate_stage(sup, dir, 1, None).await?;
+            calibrate_stage(sup, dir, seed, None).await?;
+            write_key(&files.calibration, &calibration_key)?;
+            calibrated = true;
         } else {
             sup.line(&format!(
                 "{who}: using the cached calibration model {} (--retrain to redo it)",
@@ -403,18 +475,19 @@ pub(crate) async fn ensure_stages(
             ));
         }
     }
-    let recorded = if args.retrain || !files.dataset.exists() {
+    let why = if args.retrain {
+        Some("--retrain".to_owned())
+    } else {
+        stale_key(&files.dataset, &dataset_key, "demonstrations")
+    };
+    let recorded = if let Some(why) = why {
         sup.line(&format!(
-            "{who}: stage record ({}): {}",
-            files.dataset.display(),
-            if args.retrain {
-                "--retrain"
-            } else {
-                "not in the cache"
-            }
+            "{who}: stage record ({}): {why}",
+            files.dataset.display()
         ));
         sup.log_tag = "record-".into();
-        record_stage(sup, task, dir, args.demos, None).await?;
+        record_stage(sup, task, dir, args.demos, Some(seed)).await?;
+        write_key(&files.dataset, &dataset_key)?;
         true
     } else {
         sup.line(&format!(
@@ -427,22 +500,25 @@ pub(crate) async fn ensure_stages(
         (modified(&files.dataset), modified(&files.model)),
         (Some(d), Some(m)) if d > m
     );
-    if args.retrain || recorded || stale || !files.model.exists() {
-        let why = if args.retrain {
-            "--retrain"
-        } else if recorded {
-            "new demonstrations"
-        } else if stale {
-            "the demonstrations are newer than the model"
-        } else {
-            "not in the cache"
-        };
+    let why = if args.retrain {
+        Some("--retrain".to_owned())
+    } else if recorded {
+        Some("new demonstrations".to_owned())
+    } else if calibrated {
+        Some("a new calibration".to_owned())
+    } else if stale {
+        Some("the demonstrations are newer than the model".to_owned())
+    } else {
+        stale_key(&files.model, &model_key, "model")
+    };
+    if let Some(why) = why {
         sup.line(&format!(
             "{who}: stage train ({}): {why}",
             files.model.display()
         ));
         sup.log_tag = "train-".into();
-        train_stage(sup, task, dir, args.recipe.as_deref()).await?;
+        train_stage(sup, task, dir, args.recipe.as_deref(), Some(seed)).await?;
+        write_key(&files.model, &model_key)?;
     } else {
         sup.line(&format!(
             "{who}: using the cached model {} (--retrain to train again)",

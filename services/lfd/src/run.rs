@@ -147,6 +147,11 @@ pub struct RunArgs {
     /// Learned policy, when the model is trained: a recipe file (default: the task's recipe).
     #[arg(long, value_name = "FILE")]
     pub recipe: Option<PathBuf>,
+    /// Learned policy: the seed of the learning stages (the calibration motion, the
+    /// demonstrations' episode seeds and the model's fit). The cache keeps the files of one
+    /// learn seed (and recipe) at a time: another one makes them again.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    pub learn_seed: u64,
     /// Seed of the first episode (episode i uses seed S + i).
     #[arg(long, default_value_t = 1)]
     pub seed: u64,

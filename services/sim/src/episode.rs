@@ -20,6 +20,18 @@ pub fn default_time_limit_secs(scene: Scene) -> f64 {
     }
 }
 
+/// How long a demonstration episode (a reset with `demonstration`) goes on after its
+/// success before it ends (seconds of simulated time), so that a recorded demonstration
+/// comes to rest at the goal as the simulator's own demonstrators' do
+/// (`robot_sim::demos`: the motion ends 0.6 s before the demonstration): obstacle 0.6 s.
+/// Peg-in-hole and wiping: 0 (peg-in-hole ends at the insertion; wiping at its time limit).
+pub fn demonstration_settle_secs(scene: Scene) -> f64 {
+    match scene {
+        Scene::ObstacleNavigation => 0.6,
+        Scene::PegInHole | Scene::Wiping | Scene::Smoke => 0.0,
+    }
+}
+
 /// The wiping episode succeeds at its time limit when the tip pressed harder than the
 /// threshold in at least this fraction of the samples of the last 2 s.
 pub const WIPING_PRESSING_FRACTION: f64 = 0.9;

@@ -257,6 +257,11 @@ struct Episode {
     time_limit_secs: f64,
     judge: Option<Judge>,
     ended: Option<Verdict>,
+    /// A demonstration's success waiting for the end of its settling time (episode seconds).
+    settling: Option<(Verdict, f64)>,
+    /// How long a demonstration goes on after its success
+    /// ([`lfd_sim::episode::demonstration_settle_secs`]); 0 for other episodes.
+    settle_secs: f64,
     /// A push scheduled for a time of this episode (`EpisodeRequest::at_secs`).
     push: Option<ScheduledPush>,
 }
@@ -573,6 +578,20 @@ impl World {
                 .judge
                 .as_mut()
                 .and_then(|j| j.update(&self.sim, episode_secs, limit));
+            let verdict = match (verdict, ep.settling.take()) {
+                // A failure while settling ends the demonstration as a failure.
+                (Some(v), _) if !is_success(&v) => Some(v),
+                (_, Some((v, until))) if episode_secs + 1e-9 >= until => Some(v),
+                (_, Some(pending)) => {
+                    ep.settling = Some(pending);
+                    None
+                }
+                (Some(v), None) if ep.settle_secs > 0.0 => {
+                    ep.settling = Some((v, episode_secs + ep.settle_secs));
+                    None
+                }
+                (v, None) => v,
+            };
             if let Some(v) = verdict {
                 self.end_episode(v)?;
             }
@@ -719,6 +738,9 @@ impl World {
     }
 
     fn end_episode(&mut self, verdict: Verdict) -> Result<()> {
+        if let Some(ep) = &mut self.episode {
+            ep.settling = None;
+        }
         let Some(ep) = &mut self.episode else {
             return Ok(());
         };
@@ -793,6 +815,12 @@ impl World {
                     time_limit_secs,
                     judge: Judge::new(&self.sim, time_limit_secs),
                     ended: None,
+                    settling: None,
+                    settle_secs: if req.demonstration.is_some() {
+                        lfd_sim::episode::demonstration_settle_secs(self.cfg.scene)
+                    } else {
+                        0.0
+                    },
                     push: None,
                 });
                 tracing::info!(episode = self.episodes_started, seed, "episode started");
@@ -888,4 +916,9 @@ impl World {
             status,
         }
     }
+}
+
+/// Whether a verdict is one of the success classes.
+fn is_success(v: &Verdict) -> bool {
+    matches!(v.class, OutcomeClass::Success | OutcomeClass::SuccessTouch)
 }

@@ -218,6 +218,10 @@ pub struct EvalArgs {
     /// Calibrate, record and train again even when the cache has the files.
     #[arg(long)]
     pub retrain: bool,
+    /// The seed of the learning stages (calibration motion, demonstrations, fit); see
+    /// `lfd run --learn-seed`.
+    #[arg(long, default_value_t = 1, value_name = "S")]
+    pub learn_seed: u64,
     /// The stage files' directory (as `lfd run`).
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,
@@ -472,6 +476,7 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             push_every: (e == Experiment::Wiping).then_some(DEFAULT_EVERY),
             out: args.out.join(e.name()),
             retrain: args.retrain,
+            learn_seed: args.learn_seed,
             cache: args.cache.clone(),
             workers: args.workers,
             episode_timeout_secs: args.episode_timeout_secs,
@@ -587,6 +592,7 @@ async fn run_async(
             host: None,
             policy: Some(combos[0].to_string()),
             retrain: args.retrain,
+            learn_seed: args.learn_seed,
             cache: Some(cache.clone()),
             demos: None,
             recipe: None,
