@@ -60,6 +60,27 @@
 //! [`ConservativePolicy::set_dynamics`] swaps `A, B, c` cheaply for a `B = dt J(x)`
 //! re-linearised at every step.
 //!
+//! # The authors' form: responsible components and a finite horizon
+//!
+//! [`ConservativePolicy::with_state_cost`] with [`StateCost::Responsible`] builds the state
+//! cost as the authors' notebooks do (pbdlib-python, `pop/`): responsibilities with Gaussian
+//! kernels on the Student-t scales, `r_k ∝ π_k N(x | μ_k, S_k)` over the components of weight
+//! at least `min_weight`, the target `x* = Σ_k r_k μ_k` and `Q = (Σ_k r_k S_k)⁻¹`. Far from the
+//! data the nearest components still own the state and the pull back grows with the
+//! distance, where the majoriser's fades with a heavy tail.
+//! [`ConservativePolicy::with_horizon`] replaces the infinite-horizon LQR by the first command
+//! of an `N`-step LQT with that cost at every step, re-solved at every call (a receding
+//! horizon; the authors: 10 steps at 20 Hz):
+//!
+//! ```text
+//! P_N = Q, v_N = Q x*;   H = R + γ B'P_{t+1}B,   K_t = γ H⁻¹ B'P_{t+1} A,
+//! P_t = Q + γ A'P_{t+1}(A - B K_t),   v_t = Q x* + γ (A - B K_t)'(v_{t+1} - P_{t+1} c),
+//! p(u | x) = N(-K_0 x + γ H_0⁻¹ B'(v_1 - P_1 c), H_0⁻¹),
+//! ```
+//!
+//! which needs neither a stabilisable `(A, B)` nor a discount (a test checks it against
+//! [`crate::lqt::Lqt`]).
+//!
 //! # Solving the DARE at every call
 //!
 //! For `A = I` and `B` of full row rank a closed form (one symmetric eigendecomposition, for

@@ -50,13 +50,17 @@ pub fn default_precision_scale(task: Task, expert: ExpertKind) -> f64 {
 }
 
 /// Obstacle: the conservative expert's precision scale (see [`default_precision_scale`] and
-/// the crate docs' evidence: with the demonstrators' rest-free via-paths, 1 is best on the
-/// tuning seeds, 9/10; 0.5 and below stall at the goal's approach, 1.5 hits the pillar).
+/// the crate docs' evidence: with the authors' conservative policy and the mixture fusion,
+/// im+cs reached 51 of 60 tuning episodes over three demonstration sets at 2 and at 3, 44 at
+/// 1, 27 at 4 and 0 at 10, where the conservative expert holds the arm at a component's
+/// centre).
 pub const OBSTACLE_CS_PRECISION_SCALE: f64 = 2.0;
 
 /// The default fusion of `task` (see [`Controller::set_fusion`]): [`Fusion::MomentMatch`]
-/// (the paper's) for every task; [`Fusion::MixtureMode`] tied with it on the obstacle tuning
-/// seeds (see the crate docs).
+/// (the paper's) for peg-in-hole and wiping; [`Fusion::MixtureMode`] for obstacle, where the
+/// moment match let unused components at a few percent of responsibility (broad commands)
+/// cut the imitation's precision along its own motion six-fold, and a conservative pull back
+/// then stopped the arm (see the crate docs).
 pub fn default_fusion(task: Task) -> Fusion {
     match task {
         Task::Obstacle => Fusion::MixtureMode,

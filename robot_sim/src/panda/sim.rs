@@ -298,6 +298,24 @@ impl PandaSim {
     }
 
     /// The compiled model.
+    /// The name of geom `id` in the scene's model (`geom {id}` for an unnamed one), and of
+    /// the body it belongs to: `name (body)`, for messages about contacts.
+    pub fn geom_label(&self, id: usize) -> String {
+        use mujoco_rs::prelude::*;
+        let model = self.model();
+        let geom = model
+            .id_to_name(MjtObjBase::mjOBJ_GEOM, id)
+            .map_or_else(|| format!("geom {id}"), str::to_owned);
+        let body = model
+            .geom_bodyid()
+            .get(id)
+            .and_then(|&b| model.id_to_name(MjtObjBase::mjOBJ_BODY, b as usize));
+        match body {
+            Some(b) if b != geom => format!("{geom} ({b})"),
+            _ => geom,
+        }
+    }
+
     pub fn model(&self) -> &Arc<MjModel> {
         &self.model
     }

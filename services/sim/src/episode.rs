@@ -130,7 +130,14 @@ impl Judge {
                 }),
                 ObstacleStatus::Collided => Some(Verdict {
                     class: OutcomeClass::Failure,
-                    reason: format!("collision between geoms {:?}", m.collision_geoms()),
+                    reason: match m.collision_geoms() {
+                        Some([a, b]) => format!(
+                            "collision between {} and {}",
+                            sim.geom_label(a),
+                            sim.geom_label(b)
+                        ),
+                        None => "collision".into(),
+                    },
                 }),
                 ObstacleStatus::TimedOut => Some(Verdict {
                     class: OutcomeClass::Timeout,

@@ -295,6 +295,12 @@ pub struct Trial {
     pub time_secs: f64,
     /// The simulator's task metrics at the end (contract: `EpisodeStatus.metrics`).
     pub metrics: BTreeMap<String, f64>,
+    /// Peg-in-hole: pixel states of the episode in which a camera's value was held (the
+    /// tracker's last good value, not a measurement of that frame).
+    pub held_pixel_states: u64,
+    /// The policy server's `hold` answers (the safe command instead of the policy's) in the
+    /// episode.
+    pub policy_holds: u64,
     /// Peg-in-hole: the pixel states `[du1, dv1, du2, dv2]` of the episode (tracker values),
     /// in order.
     #[serde(skip)]
@@ -632,7 +638,7 @@ async fn run_async(
                 Experiment::PegInHole => Feeds {
                     pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
                     robot: None,
-                    outputs: None,
+                    outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
                     truth: None,
                 },
                 Experiment::Obstacle | Experiment::Wiping => Feeds {
@@ -848,6 +854,7 @@ async fn worker(
         got.take(feed);
         let start_ns = run.reset.status.header.stamp_ns;
         let (pixels, robot) = got.since(start_ns);
+        let (held_pixel_states, policy_holds) = got.holds_since(start_ns);
         let (end, moved) = (run.end, run.after_reset);
         sup.line(&format!(
             "lfd eval: {worker_name}{combo} trial {}/{} (seed {seed}{what}): {} — {}",
@@ -868,6 +875,8 @@ async fn worker(
             ticks: end.ticks,
             time_secs: end.time_secs,
             metrics: end.metrics.clone(),
+            held_pixel_states,
+            policy_holds,
             pixels,
             robot,
         };
@@ -898,6 +907,10 @@ struct Samples {
     clamped: std::collections::BTreeSet<u64>,
     /// The board's normal force by stamp (wiping; newtons).
     board_force: BTreeMap<u64, f64>,
+    /// Stamps of pixel states with a held camera value.
+    held_pixels: std::collections::BTreeSet<u64>,
+    /// Stamps of the policy's `hold` answers.
+    holds: std::collections::BTreeSet<u64>,
 }
 
 impl Samples {
@@ -908,6 +921,13 @@ impl Samples {
                 if let Ok(p) = lfd_msg::decode::<PixelState>(&s.payload().to_bytes())
                     && let Some(x) = p.x_px
                 {
+                    if p
+                        .pixels
+                        .iter()
+                        .any(|c| c.status == lfd_msg::vision::PixelStatus::Held)
+                    {
+                        self.held_pixels.insert(p.header.stamp_ns);
+                    }
                     self.pixels.insert(p.header.stamp_ns, x);
                 }
             }
@@ -930,8 +950,13 @@ impl Samples {
         }
         if let Some(sub) = &feeds.outputs {
             while let Ok(Some(s)) = sub.try_recv() {
-                if let Ok(o) = lfd_msg::decode::<PolicyOutput>(&s.payload().to_bytes())
-                    && let Some(f) = &o.fused
+                let Ok(o) = lfd_msg::decode::<PolicyOutput>(&s.payload().to_bytes()) else {
+                    continue;
+                };
+                if o.safe_reason.is_some() {
+                    self.holds.insert(o.header.stamp_ns);
+                }
+                if let Some(f) = &o.fused
                     && f.mean.len() == o.command.len()
                     && f.mean
                         .iter()
@@ -942,6 +967,14 @@ impl Samples {
                 }
             }
         }
+    }
+
+    /// The held pixel states and the policy's holds stamped at or after `start_ns`.
+    fn holds_since(&self, start_ns: u64) -> (u64, u64) {
+        (
+            self.held_pixels.range(start_ns..).count() as u64,
+            self.holds.range(start_ns..).count() as u64,
+        )
     }
 
     /// The samples stamped at or after `start_ns`, in order.
@@ -1172,6 +1205,40 @@ pub fn report(
             "| {name} | {} | {} | {timeouts} | {median} |\n",
             with("displaced"),
             with("stuck"),
+        );
+    }
+    s += "\nSuccess (either class) with the receptacle standing and moving, and how often the \
+          policy acted on a held pixel state (a camera's last good value, not a measurement) or \
+          answered `hold` (the safe command), per trial: mean (largest).\n\n";
+    s += "| combination | static | moving | held pixel states | policy holds |\n";
+    s += "|---|---|---|---|---|\n";
+    for (name, _) in counts {
+        let of: Vec<&Trial> = trials.iter().filter(|t| &t.combination == name).collect();
+        let part = |moving: bool| {
+            let p: Vec<&&Trial> = of
+                .iter()
+                .filter(|t| t.moved_to_metres.is_some() == moving)
+                .collect();
+            let ok = p
+                .iter()
+                .filter(|t| t.outcome == "Success" || t.outcome == "SuccessTouch")
+                .count();
+            fraction(ok as u64, p.len() as u64)
+        };
+        let per = |f: fn(&Trial) -> u64| {
+            let n = of.len().max(1) as f64;
+            let max = of.iter().map(|t| f(t)).max().unwrap_or(0);
+            format!(
+                "{:.1} ({max})",
+                of.iter().map(|t| f(t) as f64).sum::<f64>() / n
+            )
+        };
+        s += &format!(
+            "| {name} | {} | {} | {} | {} |\n",
+            part(false),
+            part(true),
+            per(|t| t.held_pixel_states),
+            per(|t| t.policy_holds),
         );
     }
     s += "\nPer-trial outcomes, reasons and the simulator's metrics: `trials.json`; counts: \

@@ -588,6 +588,8 @@ mod tests {
             ticks: robot.len() as u64,
             time_secs: 20.0,
             metrics: [("wiped_fraction".to_owned(), 0.5)].into_iter().collect(),
+            held_pixel_states: 0,
+            policy_holds: 0,
             pixels: Vec::new(),
             robot,
         }
