@@ -99,6 +99,24 @@ async fn records_two_obstacle_demonstrations() {
         assert!(demo.len() > 100, "{} samples", demo.len());
         assert!(demo.x.iter().all(|x| x.len() == 7));
         assert!(demo.u.iter().all(|u| u.len() == 7));
+        // The demonstration goes on 0.6 s after its success (the simulator's settling time
+        // for demonstration episodes): it ends at rest at the grasp pose.
+        let settle = lfd_sim::episode::demonstration_settle_secs(Scene::ObstacleNavigation);
+        let last = demo.t_secs.last().copied().unwrap_or(0.0);
+        let tail: Vec<f64> = demo
+            .t_secs
+            .iter()
+            .zip(&demo.u)
+            .filter(|(t, _)| **t >= last - 0.5 * settle)
+            .flat_map(|(_, u)| u.iter().map(|v| v.abs()))
+            .collect();
+        assert!(
+            tail.len() >= 7 * 10,
+            "{} values in the last {settle} s",
+            tail.len()
+        );
+        let peak = tail.iter().copied().fold(0.0, f64::max);
+        assert!(peak < 0.1, "still moving at the end: {peak} rad/s");
     }
     println!(
         "obstacle: {} and {} samples",

@@ -499,9 +499,32 @@ pub struct TaskModel {
     /// Version, from 1, set by the learner when it writes the model; 0: not versioned.
     #[serde(default)]
     pub version: u64,
+    /// The [`MODEL_CODE_VERSION`] of the code that trained it (0 in files made before it was
+    /// recorded).
+    #[serde(default)]
+    pub code_version: u32,
 }
 
 impl TaskModel {
+    /// Whether this model is what [`train`] would make with `recipe` today: the same recipe
+    /// (seeds included) and [`MODEL_CODE_VERSION`]. `Err` says what differs.
+    pub fn made_with(&self, recipe: &Recipe) -> std::result::Result<(), String> {
+        if self.code_version != MODEL_CODE_VERSION {
+            return Err(format!(
+                "trained by model code version {} (now {MODEL_CODE_VERSION})",
+                self.code_version
+            ));
+        }
+        if &self.recipe != recipe {
+            return Err(format!(
+                "trained with another recipe ({}; now {})",
+                self.recipe.fingerprint(),
+                recipe.fingerprint()
+            ));
+        }
+        Ok(())
+    }
+
     /// Writes the model through `lfd_data`'s codec, atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
         Ok(lfd_data::write_atomic(path, &self.to_bytes()?)?)

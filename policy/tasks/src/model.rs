@@ -274,6 +274,7 @@ pub(crate) fn train(
             .collect(),
         wiping_dynamics,
         version: 0,
+        code_version: crate::MODEL_CODE_VERSION,
     })
 }
 

@@ -163,7 +163,11 @@ fn obstacle_im_cs_reaches_where_gmr_and_imitation_alone_fail() {
             .filter(|e| e.status.starts_with("Collided"))
             .count()
     };
-    assert!(reached(&fused) >= 5, "im+cs reached {} of 6", reached(&fused));
+    assert!(
+        reached(&fused) >= 5,
+        "im+cs reached {} of 6",
+        reached(&fused)
+    );
     assert_eq!(collided(&fused), 0, "im+cs collided");
     assert!(reached(&gmr) <= 1, "gmr reached {} of 6", reached(&gmr));
     assert!(collided(&gmr) >= 3, "gmr collided {} of 6", collided(&gmr));

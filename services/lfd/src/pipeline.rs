@@ -376,9 +376,11 @@ fn check_cached(task: lfd_tasks::Task, files: &StageFiles) -> Result<()> {
 /// every one with `--retrain`; training also when the dataset is newer than the model); the
 /// files for the policy server. Without `--retrain`, a cached file that does not read back
 /// (truncated, corrupt, another format or version) is an error naming it ([`check_cached`]).
-/// What a cached stage file was made from: the `.key` file beside it holds one line, and a
-/// file whose key is missing or different is made again (a changed recipe, learn seed or
-/// model code is never silently ignored).
+/// What a cached dataset or calibration was made from: the `.key` file beside it holds one
+/// line (the learn seed, the number of demonstrations, [`DEMONSTRATIONS_VERSION`]), and a
+/// file whose key differs is made again. A file without a key file (placed by hand, or made
+/// by an older version) is used as it is. The model is checked against the recipe it holds
+/// ([`lfd_tasks::TaskModel::made_with`]): a changed recipe, fit seed or model code retrains.
 fn key_path(file: &Path) -> PathBuf {
     let mut name = file.file_name().unwrap_or_default().to_os_string();
     name.push(".key");
@@ -401,9 +403,8 @@ fn stale_key(file: &Path, key: &str, what: &str) -> Option<String> {
             "the cached {what} was made from `{}`, now `{key}`",
             k.trim()
         )),
-        Err(_) => Some(format!(
-            "the cached {what} has no key file (made by an older version): made again for `{key}`"
-        )),
+        // Made by hand or by an older version: used as it is (`--retrain` remakes it).
+        Err(_) => None,
     }
 }
 
@@ -413,8 +414,12 @@ fn write_key(file: &Path, key: &str) -> Result<(), Stop> {
         .map_err(|e| Stop::Error(anyhow!("writing {}: {e}", path.display())))
 }
 
-/// The keys of the stage files for `args`: calibration, dataset, model.
-fn stage_keys(task: lfd_tasks::Task, args: &RunArgs) -> Result<[String; 3], Stop> {
+/// The keys of the stage files for `args` (calibration, dataset) and the recipe the model
+/// must have been trained with.
+fn stage_keys(
+    task: lfd_tasks::Task,
+    args: &RunArgs,
+) -> Result<(String, String, lfd_tasks::Recipe), Stop> {
     let seed = args.learn_seed;
     let recipe = match &args.recipe {
         Some(p) => {
@@ -429,14 +434,26 @@ fn stage_keys(task: lfd_tasks::Task, args: &RunArgs) -> Result<[String; 3], Stop
     let demos = args
         .demos
         .map_or_else(|| "default".to_owned(), |n| n.to_string());
-    Ok([
+    Ok((
         format!("calibration learn-seed {seed}"),
         format!("demonstrations v{DEMONSTRATIONS_VERSION} learn-seed {seed} demos {demos}"),
-        format!(
-            "model recipe {} learn-seed {seed} demos {demos} v{DEMONSTRATIONS_VERSION}",
-            recipe.fingerprint()
-        ),
-    ])
+        recipe,
+    ))
+}
+
+/// `Some(why)` when the cached model is missing or was not trained with `recipe` by the
+/// current model code.
+fn stale_model(path: &Path, recipe: &lfd_tasks::Recipe) -> Option<String> {
+    if !path.exists() {
+        return Some("not in the cache".into());
+    }
+    match lfd_tasks::TaskModel::load(path) {
+        Ok(m) => m
+            .made_with(recipe)
+            .err()
+            .map(|e| format!("the cached model was {e}")),
+        Err(e) => Some(format!("the cached model is unusable: {e}")),
+    }
 }
 
 pub(crate) async fn ensure_stages(
@@ -450,7 +467,7 @@ pub(crate) async fn ensure_stages(
     if !args.retrain {
         check_cached(task, &files).map_err(Stop::Error)?;
     }
-    let [calibration_key, dataset_key, model_key] = stage_keys(task, args)?;
+    let (calibration_key, dataset_key, recipe) = stage_keys(task, args)?;
     let seed = args.learn_seed;
     let mut calibrated = false;
     if task == lfd_tasks::Task::PegInHole {
@@ -509,7 +526,7 @@ pub(crate) async fn ensure_stages(
     } else if stale {
         Some("the demonstrations are newer than the model".to_owned())
     } else {
-        stale_key(&files.model, &model_key, "model")
+        stale_model(&files.model, &recipe)
     };
     if let Some(why) = why {
         sup.line(&format!(
@@ -518,7 +535,6 @@ pub(crate) async fn ensure_stages(
         ));
         sup.log_tag = "train-".into();
         train_stage(sup, task, dir, args.recipe.as_deref(), Some(seed)).await?;
-        write_key(&files.model, &model_key)?;
     } else {
         sup.line(&format!(
             "{who}: using the cached model {} (--retrain to train again)",

@@ -921,8 +921,7 @@ impl Samples {
                 if let Ok(p) = lfd_msg::decode::<PixelState>(&s.payload().to_bytes())
                     && let Some(x) = p.x_px
                 {
-                    if p
-                        .pixels
+                    if p.pixels
                         .iter()
                         .any(|c| c.status == lfd_msg::vision::PixelStatus::Held)
                     {
