@@ -167,3 +167,27 @@ fn a_controller_joining_an_episode_goes_on_with_the_episodes_time() {
     let s = reset.step(&at(mid)).unwrap();
     assert_eq!(s.fused.mean(), first.fused.mean());
 }
+
+/// A cached model is what training would make today only with the same recipe (fit seed
+/// included) and model code version: what `lfd run` checks before it reuses a model.
+#[test]
+fn a_model_is_made_with_its_recipe_and_code_version_only() {
+    let task = Task::Obstacle;
+    let recipe = Recipe::default_for(task);
+    let (model, _) = common::trained(task, 0, &recipe);
+    assert_eq!(model.code_version, lfd_tasks::MODEL_CODE_VERSION);
+    model.made_with(&recipe).unwrap();
+    model.made_with(&recipe.clone().with_seed(1)).unwrap();
+    let e = model.made_with(&recipe.clone().with_seed(2)).unwrap_err();
+    assert!(e.contains("another recipe"), "{e}");
+    let mut other = recipe.clone();
+    other.imitation.command_prior_scale = 1.0;
+    assert_ne!(other.fingerprint(), recipe.fingerprint());
+    assert!(model.made_with(&other).is_err());
+    let mut old = model.clone();
+    old.code_version = 0;
+    let e = old.made_with(&recipe).unwrap_err();
+    assert!(e.contains("model code version 0"), "{e}");
+    // The fingerprint is stable for equal recipes.
+    assert_eq!(recipe.fingerprint(), Recipe::default_for(task).fingerprint());
+}

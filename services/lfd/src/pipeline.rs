@@ -372,15 +372,12 @@ fn check_cached(task: lfd_tasks::Task, files: &StageFiles) -> Result<()> {
     Ok(())
 }
 
-/// The stages `lfd run TASK --policy COMBO` needs first: each whose file the cache lacks (or
-/// every one with `--retrain`; training also when the dataset is newer than the model); the
-/// files for the policy server. Without `--retrain`, a cached file that does not read back
-/// (truncated, corrupt, another format or version) is an error naming it ([`check_cached`]).
 /// What a cached dataset or calibration was made from: the `.key` file beside it holds one
 /// line (the learn seed, the number of demonstrations, [`DEMONSTRATIONS_VERSION`]), and a
 /// file whose key differs is made again. A file without a key file (placed by hand, or made
 /// by an older version) is used as it is. The model is checked against the recipe it holds
 /// ([`lfd_tasks::TaskModel::made_with`]): a changed recipe, fit seed or model code retrains.
+/// This is the key file's path: `{file}.key`.
 fn key_path(file: &Path) -> PathBuf {
     let mut name = file.file_name().unwrap_or_default().to_os_string();
     name.push(".key");
@@ -456,6 +453,12 @@ fn stale_model(path: &Path, recipe: &lfd_tasks::Recipe) -> Option<String> {
     }
 }
 
+/// The stages `lfd run TASK --policy COMBO` needs first: each whose file the cache lacks or
+/// that was made otherwise (another learn seed, number of demonstrations or recording version
+/// by its key file; a model by its recipe and code version), every one with `--retrain`, and
+/// training also when the dataset is newer than the model; the files for the policy server.
+/// Without `--retrain`, a cached file that does not read back (truncated, corrupt, another
+/// format or version) is an error naming it ([`check_cached`]).
 pub(crate) async fn ensure_stages(
     sup: &mut Supervisor,
     task: lfd_tasks::Task,
@@ -542,4 +545,33 @@ pub(crate) async fn ensure_stages(
         ));
     }
     Ok(files)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stage_file_is_stale_when_missing_or_its_key_differs_not_without_a_key() {
+        let dir = std::env::temp_dir().join(format!("lfd-stage-keys-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("obstacle.dataset");
+        let _ = std::fs::remove_file(&file);
+        let _ = std::fs::remove_file(key_path(&file));
+        let key = "demonstrations v2 learn-seed 1 demos default";
+        assert_eq!(
+            stale_key(&file, key, "demonstrations").as_deref(),
+            Some("not in the cache")
+        );
+        std::fs::write(&file, b"data").unwrap();
+        // Placed by hand (no key file): used as it is.
+        assert_eq!(stale_key(&file, key, "demonstrations"), None);
+        write_key(&file, key).unwrap();
+        assert_eq!(key_path(&file), dir.join("obstacle.dataset.key"));
+        assert_eq!(stale_key(&file, key, "demonstrations"), None);
+        let other = "demonstrations v2 learn-seed 2 demos default";
+        let why = stale_key(&file, other, "demonstrations").unwrap();
+        assert!(why.contains("learn-seed 1") && why.contains("learn-seed 2"), "{why}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 }

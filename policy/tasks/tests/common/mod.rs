@@ -76,10 +76,11 @@ fn hash_of(recipe: &Recipe) -> u64 {
     format!("{recipe:?}").hash(&mut h);
     // The training code's constants are part of the model too.
     format!(
-        "{:?} {} {}",
+        "{:?} {} {} {}",
         lfd_tasks::CS_CONTROL_COST_SCALE,
         lfd_tasks::OC_CONTROL_COST_SCALE,
-        lfd_tasks::PIXEL_CS_DISCOUNT
+        lfd_tasks::PIXEL_CS_DISCOUNT,
+        lfd_tasks::MODEL_CODE_VERSION
     )
     .hash(&mut h);
     h.finish()
