@@ -189,5 +189,8 @@ fn a_model_is_made_with_its_recipe_and_code_version_only() {
     let e = old.made_with(&recipe).unwrap_err();
     assert!(e.contains("model code version 0"), "{e}");
     // The fingerprint is stable for equal recipes.
-    assert_eq!(recipe.fingerprint(), Recipe::default_for(task).fingerprint());
+    assert_eq!(
+        recipe.fingerprint(),
+        Recipe::default_for(task).fingerprint()
+    );
 }

@@ -571,7 +571,10 @@ mod tests {
         assert_eq!(stale_key(&file, key, "demonstrations"), None);
         let other = "demonstrations v2 learn-seed 2 demos default";
         let why = stale_key(&file, other, "demonstrations").unwrap();
-        assert!(why.contains("learn-seed 1") && why.contains("learn-seed 2"), "{why}");
+        assert!(
+            why.contains("learn-seed 1") && why.contains("learn-seed 2"),
+            "{why}"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
