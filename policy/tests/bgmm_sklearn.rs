@@ -13,26 +13,14 @@ use serde_json::Value;
 const REL: f64 = 1e-6;
 const ABS: f64 = 1e-9;
 
+mod fixture_json;
+use fixture_json::{mat, vec_f};
+
 fn fixtures() -> Value {
-    let text = std::fs::read_to_string(concat!(
+    fixture_json::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/bgmm_sklearn.json"
     ))
-    .unwrap();
-    serde_json::from_str(&text).unwrap()
-}
-
-fn vec_f(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
-fn mat(v: &Value) -> DMatrix<f64> {
-    let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vec_f).collect();
-    DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
 }
 
 fn close(what: &str, got: f64, want: f64) {

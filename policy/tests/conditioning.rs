@@ -13,23 +13,14 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
+mod fixture_json;
+use fixture_json::{mat, vec_f};
+
 fn fixtures() -> Value {
-    let p = concat!(
+    fixture_json::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/bgmm_sklearn.json"
-    );
-    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
-}
-fn vec_f(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-fn mat(v: &Value) -> DMatrix<f64> {
-    let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vec_f).collect();
-    DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
+    ))
 }
 fn close(what: &str, got: f64, want: f64, rel: f64) {
     assert!(

@@ -12,26 +12,15 @@ use lfd_tasks::{CovPriorForm, Recipe, SampleWeight, Task};
 use nalgebra::DMatrix;
 use serde_json::Value;
 
+#[path = "../../tests/fixture_json/mod.rs"]
+mod fixture_json;
+use fixture_json::{mat, vec_f};
+
 fn fixture() -> Value {
-    let text = std::fs::read_to_string(concat!(
+    fixture_json::read(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/tests/fixtures/bgmm_recipe_sklearn.json"
     ))
-    .unwrap();
-    serde_json::from_str(&text).unwrap()
-}
-
-fn vec_f(v: &Value) -> Vec<f64> {
-    v.as_array()
-        .unwrap()
-        .iter()
-        .map(|x| x.as_f64().unwrap())
-        .collect()
-}
-
-fn mat(v: &Value) -> DMatrix<f64> {
-    let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(vec_f).collect();
-    DMatrix::from_fn(rows.len(), rows[0].len(), |i, j| rows[i][j])
 }
 
 fn close(what: &str, got: f64, want: f64) {
