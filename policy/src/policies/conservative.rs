@@ -178,8 +178,10 @@ pub struct ConservativePolicy {
 }
 
 /// The buffers of one [`Policy::act`] call of a [`ConservativePolicy`], kept in the policy (it
-/// acts with `&mut self`) so that a control step allocates only the Gaussian it returns. Their
-/// contents between calls mean nothing; a clone of the policy gets its own.
+/// acts with `&mut self`) so that a control step of the default form (the majoriser, the
+/// infinite horizon) allocates only the Gaussian it returns; [`StateCost::Responsible`] and
+/// the finite horizon allocate their small matrices per call. Their contents between calls
+/// mean nothing; a clone of the policy gets its own.
 #[derive(Clone)]
 struct Scratch {
     /// Per component, `ln π_k t_k(x)`, then `f_k = r_k w_k`.

@@ -355,8 +355,9 @@ pub struct Recipe {
 }
 
 /// Version of the code that turns a dataset and a recipe into a [`TaskModel`] (training, the
-/// fits' parameters): part of [`Recipe::fingerprint`], bumped when that code changes what a
-/// model is, so that a cached model made by older code is not taken for a current one.
+/// fits' parameters), recorded in every model ([`TaskModel::code_version`]) and bumped when
+/// that code changes what a model is, so that a cached model made by older code is not taken
+/// for a current one ([`TaskModel::made_with`]).
 pub const MODEL_CODE_VERSION: u32 = 2;
 
 impl Recipe {
@@ -375,8 +376,8 @@ impl Recipe {
     }
 
     /// A short text that changes whenever the recipe or [`MODEL_CODE_VERSION`] does
-    /// (`v{version}-{64-bit FNV-1a of the recipe, hex}`): the key a cache of trained models
-    /// is kept under.
+    /// (`v{version}-{64-bit FNV-1a of the recipe, hex}`): names a recipe in messages, e.g.
+    /// [`TaskModel::made_with`]'s.
     pub fn fingerprint(&self) -> String {
         let text = format!("{self:?}");
         let mut h: u64 = 0xcbf2_9ce4_8422_2325;

@@ -2,8 +2,7 @@
 //! default (the evidence behind the values is in the crate docs and `README.md`).
 
 use nalgebra::DMatrix;
-use policy::bgmm::CovPrior;
-use policy::bgmm::ValidBgmmParams;
+use policy::bgmm::{CovPrior, ValidBgmmParams};
 use policy::{BayesianGmm, BgmmParams, WeightPrior};
 
 use crate::{CovPriorForm, FitRecipe, Recipe, Result, Task, TaskError};
@@ -30,8 +29,8 @@ fn small_priors(n_components: usize) -> FitRecipe {
     }
 }
 
-/// Obstacle: the command block of the block-diagonal covariance prior is this times the
-/// state block's scale (see the crate docs' evidence).
+/// Obstacle: the command block of the block-diagonal covariance prior is this times
+/// `cov_prior_scale` times the commands' covariance (see the crate docs' evidence).
 pub const OBSTACLE_COMMAND_PRIOR_SCALE: f64 = 100.0;
 
 pub(crate) fn default_for(task: Task) -> Recipe {

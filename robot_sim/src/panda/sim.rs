@@ -297,7 +297,6 @@ impl PandaSim {
         self.scene
     }
 
-    /// The compiled model.
     /// The name of geom `id` in the scene's model (`geom {id}` for an unnamed one), and of
     /// the body it belongs to: `name (body)`, for messages about contacts.
     pub fn geom_label(&self, id: usize) -> String {
@@ -316,6 +315,7 @@ impl PandaSim {
         }
     }
 
+    /// The compiled model.
     pub fn model(&self) -> &Arc<MjModel> {
         &self.model
     }

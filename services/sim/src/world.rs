@@ -738,12 +738,10 @@ impl World {
     }
 
     fn end_episode(&mut self, verdict: Verdict) -> Result<()> {
-        if let Some(ep) = &mut self.episode {
-            ep.settling = None;
-        }
         let Some(ep) = &mut self.episode else {
             return Ok(());
         };
+        ep.settling = None;
         if ep.ended.is_some() {
             return Ok(());
         }
