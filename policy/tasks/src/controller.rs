@@ -86,6 +86,13 @@ pub struct ConservativeOptions {
     /// covariance: the latter is large along the directions in which the demonstrated
     /// commands hardly vary (correlated joints), which makes the expert sure there.
     pub diagonal_control_cost: bool,
+    /// `true`: the state density keeps the Dirichlet process's prior component
+    /// ([`ConservativePolicy::from_bgmm_with_prior`]); `false`: the fitted components only
+    /// ([`ConservativePolicy::from_bgmm`], whose docs say why).
+    pub prior_component: bool,
+    /// Wiping: the control cost along the board's normal (`z`) is further scaled by this
+    /// (`R <- D R D`, `D = diag(1, 1, sqrt(s))`); ignored by the other tasks.
+    pub normal_cost_scale: f64,
 }
 
 impl ConservativeOptions {
@@ -101,14 +108,42 @@ impl ConservativeOptions {
                 horizon_secs: Some(0.5),
                 control_cost_scale: 1.0 / 8.0,
                 diagonal_control_cost: true,
+                prior_component: false,
+                normal_cost_scale: 1.0,
             },
-            Task::PegInHole | Task::Wiping => ConservativeOptions {
+            Task::PegInHole => ConservativeOptions {
                 state_cost: StateCost::Majoriser,
                 horizon_secs: None,
                 control_cost_scale: 1.0,
                 diagonal_control_cost: false,
+                prior_component: false,
+                normal_cost_scale: 1.0,
+            },
+            Task::Wiping => ConservativeOptions {
+                state_cost: StateCost::Majoriser,
+                horizon_secs: None,
+                control_cost_scale: 1.0,
+                diagonal_control_cost: false,
+                prior_component: WIPING_CS_WITH_PRIOR_COMPONENT,
+                normal_cost_scale: WIPING_CS_NORMAL_COST_SCALE,
             },
         }
+    }
+
+    /// The conservative policy on the state density of `model` (with or without the prior
+    /// component, [`ConservativeOptions::prior_component`]), before [`Self::apply`].
+    fn policy(
+        &self,
+        model: &policy::BayesianGmm,
+        state_dims: &[usize],
+        dynamics: LinearDynamics,
+        r: DMatrix<f64>,
+    ) -> Result<ConservativePolicy> {
+        Ok(if self.prior_component {
+            ConservativePolicy::from_bgmm_with_prior(model, state_dims, dynamics, r)?
+        } else {
+            ConservativePolicy::from_bgmm(model, state_dims, dynamics, r)?
+        })
     }
 
     /// Applies the state cost and the horizon to a policy built with the control period
@@ -262,7 +297,7 @@ impl Controller {
             let d = DMatrix::from_diagonal(&DVector::from_vec(vec![
                 1.0,
                 1.0,
-                WIPING_CS_NORMAL_COST_SCALE.sqrt(),
+                cs_options.normal_cost_scale.sqrt(),
             ]));
             r_cs = &d * &r_cs * &d;
         }
@@ -274,7 +309,7 @@ impl Controller {
                     None,
                 )?;
                 let cs = cs_options.apply(
-                    ConservativePolicy::from_bgmm(&model.imitation, &state_dims, dynamics, r_cs)?,
+                    cs_options.policy(&model.imitation, &state_dims, dynamics, r_cs)?,
                     dt,
                 )?;
                 let gmm = model.gmr.as_ref().ok_or_else(|| {
@@ -290,21 +325,8 @@ impl Controller {
                 let fit = model.wiping_dynamics.as_ref().ok_or_else(|| {
                     TaskError::Model("the wiping model has no tip dynamics".into())
                 })?;
-                let cs = if WIPING_CS_WITH_PRIOR_COMPONENT {
-                    ConservativePolicy::from_bgmm_with_prior(
-                        &model.imitation,
-                        &state_dims,
-                        fit.dynamics(dt)?,
-                        r_cs,
-                    )?
-                } else {
-                    ConservativePolicy::from_bgmm(
-                        &model.imitation,
-                        &state_dims,
-                        fit.dynamics(dt)?,
-                        r_cs,
-                    )?
-                };
+                let cs =
+                    cs_options.policy(&model.imitation, &state_dims, fit.dynamics(dt)?, r_cs)?;
                 let cs = cs_options.apply(cs, dt)?;
                 Experts::Wiping { im, cs }
             }
@@ -326,13 +348,9 @@ impl Controller {
                     DMatrix::identity(4, 3) * dt,
                     None,
                 )?;
-                let cs = ConservativePolicy::from_bgmm(
-                    &model.imitation,
-                    &state_dims,
-                    initial_dynamics,
-                    r_cs,
-                )?
-                .with_discount(PIXEL_CS_DISCOUNT)?;
+                let cs = cs_options
+                    .policy(&model.imitation, &state_dims, initial_dynamics, r_cs)?
+                    .with_discount(PIXEL_CS_DISCOUNT)?;
                 let cs = cs_options.apply(cs, dt)?;
                 let r_oc = to_matrix3(&model.control_cost) * OC_CONTROL_COST_SCALE;
                 let cov = final_state.cov();
@@ -425,17 +443,7 @@ impl Controller {
     /// The task state x of an observation (`None` when it has none: peg-in-hole without
     /// pixels).
     pub fn task_state(&self, obs: &Observation) -> Option<DVector<f64>> {
-        match self.task {
-            Task::Obstacle => Some(DVector::from_column_slice(&obs.q_rad)),
-            Task::PegInHole => obs.pixels.map(|p| DVector::from_column_slice(&p)),
-            Task::Wiping => Some(DVector::from_iterator(
-                6,
-                obs.ee_pos_metres
-                    .iter()
-                    .chain(&obs.ee_vel_metres_per_sec)
-                    .copied(),
-            )),
-        }
+        self.task.state_of(obs).map(DVector::from_vec)
     }
 
     /// One control step: the fused command distribution and each expert's. Errors: no task

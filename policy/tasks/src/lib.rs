@@ -101,6 +101,79 @@ impl Task {
         }
     }
 
+    /// The names (with units) of the state x's components, as datasets name their columns:
+    /// obstacle `q1_rad` ... `q7_rad`; peg-in-hole `cam1_du_px`, `cam1_dv_px`, `cam2_du_px`,
+    /// `cam2_dv_px` (the peg's pixel position minus the hole's, per camera); wiping
+    /// `x_metres`, `y_metres`, `z_metres`, `vx_metres_per_sec`, ... (tip position and
+    /// velocity, world frame).
+    pub fn state_columns(self) -> &'static [&'static str] {
+        match self {
+            Task::Obstacle => &[
+                "q1_rad", "q2_rad", "q3_rad", "q4_rad", "q5_rad", "q6_rad", "q7_rad",
+            ],
+            Task::PegInHole => &["cam1_du_px", "cam1_dv_px", "cam2_du_px", "cam2_dv_px"],
+            Task::Wiping => &[
+                "x_metres",
+                "y_metres",
+                "z_metres",
+                "vx_metres_per_sec",
+                "vy_metres_per_sec",
+                "vz_metres_per_sec",
+            ],
+        }
+    }
+
+    /// The names (with units) of the command u's components: obstacle joint velocities
+    /// `dq1_rad_per_sec` ...; peg-in-hole the tip velocity `vx_metres_per_sec` ...; wiping
+    /// the tip force `fx_newtons`, `fy_newtons`, `fz_newtons`.
+    pub fn command_columns(self) -> &'static [&'static str] {
+        match self {
+            Task::Obstacle => &[
+                "dq1_rad_per_sec",
+                "dq2_rad_per_sec",
+                "dq3_rad_per_sec",
+                "dq4_rad_per_sec",
+                "dq5_rad_per_sec",
+                "dq6_rad_per_sec",
+                "dq7_rad_per_sec",
+            ],
+            Task::PegInHole => &[
+                "vx_metres_per_sec",
+                "vy_metres_per_sec",
+                "vz_metres_per_sec",
+            ],
+            Task::Wiping => &["fx_newtons", "fy_newtons", "fz_newtons"],
+        }
+    }
+
+    /// The task state x of an observation, in the order of [`Task::state_columns`]
+    /// (`None` for peg-in-hole without a pixel state). The one definition used by the
+    /// controller, the learner's recording and the simulator's demonstrators.
+    pub fn state_of(self, obs: &Observation) -> Option<Vec<f64>> {
+        match self {
+            Task::Obstacle => Some(obs.q_rad.to_vec()),
+            Task::PegInHole => obs.pixels.map(|p| p.to_vec()),
+            Task::Wiping => Some(
+                obs.ee_pos_metres
+                    .iter()
+                    .chain(&obs.ee_vel_metres_per_sec)
+                    .copied()
+                    .collect(),
+            ),
+        }
+    }
+
+    /// An empty dataset of this task, named [`Task::name`], with its state and command
+    /// columns; `pixel_source` says where a peg-in-hole dataset's pixels come from.
+    pub fn empty_dataset(self, pixel_source: Option<lfd_data::PixelSource>) -> Dataset {
+        Dataset::new(
+            self.name(),
+            pixel_source,
+            self.state_columns(),
+            self.command_columns(),
+        )
+    }
+
     /// The experts this task can fuse.
     pub fn experts(self) -> &'static [ExpertKind] {
         match self {

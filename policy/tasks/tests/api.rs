@@ -18,6 +18,42 @@ fn tasks_parse_and_display_round_trip() {
 }
 
 #[test]
+fn the_task_state_is_one_definition_with_its_column_names() {
+    let o = Observation {
+        t_secs: 0.0,
+        q_rad: [0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7],
+        ee_pos_metres: [1.0, 2.0, 3.0],
+        ee_vel_metres_per_sec: [4.0, 5.0, 6.0],
+        pixels: Some([7.0, 8.0, 9.0, 10.0]),
+    };
+    assert_eq!(Task::Obstacle.state_of(&o).unwrap(), o.q_rad.to_vec());
+    assert_eq!(
+        Task::PegInHole.state_of(&o).unwrap(),
+        vec![7.0, 8.0, 9.0, 10.0]
+    );
+    assert_eq!(
+        Task::Wiping.state_of(&o).unwrap(),
+        vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
+    );
+    let no_pixels = Observation { pixels: None, ..o };
+    assert_eq!(Task::PegInHole.state_of(&no_pixels), None);
+    assert_eq!(Task::Wiping.state_columns()[2], "z_metres");
+    assert_eq!(Task::Wiping.state_columns()[3], "vx_metres_per_sec");
+    for t in Task::ALL {
+        assert_eq!(t.state_columns().len(), t.state_dim(), "{t}");
+        assert_eq!(t.command_columns().len(), t.command_dim(), "{t}");
+        let d = t.empty_dataset(None);
+        assert_eq!(d.name, t.name());
+        assert_eq!(d.state_names, t.state_columns(), "{t}");
+        assert_eq!(d.command_names, t.command_columns(), "{t}");
+        // The simulator's demonstrators and the controller build the same state.
+        let demos = common::demonstrations(t, 0);
+        assert_eq!(demos.state_names, t.state_columns(), "{t}");
+        assert_eq!(demos.command_names, t.command_columns(), "{t}");
+    }
+}
+
+#[test]
 fn combinations_parse_and_display_round_trip() {
     for s in ["im", "im+oc", "im+cs", "im+cs+oc", "oc", "gmr", "cs+im"] {
         let c: Combination = s.parse().unwrap();

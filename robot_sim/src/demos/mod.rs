@@ -37,6 +37,21 @@ pub const MAX_ATTEMPTS: usize = 4;
 // The data types live in `lfd_data` (no MuJoCo), so that reading demonstrations does not
 // link the simulator; they are re-exported here for the demonstrators and their callers.
 pub use lfd_data::{Dataset, Demo, PixelSource};
+pub use lfd_tasks::Task;
+
+/// The task state x of `task` at `robot` (and the peg-in-hole pixel state), as the controller
+/// and the learner build it ([`Task::state_of`]).
+fn task_state(task: Task, robot: &crate::panda::RobotState, pixels: Option<[f64; 4]>) -> Vec<f64> {
+    let obs = lfd_tasks::Observation {
+        t_secs: robot.time_secs,
+        q_rad: robot.q_rad,
+        ee_pos_metres: robot.ee_pos_metres,
+        ee_vel_metres_per_sec: robot.ee_vel_metres_per_sec,
+        pixels,
+    };
+    task.state_of(&obs)
+        .expect("every task has a state when its inputs are given")
+}
 
 /// How one demonstration went.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

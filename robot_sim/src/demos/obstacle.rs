@@ -21,11 +21,11 @@
 //! Success: no arm contact at any sample and the grasp pose reached
 //! ([`ObstacleCriteria::default`]) at the end.
 
-use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, with_retries};
+use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, Task, task_state, with_retries};
 use crate::SimError;
 use crate::experts::ObstacleExpert;
 use crate::outcome::{GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, ObstacleStatus};
-use crate::panda::{N_JOINTS, PandaSim};
+use crate::panda::PandaSim;
 use crate::postures::{PostureSampler, StartRegion};
 use crate::scenes::Scene;
 use rand::{Rng, SeedableRng};
@@ -48,16 +48,7 @@ pub fn demonstrations_n(
     n_far: usize,
     n_local: usize,
 ) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
-    let names_q: Vec<String> = (1..=N_JOINTS).map(|j| format!("q{j}_rad")).collect();
-    let names_dq: Vec<String> = (1..=N_JOINTS)
-        .map(|j| format!("dq{j}_rad_per_sec"))
-        .collect();
-    let mut dataset = Dataset::new(
-        "obstacle",
-        None,
-        &names_q.iter().map(String::as_str).collect::<Vec<_>>(),
-        &names_dq.iter().map(String::as_str).collect::<Vec<_>>(),
-    );
+    let mut dataset = Task::Obstacle.empty_dataset(None);
     let mut far_seeds = ChaCha8Rng::seed_from_u64(seed);
     let mut local_seeds = ChaCha8Rng::seed_from_u64(seed ^ 0x10ca1);
     let mut summaries = Vec::new();
@@ -111,7 +102,11 @@ fn one_demo(seed: u64, far: bool) -> Result<Result<(Demo, String), String>, SimE
         let robot = sim.robot_state();
         let command = expert.command(t, &robot, &sim.scene_truth());
         sim.command(command)?;
-        demo.push(t, robot.q_rad.to_vec(), command.values().to_vec());
+        demo.push(
+            t,
+            task_state(Task::Obstacle, &robot, None),
+            command.values().to_vec(),
+        );
         sim.step(SAMPLE_PERIOD_SECS)?;
         let state = ObstacleState::of(&sim);
         if let Some(geoms) = state.collision_geoms {

@@ -15,7 +15,9 @@
 //! the tube's blue top ([`PandaSim::tracked_points_metres`], what the blob tracker measures;
 //! [`PixelSource::ProjectedGroundTruth`]).
 
-use super::{Dataset, Demo, DemoSummary, PixelSource, SAMPLE_PERIOD_SECS, with_retries};
+use super::{
+    Dataset, Demo, DemoSummary, PixelSource, SAMPLE_PERIOD_SECS, Task, task_state, with_retries,
+};
 use crate::SimError;
 use crate::camera::CameraModel;
 use crate::experts::PegExpert;
@@ -72,16 +74,7 @@ pub fn demonstrations(seed: u64) -> Result<(Dataset, Vec<DemoSummary>), SimError
 
 /// The first `n` of the demonstrations [`demonstrations`] generates for `seed`.
 pub fn demonstrations_n(seed: u64, n: usize) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
-    let mut dataset = Dataset::new(
-        "peg_in_hole",
-        Some(PixelSource::ProjectedGroundTruth),
-        &["cam1_du_px", "cam1_dv_px", "cam2_du_px", "cam2_dv_px"],
-        &[
-            "vx_metres_per_sec",
-            "vy_metres_per_sec",
-            "vz_metres_per_sec",
-        ],
-    );
+    let mut dataset = Task::PegInHole.empty_dataset(Some(PixelSource::ProjectedGroundTruth));
     let mut master = ChaCha8Rng::seed_from_u64(seed);
     let mut summaries = Vec::with_capacity(n);
     for index in 0..n {
@@ -125,11 +118,16 @@ fn one_demo(seed: u64, partial: bool) -> Result<Result<(Demo, String), String>, 
     for k in 0..n {
         let t = k as f64 * SAMPLE_PERIOD_SECS;
         let px = pixels(&scene.cameras, &scene.sim);
-        let x = px
-            .iter()
-            .flat_map(|p| [p[0] - p[2], p[1] - p[3]])
-            .collect::<Vec<_>>();
-        let command = expert.command(t, &scene.sim.robot_state(), &scene.sim.scene_truth());
+        // The pixel state: the peg's pixel position minus the hole's, per camera.
+        let displacement = [
+            px[0][0] - px[0][2],
+            px[0][1] - px[0][3],
+            px[1][0] - px[1][2],
+            px[1][1] - px[1][3],
+        ];
+        let robot = scene.sim.robot_state();
+        let x = task_state(Task::PegInHole, &robot, Some(displacement));
+        let command = expert.command(t, &robot, &scene.sim.scene_truth());
         scene.sim.command(command)?;
         demo.push(t, x, command.values().to_vec());
         scene.sim.step(SAMPLE_PERIOD_SECS)?;

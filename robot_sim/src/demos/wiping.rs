@@ -24,7 +24,7 @@
 //! force above 3 N in at least [`MIN_PRESSING_FRACTION`] of the samples of the last 2 s, and for
 //! the cyclic demonstration at least 90 % of the circle wiped.
 
-use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, with_retries};
+use super::{Dataset, Demo, DemoSummary, SAMPLE_PERIOD_SECS, Task, task_state, with_retries};
 use crate::SimError;
 use crate::experts::{WipingExpert, WipingPlan};
 use crate::outcome::{WipingCriteria, WipingMonitor};
@@ -53,19 +53,7 @@ pub fn demonstrations_n(
     seed: u64,
     n_recoveries: usize,
 ) -> Result<(Dataset, Vec<DemoSummary>), SimError> {
-    let mut dataset = Dataset::new(
-        "wiping",
-        None,
-        &[
-            "x_metres",
-            "y_metres",
-            "z_metres",
-            "vx_metres_per_sec",
-            "vy_metres_per_sec",
-            "vz_metres_per_sec",
-        ],
-        &["fx_newtons", "fy_newtons", "fz_newtons"],
-    );
+    let mut dataset = Task::Wiping.empty_dataset(None);
     let mut master = ChaCha8Rng::seed_from_u64(seed);
     let mut summaries = Vec::new();
     for index in 0..=n_recoveries {
@@ -129,9 +117,11 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         let robot = sim.robot_state();
         let command = expert.command(t, &robot, &sim.scene_truth());
         sim.command(command)?;
-        let mut x = robot.ee_pos_metres.to_vec();
-        x.extend(robot.ee_vel_metres_per_sec);
-        demo.push(t, x, command.values().to_vec());
+        demo.push(
+            t,
+            task_state(Task::Wiping, &robot, None),
+            command.values().to_vec(),
+        );
         sim.step(SAMPLE_PERIOD_SECS)?;
         monitor.update(
             t + SAMPLE_PERIOD_SECS,

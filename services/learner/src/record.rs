@@ -71,42 +71,11 @@ pub fn command_mode(task: Task) -> ControlMode {
     }
 }
 
-/// An empty dataset of `task` with its column names (as robot_sim's demonstrators name them).
+/// An empty dataset of `task` with its column names ([`Task::empty_dataset`]; peg-in-hole's
+/// pixels from the tracker).
 pub fn empty_dataset(task: Task) -> Dataset {
-    let q: Vec<String> = (1..=7).map(|j| format!("q{j}_rad")).collect();
-    let dq: Vec<String> = (1..=7).map(|j| format!("dq{j}_rad_per_sec")).collect();
-    let v = [
-        "vx_metres_per_sec",
-        "vy_metres_per_sec",
-        "vz_metres_per_sec",
-    ];
-    match task {
-        Task::Obstacle => Dataset::new(
-            task.name(),
-            None,
-            &q.iter().map(String::as_str).collect::<Vec<_>>(),
-            &dq.iter().map(String::as_str).collect::<Vec<_>>(),
-        ),
-        Task::PegInHole => Dataset::new(
-            task.name(),
-            Some(PixelSource::Tracker),
-            &["cam1_du_px", "cam1_dv_px", "cam2_du_px", "cam2_dv_px"],
-            &v,
-        ),
-        Task::Wiping => Dataset::new(
-            task.name(),
-            None,
-            &[
-                "x_metres",
-                "y_metres",
-                "z_metres",
-                "vx_metres_per_sec",
-                "vy_metres_per_sec",
-                "vz_metres_per_sec",
-            ],
-            &["fx_newtons", "fy_newtons", "fz_newtons"],
-        ),
-    }
+    let source = (task == Task::PegInHole).then_some(PixelSource::Tracker);
+    task.empty_dataset(source)
 }
 
 /// What one episode's messages gave.
@@ -162,28 +131,22 @@ pub fn assemble(
             out.missing_commands += 1;
             continue;
         };
-        let x = match task {
-            Task::Obstacle => state.q_rad.to_vec(),
-            Task::Wiping => {
-                let mut x = state.ee_pos_metres.to_vec();
-                x.extend(state.ee_vel_metres_per_sec);
-                x
-            }
-            Task::PegInHole => match frame.and_then(|p| p.x_px.map(|x| (p, x))) {
-                Some((p, x)) => {
-                    if p.pixels.iter().any(|c| c.status == PixelStatus::Held) {
-                        out.held_pixels += 1;
-                    }
-                    x.to_vec()
-                }
-                None => {
-                    out.dropped_pixels += 1;
-                    continue;
-                }
-            },
+        let pixels = frame.and_then(|p| p.x_px);
+        let obs = lfd_tasks::Observation {
+            t_secs: (stamp - first) as f64 * 1e-9,
+            q_rad: state.q_rad,
+            ee_pos_metres: state.ee_pos_metres,
+            ee_vel_metres_per_sec: state.ee_vel_metres_per_sec,
+            pixels,
         };
-        out.demo
-            .push((stamp - first) as f64 * 1e-9, x, cmd.values.clone());
+        let Some(x) = task.state_of(&obs) else {
+            out.dropped_pixels += 1;
+            continue;
+        };
+        if frame.is_some_and(|p| p.pixels.iter().any(|c| c.status == PixelStatus::Held)) {
+            out.held_pixels += 1;
+        }
+        out.demo.push(obs.t_secs, x, cmd.values.clone());
     }
     out
 }

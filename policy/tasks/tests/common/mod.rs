@@ -180,6 +180,10 @@ pub struct Episode {
     pub wiped: f64,
     /// Wiping: pressing fraction over the last window.
     pub pressing: f64,
+    /// Wiping: mean distance of the tip (x, y) to the circle over the last window (m).
+    pub circle_distance: f64,
+    /// Wiping: turns round the circle's centre over the last window (counter-clockwise > 0).
+    pub turns: f64,
     /// Seconds spent in `Controller::step`, per step.
     pub step_secs: Vec<f64>,
 }
@@ -243,6 +247,8 @@ pub fn run_episode_traced(
         )
     });
     let mut wiping = (task == Task::Wiping).then(|| WipingMonitor::new(WipingCriteria::default()));
+    // Wiping: per sample of the last window, the distance to the circle and the angle.
+    let mut circle: Vec<(f64, f64, f64)> = Vec::new();
     loop {
         let obs = observation(&sim, &cams);
         let t0 = std::time::Instant::now();
@@ -301,7 +307,32 @@ pub fn run_episode_traced(
         if let Some(m) = wiping.as_mut() {
             let f = sim.scene_truth().board_normal_force_newtons.unwrap_or(0.0);
             m.update(r.time_secs, r.ee_pos_metres, f);
+            let c = WipingCriteria::default();
+            let (dx, dy) = (
+                r.ee_pos_metres[0] - c.centre_xy_metres[0],
+                r.ee_pos_metres[1] - c.centre_xy_metres[1],
+            );
+            circle.push((
+                r.time_secs,
+                ((dx * dx + dy * dy).sqrt() - c.radius_metres).abs(),
+                dy.atan2(dx),
+            ));
             if r.time_secs >= WIPING_EPISODE_SECS {
+                let window: Vec<&(f64, f64, f64)> = circle
+                    .iter()
+                    .filter(|s| s.0 > r.time_secs - WIPING_WINDOW_SECS)
+                    .collect();
+                ep.circle_distance =
+                    window.iter().map(|s| s.1).sum::<f64>() / window.len().max(1) as f64;
+                ep.turns = window
+                    .windows(2)
+                    .map(|w| {
+                        let d = w[1].2 - w[0].2;
+                        (d + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI
+                    })
+                    .sum::<f64>()
+                    / std::f64::consts::TAU;
                 let trace = m.force_trace();
                 let recent: Vec<f64> = trace
                     .iter()
@@ -313,12 +344,15 @@ pub fn run_episode_traced(
                 ep.pressing_force = m.mean_pressing_force_newtons();
                 ep.pressing = m.pressing_fraction(WIPING_WINDOW_SECS);
                 ep.status = format!(
-                    "force {:.1} N (while pressing {}), wiped {:.0} %, pressing {:.0} %",
+                    "force {:.1} N (while pressing {}), wiped {:.0} %, pressing {:.0} %, \
+                     circle distance {:.1} cm, {:.2} turns",
                     ep.mean_normal_force,
                     ep.pressing_force
                         .map_or("-".to_string(), |f| format!("{f:.1} N")),
                     100.0 * ep.wiped,
-                    100.0 * ep.pressing
+                    100.0 * ep.pressing,
+                    100.0 * ep.circle_distance,
+                    ep.turns
                 );
                 ep.success = ep.wiped >= 0.9 && ep.pressing >= 0.9;
                 break;
