@@ -143,6 +143,14 @@ fn main() {
     if let Some(r) = env("LFD_CS_R_SCALE") {
         cs_options.control_cost_scale = r;
     }
+    // LFD_CS_PRIOR=0|1 (the prior component in the state density), LFD_CS_NORMAL_SCALE (the
+    // wiping normal control cost scale).
+    if let Some(v) = env("LFD_CS_PRIOR") {
+        cs_options.prior_component = v != 0.0;
+    }
+    if let Some(v) = env("LFD_CS_NORMAL_SCALE") {
+        cs_options.normal_cost_scale = v;
+    }
     if std::env::var("LFD_CS_R_DIAG").is_ok() {
         cs_options.diagonal_control_cost = true;
     }
@@ -275,11 +283,17 @@ fn main() {
         let demo = common::demonstrated_normal_force(&common::demonstrations(task, data_seed));
         let pressed: Vec<f64> = results.iter().filter_map(|e| e.pressing_force).collect();
         let fp = pressed.iter().sum::<f64>() / pressed.len().max(1) as f64;
+        let cd = results.iter().map(|e| e.circle_distance).sum::<f64>() / n;
+        let turns = results.iter().map(|e| e.turns).sum::<f64>() / n;
+        let wiped = results.iter().map(|e| e.wiped).sum::<f64>() / n;
         println!(
             "WIPING {combo}: mean normal force {f:.2} N, while pressing {fp:.2} N ({} of {} \
-             episodes pressed; demonstrated {demo:.2} N)",
+             episodes pressed; demonstrated {demo:.2} N); circle distance {:.1} cm, {turns:.2} \
+             turns in the last window, wiped {:.0} %",
             pressed.len(),
-            results.len()
+            results.len(),
+            100.0 * cd,
+            100.0 * wiped
         );
     }
 }
