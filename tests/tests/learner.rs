@@ -72,6 +72,42 @@ async fn sim_resets_to_a_demonstration_start() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wiping_demonstrations_last_what_the_papers_did() {
+    let bus = TestBus::open("record_wiping").await;
+    let _sim = bus
+        .start("sim", "lfd-sim", &["--scene", "wiping", "--lockstep"])
+        .await;
+    let _expert = bus
+        .start("expert", "lfd-expert", &["--task", "wiping"])
+        .await;
+    assert!(bus.wait_matched("expert", "robot/command", TIMEOUT).await);
+    let dir = temp_dir("record_wiping");
+    let d = dir.to_str().unwrap();
+    let (status, log) = run_learner(
+        &bus,
+        &["record", "--task", "wiping", "--dir", d, "--demos", "2"],
+        Duration::from_secs(900),
+    )
+    .await;
+    assert!(status.is_some_and(|s| s.success()), "{log}");
+    let ds = Dataset::load(&dir.join("wiping.dataset")).expect("the dataset reads back");
+    assert_eq!(ds.state_names, lfd_tasks::Task::Wiping.state_columns());
+    // The cyclic demonstration (about three turns) then a recovery, not 20 s each.
+    let secs: Vec<f64> = ds
+        .demos
+        .iter()
+        .map(|d| d.t_secs.last().copied().unwrap_or(0.0) + ds.sample_period_secs)
+        .collect();
+    let want = [
+        lfd_sim::episode::WIPING_CYCLIC_DEMONSTRATION_SECS,
+        lfd_sim::episode::WIPING_RECOVERY_DEMONSTRATION_SECS,
+    ];
+    for (got, want) in secs.iter().zip(want) {
+        assert!((got - want).abs() < 0.1, "{secs:?} s, want {want} s");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn records_two_obstacle_demonstrations() {
     let bus = TestBus::open("record_obstacle").await;
     let progress = bus.subscribe(&bus.key(topics::LEARNER_PROGRESS, &[])).await;

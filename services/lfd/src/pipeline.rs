@@ -386,8 +386,9 @@ fn key_path(file: &Path) -> PathBuf {
 
 /// Version of how demonstrations are recorded (the simulator's demonstration episodes, the
 /// experts), part of the dataset's cache key: 2, obstacle demonstrations settle 0.6 s at the
-/// goal after their success.
-const DEMONSTRATIONS_VERSION: u32 = 2;
+/// goal after their success; 3, wiping demonstrations last 23 s (the cyclic one) and 6.5 s
+/// (the recoveries) instead of 20 s each.
+const DEMONSTRATIONS_VERSION: u32 = 3;
 
 /// `Some(why)` when `file` is missing or its key is not `key`.
 fn stale_key(file: &Path, key: &str, what: &str) -> Option<String> {
@@ -558,7 +559,7 @@ mod tests {
         let file = dir.join("obstacle.dataset");
         let _ = std::fs::remove_file(&file);
         let _ = std::fs::remove_file(key_path(&file));
-        let key = "demonstrations v2 learn-seed 1 demos default";
+        let key = "demonstrations v3 learn-seed 1 demos default";
         assert_eq!(
             stale_key(&file, key, "demonstrations").as_deref(),
             Some("not in the cache")
@@ -569,7 +570,7 @@ mod tests {
         write_key(&file, key).unwrap();
         assert_eq!(key_path(&file), dir.join("obstacle.dataset.key"));
         assert_eq!(stale_key(&file, key, "demonstrations"), None);
-        let other = "demonstrations v2 learn-seed 2 demos default";
+        let other = "demonstrations v3 learn-seed 2 demos default";
         let why = stale_key(&file, other, "demonstrations").unwrap();
         assert!(
             why.contains("learn-seed 1") && why.contains("learn-seed 2"),

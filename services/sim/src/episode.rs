@@ -32,6 +32,28 @@ pub fn demonstration_settle_secs(scene: Scene) -> f64 {
     }
 }
 
+/// Wiping: the time limit of the first demonstration episode, the cyclic one (seconds): the
+/// expert's 2 s approach and about three turns of 6.5-7.5 s, as the paper's one "circular
+/// cyclic motion" (`robot_sim::demos::wiping`: three turns).
+pub const WIPING_CYCLIC_DEMONSTRATION_SECS: f64 = 23.0;
+/// Wiping: the time limit of the other demonstration episodes, the recoveries (seconds): the
+/// expert's 2 s approach to the circle and 4.5 s along it, as `robot_sim::demos::wiping`'s.
+/// With the cyclic one, 8 demonstrations are 23 + 7 x 6.5 = 68.5 s (the paper: 68 s).
+pub const WIPING_RECOVERY_DEMONSTRATION_SECS: f64 = 6.5;
+
+/// The default time limit of demonstration episode `index` (a reset with `demonstration`)
+/// when the request gives none: wiping's demonstrations last what the paper's did
+/// ([`WIPING_CYCLIC_DEMONSTRATION_SECS`] for the first, [`WIPING_RECOVERY_DEMONSTRATION_SECS`]
+/// for the others) instead of the evaluation's 20 s; `None` (the scene's default) for the
+/// other scenes, whose demonstrations end at their success.
+pub fn demonstration_time_limit_secs(scene: Scene, index: u32) -> Option<f64> {
+    match scene {
+        Scene::Wiping if index == 0 => Some(WIPING_CYCLIC_DEMONSTRATION_SECS),
+        Scene::Wiping => Some(WIPING_RECOVERY_DEMONSTRATION_SECS),
+        _ => None,
+    }
+}
+
 /// The wiping episode succeeds at its time limit when the tip pressed harder than the
 /// threshold in at least this fraction of the samples of the last 2 s.
 pub const WIPING_PRESSING_FRACTION: f64 = 0.9;

@@ -804,6 +804,11 @@ impl World {
                 self.last_command_at = Instant::now();
                 let time_limit_secs = req
                     .time_limit_secs
+                    .or_else(|| {
+                        req.demonstration.and_then(|i| {
+                            lfd_sim::episode::demonstration_time_limit_secs(self.cfg.scene, i)
+                        })
+                    })
                     .unwrap_or_else(|| default_time_limit_secs(self.cfg.scene));
                 self.episodes_started += 1;
                 self.episode = Some(Episode {
