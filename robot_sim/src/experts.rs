@@ -325,12 +325,22 @@ impl WipingExpert {
         let p = Vector3::from(robot.ee_pos_metres);
         let v = Vector3::from(robot.ee_vel_metres_per_sec);
         let (p_ref, v_ref, z_ref) = if t < approach_secs {
-            let (s, ds) = min_jerk(t / approach_secs);
-            let target = on_circle(angle0);
+            // The reference on the circle already runs, its angular speed ramping up from 0 to
+            // omega (smoothstep) so that it reaches the start angle at the end of the
+            // approach; the tip blends into it: it joins the circle moving along it, as a
+            // person recovering onto the wiping motion does, instead of stopping on the board.
+            let tau = t / approach_secs;
+            let (s, ds) = min_jerk(tau);
+            let g = tau * tau * tau - 0.5 * tau * tau * tau * tau;
+            let dg = 3.0 * tau * tau - 2.0 * tau * tau * tau;
+            let a = angle0 - 0.5 * omega * approach_secs + omega * approach_secs * g;
+            let da = omega * dg;
+            let target = on_circle(a);
+            let d_target = Vector3::new(-a.sin(), a.cos(), 0.0) * (r * da);
             let delta = target - start;
             (
                 start + delta * s,
-                delta * (ds / approach_secs),
+                delta * (ds / approach_secs) + d_target * s,
                 start.z + (z_low - start.z) * s,
             )
         } else {
@@ -344,12 +354,14 @@ impl WipingExpert {
                 + 40.0 * (v_ref[i] - v[i])
                 + self.noise.sample(&mut self.rng);
         }
+        // The normal push, and the friction it causes compensated along the motion.
+        let push = (600.0 * (z_ref - p.z)).clamp(-f_press, 15.0);
         let speed = v_ref.xy().norm();
-        if speed > 1e-6 && t >= approach_secs {
-            f[0] += 0.3 * f_press * v_ref.x / speed;
-            f[1] += 0.3 * f_press * v_ref.y / speed;
+        if speed > 1e-6 && push < 0.0 {
+            f[0] += 0.3 * (-push) * v_ref.x / speed;
+            f[1] += 0.3 * (-push) * v_ref.y / speed;
         }
-        f[2] = (600.0 * (z_ref - p.z)).clamp(-f_press, 15.0) - 20.0 * v.z;
+        f[2] = push - 20.0 * v.z;
         Command::CartesianForce {
             force_newtons: f.into(),
         }

@@ -3,7 +3,8 @@
 //! round-trip form, so equal JSON means bit-equal values) is hashed with 64-bit FNV-1a; the
 //! expected hashes were measured on the code before the step-wise experts were introduced;
 //! the peg and obstacle ones were re-measured when [`demos::ViaPath`] stopped resting at its
-//! interior via-points (an intended change of those demonstrations).
+//! interior via-points (an intended change of those demonstrations), the wiping one when its
+//! approach began to join the circle moving along it instead of landing at rest.
 //! Set `ROBOT_SIM_GOLDEN_DIR` to a folder to also write the JSON files there.
 
 use robot_sim::demos::{self, Dataset, DemoSummary};
@@ -58,5 +59,5 @@ fn obstacle_demonstrations_are_unchanged() {
 #[test]
 fn wiping_demonstrations_are_unchanged() {
     let (d, s) = demos::wiping::demonstrations_n(7, 1).unwrap();
-    check("wiping_7_1", &json(&d, &s), 0x2de7_bdc8_e852_474d);
+    check("wiping_7_1", &json(&d, &s), 0xf195_db23_061c_8247);
 }

@@ -141,6 +141,13 @@ pub enum StateCost {
     Responsible {
         /// Components of smaller weight are left out (the authors: 0.01).
         min_weight: f64,
+        /// `Some(m)`: the responsibilities come from the marginal over the first `m` state
+        /// dimensions only (the position of a `[position; velocity]` state: the authors'
+        /// notebooks take them on the position, `marginal_model(slice(0, 2))`), while the
+        /// target and `Q` are over the whole state, so that the velocity target is that of the
+        /// components owning the position, whatever the current velocity; `None`: the whole
+        /// state.
+        marginal_dims: Option<usize>,
     },
 }
 
@@ -400,10 +407,26 @@ impl ConservativePolicy {
     /// The same policy with another state cost ([`StateCost`]; default
     /// [`StateCost::Majoriser`]).
     ///
-    /// Errors: a `min_weight` not in `[0, 1)`, or one that leaves out every component
-    /// ([`PolicyError::InvalidParameter`]).
+    /// Errors: a `min_weight` not in `[0, 1)`, or one that leaves out every component, a
+    /// `marginal_dims` of 0 or above the state's dimension ([`PolicyError::InvalidParameter`]).
     pub fn with_state_cost(mut self, cost: StateCost) -> Result<Self> {
-        if let StateCost::Responsible { min_weight } = cost {
+        if let StateCost::Responsible {
+            min_weight,
+            marginal_dims,
+        } = cost
+        {
+            let n = self.dynamics.state_dim();
+            if let Some(m) = marginal_dims
+                && !(1..=n).contains(&m)
+            {
+                return Err(PolicyError::InvalidParameter {
+                    name: "marginal_dims",
+                    reason: format!(
+                        "marginal_dims = {m}: the responsibilities' marginal must cover 1 to {n} \
+                         (the state's dimension) leading dimensions"
+                    ),
+                });
+            }
             let max = self.components.iter().map(|c| c.weight).fold(0.0, f64::max);
             if !(min_weight.is_finite() && (0.0..1.0).contains(&min_weight)) || max < min_weight {
                 return Err(PolicyError::InvalidParameter {
@@ -597,8 +620,12 @@ impl ConservativePolicy {
     fn quadratic_model_into(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<()> {
         let n = self.dynamics.state_dim();
         check_state(x, n, "ConservativePolicy")?;
-        if let StateCost::Responsible { min_weight } = self.state_cost {
-            return self.responsible_model_into(x, min_weight, s);
+        if let StateCost::Responsible {
+            min_weight,
+            marginal_dims,
+        } = self.state_cost
+        {
+            return self.responsible_model_into(x, min_weight, marginal_dims, s);
         }
         let (x, y) = (x.as_slice(), &mut s.y);
         for ((c, f), tw) in self.components.iter().zip(&mut s.f).zip(&mut s.tw) {
@@ -651,18 +678,35 @@ impl ConservativePolicy {
         &self,
         x: &DVector<f64>,
         min_weight: f64,
+        marginal_dims: Option<usize>,
         s: &mut Scratch,
     ) -> Result<()> {
         let (xs, y) = (x.as_slice(), &mut s.y);
         let n = xs.len();
         for (c, f) in self.components.iter().zip(&mut s.f) {
-            *f = if c.weight >= min_weight {
+            *f = if c.weight < min_weight {
+                f64::NEG_INFINITY
+            } else if let Some(m) = marginal_dims.filter(|m| *m < n) {
+                // The leading m x m block of S_k has the leading block of its Cholesky factor:
+                // forward substitution on the first m rows (their stored diagonals are the
+                // pivots' reciprocals), and ln|S_pp| = 2 Σ_{i<m} ln L_ii.
+                let l = &c.chol_rows;
+                let (mut delta, mut log_det_half) = (0.0, 0.0);
+                for i in 0..m {
+                    let mut r = xs[i] - c.mean[i];
+                    for j in 0..i {
+                        r -= l[i * n + j] * y[j];
+                    }
+                    y[i] = r * l[i * n + i];
+                    delta += y[i] * y[i];
+                    log_det_half -= l[i * n + i].ln();
+                }
+                c.weight.ln() - log_det_half - 0.5 * delta
+            } else {
                 let (l, mean) = (&c.chol_rows, c.mean.as_slice());
                 let delta = small::with_const_dim!(n, N => mahalanobis_sq_fixed::<N>(l, xs, mean),
                     _ => mahalanobis_sq(l, xs, mean, y));
                 c.log_c_gauss - 0.5 * delta
-            } else {
-                f64::NEG_INFINITY
             };
         }
         let max = s.f.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -1037,7 +1081,10 @@ mod tests {
         .unwrap();
         let policy = ConservativePolicy::new(density.clone(), dynamics, DMatrix::identity(2, 2))
             .unwrap()
-            .with_state_cost(StateCost::Responsible { min_weight: 0.01 })
+            .with_state_cost(StateCost::Responsible {
+                min_weight: 0.01,
+                marginal_dims: None,
+            })
             .unwrap();
         // The third component (weight 0.005 < 0.01) sits on x: it is left out all the same.
         let x = DVector::from_vec(vec![5.0, 5.0]);
@@ -1064,9 +1111,74 @@ mod tests {
         let dynamics = policy.dynamics().clone();
         let e = ConservativePolicy::new(density, dynamics, DMatrix::identity(2, 2))
             .unwrap()
-            .with_state_cost(StateCost::Responsible { min_weight: 0.8 })
+            .with_state_cost(StateCost::Responsible {
+                min_weight: 0.8,
+                marginal_dims: None,
+            })
             .unwrap_err();
         assert!(e.to_string().contains("min_weight"), "{e}");
+    }
+
+    #[test]
+    fn responsible_cost_on_a_marginal_takes_the_responsibilities_of_the_leading_dimensions() {
+        let density = two_component_density();
+        let dynamics = LinearDynamics::new(
+            DMatrix::identity(2, 2),
+            DMatrix::identity(2, 2) * 0.05,
+            None,
+        )
+        .unwrap();
+        let make = |m| {
+            ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
+                .unwrap()
+                .with_state_cost(StateCost::Responsible {
+                    min_weight: 0.01,
+                    marginal_dims: Some(m),
+                })
+        };
+        let policy = make(1).unwrap();
+        // x1 far from both components' second coordinates: on the whole state it would
+        // decide; on the marginal of x0 only x0 counts.
+        let x = DVector::from_vec(vec![0.1, 40.0]);
+        let (target, q) = policy.quadratic_model(&x).unwrap();
+        let c = &density.components;
+        let gauss = |k: usize| {
+            let (mu, var) = (c[k].mean()[0], c[k].scale()[(0, 0)]);
+            density.weights[k].ln() - 0.5 * var.ln() - 0.5 * (x[0] - mu) * (x[0] - mu) / var
+        };
+        let (l0, l1) = (gauss(0), gauss(1));
+        let m = l0.max(l1);
+        let (r0, r1) = ((l0 - m).exp(), (l1 - m).exp());
+        let (r0, r1) = (r0 / (r0 + r1), r1 / (r0 + r1));
+        assert!(
+            r0 > 0.3 && r1 > 0.3,
+            "both components share x0 = 0.1: {r0} {r1}"
+        );
+        let want_target = c[0].mean() * r0 + c[1].mean() * r1;
+        let want_cov = c[0].scale() * r0 + c[1].scale() * r1;
+        assert!(
+            (&target - &want_target).norm() < 1e-12,
+            "{target} vs {want_target}"
+        );
+        let cov = q.try_inverse().unwrap();
+        assert!((&cov - &want_cov).norm() < 1e-10, "{cov} vs {want_cov}");
+        // The whole state's marginal is the plain responsible cost.
+        let all =
+            ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
+                .unwrap()
+                .with_state_cost(StateCost::Responsible {
+                    min_weight: 0.01,
+                    marginal_dims: None,
+                })
+                .unwrap();
+        let y = DVector::from_vec(vec![0.3, -0.1]);
+        let (a, qa) = all.quadratic_model(&y).unwrap();
+        let (b, qb) = make(2).unwrap().quadratic_model(&y).unwrap();
+        assert!((&a - &b).norm() < 1e-12 && (&qa - &qb).norm() < 1e-9 * qa.norm());
+        for bad in [0, 3] {
+            let e = make(bad).unwrap_err();
+            assert!(e.to_string().contains("marginal_dims"), "{e}");
+        }
     }
 
     #[test]
@@ -1089,7 +1201,10 @@ mod tests {
             let r = DMatrix::identity(m, m) * 0.3;
             for cost in [
                 StateCost::Majoriser,
-                StateCost::Responsible { min_weight: 0.01 },
+                StateCost::Responsible {
+                    min_weight: 0.01,
+                    marginal_dims: None,
+                },
             ] {
                 for steps in [1usize, 10] {
                     let mut policy =

@@ -120,10 +120,26 @@ fn main() {
         ]));
         model.control_cost = &d * &model.control_cost * &d;
     }
+    // Tuning aid: LFD_WIPE_MASS=mx,my,mz and LFD_WIPE_DAMP=dx,dy,dz override the fitted tip
+    // dynamics of wiping.
+    let triple = |k: &str| {
+        std::env::var(k).ok().map(|v| {
+            let p: Vec<f64> = v.split(',').map(|x| x.parse().expect(k)).collect();
+            [p[0], p[1], p[2]]
+        })
+    };
+    if let Some(fit) = model.wiping_dynamics.as_mut() {
+        if let Some(m) = triple("LFD_WIPE_MASS") {
+            fit.mass_kg = m;
+        }
+        if let Some(d) = triple("LFD_WIPE_DAMP") {
+            fit.damping_newton_secs_per_metre = d;
+        }
+    }
     if let Some(fit) = &model.wiping_dynamics {
         println!("wiping dynamics: {fit:?}");
     }
-    // Tuning aids: LFD_CS_COST=responsible[:min_weight]|majoriser, LFD_CS_HORIZON_SECS,
+    // Tuning aids: LFD_CS_COST=responsible[:min_weight[:marginal_dims]]|majoriser, LFD_CS_HORIZON_SECS,
     // LFD_CS_R_SCALE build the conservative expert.
     let mut cs_options = lfd_tasks::ConservativeOptions::default_for(task);
     if let Ok(v) = std::env::var("LFD_CS_COST") {
@@ -133,6 +149,7 @@ fn main() {
                 min_weight: parts
                     .next()
                     .map_or(0.01, |w| w.parse().expect("min weight")),
+                marginal_dims: parts.next().map(|m| m.parse().expect("marginal dims")),
             },
             _ => policy::StateCost::Majoriser,
         };
@@ -236,6 +253,51 @@ fn main() {
                             })
                             .collect();
                         println!("MIX {}", comps.join(" | "));
+                    }
+                    if task == Task::Wiping {
+                        // The conservative expert's quadratic model at x: its target x*.
+                        let cs = policy::ConservativePolicy::from_bgmm_with_prior(
+                            &model.imitation,
+                            &(0..6).collect::<Vec<_>>(),
+                            model
+                                .wiping_dynamics
+                                .as_ref()
+                                .unwrap()
+                                .dynamics(0.02)
+                                .unwrap(),
+                            model.control_cost.clone(),
+                        )
+                        .unwrap()
+                        .with_state_cost(cs_options.state_cost)
+                        .unwrap();
+                        let x = nalgebra::DVector::from_iterator(
+                            6,
+                            obs.ee_pos_metres
+                                .iter()
+                                .chain(&obs.ee_vel_metres_per_sec)
+                                .copied(),
+                        );
+                        let (t, _) = cs.quadratic_model(&x).unwrap();
+                        let u = step.fused.mean();
+                        println!(
+                            "CS x [{:.3} {:.3} {:.3} | {:.3} {:.3} {:.3}] x* [{:.3} {:.3} {:.3} | \
+                             {:.3} {:.3} {:.3}] u [{:.1} {:.1} {:.1}]",
+                            x[0],
+                            x[1],
+                            x[2],
+                            x[3],
+                            x[4],
+                            x[5],
+                            t[0],
+                            t[1],
+                            t[2],
+                            t[3],
+                            t[4],
+                            t[5],
+                            u[0],
+                            u[1],
+                            u[2]
+                        );
                     }
                     println!(
                         "TRACE t {:.2} ee [{:.3} {:.3} {:.3}] {} | fused |m| {:.3}",

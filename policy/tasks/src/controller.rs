@@ -104,7 +104,10 @@ impl ConservativeOptions {
     pub fn default_for(task: Task) -> Self {
         match task {
             Task::Obstacle => ConservativeOptions {
-                state_cost: StateCost::Responsible { min_weight: 0.01 },
+                state_cost: StateCost::Responsible {
+                    min_weight: 0.01,
+                    marginal_dims: None,
+                },
                 horizon_secs: Some(0.5),
                 control_cost_scale: 1.0 / 8.0,
                 diagonal_control_cost: true,

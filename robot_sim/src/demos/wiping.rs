@@ -4,18 +4,22 @@
 //! [`crate::scenes::BOARD_CENTRE_XY_METRES`], radius 8 cm), counter-clockwise, and a tip force
 //!
 //! ```text
-//! F_xy = Kp (p_ref - p)_xy + Kd (v_ref - v)_xy + mu F_press v_ref / |v_ref| + n
-//! F_z  = clamp(Kz (z_ref - z), -F_press, 15 N) - Dz v_z
+//! F_xy = Kp (p_ref - p)_xy + Kd (v_ref - v)_xy + mu N v_ref / |v_ref| + n
+//! F_z  = N - Dz v_z,    N = clamp(Kz (z_ref - z), -F_press, 15 N)
 //! ```
 //!
-//! with `Kp = 400 N/m`, `Kd = 40 N s/m`, `mu = 0.3` (the board's friction), `Kz = 600 N/m`,
-//! `Dz = 20 N s/m`, `F_press` uniform in 8-12 N, `n ~ N(0, (0.3 N)^2)` per axis; `z_ref` descends
-//! by minimum jerk to 2 cm below the surface, so that on the board `F_z = -F_press`.
+//! with `Kp = 400 N/m`, `Kd = 40 N s/m`, `mu = 0.3` (the board's friction, compensated for the
+//! push `-N` while pushing down), `Kz = 600 N/m`, `Dz = 20 N s/m`, `F_press` uniform in 8-12 N,
+//! `n ~ N(0, (0.3 N)^2)` per axis; `z_ref` descends by minimum jerk to 2 cm below the surface,
+//! so that on the board `F_z = -F_press`. During the approach the reference on the circle
+//! already runs (its angular speed ramping up to the turn's), and the tip's reference blends
+//! from the start into it by minimum jerk: the tip joins the circle at the start angle moving
+//! along it, as a person recovering onto the wiping motion does, rather than landing at rest.
 //!
 //! - one cyclic demonstration: from 3-5 cm above the circle's point at angle 0, 1.5 s of descent,
 //!   then three turns of period 6.5-7.5 s;
 //! - seven recoveries from off-board starts (the tip 5-12 cm above the board, not touching it,
-//!   anywhere within 15 cm of the centre): 2 s to the nearest point of the circle while
+//!   anywhere within 15 cm of the centre): 2 s onto the circle near its nearest point while
 //!   descending, then 4.5 s along it.
 //!
 //! State: tip position (metres) and velocity (metres per second); command: `F` (newtons).

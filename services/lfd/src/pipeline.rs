@@ -387,7 +387,7 @@ fn key_path(file: &Path) -> PathBuf {
 /// Version of how demonstrations are recorded (the simulator's demonstration episodes, the
 /// experts), part of the dataset's cache key: 2, obstacle demonstrations settle 0.6 s at the
 /// goal after their success; 3, wiping demonstrations last 23 s (the cyclic one) and 6.5 s
-/// (the recoveries) instead of 20 s each.
+/// (the recoveries) instead of 20 s each, and their approach joins the circle moving along it.
 const DEMONSTRATIONS_VERSION: u32 = 3;
 
 /// `Some(why)` when `file` is missing or its key is not `key`.

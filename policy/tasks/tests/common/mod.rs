@@ -35,8 +35,9 @@ pub fn scene(task: Task) -> Scene {
 
 /// Version of the demonstrators the cache was filled with: the cached datasets and models are
 /// keyed by the data seed only, so bump this when `robot_sim`'s demonstrations change (2: the
-/// via-paths no longer stop at their interior via-points).
-pub const DEMOS_VERSION: u32 = 2;
+/// via-paths no longer stop at their interior via-points; 3: the wiping approach joins the
+/// circle moving along it).
+pub const DEMOS_VERSION: u32 = 3;
 
 fn cache_dir() -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
