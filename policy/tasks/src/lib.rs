@@ -430,8 +430,9 @@ pub struct Recipe {
 /// Version of the code that turns a dataset and a recipe into a [`TaskModel`] (training, the
 /// fits' parameters), recorded in every model ([`TaskModel::code_version`]) and bumped when
 /// that code changes what a model is, so that a cached model made by older code is not taken
-/// for a current one ([`TaskModel::made_with`]).
-pub const MODEL_CODE_VERSION: u32 = 2;
+/// for a current one ([`TaskModel::made_with`]). 3: the wiping tip dynamics are fitted in free
+/// space, the masses along the board from the immediate response ([`PointMassFit`]).
+pub const MODEL_CODE_VERSION: u32 = 3;
 
 impl Recipe {
     /// The recipe of `task` (the values and the evidence are in the docs of each task).
