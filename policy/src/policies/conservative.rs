@@ -1070,15 +1070,20 @@ mod tests {
         }
     }
 
-    #[test]
-    fn responsible_cost_is_the_weighted_mean_and_covariance_of_the_heavy_components() {
-        let density = two_component_density();
-        let dynamics = LinearDynamics::new(
+    /// `x' = x + 0.05 u` in 2-D.
+    fn integrator_2d() -> LinearDynamics {
+        LinearDynamics::new(
             DMatrix::identity(2, 2),
             DMatrix::identity(2, 2) * 0.05,
             None,
         )
-        .unwrap();
+        .unwrap()
+    }
+
+    #[test]
+    fn responsible_cost_is_the_weighted_mean_and_covariance_of_the_heavy_components() {
+        let density = two_component_density();
+        let dynamics = integrator_2d();
         let policy = ConservativePolicy::new(density.clone(), dynamics, DMatrix::identity(2, 2))
             .unwrap()
             .with_state_cost(StateCost::Responsible {
@@ -1122,12 +1127,7 @@ mod tests {
     #[test]
     fn responsible_cost_on_a_marginal_takes_the_responsibilities_of_the_leading_dimensions() {
         let density = two_component_density();
-        let dynamics = LinearDynamics::new(
-            DMatrix::identity(2, 2),
-            DMatrix::identity(2, 2) * 0.05,
-            None,
-        )
-        .unwrap();
+        let dynamics = integrator_2d();
         let make = |m| {
             ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
                 .unwrap()
@@ -1190,13 +1190,7 @@ mod tests {
             Some(DVector::from_vec(vec![0.01, -0.02])),
         )
         .unwrap();
-        let integrator = LinearDynamics::new(
-            DMatrix::identity(2, 2),
-            DMatrix::identity(2, 2) * 0.05,
-            None,
-        )
-        .unwrap();
-        for dynamics in [damped, integrator] {
+        for dynamics in [damped, integrator_2d()] {
             let m = dynamics.control_dim();
             let r = DMatrix::identity(m, m) * 0.3;
             for cost in [
