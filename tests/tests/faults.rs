@@ -194,9 +194,14 @@ impl Run {
     }
 }
 
+/// lfd-sim's default `--lockstep-timeout-ms`: how long a lockstep tick waits for its command
+/// before the simulator holds.
+const LOCKSTEP_TIMEOUT: Duration = Duration::from_millis(2000);
+
 /// Kills (or freezes, `sig`) `name` at tick >= 25 of the running episode, then checks that
 /// `lfd run` names it and restarts it, and that the episode goes on; for the controller
-/// (`controller`), that the arm held meanwhile and is commanded again after.
+/// (`controller`), that the arm held meanwhile (or, after a restart quicker than the lockstep
+/// timeout, that the simulator waited for the new controller) and is commanded again after.
 async fn fault_and_recover(
     run: &mut Run,
     episode: usize,
@@ -218,6 +223,7 @@ async fn fault_and_recover(
         &format!("{name} is running again"),
         Duration::from_secs(120),
     );
+    let down = killed_at.elapsed();
     let log = run.lfd.log();
     assert!(
         log.contains(&format!("a service died: {name} (pid {old})")),
@@ -239,11 +245,21 @@ async fn fault_and_recover(
         return;
     }
     let held: Vec<&RobotState> = after.iter().filter(|s| s.watchdog_hold).collect();
-    assert!(
-        !held.is_empty(),
-        "no state held by the lockstep timeout after {name} got SIG{sig} ({:.1} s ago)",
-        killed_at.elapsed().as_secs_f64()
-    );
+    if held.is_empty() {
+        // The restarted controller answered the waiting tick before the lockstep timeout:
+        // the simulator waited for it, so no tick was stepped without a command. That is only
+        // possible if the restart was quicker than the timeout (a margin for the log's latency).
+        assert!(
+            down < LOCKSTEP_TIMEOUT + Duration::from_millis(500),
+            "no state held by the lockstep timeout although {name} was down for {down:?} \
+             after SIG{sig}"
+        );
+        assert!(
+            after.iter().all(|s| s.mode != ControlMode::Hold),
+            "a state in hold without the lockstep timeout's flag"
+        );
+        return;
+    }
     let mut previous = max_abs(&moving.dq_rad_per_sec);
     for s in &held {
         assert_eq!(s.mode, ControlMode::Hold, "tick {}", s.tick);
