@@ -71,26 +71,30 @@ async fn sim_resets_to_a_demonstration_start() {
     assert!(err.contains("demonstration"), "{err}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn wiping_demonstrations_last_what_the_papers_did() {
-    let bus = TestBus::open("record_wiping").await;
+/// Starts lfd-sim (lockstep, `scene`) and lfd-expert (`task`), records two demonstrations with
+/// `lfd-learner record` and reads the dataset back.
+async fn record_two(bus: &TestBus, scene: &str, task: &str) -> Dataset {
     let _sim = bus
-        .start("sim", "lfd-sim", &["--scene", "wiping", "--lockstep"])
+        .start("sim", "lfd-sim", &["--scene", scene, "--lockstep"])
         .await;
-    let _expert = bus
-        .start("expert", "lfd-expert", &["--task", "wiping"])
-        .await;
+    let _expert = bus.start("expert", "lfd-expert", &["--task", task]).await;
     assert!(bus.wait_matched("expert", "robot/command", TIMEOUT).await);
-    let dir = temp_dir("record_wiping");
+    let dir = temp_dir(&format!("record_{task}"));
     let d = dir.to_str().unwrap();
     let (status, log) = run_learner(
-        &bus,
-        &["record", "--task", "wiping", "--dir", d, "--demos", "2"],
+        bus,
+        &["record", "--task", task, "--dir", d, "--demos", "2"],
         Duration::from_secs(900),
     )
     .await;
     assert!(status.is_some_and(|s| s.success()), "{log}");
-    let ds = Dataset::load(&dir.join("wiping.dataset")).expect("the dataset reads back");
+    Dataset::load(&dir.join(format!("{task}.dataset"))).expect("the dataset reads back")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn wiping_demonstrations_last_what_the_papers_did() {
+    let bus = TestBus::open("record_wiping").await;
+    let ds = record_two(&bus, "wiping", "wiping").await;
     assert_eq!(ds.state_names, lfd_tasks::Task::Wiping.state_columns());
     // The cyclic demonstration (about three turns) then a recovery, not 20 s each.
     let secs: Vec<f64> = ds
@@ -111,23 +115,7 @@ async fn wiping_demonstrations_last_what_the_papers_did() {
 async fn records_two_obstacle_demonstrations() {
     let bus = TestBus::open("record_obstacle").await;
     let progress = bus.subscribe(&bus.key(topics::LEARNER_PROGRESS, &[])).await;
-    let _sim = bus
-        .start("sim", "lfd-sim", &["--scene", "obstacle", "--lockstep"])
-        .await;
-    let _expert = bus
-        .start("expert", "lfd-expert", &["--task", "obstacle"])
-        .await;
-    assert!(bus.wait_matched("expert", "robot/command", TIMEOUT).await);
-    let dir = temp_dir("record_obstacle");
-    let d = dir.to_str().unwrap();
-    let (status, log) = run_learner(
-        &bus,
-        &["record", "--task", "obstacle", "--dir", d, "--demos", "2"],
-        Duration::from_secs(900),
-    )
-    .await;
-    assert!(status.is_some_and(|s| s.success()), "{log}");
-    let ds = Dataset::load(&dir.join("obstacle.dataset")).expect("the dataset reads back");
+    let ds = record_two(&bus, "obstacle", "obstacle").await;
     assert_eq!(ds.demos.len(), 2);
     assert_eq!((ds.state_names.len(), ds.command_names.len()), (7, 7));
     assert_eq!(ds.pixel_source, None);

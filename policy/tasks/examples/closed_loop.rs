@@ -256,14 +256,19 @@ fn main() {
                     }
                     if task == Task::Wiping {
                         // The conservative expert's quadratic model at x: its target x*.
-                        let cs = policy::ConservativePolicy::from_bgmm_with_prior(
+                        let build = if cs_options.prior_component {
+                            policy::ConservativePolicy::from_bgmm_with_prior
+                        } else {
+                            policy::ConservativePolicy::from_bgmm
+                        };
+                        let cs = build(
                             &model.imitation,
                             &(0..6).collect::<Vec<_>>(),
                             model
                                 .wiping_dynamics
                                 .as_ref()
                                 .unwrap()
-                                .dynamics(0.02)
+                                .dynamics(model.dt_secs)
                                 .unwrap(),
                             model.control_cost.clone(),
                         )
