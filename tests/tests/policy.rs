@@ -298,10 +298,10 @@ async fn obstacle_lockstep_episode_reaches_the_goal_with_im_cs() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "models trained on projected ground truth: their final-state Gaussian (the peg deep in \
-            the tube) is a state the tracker never reports, and seed 1000 displaces the \
-            receptacle; the tracker-recorded pipeline is tested by cli.rs \
-            `lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg`"]
+#[ignore = "models trained on projected ground truth: their final-state Gaussian (the projected \
+            centre of the peg's red part deep in the tube) is not what the tracker reports (the \
+            centroid of its visible part), and seed 1000 displaces the receptacle; the \
+            tracker-recorded pipeline is tested by cli.rs `lfd_run_peg_in_hole_calibrates_records_trains_and_inserts_the_peg`"]
 async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
     let t = trained(Task::PegInHole);
     let cal = t.calibration_path.as_ref().expect("a calibration");
@@ -309,7 +309,7 @@ async fn peg_in_hole_lockstep_episode_inserts_the_peg_with_im_cs_oc() {
         (
             "vision",
             "lfd-vision",
-            // As `lfd run peg-in-hole`: the peg's last value is held while it is in the tube.
+            // As `lfd run peg-in-hole`: a camera's lost value is held for at most 10 s.
             vec!["--cameras", "cam1,cam2", "--max-hold-ms", "10000"],
         ),
         (

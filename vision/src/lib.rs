@@ -6,7 +6,11 @@
 //! - [`tracker`]: HSV thresholds (red's hue wraps around 180), a morphological opening,
 //!   external contours, and the largest blob's sub-pixel centroid, area, solidity and
 //!   confidence; a blob that is not seen is `None`, a partly hidden one is flagged `partial`.
-//!   Colour ranges and minimum areas are configurable in TOML.
+//!   Where the peg and the tube's top overlap in the image, the default occlusion model
+//!   ([`Occlusion::PegInTube`]) counts the peg's pixels inside the top's hull as the top and
+//!   measures the peg's visible part, so the state keeps changing down into the hole
+//!   ([`Occlusion::Flag`]: every overlap is partial). Colour ranges, minimum areas and the
+//!   occlusion model are configurable in TOML.
 //! - [`source`]: frames from the simulator (lent without a copy), V4L2 cameras, video files and
 //!   image sequences, behind one [`source::FrameSource`] trait.
 //! - [`state`]: the state vector `x = [p_peg,1 - p_hole,1, p_peg,2 - p_hole,2]` with timestamps,
@@ -24,7 +28,9 @@ pub mod tracker;
 
 pub use error::VisionError;
 pub use state::{CameraStatus, PixelState, StateBuilder};
-pub use tracker::{BlobDetection, Color, ColorRange, Detections, Tracker, TrackerConfig};
+pub use tracker::{
+    BlobDetection, Color, ColorRange, Detections, Occlusion, Tracker, TrackerConfig,
+};
 
 /// The OpenCV version this crate was built against, e.g. `4.6.0`.
 pub fn opencv_version() -> String {

@@ -11,6 +11,16 @@
 //! boundary runs along the other colour for more than [`ColorRange::max_shared_boundary`] of its
 //! perimeter (the two overlap in the image: one hides the other); or when it touches the image
 //! border.
+//!
+//! Those overlap tests are [`Occlusion::Flag`]: the tracker cannot tell which of two
+//! overlapping blobs is in front. The default, [`Occlusion::PegInTube`], knows the scene of the
+//! paper's peg-in-hole: the red peg enters the blue top of the tube from above. Where the peg is
+//! in front of the tube's top (above the rim), the red pixels inside the blue blob's convex
+//! hull are counted as blue: the blue blob is the tube top's whole silhouette, its centroid the
+//! tube top's, however far the peg has come down. Where the tube's front wall is in front of
+//! the peg (below the rim), the red blob is the peg's visible part: a measurement that keeps
+//! changing down into the hole (its centroid moves down at about half the tip's speed once the
+//! tip is below the rim), not a partial blob whose last value is held.
 
 use crate::VisionError;
 use opencv::core::{self, Mat, Point, Scalar, Size, Vector};
@@ -112,6 +122,25 @@ pub struct TrackerConfig {
     /// Side of the square structuring element of the opening (pixels, odd; 1 disables it).
     #[serde(default = "default_open_kernel")]
     pub open_kernel_px: i32,
+    /// What an overlap of the two colours in the image means.
+    #[serde(default)]
+    pub occlusion: Occlusion,
+}
+
+/// What the tracker assumes where the red and the blue blob overlap in the image.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Occlusion {
+    /// The red object (the peg) enters the blue one (the tube's top) from above: the red
+    /// pixels inside the blue blob's convex hull hide blue (they count as blue), and a red blob
+    /// cut by the blue is the red object's visible part (it stays valid). Blobs are partial
+    /// only when they touch the image border or are not solid.
+    #[default]
+    PegInTube,
+    /// Overlapping blobs are partial (not valid): the tracker does not know which one is in
+    /// front. See [`ColorRange::max_shared_boundary`] and
+    /// [`ColorRange::min_solidity_touching`].
+    Flag,
 }
 
 fn default_open_kernel() -> i32 {
@@ -124,6 +153,7 @@ impl Default for TrackerConfig {
             red: ColorRange::with_default_thresholds(170, 10, 120, 60),
             blue: ColorRange::with_default_thresholds(100, 130, 120, 60),
             open_kernel_px: default_open_kernel(),
+            occlusion: Occlusion::default(),
         }
     }
 }
@@ -262,6 +292,7 @@ pub struct Tracker {
     pixels: Mat,
     near_other: Mat,
     touching: Mat,
+    hull_mask: Mat,
 }
 
 impl Tracker {
@@ -291,6 +322,7 @@ impl Tracker {
             pixels: Mat::default(),
             near_other: Mat::default(),
             touching: Mat::default(),
+            hull_mask: Mat::default(),
         })
     }
 
@@ -406,29 +438,53 @@ impl Tracker {
             return Ok(None);
         };
         let contour = contours.get(index)?;
-        // The pixels of the opened mask inside the contour (not the contour polygon): draw the
-        // filled contour in the bounding box and AND it with the mask.
         let rect = imgproc::bounding_rect(&contour)?;
-        self.blob_mask = Mat::zeros(rect.height, rect.width, core::CV_8UC1)?.to_mat()?;
-        imgproc::draw_contours(
-            &mut self.blob_mask,
-            &contours,
-            index as i32,
-            Scalar::all(255.0),
-            imgproc::FILLED,
-            imgproc::LINE_8,
-            &core::no_array(),
-            i32::MAX,
-            Point::new(-rect.x, -rect.y),
-        )?;
+        let mut hull = Vector::<Point>::new();
+        imgproc::convex_hull_def(&contour, &mut hull)?;
         let roi = Mat::roi(&self.opened[own], rect)?;
-        core::bitwise_and_def(&roi, &self.blob_mask, &mut self.pixels)?;
+        let other_roi = Mat::roi(&self.opened[other], rect)?;
+        // The other colour grown by 2 px (across the dark, unsaturated silhouette pixels that
+        // belong to neither mask): where it touches this blob, it may be what hides part of it.
+        imgproc::dilate_def(&other_roi, &mut self.near_other, &self.near_kernel)?;
+        let fill = self.config.occlusion == Occlusion::PegInTube && color == Color::Blue;
+        if fill {
+            // The tube's top behind the peg: its mask and the (grown) red inside its hull.
+            // `fill_convex_poly` has no offset: the hull is in image coordinates, so shift it.
+            let shifted: Vector<Point> = hull
+                .iter()
+                .map(|p| Point::new(p.x - rect.x, p.y - rect.y))
+                .collect();
+            self.hull_mask = Mat::zeros(rect.height, rect.width, core::CV_8UC1)?.to_mat()?;
+            imgproc::fill_convex_poly(
+                &mut self.hull_mask,
+                &shifted,
+                Scalar::all(255.0),
+                imgproc::LINE_8,
+                0,
+            )?;
+            core::bitwise_or_def(&roi, &self.near_other, &mut self.touching)?;
+            core::bitwise_and_def(&self.touching, &self.hull_mask, &mut self.pixels)?;
+        } else {
+            // The pixels of the opened mask inside the contour (not the contour polygon): draw
+            // the filled contour in the bounding box and AND it with the mask.
+            self.blob_mask = Mat::zeros(rect.height, rect.width, core::CV_8UC1)?.to_mat()?;
+            imgproc::draw_contours(
+                &mut self.blob_mask,
+                &contours,
+                index as i32,
+                Scalar::all(255.0),
+                imgproc::FILLED,
+                imgproc::LINE_8,
+                &core::no_array(),
+                i32::MAX,
+                Point::new(-rect.x, -rect.y),
+            )?;
+            core::bitwise_and_def(&roi, &self.blob_mask, &mut self.pixels)?;
+        }
         let m = imgproc::moments(&self.pixels, true)?;
         if m.m00 < range.min_area_px {
             return Ok(None);
         }
-        let mut hull = Vector::<Point>::new();
-        imgproc::convex_hull_def(&contour, &mut hull)?;
         // Pixel count against the hull polygon's area through pixel centres: add half a pixel
         // of boundary (perimeter / 2) so that a full disc has a solidity close to 1.
         let hull_area = imgproc::contour_area_def(&hull)? + 0.5 * imgproc::arc_length(&hull, true)?;
@@ -440,18 +496,18 @@ impl Tracker {
         let (w, h) = (self.opened[own].cols(), self.opened[own].rows());
         let touches_border =
             rect.x <= 0 || rect.y <= 0 || rect.x + rect.width >= w || rect.y + rect.height >= h;
-        // Does the other colour touch this blob (within one pixel)? Then it may be what hides
-        // part of it: a weaker dent suffices to call it partial.
-        let other_roi = Mat::roi(&self.opened[other], rect)?;
-        imgproc::dilate_def(&other_roi, &mut self.near_other, &self.near_kernel)?;
-        core::bitwise_and_def(&self.pixels, &self.near_other, &mut self.touching)?;
+        core::bitwise_and_def(&roi, &self.near_other, &mut self.touching)?;
         let shared_px = core::count_non_zero(&self.touching)? as f64;
         let touches_other = shared_px > 0.0;
         let shared_fraction = shared_px / imgproc::arc_length(&contour, true)?.max(1.0);
-        let partial = touches_border
-            || solidity < range.min_solidity
-            || shared_fraction > range.max_shared_boundary
-            || (touches_other && solidity < range.min_solidity_touching);
+        let overlap_partial = match self.config.occlusion {
+            Occlusion::PegInTube => false,
+            Occlusion::Flag => {
+                shared_fraction > range.max_shared_boundary
+                    || (touches_other && solidity < range.min_solidity_touching)
+            }
+        };
+        let partial = touches_border || solidity < range.min_solidity || overlap_partial;
         let size_factor = (m.m00 / (4.0 * range.min_area_px)).min(1.0);
         Ok(Some(BlobDetection {
             u_px: rect.x as f64 + m.m10 / m.m00,

@@ -1,15 +1,17 @@
 //! The tracker on the peg-in-hole scene rendered by `robot_sim` with the Panda driven to known
 //! peg positions: the red centroid is within 1.5 px of the projected centre of the peg's red part
 //! and the blue centroid within 1.5 px of the projected centre of the tube's blue top, in both
-//! cameras; with the peg partly inside the tube, the tracker flags the hidden blob instead of
-//! returning a wrong number, and the state builder holds the last valid state.
+//! cameras; with the peg going down into the tube, the default tracker keeps measuring (the
+//! tube's top behind the peg, the peg's visible part), so the state keeps changing down into
+//! the hole; the flagging tracker flags the hidden blob instead, and the state builder holds the
+//! last valid state.
 
 use nalgebra::{Point3, Vector3};
 use robot_sim::camera::CameraModel;
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::{Image, RenderThread, StateSnapshot};
 use robot_sim::scenes::{Scene, site_id};
-use vision::{CameraStatus, StateBuilder, Tracker, TrackerConfig};
+use vision::{CameraStatus, Occlusion, StateBuilder, Tracker, TrackerConfig};
 
 const W: u32 = 320;
 const H: u32 = 240;
@@ -106,10 +108,14 @@ fn peg_and_hole_centroids_match_their_projections() {
 }
 
 #[test]
-fn a_peg_inside_the_tube_is_flagged_not_measured() {
+fn the_flagging_tracker_holds_the_state_when_the_peg_is_inside_the_tube() {
     let mut sim = PandaSim::new(Scene::PegInHole, 2).unwrap();
     let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], W, H).unwrap();
-    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    let mut tracker = Tracker::new(TrackerConfig {
+        occlusion: Occlusion::Flag,
+        ..TrackerConfig::default()
+    })
+    .unwrap();
     let mut state = StateBuilder::new(500_000_000);
     let top = hole_top(&sim);
 
@@ -148,4 +154,57 @@ fn a_peg_inside_the_tube_is_flagged_not_measured() {
         );
     }
     assert_eq!(inside.x, above.x, "the last valid state, not a guess");
+}
+
+#[test]
+fn the_default_tracker_measures_the_peg_down_into_the_tube() {
+    let mut sim = PandaSim::new(Scene::PegInHole, 2).unwrap();
+    let renderer = RenderThread::spawn(sim.model().clone(), &["cam1", "cam2"], W, H).unwrap();
+    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    let top = hole_top(&sim);
+    drive_to(&mut sim, top + Vector3::new(0.0, 0.0, 0.1));
+    // The tip from 3 cm above the rim to 1.5 cm below it (the success depth is 1 cm): every
+    // frame of both cameras measured, the tube top's centroid within 1 px of its projection,
+    // the peg's vertical displacement growing at every step in both cameras.
+    let mut previous_dv: Option<[f64; 2]> = None;
+    for (k, dz) in [0.03, 0.015, 0.005, -0.005, -0.015].into_iter().enumerate() {
+        drive_to(&mut sim, top + Vector3::new(0.0, 0.0, dz));
+        let mut state = StateBuilder::new(500_000_000);
+        let (_, band) = truth(&sim);
+        for (cam, image) in render(&renderer, &sim).iter().enumerate() {
+            let seen = tracker.track_rgb(&image.rgb, W, H).unwrap();
+            let (red, blue) = (seen.red.unwrap(), seen.blue.unwrap());
+            assert!(
+                red.is_valid() && blue.is_valid(),
+                "{} tip {dz} m above the rim: {red:?} {blue:?}",
+                image.camera
+            );
+            let model =
+                CameraModel::from_mujoco(sim.model(), sim.data(), &image.camera, W, H).unwrap();
+            let eb = err(&blue, model.project(&band).unwrap());
+            assert!(
+                eb < 1.0,
+                "{} tip {dz} m: tube top off by {eb:.2} px",
+                image.camera
+            );
+            state.update(cam, k as u64, &seen);
+        }
+        let s = state.state(k as u64);
+        assert!(
+            s.cameras.iter().all(|c| c.status == CameraStatus::Fresh),
+            "{s:?}"
+        );
+        let dv = [s.x[1], s.x[3]];
+        if let Some(before) = previous_dv {
+            for c in 0..2 {
+                assert!(
+                    dv[c] > before[c] + 0.5,
+                    "camera {c}, tip {dz} m: dv {} after {}",
+                    dv[c],
+                    before[c]
+                );
+            }
+        }
+        previous_dv = Some(dv);
+    }
 }

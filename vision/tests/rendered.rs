@@ -1,6 +1,6 @@
 //! The tracker on frames rendered by `robot_sim` (MuJoCo, headless) at known poses: centroids
 //! within 1.5 px of the pixels projected from MuJoCo's camera model; an occluded blob is
-//! flagged partial; a hidden one is `None`; the overlay PNG is written and readable.
+//! flagged partial (`Occlusion::Flag`); a hidden one is `None`; the overlay PNG is written and readable.
 
 use nalgebra::Point3;
 use robot_sim::camera::CameraModel;
@@ -90,7 +90,13 @@ fn centroids_match_the_projection_within_1_5_px() {
 fn occlusion_gives_a_partial_flag_and_hiding_gives_none() {
     let model = Scene::Smoke.load().unwrap();
     let renderer = RenderThread::spawn(model, &["cam1", "cam2"], 320, 240).unwrap();
-    let mut tracker = Tracker::new(TrackerConfig::default()).unwrap();
+    // A ball in front of a disc is not the peg-in-hole scene's occlusion: the tracker that
+    // flags every overlap.
+    let mut tracker = Tracker::new(TrackerConfig {
+        occlusion: vision::Occlusion::Flag,
+        ..TrackerConfig::default()
+    })
+    .unwrap();
     // The red ball between cam1 and the blue disc, offset by about its radius: it hides about
     // half of the disc.
     let blue = [-0.06, 0.07, 0.05];

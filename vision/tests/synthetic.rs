@@ -8,7 +8,7 @@ use opencv::prelude::*;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
 use vision::source::{CaptureSource, FrameSource, ImageSequence, PushedFrames};
-use vision::{Tracker, TrackerConfig, VisionError};
+use vision::{Occlusion, Tracker, TrackerConfig, VisionError};
 
 const W: i32 = 320;
 const H: i32 = 240;
@@ -34,6 +34,19 @@ fn disc(img: &mut Mat, u: f64, v: f64, r: f64, rgb: [f64; 3]) {
     .unwrap();
 }
 
+/// A filled axis-aligned rectangle, `rgb` in the buffer's order.
+fn rect(img: &mut Mat, r: core::Rect, rgb: [f64; 3]) {
+    imgproc::rectangle(
+        img,
+        r,
+        Scalar::new(rgb[0], rgb[1], rgb[2], 0.0),
+        imgproc::FILLED,
+        imgproc::LINE_8,
+        0,
+    )
+    .unwrap();
+}
+
 fn bytes(img: &Mat) -> Vec<u8> {
     img.data_bytes().unwrap().to_vec()
 }
@@ -49,10 +62,22 @@ fn add_noise(rgb: &mut [u8], sigma: f64, seed: u64) {
 }
 
 fn track(rgb: &[u8]) -> vision::Detections {
-    Tracker::new(TrackerConfig::default())
+    track_with(rgb, TrackerConfig::default())
+}
+
+fn track_with(rgb: &[u8], config: TrackerConfig) -> vision::Detections {
+    Tracker::new(config)
         .unwrap()
         .track_rgb(rgb, W as u32, H as u32)
         .unwrap()
+}
+
+/// The tracker that flags every overlap ([`Occlusion::Flag`]).
+fn flagging() -> TrackerConfig {
+    TrackerConfig {
+        occlusion: Occlusion::Flag,
+        ..TrackerConfig::default()
+    }
 }
 
 const RED: [f64; 3] = [220.0, 20.0, 20.0];
@@ -134,26 +159,64 @@ fn a_notched_blob_is_partial_and_a_border_blob_too() {
     // The peg (red) covering part of the tube's top (blue) from the camera's view.
     let mut img = canvas();
     disc(&mut img, 160.0, 120.0, 14.0, BLUE);
-    imgproc::rectangle(
-        &mut img,
-        core::Rect::new(155, 95, 10, 30),
-        Scalar::new(RED[0], RED[1], RED[2], 0.0),
-        imgproc::FILLED,
-        imgproc::LINE_8,
-        0,
-    )
-    .unwrap();
-    let seen = track(&bytes(&img));
+    rect(&mut img, core::Rect::new(155, 95, 10, 30), RED);
+    let seen = track_with(&bytes(&img), flagging());
     let blue = seen.blue.expect("the blue top is still seen");
     assert!(blue.partial && !blue.is_valid(), "{blue:?}");
-    // The tracker cannot tell which of two overlapping blobs is in front: the peg, whose long
-    // sides run along the blue, is flagged too.
-    assert!(seen.red.unwrap().touches_other);
+    // The flagging tracker cannot tell which of two overlapping blobs is in front: the peg,
+    // whose long sides run along the blue, is flagged too.
+    let red = seen.red.unwrap();
+    assert!(red.touches_other && red.partial, "{red:?}");
 
     let mut img = canvas();
     disc(&mut img, 2.0, 120.0, 10.0, RED);
     let red = track(&bytes(&img)).red.expect("a half disc at the border");
     assert!(red.touches_border && red.partial, "{red:?}");
+}
+
+#[test]
+fn the_peg_in_tube_tracker_measures_the_tube_behind_the_peg_and_the_pegs_visible_part() {
+    // The peg (red, in front) crosses the tube's top (blue) from above and ends inside it: the
+    // default tracker counts the red inside the blue's hull as blue, so the blue centroid is the
+    // whole disc's; the red blob is what is visible of the peg.
+    let mut img = canvas();
+    disc(&mut img, 160.3, 120.6, 14.0, BLUE);
+    rect(&mut img, core::Rect::new(155, 95, 10, 30), RED);
+    let seen = track(&bytes(&img));
+    let (red, blue) = (seen.red.unwrap(), seen.blue.unwrap());
+    assert!(red.is_valid() && blue.is_valid(), "{red:?} {blue:?}");
+    assert!(blue.touches_other && red.touches_other);
+    // Within half a pixel: the peg hides the disc's top, where the hull's chord between the
+    // visible arcs cuts off a cap about 1 px high.
+    assert!(
+        (blue.u_px - 160.3).abs() < 0.2 && (blue.v_px - 120.6).abs() < 0.5,
+        "the whole tube top's centre: {blue:?}"
+    );
+    // The red rectangle: columns 155..=164, rows 95..=124, all of it in front.
+    assert!(
+        (red.u_px - 159.5).abs() < 0.1 && (red.v_px - 109.5).abs() < 0.1,
+        "{red:?}"
+    );
+
+    // The blue in front of the peg's lower part (the tube's front wall): the red blob is the
+    // visible part above it, still valid, and its centroid moves up by half the part hidden.
+    let mut img = canvas();
+    rect(&mut img, core::Rect::new(155, 95, 10, 30), RED);
+    rect(&mut img, core::Rect::new(140, 115, 40, 20), BLUE);
+    let seen = track(&bytes(&img));
+    let (red, blue) = (seen.red.unwrap(), seen.blue.unwrap());
+    assert!(red.is_valid() && blue.is_valid(), "{red:?} {blue:?}");
+    assert!(
+        (red.u_px - 159.5).abs() < 0.1 && (red.v_px - 104.5).abs() < 0.1,
+        "rows 95..=114 visible: {red:?}"
+    );
+    assert!(
+        (blue.u_px - 159.5).abs() < 0.1 && (blue.v_px - 124.5).abs() < 0.1,
+        "{blue:?}"
+    );
+    // The flagging tracker calls both partial.
+    let seen = track_with(&bytes(&img), flagging());
+    assert!(seen.red.unwrap().partial || seen.blue.unwrap().partial);
 }
 
 #[test]
@@ -192,6 +255,14 @@ fn toml_configuration_round_trips_and_rejects_bad_values() {
     let config = TrackerConfig::default();
     let text = config.to_toml_string();
     assert_eq!(TrackerConfig::from_toml_str(&text).unwrap(), config);
+    // The occlusion model: the default written out, the other one read, a typo refused.
+    assert!(text.contains("occlusion = \"peg_in_tube\""), "{text}");
+    let flag = TrackerConfig::from_toml_str(&text.replace("peg_in_tube", "flag")).unwrap();
+    assert_eq!(flag.occlusion, Occlusion::Flag);
+    let err = TrackerConfig::from_toml_str(&text.replace("peg_in_tube", "peg_in_hole"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("peg_in_hole"), "{err}");
     let bad = text.replace("open_kernel_px = 3", "open_kernel_px = 4");
     let err = TrackerConfig::from_toml_str(&bad).unwrap_err().to_string();
     assert!(err.contains("open_kernel_px must be odd"), "{err}");
@@ -390,7 +461,7 @@ fn overlapping_blobs_are_partial_but_tangent_ones_are_not() {
     let mut img = canvas();
     disc(&mut img, 100.0, 120.0, 12.0, BLUE);
     disc(&mut img, 118.0, 120.0, 10.0, RED);
-    let seen = track(&bytes(&img));
+    let seen = track_with(&bytes(&img), flagging());
     let b = seen.blue.unwrap();
     assert!(b.touches_other && b.partial, "{b:?}");
 }

@@ -301,11 +301,12 @@ pub(crate) fn vision_spec() -> Spec {
 }
 
 /// How long lfd-vision holds a lost camera value in peg-in-hole (milliseconds of the frames'
-/// clock): the peg-in-hole episode's time limit. At the end of an insertion the peg's red part
-/// disappears into the tube; the tracker then holds the last value it saw, as a real tracker
-/// would, so that the state the policy acts on and the state the demonstrations record deep in
-/// the tube are the one observed last (with the default 300 ms the camera turns invalid and
-/// the policy server answers `hold` before the peg is down).
+/// clock): the peg-in-hole episode's time limit. The tracker measures the peg down into the
+/// tube (`vision::Occlusion::PegInTube`), so the final approach no longer needs a held value
+/// (0-1 held states per trial on average, from 68-128 with the tracker that flagged every
+/// overlap); the long hold bridges what remains (a blob touching the image border or not
+/// solid for a few frames, mostly on runs that leave the demonstrated states), and every held
+/// state is counted in `lfd eval`'s report rather than taken for a measurement silently.
 pub(crate) const PEG_MAX_HOLD_MS: &str = "10000";
 
 /// `lfd-vision` on both cameras for peg-in-hole (lost values held for [`PEG_MAX_HOLD_MS`]).
