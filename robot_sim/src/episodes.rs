@@ -24,12 +24,17 @@
 //!
 //! Each `(seed, index)` draws from its own ChaCha8 stream (`seed`, stream `index`), so a
 //! demonstration's start does not depend on the others'.
+//!
+//! [`demonstration_receptacle_target`] says where the peg-in-hole receptacle goes at the start
+//! of a demonstration: every second one (odd `index`) moves it 3-6 cm from its start (uniform
+//! angle and distance), as the evaluation's moving trials do, so that the demonstrations cover
+//! the hole positions the policy is evaluated at.
 
 use crate::SimError;
 use crate::outcome::WipingCriteria;
 use crate::panda::{N_JOINTS, PandaSim, Q_HOME_RAD, ik};
 use crate::postures::{PostureSampler, StartRegion, tip_down_rotation};
-use crate::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, Scene};
+use crate::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, CARRIER_START_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -60,6 +65,27 @@ pub fn start_posture(scene: Scene, seed: u64) -> Result<[f64; N_JOINTS], SimErro
 pub const DEMO_PEG_TILT_MAX_RAD: f64 = 0.02;
 /// Wiping: the cyclic demonstration's start height above the board (metres).
 pub const CYCLIC_START_HEIGHT_METRES: std::ops::Range<f64> = 0.03..0.05;
+
+/// Peg-in-hole: the nearest and farthest a demonstration moves the receptacle from its start
+/// (metres), as the evaluation's moving trials.
+pub const DEMO_RECEPTACLE_SHIFT_METRES: std::ops::Range<f64> = 0.03..0.06;
+
+/// Peg-in-hole: where demonstration `index` moves the receptacle's carrier at its start (world
+/// x, y, metres; `None`: it stays) for the demonstrations' `seed` (see the module docs);
+/// `None` for the other scenes. Deterministic in `(seed, index)`; its own ChaCha8 stream.
+pub fn demonstration_receptacle_target(scene: Scene, seed: u64, index: u32) -> Option<[f64; 2]> {
+    if scene != Scene::PegInHole || index % 2 == 0 {
+        return None;
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    rng.set_stream((1 << 32) | u64::from(index));
+    let angle = rng.random_range(0.0..std::f64::consts::TAU);
+    let dist = rng.random_range(DEMO_RECEPTACLE_SHIFT_METRES);
+    Some([
+        CARRIER_START_METRES[0] + dist * angle.cos(),
+        CARRIER_START_METRES[1] + dist * angle.sin(),
+    ])
+}
 
 /// The start posture (radians) of the scripted demonstrator's demonstration `index` (from 0)
 /// of `scene`, drawn from `seed` (see the module docs); deterministic in `(seed, index)`.

@@ -41,13 +41,18 @@ fn no_plan(task: &'static str, reason: impl Into<String>) -> SimError {
     }
 }
 
-/// Peg-in-hole ([`crate::demos::peg`]): `v = v_ref(t) + 3 (p_ref(t) - p) + n`.
+/// Peg-in-hole ([`crate::demos::peg`]): `v = v_ref(t) + 3 (p_ref(t) - p) + n`. The path is
+/// planned from the rim at the start; when the receptacle moves, the path follows the rim's
+/// horizontal shift, blended in smoothly up to the via-point (as a person watching the hole
+/// would), so the demonstration still ends in the hole.
 #[derive(Debug, Clone)]
 pub struct PegExpert {
     rng: ChaCha8Rng,
     path: ViaPath,
     noise: Normal<f64>,
     duration_secs: f64,
+    rim_planned: Vector3<f64>,
+    t_via_secs: f64,
 }
 
 impl PegExpert {
@@ -88,6 +93,8 @@ impl PegExpert {
             path,
             noise: Normal::new(0.0, 0.003).expect("valid sigma"),
             duration_secs: total,
+            rim_planned: rim,
+            t_via_secs: t_via,
         })
     }
 
@@ -97,9 +104,23 @@ impl PegExpert {
     }
 
     /// The command at `t_secs` from the start (Cartesian velocity).
-    pub fn command(&mut self, t_secs: f64, robot: &RobotState, _truth: &SceneTruth) -> Command {
+    pub fn command(&mut self, t_secs: f64, robot: &RobotState, truth: &SceneTruth) -> Command {
         let tip = Vector3::from(robot.ee_pos_metres);
-        let (p_ref, v_ref) = self.path.eval(t_secs);
+        let (mut p_ref, mut v_ref) = self.path.eval(t_secs);
+        if let Some(rim) = truth.rim_pos_metres {
+            let mut shift = Vector3::from(rim) - self.rim_planned;
+            shift.z = 0.0;
+            // Smoothstep weight from 0 at the start to 1 at the via-point, and its rate.
+            let s = (t_secs / self.t_via_secs).clamp(0.0, 1.0);
+            let w = s * s * (3.0 - 2.0 * s);
+            let dw = if s < 1.0 {
+                6.0 * s * (1.0 - s) / self.t_via_secs
+            } else {
+                0.0
+            };
+            p_ref += w * shift;
+            v_ref += dw * shift;
+        }
         let v =
             v_ref + (p_ref - tip) * 3.0 + Vector3::from_fn(|_, _| self.noise.sample(&mut self.rng));
         Command::CartesianVelocity {

@@ -1,11 +1,16 @@
 //! The starts of the scripted demonstrator's demonstrations (`demonstration_start_posture`):
-//! deterministic in (seed, index), each in the region its index calls for.
+//! deterministic in (seed, index), each in the region its index calls for; where peg-in-hole
+//! demonstrations move the receptacle (`demonstration_receptacle_target`).
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use robot_sim::episodes::{DEMO_PEG_TILT_MAX_RAD, demonstration_start_posture};
+use robot_sim::episodes::{
+    DEMO_PEG_TILT_MAX_RAD, demonstration_receptacle_target, demonstration_start_posture,
+};
 use robot_sim::panda::PandaSim;
 use robot_sim::postures::StartRegion;
-use robot_sim::scenes::{BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, Scene, site_id};
+use robot_sim::scenes::{
+    BOARD_CENTRE_XY_METRES, BOARD_SURFACE_Z_METRES, CARRIER_START_METRES, Scene, site_id,
+};
 
 /// The tip position and the peg's tilt from pointing straight down, at posture `q`.
 fn tip_and_tilt(sim: &mut PandaSim, q: &[f64; 7]) -> ([f64; 3], f64) {
@@ -102,5 +107,44 @@ fn wiping_demonstrations_start_cyclic_then_recovering() {
             (0.05 - 2e-3..=0.12 + 2e-3).contains(&above),
             "index {index}: {above}"
         );
+    }
+}
+
+#[test]
+fn every_second_peg_demonstration_moves_the_receptacle_3_to_6_cm() {
+    let mut angles = Vec::new();
+    for seed in 0..20 {
+        for index in 0..19 {
+            let t = demonstration_receptacle_target(Scene::PegInHole, seed, index);
+            assert_eq!(t.is_some(), index % 2 == 1, "seed {seed} index {index}");
+            let Some([x, y]) = t else { continue };
+            assert_eq!(
+                t,
+                demonstration_receptacle_target(Scene::PegInHole, seed, index)
+            );
+            let (dx, dy) = (x - CARRIER_START_METRES[0], y - CARRIER_START_METRES[1]);
+            let d = dx.hypot(dy);
+            assert!(
+                (0.03..=0.06).contains(&d),
+                "seed {seed} index {index}: {d} m"
+            );
+            angles.push(dy.atan2(dx));
+        }
+    }
+    // All directions: every quadrant holds some of the 180 targets.
+    for q in 0..4 {
+        let lo = -std::f64::consts::PI + q as f64 * std::f64::consts::FRAC_PI_2;
+        let n = angles
+            .iter()
+            .filter(|a| (lo..lo + std::f64::consts::FRAC_PI_2).contains(*a))
+            .count();
+        assert!(n > 20, "quadrant {q}: {n} of {}", angles.len());
+    }
+    assert_ne!(
+        demonstration_receptacle_target(Scene::PegInHole, 1, 1),
+        demonstration_receptacle_target(Scene::PegInHole, 2, 1)
+    );
+    for scene in [Scene::ObstacleNavigation, Scene::Wiping] {
+        assert_eq!(demonstration_receptacle_target(scene, 1, 1), None);
     }
 }

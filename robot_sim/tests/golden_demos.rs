@@ -4,7 +4,9 @@
 //! expected hashes were measured on the code before the step-wise experts were introduced;
 //! the peg and obstacle ones were re-measured when [`demos::ViaPath`] stopped resting at its
 //! interior via-points (an intended change of those demonstrations), the wiping one when its
-//! approach began to join the circle moving along it instead of landing at rest.
+//! approach began to join the circle moving along it instead of landing at rest, the peg one
+//! again when its path began to follow the rim's horizontal shift (the receptacle settles by
+//! a little at the start, so the commands changed in their last digits).
 //! Set `ROBOT_SIM_GOLDEN_DIR` to a folder to also write the JSON files there.
 
 use robot_sim::demos::{self, Dataset, DemoSummary};
@@ -41,7 +43,7 @@ fn fnv1a64_matches_the_reference_values() {
 #[test]
 fn peg_demonstrations_are_unchanged() {
     let (d, s) = demos::peg::demonstrations_n(7, 3).unwrap();
-    check("peg_7_3", &json(&d, &s), 0x4b53_451d_7b52_d8c4);
+    check("peg_7_3", &json(&d, &s), 0xddd3_e674_67b1_e462);
 }
 
 #[test]

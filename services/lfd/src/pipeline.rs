@@ -387,8 +387,14 @@ fn key_path(file: &Path) -> PathBuf {
 /// Version of how demonstrations are recorded (the simulator's demonstration episodes, the
 /// experts), part of the dataset's cache key: 2, obstacle demonstrations settle 0.6 s at the
 /// goal after their success; 3, wiping demonstrations last 23 s (the cyclic one) and 6.5 s
-/// (the recoveries) instead of 20 s each, and their approach joins the circle moving along it.
-const DEMONSTRATIONS_VERSION: u32 = 3;
+/// (the recoveries) instead of 20 s each, and their approach joins the circle moving along it;
+/// 4, peg-in-hole's pixel states are measured down into the hole (the tracker's
+/// `Occlusion::PegInTube`), not held from above the rim.
+const DEMONSTRATIONS_VERSION: u32 = 4;
+
+/// Version of how the camera calibration is recorded and tracked, part of its cache key: 2,
+/// the tracker's `Occlusion::PegInTube`.
+const CALIBRATION_VERSION: u32 = 2;
 
 /// `Some(why)` when `file` is missing or its key is not `key`.
 fn stale_key(file: &Path, key: &str, what: &str) -> Option<String> {
@@ -433,7 +439,7 @@ fn stage_keys(
         .demos
         .map_or_else(|| "default".to_owned(), |n| n.to_string());
     Ok((
-        format!("calibration learn-seed {seed}"),
+        format!("calibration v{CALIBRATION_VERSION} learn-seed {seed}"),
         format!("demonstrations v{DEMONSTRATIONS_VERSION} learn-seed {seed} demos {demos}"),
         recipe,
     ))

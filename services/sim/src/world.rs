@@ -796,6 +796,14 @@ impl World {
                 self.sim
                     .reset(seed, posture)
                     .map_err(|e| format!("reset failed: {e}"))?;
+                if let Some(target) = req.demonstration.and_then(|i| {
+                    robot_sim::episodes::demonstration_receptacle_target(self.cfg.scene, seed, i)
+                }) {
+                    // Demonstrations cover the hole positions of the evaluation's moving trials.
+                    self.sim
+                        .set_carrier_target(target)
+                        .map_err(|e| format!("demonstration receptacle target: {e}"))?;
+                }
                 let mujoco_ns = (self.sim.data().time() * 1e9).round() as u64;
                 self.time_offset_ns = resume_ns.saturating_sub(mujoco_ns);
                 self.command = Command::Hold;
