@@ -44,7 +44,7 @@ pub use controller::{ConservativeOptions, Controller, Fusion};
 pub use error::{Result, TaskError};
 pub use model::correlation_time_samples;
 pub use pixel::{OC_CONTROL_COST_SCALE, PIXEL_CS_DISCOUNT};
-pub use recipe::OBSTACLE_COMMAND_PRIOR_SCALE;
+pub use recipe::COMMAND_PRIOR_SCALE;
 pub use wiping::{DEMONSTRATED_FORCE_AFTER_SECS, PointMassFit, demonstrated_normal_force};
 
 use std::fmt;

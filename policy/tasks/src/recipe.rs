@@ -29,25 +29,32 @@ fn small_priors(n_components: usize) -> FitRecipe {
     }
 }
 
-/// Obstacle: the command block of the block-diagonal covariance prior is this times
-/// `cov_prior_scale` times the commands' covariance (see the crate docs' evidence).
-pub const OBSTACLE_COMMAND_PRIOR_SCALE: f64 = 100.0;
+/// Obstacle and peg-in-hole: the command block of the block-diagonal covariance prior is this
+/// times `cov_prior_scale` times the commands' covariance (see the crate docs' evidence).
+pub const COMMAND_PRIOR_SCALE: f64 = 100.0;
+
+/// The imitation fit of obstacle and peg-in-hole with `n_components` at most: the small
+/// priors, the block-diagonal covariance prior with the command block x
+/// [`COMMAND_PRIOR_SCALE`], each sample counting for one over the correlation time.
+fn decorrelated_block_prior(n_components: usize) -> FitRecipe {
+    FitRecipe {
+        cov_prior_form: CovPriorForm::BlockDiagonal,
+        command_prior_scale: COMMAND_PRIOR_SCALE,
+        sample_weight: crate::SampleWeight::CorrelationTime,
+        ..small_priors(n_components)
+    }
+}
 
 pub(crate) fn default_for(task: Task) -> Recipe {
     match task {
         Task::Obstacle => Recipe {
             task,
-            imitation: FitRecipe {
-                cov_prior_form: CovPriorForm::BlockDiagonal,
-                command_prior_scale: OBSTACLE_COMMAND_PRIOR_SCALE,
-                sample_weight: crate::SampleWeight::CorrelationTime,
-                ..small_priors(15)
-            },
+            imitation: decorrelated_block_prior(15),
             calibration: None,
         },
         Task::PegInHole => Recipe {
             task,
-            imitation: small_priors(8),
+            imitation: decorrelated_block_prior(8),
             calibration: Some(small_priors(1)),
         },
         Task::Wiping => Recipe {

@@ -123,15 +123,16 @@ fn peg_im_cs_oc_inserts_the_peg() {
     let (model, cal) = common::trained(task, 0, &Recipe::default_for(task));
     let combo: Combination = "im+cs+oc".parse().unwrap();
     let mut c = Controller::new(&model, cal.as_ref(), &combo).unwrap();
-    // 8/10 on the report seeds (crate docs): at least 3 of these 4.
+    // In-process, on projected pixels, the default recipe (the block-diagonal, decorrelated
+    // prior) inserted 8 of these 10 (15 of 2000-2019; crate docs): at least 7.
     let mut inserted = 0;
-    for seed in [2000, 2001, 2002, 2003] {
+    for seed in 2000..2010 {
         let ep = common::run_episode(&mut c, seed);
         println!("{seed}: {} in {:.2} s", ep.status, ep.secs);
         inserted += usize::from(ep.success);
         assert_eq!(ep.step_errors, 0);
     }
-    assert!(inserted >= 3, "{inserted} of 4 inserted");
+    assert!(inserted >= 7, "{inserted} of 10 inserted");
 }
 
 /// The paper's claim for the obstacle task (Sec. V-A): fused with the conservative policy,

@@ -225,6 +225,11 @@ pub struct EvalArgs {
     /// The stage files' directory (as `lfd run`).
     #[arg(long, value_name = "DIR")]
     pub cache: Option<PathBuf>,
+    /// A recipe file (TOML, the fields of `lfd_tasks::Recipe`) to train the model with
+    /// instead of the task's default (as `lfd run --recipe`; a cached model trained otherwise
+    /// is trained again). Not with `all`.
+    #[arg(long, value_name = "FILE")]
+    pub recipe: Option<PathBuf>,
     /// Independent pipelines (simulator, policy server and, for peg-in-hole, tracker) to
     /// spread the trials over, each under its own key prefix (`{prefix}/w{k}`); the results
     /// are the same as with one.
@@ -452,10 +457,14 @@ pub const ALL: [Experiment; 3] = [
 /// `lfd eval all`: the three experiments with their default combinations (and `--trials`,
 /// `--seed`), each into `DIR/<name>/`, then `DIR/report.md` combining their reports.
 fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
-    if args.policies.is_some() || args.moving_every.is_some() || args.push_every.is_some() {
+    if args.policies.is_some()
+        || args.moving_every.is_some()
+        || args.push_every.is_some()
+        || args.recipe.is_some()
+    {
         bail!(
             "`eval all` runs every experiment with its default combinations and settings: \
-             --policies, --moving-every and --push-every are for one experiment"
+             --policies, --moving-every, --push-every and --recipe are for one experiment"
         );
     }
     let runtime = prepare(&args)?;
@@ -484,6 +493,7 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             retrain: args.retrain,
             learn_seed: args.learn_seed,
             cache: args.cache.clone(),
+            recipe: None,
             workers: args.workers,
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
@@ -601,7 +611,7 @@ async fn run_async(
             learn_seed: args.learn_seed,
             cache: Some(cache.clone()),
             demos: None,
-            recipe: None,
+            recipe: args.recipe.clone(),
             seed: args.seed,
             episodes: args.trials,
             lockstep: true,
