@@ -74,7 +74,7 @@ pub const DEMO_RECEPTACLE_SHIFT_METRES: std::ops::Range<f64> = 0.03..0.06;
 /// x, y, metres; `None`: it stays) for the demonstrations' `seed` (see the module docs);
 /// `None` for the other scenes. Deterministic in `(seed, index)`; its own ChaCha8 stream.
 pub fn demonstration_receptacle_target(scene: Scene, seed: u64, index: u32) -> Option<[f64; 2]> {
-    if scene != Scene::PegInHole || index % 2 == 0 {
+    if scene != Scene::PegInHole || index.is_multiple_of(2) {
         return None;
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
