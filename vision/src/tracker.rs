@@ -462,6 +462,8 @@ impl Tracker {
                 imgproc::LINE_8,
                 0,
             )?;
+            // The blob's own pixels in `blob_mask`, with the red added in `pixels`.
+            core::bitwise_and_def(&roi, &self.hull_mask, &mut self.blob_mask)?;
             core::bitwise_or_def(&roi, &self.near_other, &mut self.touching)?;
             core::bitwise_and_def(&self.touching, &self.hull_mask, &mut self.pixels)?;
         } else {
@@ -496,7 +498,9 @@ impl Tracker {
         let (w, h) = (self.opened[own].cols(), self.opened[own].rows());
         let touches_border =
             rect.x <= 0 || rect.y <= 0 || rect.x + rect.width >= w || rect.y + rect.height >= h;
-        core::bitwise_and_def(&roi, &self.near_other, &mut self.touching)?;
+        // The blob's own pixels next to the other colour.
+        let own = if fill { &self.blob_mask } else { &self.pixels };
+        core::bitwise_and_def(own, &self.near_other, &mut self.touching)?;
         let shared_px = core::count_non_zero(&self.touching)? as f64;
         let touches_other = shared_px > 0.0;
         let shared_fraction = shared_px / imgproc::arc_length(&contour, true)?.max(1.0);
