@@ -20,7 +20,12 @@
 //! - obstacle navigation: 0-7 in [`StartRegion::obstacle_far`] ([`crate::demos::obstacle::N_FAR`]),
 //!   8 and above in [`StartRegion::obstacle_local`];
 //! - wiping: 0 the cyclic start (3-5 cm above the circle's point at angle 0), the others
-//!   recovery starts (as [`start_posture`]).
+//!   recoveries ([`wiping_recovery_on_board`]): the odd ones from off the board (as
+//!   [`start_posture`]), the even ones from just above the board and off the wiping circle
+//!   (the tip 3-8 mm above it, within 15 cm of its centre but at least 2 cm from the circle),
+//!   the paper's two kinds of recovery ("how to start/recover when not in contact with the
+//!   board or outside of the wiping area"), so that the demonstrations show the way back to
+//!   the circle from the board inside and outside it too.
 //!
 //! Each `(seed, index)` draws from its own ChaCha8 stream (`seed`, stream `index`), so a
 //! demonstration's start does not depend on the others'.
@@ -46,6 +51,41 @@ pub const WIPING_START_ATTEMPTS: usize = 100;
 pub const WIPING_START_HEIGHT_METRES: std::ops::Range<f64> = 0.05..0.12;
 /// Wiping starts: the largest horizontal distance of the tip from the board's centre (metres).
 pub const WIPING_START_RADIUS_METRES: f64 = 0.15;
+
+/// Wiping recoveries from the board: the tip's height above the board (metres).
+pub const WIPING_BOARD_START_HEIGHT_METRES: std::ops::Range<f64> = 0.003..0.008;
+/// Wiping recoveries from the board: the least distance of the tip from the wiping circle
+/// (metres).
+pub const WIPING_BOARD_START_CLEARANCE_METRES: f64 = 0.02;
+
+/// Whether the wiping demonstration number `index` (1 and above: a recovery) starts just above
+/// the board off the circle (even `index`) rather than off the board (odd `index`; see the
+/// module docs).
+pub fn wiping_recovery_on_board(index: u32) -> bool {
+    index > 0 && index.is_multiple_of(2)
+}
+
+/// A wiping recovery start's tip position, drawn from `rng`: uniform angle and distance within
+/// [`WIPING_START_RADIUS_METRES`] of the board's centre and a height in
+/// [`WIPING_START_HEIGHT_METRES`] above the board; `on_board`: a height in
+/// [`WIPING_BOARD_START_HEIGHT_METRES`] and the distance redrawn until the tip is at least
+/// [`WIPING_BOARD_START_CLEARANCE_METRES`] off the wiping circle.
+pub fn wiping_recovery_tip<R: Rng>(rng: &mut R, on_board: bool) -> Vector3<f64> {
+    let [cx, cy] = BOARD_CENTRE_XY_METRES;
+    let r = WipingCriteria::default().radius_metres;
+    let a = rng.random_range(0.0..TAU);
+    let mut d = rng.random_range(0.0..WIPING_START_RADIUS_METRES);
+    while on_board && (d - r).abs() < WIPING_BOARD_START_CLEARANCE_METRES {
+        d = rng.random_range(0.0..WIPING_START_RADIUS_METRES);
+    }
+    let heights = if on_board {
+        WIPING_BOARD_START_HEIGHT_METRES
+    } else {
+        WIPING_START_HEIGHT_METRES
+    };
+    let z = BOARD_SURFACE_Z_METRES + rng.random_range(heights);
+    Vector3::new(cx + d * a.cos(), cy + d * a.sin(), z)
+}
 
 /// The start posture (radians) of an episode of `scene` for `seed` (see the module docs).
 pub fn start_posture(scene: Scene, seed: u64) -> Result<[f64; N_JOINTS], SimError> {
@@ -143,21 +183,22 @@ pub fn demonstration_start_posture(
                 None => Ok(q),
             }
         }
-        Scene::Wiping => wiping_start(rng.random()),
+        Scene::Wiping => wiping_start_of(rng.random(), wiping_recovery_on_board(index)),
         other => Err(SimError::NoArm(other.name())),
     }
 }
 
 fn wiping_start(seed: u64) -> Result<[f64; N_JOINTS], SimError> {
+    wiping_start_of(seed, false)
+}
+
+/// A wiping recovery start posture ([`wiping_recovery_tip`]), drawn from `seed`.
+fn wiping_start_of(seed: u64, on_board: bool) -> Result<[f64; N_JOINTS], SimError> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut sim = PandaSim::new(Scene::Wiping, seed)?;
-    let [cx, cy] = BOARD_CENTRE_XY_METRES;
     let mut last_reason = String::new();
     for _ in 0..WIPING_START_ATTEMPTS {
-        let a = rng.random_range(0.0..TAU);
-        let d = rng.random_range(0.0..WIPING_START_RADIUS_METRES);
-        let z = BOARD_SURFACE_Z_METRES + rng.random_range(WIPING_START_HEIGHT_METRES);
-        let tip = Vector3::new(cx + d * a.cos(), cy + d * a.sin(), z);
+        let tip = wiping_recovery_tip(&mut rng, on_board);
         let target = Isometry3::from_parts(Translation3::from(tip), tip_down_rotation());
         let Some(q) = ik::solve(&target, &Q_HOME_RAD) else {
             last_reason = format!("no IK solution for the tip at {tip:?}");

@@ -85,7 +85,7 @@ fn obstacle_demonstrations_start_far_then_near_the_goal() {
 }
 
 #[test]
-fn wiping_demonstrations_start_cyclic_then_recovering() {
+fn wiping_demonstrations_start_cyclic_then_recovering_from_off_and_on_the_board() {
     let mut sim = PandaSim::new(Scene::Wiping, 0).unwrap();
     let [cx, cy] = BOARD_CENTRE_XY_METRES;
     let q = demonstration_start_posture(Scene::Wiping, 9, 0).unwrap();
@@ -97,16 +97,25 @@ fn wiping_demonstrations_start_cyclic_then_recovering() {
     let above = tip[2] - BOARD_SURFACE_Z_METRES;
     assert!((0.03 - 2e-3..=0.05 + 2e-3).contains(&above), "{above}");
     assert!(tilt < 0.01, "{tilt}");
-    for index in 1..4 {
-        let q = demonstration_start_posture(Scene::Wiping, 9, index).unwrap();
-        let (tip, _) = tip_and_tilt(&mut sim, &q);
-        let d = ((tip[0] - cx).powi(2) + (tip[1] - cy).powi(2)).sqrt();
-        let above = tip[2] - BOARD_SURFACE_Z_METRES;
-        assert!(d <= 0.15 + 2e-3, "index {index}: {d}");
-        assert!(
-            (0.05 - 2e-3..=0.12 + 2e-3).contains(&above),
-            "index {index}: {above}"
-        );
+    // Odd recoveries from off the board, even ones from just above it, off the circle.
+    for seed in [9, 10] {
+        for index in 1..8 {
+            let q = demonstration_start_posture(Scene::Wiping, seed, index).unwrap();
+            let (tip, _) = tip_and_tilt(&mut sim, &q);
+            let d = ((tip[0] - cx).powi(2) + (tip[1] - cy).powi(2)).sqrt();
+            let above = tip[2] - BOARD_SURFACE_Z_METRES;
+            assert!(d <= 0.15 + 2e-3, "index {index}: {d}");
+            let heights = if index % 2 == 1 {
+                0.05..=0.12
+            } else {
+                assert!((d - 0.08).abs() >= 0.02 - 2e-3, "index {index}: {d}");
+                0.003..=0.008
+            };
+            assert!(
+                (heights.start() - 2e-3..=heights.end() + 2e-3).contains(&above),
+                "seed {seed} index {index}: {above} m above the board"
+            );
+        }
     }
 }
 

@@ -4,7 +4,8 @@
 //! expected hashes were measured on the code before the step-wise experts were introduced;
 //! the peg and obstacle ones were re-measured when [`demos::ViaPath`] stopped resting at its
 //! interior via-points (an intended change of those demonstrations), the wiping one when its
-//! approach began to join the circle moving along it instead of landing at rest, the peg one
+//! approach began to join the circle moving along it instead of landing at rest (and
+//! `wiping_7_2`, the first with a recovery from the board, when those were introduced), the peg one
 //! again when its path began to follow the rim's horizontal shift (the receptacle settles by
 //! a little at the start, so the commands changed in their last digits).
 //! Set `ROBOT_SIM_GOLDEN_DIR` to a folder to also write the JSON files there.
@@ -62,4 +63,16 @@ fn obstacle_demonstrations_are_unchanged() {
 fn wiping_demonstrations_are_unchanged() {
     let (d, s) = demos::wiping::demonstrations_n(7, 1).unwrap();
     check("wiping_7_1", &json(&d, &s), 0xf195_db23_061c_8247);
+}
+
+#[test]
+fn wiping_demonstrations_from_the_board_are_unchanged() {
+    // The second recovery starts just above the board, off the circle (measured when the
+    // recoveries from the board were introduced).
+    let (d, s) = demos::wiping::demonstrations_n(7, 2).unwrap();
+    assert!(
+        d.demos[2].x[0][2] - robot_sim::scenes::BOARD_SURFACE_Z_METRES < 0.01,
+        "the second recovery starts on the board"
+    );
+    check("wiping_7_2", &json(&d, &s), 0x8e0f_16ec_fb1f_429c);
 }

@@ -180,6 +180,10 @@ pub struct ConservativePolicy {
     /// `None`: the infinite-horizon LQR; `Some(n)`: the `n`-step finite-horizon LQT with the
     /// state cost at every step (the first command of the receding horizon).
     horizon: Option<usize>,
+    /// With a finite horizon: how many times the state cost is re-built along the planned
+    /// rollout ([`ConservativePolicy::with_relinearisation`]); 0: the cost at the current
+    /// state at every step.
+    relinearisations: usize,
     /// Buffers of [`Policy::act`], reused from call to call.
     scratch: Scratch,
 }
@@ -379,6 +383,7 @@ impl ConservativePolicy {
             uncontrollable,
             state_cost: StateCost::Majoriser,
             horizon: None,
+            relinearisations: 0,
             scratch,
         })
     }
@@ -457,6 +462,34 @@ impl ConservativePolicy {
         }
         self.horizon = Some(steps);
         Ok(self)
+    }
+
+    /// With the finite horizon ([`ConservativePolicy::with_horizon`], to be set first): the
+    /// state cost of each step of the horizon is the quadratic model of `-log p` around the
+    /// state planned for that step, re-built `passes` times (a Gauss-Newton iterative LQR on
+    /// `-log p(x)`): pass 0 plans with the cost at the current state at every step, each pass
+    /// then rolls the plan out from `x` with its feedback law and re-builds the cost at every
+    /// step around the rolled-out states (see the [module docs](self)). A density whose
+    /// components carry velocities (a `[position; velocity]` state) then lays the plan along
+    /// the components it visits, so a limit cycle is followed, not stopped at.
+    ///
+    /// Errors: no finite horizon set ([`PolicyError::InvalidParameter`]).
+    pub fn with_relinearisation(mut self, passes: usize) -> Result<Self> {
+        if self.horizon.is_none() && passes > 0 {
+            return Err(PolicyError::InvalidParameter {
+                name: "passes",
+                reason: "re-building the state cost along the plan needs a finite horizon:                          call with_horizon first"
+                    .into(),
+            });
+        }
+        self.relinearisations = passes;
+        Ok(self)
+    }
+
+    /// The number of re-builds of the state cost along the plan (0 unless set by
+    /// [`ConservativePolicy::with_relinearisation`]).
+    pub fn relinearisations(&self) -> usize {
+        self.relinearisations
     }
 
     /// The state cost in use.
@@ -779,9 +812,79 @@ impl ConservativePolicy {
         Gaussian::from_precision(mean, h)
     }
 
+    /// The first command of the `steps`-step LQT whose state cost at step `t` is the
+    /// quadratic model around the planned `x_t`, re-built `passes` times along the rollout
+    /// (see [`ConservativePolicy::with_relinearisation`]):
+    /// `H_t = R + γ B'P_{t+1}B`, `K_t = γ H_t⁻¹ B'P_{t+1}A`,
+    /// `k_t = γ H_t⁻¹ B'(v_{t+1} - P_{t+1}c)`, `P_t = Q_t + γ A'P_{t+1}(A - B K_t)`,
+    /// `v_t = Q_t x*_t + γ (A - B K_t)'(v_{t+1} - P_{t+1}c)`, then `x_{t+1} = A x_t + B(k_t - K_t
+    /// x_t) + c` from `x_0 = x`.
+    fn finite_horizon_along_plan(
+        &self,
+        x: &DVector<f64>,
+        steps: usize,
+        passes: usize,
+        s: &mut Scratch,
+    ) -> Result<Gaussian> {
+        let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
+        let gamma = self.discount;
+        let mut plan = vec![x.clone(); steps + 1];
+        let mut gains: Vec<(DMatrix<f64>, DVector<f64>)> = Vec::with_capacity(steps);
+        let mut first = None;
+        for _ in 0..=passes {
+            // The state cost around each planned state.
+            let mut costs = Vec::with_capacity(steps + 1);
+            for xt in &plan {
+                self.quadratic_model_into(xt, s)?;
+                let qz = &s.q * &s.target;
+                costs.push((s.q.clone(), qz));
+            }
+            let (q_end, qz_end) = &costs[steps];
+            let (mut p, mut v) = (q_end.clone(), qz_end.clone());
+            gains.clear();
+            for t in (0..steps).rev() {
+                let pb = &p * b;
+                let h = &self.control_cost + b.tr_mul(&pb) * gamma;
+                let h = (&h + h.transpose()) * 0.5;
+                let hc = h
+                    .clone()
+                    .cholesky()
+                    .ok_or_else(|| PolicyError::NotPositiveDefinite {
+                        context: "R + B'PB of the conservative policy's finite horizon".into(),
+                        advice: "R must be positive definite".into(),
+                    })?;
+                let k = hc.solve(&(pb.transpose() * a)) * gamma;
+                let w = &v - &p * c;
+                let ff = hc.solve(&(b.transpose() * &w)) * gamma;
+                if t == 0 {
+                    first = Some(h);
+                }
+                let acl = a - b * &k;
+                let (qt, qzt) = &costs[t];
+                let p_next = qt + (a.transpose() * &p * &acl) * gamma;
+                v = qzt + acl.transpose() * w * gamma;
+                p = (&p_next + p_next.transpose()) * 0.5;
+                gains.push((k, ff));
+            }
+            gains.reverse();
+            // The rollout from x with this pass's law: the next pass's plan.
+            for t in 0..steps {
+                let (k, ff) = &gains[t];
+                let u = ff - k * &plan[t];
+                plan[t + 1] = a * &plan[t] + b * u + c;
+            }
+        }
+        let (k, ff) = &gains[0];
+        let h = first.expect("steps >= 1");
+        Gaussian::from_precision(ff - k * x, h)
+    }
+
     /// [`Policy::act`] with the buffers `s`.
     fn act_with(&self, x: &DVector<f64>, s: &mut Scratch) -> Result<Gaussian> {
         if let Some(steps) = self.horizon {
+            if self.relinearisations > 0 {
+                return self.finite_horizon_along_plan(x, steps, self.relinearisations, s);
+            }
             self.quadratic_model_into(x, s)?;
             return self.finite_horizon(x, steps, s);
         }
@@ -1242,5 +1345,137 @@ mod tests {
         )
         .unwrap();
         assert!(p.with_horizon(0).is_err());
+    }
+
+    /// A limit cycle in `[position; velocity]` (2-D): eight Student-t components along the unit
+    /// circle, each the moments of its arc's states `(cos θ, sin θ, -sin θ, cos θ)` (angular
+    /// speed 1 rad/s) plus a little noise; double-integrator dynamics.
+    fn limit_cycle() -> (StudentTMixture, LinearDynamics) {
+        let n_k = 8;
+        let mut components = Vec::new();
+        for k in 0..n_k {
+            let centre = 2.0 * std::f64::consts::PI * k as f64 / n_k as f64;
+            let half = std::f64::consts::PI / n_k as f64;
+            let states: Vec<DVector<f64>> = (0..41)
+                .map(|i| {
+                    let th = centre - half + 2.0 * half * i as f64 / 40.0;
+                    DVector::from_vec(vec![th.cos(), th.sin(), -th.sin(), th.cos()])
+                })
+                .collect();
+            let mean = states.iter().fold(DVector::zeros(4), |a, x| a + x) / states.len() as f64;
+            let cov = states.iter().fold(DMatrix::zeros(4, 4), |a, x| {
+                a + (x - &mean) * (x - &mean).transpose()
+            }) / states.len() as f64
+                + DMatrix::identity(4, 4) * 0.03f64.powi(2);
+            components.push(crate::StudentT::new(20.0, mean, cov).unwrap());
+        }
+        let dt = 0.05;
+        let mut a = DMatrix::identity(4, 4);
+        let mut b = DMatrix::zeros(4, 2);
+        for i in 0..2 {
+            a[(i, 2 + i)] = dt;
+            b[(i, i)] = 0.5 * dt * dt;
+            b[(2 + i, i)] = dt;
+        }
+        let density = StudentTMixture {
+            weights: vec![1.0 / n_k as f64; n_k],
+            components,
+        };
+        (density, LinearDynamics::new(a, b, None).unwrap())
+    }
+
+    /// Runs `policy` for `steps` steps from `x` on `dynamics` with its mean command: the
+    /// angle travelled (rad, unwrapped) and the mean distance to the unit circle over the
+    /// second half.
+    fn run_on_cycle(
+        policy: &mut ConservativePolicy,
+        dynamics: &LinearDynamics,
+        mut x: DVector<f64>,
+        steps: usize,
+    ) -> (f64, f64) {
+        let (mut angle, mut last) = (0.0, x[1].atan2(x[0]));
+        let mut off = Vec::new();
+        for t in 0..steps {
+            let u = policy.act(0, &x).unwrap().mean().clone();
+            x = dynamics.step(&x, &u).unwrap();
+            let th = x[1].atan2(x[0]);
+            let mut d = th - last;
+            if d > std::f64::consts::PI {
+                d -= 2.0 * std::f64::consts::PI;
+            } else if d < -std::f64::consts::PI {
+                d += 2.0 * std::f64::consts::PI;
+            }
+            angle += d;
+            last = th;
+            if t >= steps / 2 {
+                off.push(((x[0] * x[0] + x[1] * x[1]).sqrt() - 1.0).abs());
+            }
+        }
+        (angle, off.iter().sum::<f64>() / off.len() as f64)
+    }
+
+    #[test]
+    fn the_cost_along_the_plan_follows_a_limit_cycle_at_its_speed() {
+        let (density, dynamics) = limit_cycle();
+        let r = DMatrix::identity(2, 2) * 0.1;
+        let make = |passes| {
+            ConservativePolicy::new(density.clone(), dynamics.clone(), r.clone())
+                .unwrap()
+                .with_horizon(20)
+                .unwrap()
+                .with_relinearisation(passes)
+                .unwrap()
+        };
+        // From rest on the circle and from rest outside it, 20 s at the density's 1 rad/s.
+        for x0 in [vec![1.0, 0.0, 0.0, 0.0], vec![0.0, -1.6, 0.0, 0.0]] {
+            let x0 = DVector::from_vec(x0);
+            let (turned, off) = run_on_cycle(&mut make(3), &dynamics, x0.clone(), 400);
+            assert!(
+                (turned - 20.0).abs() < 2.0 && off < 0.1,
+                "along the plan: {turned:.2} rad in 20 s, {off:.3} off the circle"
+            );
+            // With the cost at the current state only, the plan cannot see the cycle go on:
+            // it lags behind it.
+            let (lagging, _) = run_on_cycle(&mut make(0), &dynamics, x0, 400);
+            assert!(
+                lagging < turned - 1.0,
+                "the cost at the state: {lagging:.2} rad against {turned:.2}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_cost_along_the_plan_of_a_quadratic_cost_is_the_plain_finite_horizon() {
+        // One Gaussian-kernel component: the cost is the same at every state, so re-building
+        // it along the plan changes nothing.
+        let density = two_component_density();
+        let dynamics = integrator_2d();
+        let make = |passes| {
+            ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
+                .unwrap()
+                .with_state_cost(StateCost::Responsible {
+                    min_weight: 0.5,
+                    marginal_dims: None,
+                })
+                .unwrap()
+                .with_horizon(10)
+                .unwrap()
+                .with_relinearisation(passes)
+                .unwrap()
+        };
+        let x = DVector::from_vec(vec![1.0, -2.0]);
+        let (a, b) = (make(0).act(0, &x).unwrap(), make(4).act(0, &x).unwrap());
+        assert!(
+            (a.mean() - b.mean()).norm() < 1e-9,
+            "{} vs {}",
+            a.mean(),
+            b.mean()
+        );
+        assert!((a.precision_ref() - b.precision_ref()).norm() < 1e-9);
+        let e = ConservativePolicy::new(density, dynamics, DMatrix::identity(2, 2))
+            .unwrap()
+            .with_relinearisation(2)
+            .unwrap_err();
+        assert!(e.to_string().contains("with_horizon"), "{e}");
     }
 }

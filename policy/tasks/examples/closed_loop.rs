@@ -103,6 +103,37 @@ fn main() {
                 .expect("LFD_CALIBRATION"),
         );
     }
+    // Tuning aid: LFD_PRINT_MODEL prints each fitted component: weight, degrees of freedom,
+    // mean and standard deviations.
+    if std::env::var("LFD_PRINT_MODEL").is_ok() {
+        let covs = model.imitation.covariances();
+        for (k, ((m, c), (w, nu))) in model
+            .imitation
+            .means()
+            .iter()
+            .zip(&covs)
+            .zip(
+                model
+                    .imitation
+                    .weights()
+                    .iter()
+                    .zip(model.imitation.degrees_of_freedom()),
+            )
+            .enumerate()
+        {
+            let f = |v: Vec<f64>| {
+                v.iter()
+                    .map(|x| format!("{x:.3}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            println!(
+                "component {k}: weight {w:.3} nu {nu:.0} mean [{}] sd [{}]",
+                f(m.iter().copied().collect()),
+                f(c.diagonal().iter().map(|v| v.sqrt()).collect())
+            );
+        }
+    }
     // Tuning aid: LFD_R_SCALE multiplies the model's control cost (every expert's R).
     if let Some(s) = std::env::var("LFD_R_SCALE")
         .ok()
@@ -157,6 +188,9 @@ fn main() {
     if let Some(h) = env("LFD_CS_HORIZON_SECS") {
         cs_options.horizon_secs = (h > 0.0).then_some(h);
     }
+    if let Some(n) = env("LFD_CS_RELIN") {
+        cs_options.relinearisations = n as usize;
+    }
     if let Some(r) = env("LFD_CS_R_SCALE") {
         cs_options.control_cost_scale = r;
     }
@@ -167,6 +201,9 @@ fn main() {
     }
     if let Some(v) = env("LFD_CS_NORMAL_SCALE") {
         cs_options.normal_cost_scale = v;
+    }
+    if let Some(v) = env("LFD_CS_CONTACT") {
+        cs_options.contact_dynamics = v != 0.0;
     }
     if std::env::var("LFD_CS_R_DIAG").is_ok() {
         cs_options.diagonal_control_cost = true;
@@ -196,12 +233,14 @@ fn main() {
     // Tuning aid: LFD_TRACE=SEED prints every second of that episode: each expert's mean
     // norm and precision trace, the fused mean norm.
     let trace_seed = env("LFD_TRACE").map(|v| v as u64);
+    // LFD_TRACE_EVERY: the trace's period in steps (25 unless set).
+    let trace_every = env("LFD_TRACE_EVERY").map_or(25, |v| v.max(1.0) as usize);
     for s in seed..seed + episodes {
         let ep = if trace_seed == Some(s) {
             let q0 = robot_sim::episodes::start_posture(common::scene(task), s).unwrap();
             let mut k = 0usize;
             common::run_episode_traced(&mut controller, s, q0, &mut |obs, step| {
-                if k.is_multiple_of(25) {
+                if k.is_multiple_of(trace_every) {
                     let parts: Vec<String> = step
                         .experts
                         .iter()
@@ -324,6 +363,17 @@ fn main() {
              speed {:.2} rad/s, step errors {}",
             ep.status, ep.secs, ep.touched, ep.peak_command, ep.peak_joint_speed, ep.step_errors
         );
+        if task == Task::Wiping {
+            println!(
+                "  wiping seed {s}: force {:.2} N, pressing {:.2}, circle distance {:.1} cm, {:.2} \
+                 turns, wiped {:.0} %",
+                ep.mean_normal_force,
+                ep.pressing,
+                100.0 * ep.circle_distance,
+                ep.turns,
+                100.0 * ep.wiped
+            );
+        }
         results.push(ep);
     }
     let n = results.len() as f64;

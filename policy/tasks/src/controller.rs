@@ -18,25 +18,14 @@ use crate::{
 /// the imitation policy is unsure.
 pub const CS_CONTROL_COST_SCALE: [f64; 3] = [1.0, 1.0, 1.0];
 
-/// Wiping: the conservative expert's control cost along the board's normal (`z`) is further
-/// scaled by this (`R <- D R D`, `D = diag(1, 1, sqrt(s))`), so that its precision floor along
-/// the normal force (`s R_zz = 0.0009` N⁻² for data seed 0) is far below the imitation
-/// expert's in contact (0.020-0.034 N⁻²) and the imitation policy sets the normal force, as in
-/// the paper's Fig. 8 product, while cs keeps its say along the board (x, y). Why: the
-/// conservative policy's dynamics model (fitted off the board along `z`) believes that `F_z`
-/// moves the tip, which the board prevents, so its opinion on the normal force is not informed
-/// by contact at all. Chosen on the tuning seeds (see the crate docs).
-pub const WIPING_CS_NORMAL_COST_SCALE: f64 = 0.01;
+/// Wiping: the conservative policy's receding horizon (seconds; see
+/// [`ConservativeOptions::default_for`]): about one component's stretch of the circle at the
+/// demonstrated speed (the turn takes 6.5-7.5 s over 7-8 components).
+pub const WIPING_CS_HORIZON_SECS: f64 = 1.0;
 
-/// Wiping: the conservative expert's state density keeps the Dirichlet process's prior
-/// component ([`ConservativePolicy::from_bgmm_with_prior`]); the other tasks' do not
-/// ([`ConservativePolicy::from_bgmm`], whose docs say why). Measured (im+cs, data seed 0,
-/// mean normal force over the last 10 s with zeros / while pressing; demonstrated 9.94 N):
-/// with it 6.91 / 8.02 N on the tuning starts 100-104 and 4.79 / 9.15 N on the report starts
-/// 1000-1004; without it 0.67 / 6.86 N and 0.83 / 7.26 N: the tip leaves the board more often.
-/// Off the data the prior component pulls toward the data's mean, which for wiping is on the
-/// board, inside the circle. Neither wipes the circle.
-pub const WIPING_CS_WITH_PRIOR_COMPONENT: bool = true;
+/// Wiping: the passes re-building the conservative policy's state cost along its plan
+/// (`policy::ConservativePolicy::with_relinearisation`).
+pub const WIPING_CS_RELINEARISATIONS: usize = 3;
 
 /// The default precision scale of each expert of `task` (see
 /// [`Controller::set_precision_scale`]): 1 except where the closed-loop evidence of the crate
@@ -79,6 +68,9 @@ pub struct ConservativeOptions {
     /// `None`: the infinite-horizon LQR; `Some(secs)`: the finite-horizon LQT over that many
     /// seconds of the model's control period (a receding horizon re-solved at every step).
     pub horizon_secs: Option<f64>,
+    /// With a finite horizon: the passes re-building the state cost along the planned rollout
+    /// (`policy::ConservativePolicy::with_relinearisation`); 0: the cost at the current state.
+    pub relinearisations: usize,
     /// Multiplies the model's `control_cost` (on top of [`CS_CONTROL_COST_SCALE`]).
     pub control_cost_scale: f64,
     /// `true`: the control cost is the inverse of the commands' variances alone,
@@ -93,14 +85,24 @@ pub struct ConservativeOptions {
     /// Wiping: the control cost along the board's normal (`z`) is further scaled by this
     /// (`R <- D R D`, `D = diag(1, 1, sqrt(s))`); ignored by the other tasks.
     pub normal_cost_scale: f64,
+    /// Wiping: while the tip is on the board the conservative policy plans with the board
+    /// holding the tip's height (`PointMassFit::contact_dynamics`); ignored by the other
+    /// tasks.
+    pub contact_dynamics: bool,
 }
 
 impl ConservativeOptions {
     /// The defaults of `task`. Obstacle: the authors' conservative policy (pbdlib-python's
     /// `pop/` notebooks): the responsible components' weighted mean and covariance as the
     /// state cost ([`StateCost::Responsible`], weights >= 0.01), a 0.5 s receding horizon
-    /// (their 10 steps at 20 Hz) and `R = inv(8 diag(var u))`. Peg-in-hole and wiping: the
-    /// infinite-horizon LQR on the majoriser of `-log p(x)` with `R = (cov u)⁻¹`.
+    /// (their 10 steps at 20 Hz) and `R = inv(8 diag(var u))`. Peg-in-hole: the
+    /// infinite-horizon LQR on the majoriser of `-log p(x)` with `R = (cov u)⁻¹`. Wiping: the
+    /// responsible components' cost with the responsibilities on the tip's position (the
+    /// velocity target is that of the components owning the position), re-built along the
+    /// plan of a [`WIPING_CS_HORIZON_SECS`] receding horizon
+    /// ([`WIPING_CS_RELINEARISATIONS`] passes, so the plan follows the components round the
+    /// circle), `R = inv(diag(var u))`, and on the board the board holding the tip
+    /// ([`ConservativeOptions::contact_dynamics`]): the crate docs give the evidence.
     pub fn default_for(task: Task) -> Self {
         match task {
             Task::Obstacle => ConservativeOptions {
@@ -109,26 +111,35 @@ impl ConservativeOptions {
                     marginal_dims: None,
                 },
                 horizon_secs: Some(0.5),
+                relinearisations: 0,
                 control_cost_scale: 1.0 / 8.0,
                 diagonal_control_cost: true,
                 prior_component: false,
                 normal_cost_scale: 1.0,
+                contact_dynamics: false,
             },
             Task::PegInHole => ConservativeOptions {
                 state_cost: StateCost::Majoriser,
                 horizon_secs: None,
+                relinearisations: 0,
                 control_cost_scale: 1.0,
                 diagonal_control_cost: false,
                 prior_component: false,
                 normal_cost_scale: 1.0,
+                contact_dynamics: false,
             },
             Task::Wiping => ConservativeOptions {
-                state_cost: StateCost::Majoriser,
-                horizon_secs: None,
+                state_cost: StateCost::Responsible {
+                    min_weight: 0.01,
+                    marginal_dims: Some(3),
+                },
+                horizon_secs: Some(WIPING_CS_HORIZON_SECS),
+                relinearisations: WIPING_CS_RELINEARISATIONS,
                 control_cost_scale: 1.0,
-                diagonal_control_cost: false,
-                prior_component: WIPING_CS_WITH_PRIOR_COMPONENT,
-                normal_cost_scale: WIPING_CS_NORMAL_COST_SCALE,
+                diagonal_control_cost: true,
+                prior_component: false,
+                normal_cost_scale: 1.0,
+                contact_dynamics: true,
             },
         }
     }
@@ -156,7 +167,8 @@ impl ConservativeOptions {
         Ok(match self.horizon_secs {
             Some(h) => cs.with_horizon(((h / dt_secs).round() as usize).max(1))?,
             None => cs,
-        })
+        }
+        .with_relinearisation(self.relinearisations)?)
     }
 }
 
@@ -194,7 +206,12 @@ enum Experts {
     Peg(Box<PegExperts>),
     Wiping {
         im: ImitationPolicy,
+        /// The conservative policy planning with the tip in free space.
         cs: ConservativePolicy,
+        /// With [`ConservativeOptions::contact_dynamics`]: the same planning with the tip on
+        /// the board (`PointMassFit::contact_dynamics`), used while the tip is on it.
+        cs_contact: Option<Box<ConservativePolicy>>,
+        fit: crate::PointMassFit,
     },
 }
 
@@ -328,10 +345,30 @@ impl Controller {
                 let fit = model.wiping_dynamics.as_ref().ok_or_else(|| {
                     TaskError::Model("the wiping model has no tip dynamics".into())
                 })?;
-                let cs =
-                    cs_options.policy(&model.imitation, &state_dims, fit.dynamics(dt)?, r_cs)?;
+                let cs = cs_options.policy(
+                    &model.imitation,
+                    &state_dims,
+                    fit.dynamics(dt)?,
+                    r_cs.clone(),
+                )?;
                 let cs = cs_options.apply(cs, dt)?;
-                Experts::Wiping { im, cs }
+                let cs_contact = if cs_options.contact_dynamics {
+                    let c = cs_options.policy(
+                        &model.imitation,
+                        &state_dims,
+                        fit.contact_dynamics(dt)?,
+                        r_cs,
+                    )?;
+                    Some(Box::new(cs_options.apply(c, dt)?))
+                } else {
+                    None
+                };
+                Experts::Wiping {
+                    im,
+                    cs,
+                    cs_contact,
+                    fit: fit.clone(),
+                }
             }
             Task::PegInHole => {
                 let calibration = calibration.ok_or_else(|| {
@@ -486,14 +523,22 @@ impl Controller {
                     experts.push((kind, g));
                 }
             }
-            Experts::Wiping { im, cs } => {
+            Experts::Wiping {
+                im,
+                cs,
+                cs_contact,
+                fit,
+            } => {
                 for kind in kinds {
                     if mixture && kind == ExpertKind::Imitation {
                         im_mixture = Some(im.act_mixture(t, &x)?);
                     }
                     let g = match kind {
                         ExpertKind::Imitation => im.act(t, &x)?,
-                        ExpertKind::Conservative => cs.act(t, &x)?,
+                        ExpertKind::Conservative => match cs_contact {
+                            Some(c) if fit.on_board(x[2]) => c.act(t, &x)?,
+                            _ => cs.act(t, &x)?,
+                        },
                         _ => unreachable!("checked by check_for"),
                     };
                     experts.push((kind, g));

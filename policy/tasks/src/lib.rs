@@ -21,7 +21,8 @@
 //! marginal over `q`, `A = I`, `B = dt I`), `gmr` (EM GMM + GMR); peg-in-hole `im`, `cs` (in
 //! pixel space with `B = dt J(x_ee)`, discounted, see `pixel`), `oc` (final-state LQT re-solved
 //! over the remaining horizon at every step, closed form); wiping `im`, `cs` (on the
-//! point-mass dynamics fitted by least squares, [`PointMassFit`]).
+//! point-mass dynamics fitted by least squares, [`PointMassFit`], with the board holding the
+//! tip while it is on it, its cost re-built along a 1 s plan).
 //!
 //! The recipes, the evidence behind them and the closed-loop results follow (the crate's
 //! `README.md`, included here so that they are written once).
@@ -37,8 +38,7 @@ mod wiping;
 
 pub use controller::{
     CS_CONTROL_COST_SCALE, OBSTACLE_CS_PRECISION_SCALE, PEG_CS_PRECISION_SCALE,
-    WIPING_CS_NORMAL_COST_SCALE, WIPING_CS_WITH_PRIOR_COMPONENT, default_fusion,
-    default_precision_scale,
+    WIPING_CS_HORIZON_SECS, WIPING_CS_RELINEARISATIONS, default_fusion, default_precision_scale,
 };
 pub use controller::{ConservativeOptions, Controller, Fusion};
 pub use error::{Result, TaskError};
@@ -431,8 +431,9 @@ pub struct Recipe {
 /// fits' parameters), recorded in every model ([`TaskModel::code_version`]) and bumped when
 /// that code changes what a model is, so that a cached model made by older code is not taken
 /// for a current one ([`TaskModel::made_with`]). 3: the wiping tip dynamics are fitted in free
-/// space, the masses along the board from the immediate response ([`PointMassFit`]).
-pub const MODEL_CODE_VERSION: u32 = 3;
+/// space, the masses along the board from the immediate response ([`PointMassFit`]); 4: the
+/// tip dynamics record the board's surface (`PointMassFit::surface_z_metres`).
+pub const MODEL_CODE_VERSION: u32 = 4;
 
 impl Recipe {
     /// The recipe of `task` (the values and the evidence are in the docs of each task).

@@ -62,6 +62,9 @@ pub struct PointMassFit {
     pub acceleration_rms_metres_per_sec2: [f64; 3],
     /// Samples used per axis.
     pub n_samples: [usize; 3],
+    /// The board's surface: the lowest tip height of the data (metres). Within
+    /// [`CONTACT_BAND_METRES`] of it the tip is on the board ([`PointMassFit::on_board`]).
+    pub surface_z_metres: f64,
 }
 
 impl PointMassFit {
@@ -80,6 +83,7 @@ impl PointMassFit {
             residual_rms_metres_per_sec2: [0.0; 3],
             acceleration_rms_metres_per_sec2: [0.0; 3],
             n_samples: [0; 3],
+            surface_z_metres: z_min,
         };
         for axis in 0..3 {
             // The acceleration `a` of each free-space step and its regressors.
@@ -159,6 +163,30 @@ impl PointMassFit {
             out.n_samples[axis] = n;
         }
         Ok(out)
+    }
+
+    /// Whether a tip at height `z` (metres) is on the board: within [`CONTACT_BAND_METRES`]
+    /// of [`PointMassFit::surface_z_metres`].
+    pub fn on_board(&self, z: f64) -> bool {
+        z < self.surface_z_metres + CONTACT_BAND_METRES
+    }
+
+    /// The discrete dynamics over `dt_secs` of a tip on the board: along `x` and `y` as
+    /// [`PointMassFit::dynamics`], while the board holds the height and stops the normal
+    /// velocity whatever the normal force (`z' = z`, `v_z' = 0`: the rows of `z` and `v_z`
+    /// do not depend on `F_z`). A conservative policy planning with it has no say on the
+    /// normal force beyond its control cost: pressing is not its business (the paper: the
+    /// conservative policy alone circles "without applying any force against the board").
+    pub fn contact_dynamics(&self, dt_secs: f64) -> Result<LinearDynamics> {
+        let free = self.dynamics(dt_secs)?;
+        let (mut a, mut b, mut c) = (free.a().clone(), free.b().clone(), free.c().clone());
+        for row in [2, 5] {
+            a.row_mut(row).fill(0.0);
+            b.row_mut(row).fill(0.0);
+            c[row] = 0.0;
+        }
+        a[(2, 2)] = 1.0;
+        Ok(LinearDynamics::new(a, b, Some(c))?)
     }
 
     /// The discrete dynamics over `dt_secs` (see the module docs).

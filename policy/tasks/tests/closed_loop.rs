@@ -176,48 +176,77 @@ fn obstacle_im_cs_reaches_where_gmr_and_imitation_alone_fail() {
 }
 
 /// Wiping (paper Sec. V-C, Fig. 8): the product presses with about the demonstrated force
-/// and stays nearer the circle than imitation alone, which drifts off it; the conservative
-/// policy alone does not press. Data seed 0, starts 2000-2005 (not tuning seeds), 20 s each,
-/// means over the last 10 s; measured: im+cs 7.36 N (demonstrated 9.94 N), 13.5 cm from the
-/// circle; im 22.6 cm; cs 0.00 N. (The paper's cs also circles; ours stands, and the product
-/// circles off the 8 cm circle: see the crate docs.)
+/// and wipes the circle, where imitation alone drifts off it; the conservative policy alone
+/// circles near the circle without pressing. Data seed 0, starts 2000-2005 (not tuning seeds),
+/// 20 s each, means over the last 10 s; measured: see the asserts' messages (printed).
 #[test]
-fn wiping_im_cs_presses_where_imitation_drifts_and_cs_does_not_press() {
+fn wiping_im_cs_presses_and_wipes_where_imitation_drifts_and_cs_circles_without_pressing() {
     let task = Task::Wiping;
     let (model, _) = common::trained(task, 0, &Recipe::default_for(task));
     let demonstrated = common::demonstrated_normal_force(&common::demonstrations(task, 0));
+    struct Means {
+        force: f64,
+        distance: f64,
+        turns: f64,
+        wiped: f64,
+    }
     let run = |combo: &str| {
         let mut c = Controller::new(&model, None, &combo.parse().unwrap()).unwrap();
         let eps: Vec<common::Episode> = (2000..2006)
             .map(|seed| {
                 let ep = common::run_episode(&mut c, seed);
-                println!("{combo} {seed}: {}", ep.status);
+                println!(
+                    "{combo} {seed}: {}; {:.1} cm from the circle, {:.2} turns",
+                    ep.status,
+                    100.0 * ep.circle_distance,
+                    ep.turns
+                );
                 assert_eq!(ep.step_errors, 0);
                 ep
             })
             .collect();
         let n = eps.len() as f64;
-        (
-            eps.iter().map(|e| e.mean_normal_force).sum::<f64>() / n,
-            eps.iter().map(|e| e.circle_distance).sum::<f64>() / n,
-        )
+        let mean = |f: &dyn Fn(&common::Episode) -> f64| eps.iter().map(f).sum::<f64>() / n;
+        Means {
+            force: mean(&|e| e.mean_normal_force),
+            distance: mean(&|e| e.circle_distance),
+            turns: mean(&|e| e.turns),
+            wiped: mean(&|e| e.wiped),
+        }
     };
-    let (f_fused, d_fused) = run("im+cs");
-    let (_, d_im) = run("im");
-    let (f_cs, _) = run("cs");
+    let fused = run("im+cs");
+    let im = run("im");
+    let cs = run("cs");
     println!(
-        "demonstrated {demonstrated:.2} N; im+cs {f_fused:.2} N {d_fused:.3} m; im {d_im:.3} m; cs {f_cs:.2} N"
+        "demonstrated {demonstrated:.2} N; im+cs {:.2} N {:.3} m wiped {:.2}; im {:.3} m; cs {:.2} \
+         N {:.3} m {:.2} turns",
+        fused.force, fused.distance, fused.wiped, im.distance, cs.force, cs.distance, cs.turns
     );
     assert!(
-        f_fused > 0.6 * demonstrated && f_fused < 1.3 * demonstrated,
-        "im+cs presses {f_fused:.2} N against the demonstrated {demonstrated:.2} N"
+        fused.force > 0.6 * demonstrated && fused.force < 1.3 * demonstrated,
+        "im+cs presses {:.2} N against the demonstrated {demonstrated:.2} N",
+        fused.force
     );
     assert!(
-        d_im > 1.3 * d_fused,
-        "imitation alone {d_im:.3} m from the circle, the product {d_fused:.3} m"
+        fused.wiped >= 0.5,
+        "im+cs wiped {:.2} of the circle",
+        fused.wiped
     );
     assert!(
-        f_cs < 0.5,
-        "the conservative policy alone presses {f_cs:.2} N"
+        im.distance > 3.0 * fused.distance,
+        "imitation alone {:.3} m from the circle, the product {:.3} m",
+        im.distance,
+        fused.distance
+    );
+    assert!(
+        cs.force < 0.5,
+        "the conservative policy alone presses {:.2} N",
+        cs.force
+    );
+    assert!(
+        cs.distance <= 0.03 && cs.turns > 0.2,
+        "the conservative policy alone: {:.3} m from the circle, {:.2} turns in 10 s",
+        cs.distance,
+        cs.turns
     );
 }

@@ -18,9 +18,12 @@
 //!
 //! - one cyclic demonstration: from 3-5 cm above the circle's point at angle 0, 1.5 s of descent,
 //!   then three turns of period 6.5-7.5 s;
-//! - seven recoveries from off-board starts (the tip 5-12 cm above the board, not touching it,
-//!   anywhere within 15 cm of the centre): 2 s onto the circle near its nearest point while
-//!   descending, then 4.5 s along it.
+//! - seven recoveries ([`crate::episodes::wiping_recovery_tip`]): the first, third, fifth and
+//!   seventh from off-board starts (the tip 5-12 cm above the board, not touching it, anywhere
+//!   within 15 cm of the centre), the others from just above the board off the wiping circle
+//!   (3-8 mm above it, at least 2 cm from the circle: the paper's recoveries "when not in
+//!   contact with the board or outside of the wiping area"): 2 s onto the circle near its
+//!   nearest point while descending, then 4.5 s along it.
 //!
 //! State: tip position (metres) and velocity (metres per second); command: `F` (newtons).
 //! The force trace is the normal force on the board at each sample (the board's compliant
@@ -38,7 +41,6 @@ use crate::scenes::{BOARD_SURFACE_Z_METRES, Scene};
 use nalgebra::{Isometry3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::f64::consts::TAU;
 
 /// Fraction of the last 2 s of samples whose normal force must exceed the wiping threshold: 99 %,
 /// at most one sample of 100 (pressing means pressing throughout).
@@ -62,7 +64,7 @@ pub fn demonstrations_n(
     let mut summaries = Vec::new();
     for index in 0..=n_recoveries {
         let (demo, summary) = with_retries("wiping", index, &mut || master.random(), |s| {
-            one_demo(s, index == 0).map_err(|e| e.to_string())?
+            one_demo(s, index as u32).map_err(|e| e.to_string())?
         })?;
         dataset.demos.push(demo);
         summaries.push(summary);
@@ -70,7 +72,9 @@ pub fn demonstrations_n(
     Ok((dataset, summaries))
 }
 
-fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, SimError> {
+/// Demonstration number `index` (0: the cyclic one) from `seed`.
+fn one_demo(seed: u64, index: u32) -> Result<Result<(Demo, String), String>, SimError> {
+    let cyclic = index == 0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let criteria = WipingCriteria::default();
     let [cx, cy] = criteria.centre_xy_metres;
@@ -81,12 +85,9 @@ fn one_demo(seed: u64, cyclic: bool) -> Result<Result<(Demo, String), String>, S
         let start = Vector3::new(cx + r, cy, surface + rng.random_range(0.03..0.05));
         (start, 1.5, period, 3.0 * period)
     } else {
-        let a = rng.random_range(0.0..TAU);
-        let d = rng.random_range(0.0..0.15);
-        let start = Vector3::new(
-            cx + d * a.cos(),
-            cy + d * a.sin(),
-            surface + rng.random_range(0.05..0.12),
+        let start = crate::episodes::wiping_recovery_tip(
+            &mut rng,
+            crate::episodes::wiping_recovery_on_board(index),
         );
         (start, 2.0, rng.random_range(6.5..7.5), 4.5)
     };

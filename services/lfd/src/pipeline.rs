@@ -389,8 +389,9 @@ fn key_path(file: &Path) -> PathBuf {
 /// goal after their success; 3, wiping demonstrations last 23 s (the cyclic one) and 6.5 s
 /// (the recoveries) instead of 20 s each, and their approach joins the circle moving along it;
 /// 4, peg-in-hole's pixel states are measured down into the hole (the tracker's
-/// `Occlusion::PegInTube`), not held from above the rim.
-const DEMONSTRATIONS_VERSION: u32 = 4;
+/// `Occlusion::PegInTube`), not held from above the rim; 5, every second wiping recovery
+/// starts just above the board off the circle (`robot_sim::episodes::wiping_recovery_on_board`).
+const DEMONSTRATIONS_VERSION: u32 = 5;
 
 /// Version of how the camera calibration is recorded and tracked, part of its cache key: 2,
 /// the tracker's `Occlusion::PegInTube`.

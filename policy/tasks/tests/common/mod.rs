@@ -37,7 +37,7 @@ pub fn scene(task: Task) -> Scene {
 /// keyed by the data seed only, so bump this when `robot_sim`'s demonstrations change (2: the
 /// via-paths no longer stop at their interior via-points; 3: the wiping approach joins the
 /// circle moving along it; 4: the peg path follows the rim's horizontal shift).
-pub const DEMOS_VERSION: u32 = 4;
+pub const DEMOS_VERSION: u32 = 5;
 
 fn cache_dir() -> PathBuf {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
