@@ -81,6 +81,19 @@
 //! which needs neither a stabilisable `(A, B)` nor a discount (a test checks it against
 //! [`crate::lqt::Lqt`]).
 //!
+//! # The cost along the plan
+//!
+//! [`ConservativePolicy::with_relinearisation`] (with a finite horizon) builds the state cost of
+//! each step `t` of the horizon around the state planned for that step instead of the current
+//! one, `(x*_t, Q_t)` = the quadratic model at `x̂_t`, and iterates: pass 0 plans with the cost
+//! at `x` at every step (the form above), each further pass rolls the plan out from `x` with
+//! the last pass's feedback law, `x̂_{t+1} = A x̂_t + B (k_t - K_t x̂_t) + c`, and solves the
+//! time-varying LQT again (a Gauss-Newton iterative LQR on `-log p(x)`; the policy is the
+//! first command of the last pass, with precision `H_0`). For a state of positions and
+//! velocities whose density's components lie along a cycle, the plan then runs through the
+//! components ahead instead of settling where the current component's cost is least at rest:
+//! the limit cycle of the paper's Fig. `cyclic` (a test checks it on an 8-component cycle).
+//!
 //! # Solving the DARE at every call
 //!
 //! For `A = I` and `B` of full row rank a closed form (one symmetric eigendecomposition, for
