@@ -166,6 +166,10 @@ fn main() {
         if let Some(d) = triple("LFD_WIPE_DAMP") {
             fit.damping_newton_secs_per_metre = d;
         }
+        // LFD_WIPE_NO_OFFSET: the fitted acceleration offset set to zero.
+        if std::env::var("LFD_WIPE_NO_OFFSET").is_ok() {
+            fit.offset_metres_per_sec2 = [0.0; 3];
+        }
     }
     if let Some(fit) = &model.wiping_dynamics {
         println!("wiping dynamics: {fit:?}");

@@ -31,11 +31,17 @@
 //! The discrete model used by the conservative policy (state `[p; v]`, command `F`) is
 //!
 //! ```text
-//! p' = p + dt v + dt²/(2 m) F,    v' = (1 - dt d/m) v + dt/m F + dt c,
+//! p' = p + dt v + dt²/(2 m) F,    v' = (1 - dt d/m) v + dt/m F,
 //! ```
 //!
-//! i.e. `A = [[I, dt I], [0, diag(1 - dt d/m)]]`, `B = [[diag(dt²/2m)], [diag(dt/m)]]`,
-//! `c = [dt²/2 c; dt c]`.
+//! i.e. `A = [[I, dt I], [0, diag(1 - dt d/m)]]`, `B = [[diag(dt²/2m)], [diag(dt/m)]]`, no
+//! offset: the offset `c_i` is fitted (so that it does not bias the mass and the damping) and
+//! reported, but with gravity and Coriolis compensated by the force controller
+//! (`tau = J' F + c + g`) a constant acceleration is no physical term of the tip. Fitted, it
+//! was -0.18 to -0.34 m/s² along `x` on the demonstrations of the services, and a
+//! conservative policy planning with it let the tip drift away from its target, balancing
+//! an acceleration toward it that the arm does not have (a trace: +0.2 N while the tip
+//! drifted off at 1.5 cm/s, 17 cm from the target).
 
 use nalgebra::{DMatrix, DVector};
 use policy::LinearDynamics;
@@ -54,7 +60,8 @@ pub struct PointMassFit {
     pub mass_kg: [f64; 3],
     /// Damping per axis (N s/m).
     pub damping_newton_secs_per_metre: [f64; 3],
-    /// Acceleration offset per axis (m/s²).
+    /// Acceleration offset per axis (m/s²): fitted and reported, not used by
+    /// [`PointMassFit::dynamics`] (see the module docs).
     pub offset_metres_per_sec2: [f64; 3],
     /// RMS residual of the acceleration per axis (m/s²).
     pub residual_rms_metres_per_sec2: [f64; 3],
@@ -194,17 +201,14 @@ impl PointMassFit {
         let dt = dt_secs;
         let mut a = DMatrix::identity(6, 6);
         let mut b = DMatrix::zeros(6, 3);
-        let mut c = DVector::zeros(6);
         for i in 0..3 {
             let m = self.mass_kg[i];
             a[(i, 3 + i)] = dt;
             a[(3 + i, 3 + i)] = 1.0 - dt * self.damping_newton_secs_per_metre[i] / m;
             b[(i, i)] = 0.5 * dt * dt / m;
             b[(3 + i, i)] = dt / m;
-            c[i] = 0.5 * dt * dt * self.offset_metres_per_sec2[i];
-            c[3 + i] = dt * self.offset_metres_per_sec2[i];
         }
-        Ok(LinearDynamics::new(a, b, Some(c))?)
+        Ok(LinearDynamics::new(a, b, None)?)
     }
 }
 
