@@ -787,16 +787,22 @@ impl ConservativePolicy {
         Ok(())
     }
 
-    /// The first command of the `steps`-step LQT of the state cost `(x*, Q)` in `s`:
-    /// `P_N = Q`, `v_N = Q x*`; `H = R + γ B'P B`, `K = γ H⁻¹ B'P A`,
-    /// `P_t = Q + γ A'P (A - B K)`, `v_t = Q x* + γ (A - B K)'(v_{t+1} - P_{t+1} c)`; the command
-    /// `u = -K_0 x + γ H_0⁻¹ B'(v_1 - P_1 c)` with precision `H_0`.
-    fn finite_horizon(&self, x: &DVector<f64>, steps: usize, s: &Scratch) -> Result<Gaussian> {
+    /// The backward pass of the `steps`-step LQT whose state cost at step `t` is
+    /// `cost(t) = (Q_t, Q_t x*_t)`: `P_N = Q_N`, `v_N = Q_N x*_N`; `H_t = R + γ B'P_{t+1}B`,
+    /// `K_t = γ H_t⁻¹ B'P_{t+1}A`, `k_t = γ H_t⁻¹ B'(v_{t+1} - P_{t+1}c)`,
+    /// `P_t = Q_t + γ A'P_{t+1}(A - B K_t)`, `v_t = Q_t x*_t + γ (A - B K_t)'(v_{t+1} -
+    /// P_{t+1}c)`. Returns the law `(K_t, k_t)` of every step (`u_t = k_t - K_t x_t`) and
+    /// `H_0`, the first command's precision.
+    fn backward_pass<'c>(
+        &self,
+        steps: usize,
+        cost: &dyn Fn(usize) -> (&'c DMatrix<f64>, &'c DVector<f64>),
+    ) -> Result<(Vec<(DMatrix<f64>, DVector<f64>)>, DMatrix<f64>)> {
         let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
         let gamma = self.discount;
-        let qz = &s.q * &s.target;
-        let mut p = s.q.clone();
-        let mut v = qz.clone();
+        let (q_end, qz_end) = cost(steps);
+        let (mut p, mut v) = (q_end.clone(), qz_end.clone());
+        let mut gains = Vec::with_capacity(steps);
         let mut first = None;
         for t in (0..steps).rev() {
             let pb = &p * b;
@@ -811,27 +817,36 @@ impl ConservativePolicy {
                 })?;
             let k = hc.solve(&(pb.transpose() * a)) * gamma;
             let w = &v - &p * c;
+            let ff = hc.solve(&(b.transpose() * &w)) * gamma;
             if t == 0 {
-                let ff = hc.solve(&(b.transpose() * &w)) * gamma;
-                first = Some((ff - &k * x, h));
-                break;
+                first = Some(h);
+            } else {
+                let acl = a - b * &k;
+                let (qt, qzt) = cost(t);
+                let p_next = qt + (a.transpose() * &p * &acl) * gamma;
+                v = qzt + acl.transpose() * w * gamma;
+                p = (&p_next + p_next.transpose()) * 0.5;
             }
-            let acl = a - b * &k;
-            let p_next = &s.q + (a.transpose() * &p * &acl) * gamma;
-            v = &qz + acl.transpose() * w * gamma;
-            p = (&p_next + p_next.transpose()) * 0.5;
+            gains.push((k, ff));
         }
-        let (mean, h) = first.expect("steps >= 1");
-        Gaussian::from_precision(mean, h)
+        gains.reverse();
+        Ok((gains, first.expect("steps >= 1")))
+    }
+
+    /// The first command of the `steps`-step LQT with the state cost `(x*, Q)` of `s` at every
+    /// step ([`ConservativePolicy::backward_pass`]): `u = k_0 - K_0 x` with precision `H_0`.
+    fn finite_horizon(&self, x: &DVector<f64>, steps: usize, s: &Scratch) -> Result<Gaussian> {
+        let qz = &s.q * &s.target;
+        let (gains, h) = self.backward_pass(steps, &|_| (&s.q, &qz))?;
+        let (k, ff) = &gains[0];
+        Gaussian::from_precision(ff - k * x, h)
     }
 
     /// The first command of the `steps`-step LQT whose state cost at step `t` is the
     /// quadratic model around the planned `x_t`, re-built `passes` times along the rollout
-    /// (see [`ConservativePolicy::with_relinearisation`]):
-    /// `H_t = R + γ B'P_{t+1}B`, `K_t = γ H_t⁻¹ B'P_{t+1}A`,
-    /// `k_t = γ H_t⁻¹ B'(v_{t+1} - P_{t+1}c)`, `P_t = Q_t + γ A'P_{t+1}(A - B K_t)`,
-    /// `v_t = Q_t x*_t + γ (A - B K_t)'(v_{t+1} - P_{t+1}c)`, then `x_{t+1} = A x_t + B(k_t - K_t
-    /// x_t) + c` from `x_0 = x`.
+    /// (see [`ConservativePolicy::with_relinearisation`]; the backward pass of
+    /// [`ConservativePolicy::backward_pass`]), then `x_{t+1} = A x_t + B(k_t - K_t x_t) + c`
+    /// from `x_0 = x`.
     fn finite_horizon_along_plan(
         &self,
         x: &DVector<f64>,
@@ -840,10 +855,8 @@ impl ConservativePolicy {
         s: &mut Scratch,
     ) -> Result<Gaussian> {
         let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
-        let gamma = self.discount;
         let mut plan = vec![x.clone(); steps + 1];
-        let mut gains: Vec<(DMatrix<f64>, DVector<f64>)> = Vec::with_capacity(steps);
-        let mut first = None;
+        let mut last = None;
         for _ in 0..=passes {
             // The state cost around each planned state.
             let mut costs = Vec::with_capacity(steps + 1);
@@ -852,43 +865,16 @@ impl ConservativePolicy {
                 let qz = &s.q * &s.target;
                 costs.push((s.q.clone(), qz));
             }
-            let (q_end, qz_end) = &costs[steps];
-            let (mut p, mut v) = (q_end.clone(), qz_end.clone());
-            gains.clear();
-            for t in (0..steps).rev() {
-                let pb = &p * b;
-                let h = &self.control_cost + b.tr_mul(&pb) * gamma;
-                let h = (&h + h.transpose()) * 0.5;
-                let hc = h
-                    .clone()
-                    .cholesky()
-                    .ok_or_else(|| PolicyError::NotPositiveDefinite {
-                        context: "R + B'PB of the conservative policy's finite horizon".into(),
-                        advice: "R must be positive definite".into(),
-                    })?;
-                let k = hc.solve(&(pb.transpose() * a)) * gamma;
-                let w = &v - &p * c;
-                let ff = hc.solve(&(b.transpose() * &w)) * gamma;
-                if t == 0 {
-                    first = Some(h);
-                }
-                let acl = a - b * &k;
-                let (qt, qzt) = &costs[t];
-                let p_next = qt + (a.transpose() * &p * &acl) * gamma;
-                v = qzt + acl.transpose() * w * gamma;
-                p = (&p_next + p_next.transpose()) * 0.5;
-                gains.push((k, ff));
-            }
-            gains.reverse();
+            let (gains, h) = self.backward_pass(steps, &|t| (&costs[t].0, &costs[t].1))?;
             // The rollout from x with this pass's law: the next pass's plan.
-            for t in 0..steps {
-                let (k, ff) = &gains[t];
+            for (t, (k, ff)) in gains.iter().enumerate() {
                 let u = ff - k * &plan[t];
                 plan[t + 1] = a * &plan[t] + b * u + c;
             }
+            last = Some((gains, h));
         }
+        let (gains, h) = last.expect("at least one pass");
         let (k, ff) = &gains[0];
-        let h = first.expect("steps >= 1");
         Gaussian::from_precision(ff - k * x, h)
     }
 
