@@ -112,6 +112,9 @@ use crate::numerics::{ln_gamma, small};
 use crate::riccati::{self, IntegratorForm, IntegratorLaw, LawRef};
 use crate::student_t::StudentTMixture;
 
+/// The feedback law `(K_t, k_t)` of one step of a finite-horizon LQT: `u_t = k_t - K_t x_t`.
+type StepLaw = (DMatrix<f64>, DVector<f64>);
+
 /// One Student-t component, prepared for the quadratic model.
 #[derive(Debug, Clone)]
 struct Component {
@@ -797,7 +800,7 @@ impl ConservativePolicy {
         &self,
         steps: usize,
         cost: &dyn Fn(usize) -> (&'c DMatrix<f64>, &'c DVector<f64>),
-    ) -> Result<(Vec<(DMatrix<f64>, DVector<f64>)>, DMatrix<f64>)> {
+    ) -> Result<(Vec<StepLaw>, DMatrix<f64>)> {
         let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
         let gamma = self.discount;
         let (q_end, qz_end) = cost(steps);
