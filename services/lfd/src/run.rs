@@ -512,6 +512,10 @@ struct Running {
     /// An exit with success is the normal end (the smoke simulator after its frames).
     may_finish: bool,
     exited: Option<ExitStatus>,
+    /// Whether its liveliness token has been seen since it was started: until then a token
+    /// of its name that goes away is a previous incarnation's (a killed child's token is
+    /// reported gone when its session is dropped, which can come after the restart).
+    seen_alive: bool,
 }
 
 /// The (service, key below the prefix) publishers that must have a subscriber before an
@@ -747,11 +751,26 @@ impl Supervisor {
             let Some(name) = s.key_expr().as_str().rsplit('/').next() else {
                 continue;
             };
+            let live_child = self
+                .children
+                .0
+                .iter_mut()
+                .find(|r| r.name == name && r.exited.is_none());
             if s.kind() == SampleKind::Delete {
+                // A restarted child whose own token has not appeared yet: the token that went
+                // away is its predecessor's.
+                if live_child.is_some_and(|r| !r.seen_alive) {
+                    continue;
+                }
                 self.lost_since
                     .entry(name.to_owned())
                     .or_insert_with(Instant::now);
-            } else if let Some(since) = self.lost_since.remove(name)
+                continue;
+            }
+            if let Some(r) = live_child {
+                r.seen_alive = true;
+            }
+            if let Some(since) = self.lost_since.remove(name)
                 && self.watched(name)
             {
                 let text = format!(
@@ -1546,6 +1565,7 @@ impl Supervisor {
             log,
             may_finish,
             exited: None,
+            seen_alive: false,
         });
         if wait {
             self.wait_ready(spec.name, self.start_timeout).await?;
