@@ -858,25 +858,27 @@ impl ConservativePolicy {
         s: &mut Scratch,
     ) -> Result<Gaussian> {
         let (a, b, c) = (self.dynamics.a(), self.dynamics.b(), self.dynamics.c());
+        // Pass 0: the cost at x at every step, built once.
+        self.quadratic_model_into(x, s)?;
+        let qz = &s.q * &s.target;
+        let mut law = self.backward_pass(steps, &|_| (&s.q, &qz))?;
         let mut plan = vec![x.clone(); steps + 1];
-        let mut last = None;
-        for _ in 0..=passes {
-            // The state cost around each planned state.
-            let mut costs = Vec::with_capacity(steps + 1);
-            for xt in &plan {
+        for _ in 0..passes {
+            // The rollout from x with the last pass's law, then the cost around each planned
+            // state (the backward pass reads the cost of steps 1 to N only).
+            for (t, (k, ff)) in law.0.iter().enumerate() {
+                let u = ff - k * &plan[t];
+                plan[t + 1] = a * &plan[t] + b * u + c;
+            }
+            let mut costs = Vec::with_capacity(steps);
+            for xt in &plan[1..] {
                 self.quadratic_model_into(xt, s)?;
                 let qz = &s.q * &s.target;
                 costs.push((s.q.clone(), qz));
             }
-            let (gains, h) = self.backward_pass(steps, &|t| (&costs[t].0, &costs[t].1))?;
-            // The rollout from x with this pass's law: the next pass's plan.
-            for (t, (k, ff)) in gains.iter().enumerate() {
-                let u = ff - k * &plan[t];
-                plan[t + 1] = a * &plan[t] + b * u + c;
-            }
-            last = Some((gains, h));
+            law = self.backward_pass(steps, &|t| (&costs[t - 1].0, &costs[t - 1].1))?;
         }
-        let (gains, h) = last.expect("at least one pass");
+        let (gains, h) = law;
         let (k, ff) = &gains[0];
         Gaussian::from_precision(ff - k * x, h)
     }

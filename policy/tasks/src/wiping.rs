@@ -186,14 +186,13 @@ impl PointMassFit {
     /// conservative policy alone circles "without applying any force against the board").
     pub fn contact_dynamics(&self, dt_secs: f64) -> Result<LinearDynamics> {
         let free = self.dynamics(dt_secs)?;
-        let (mut a, mut b, mut c) = (free.a().clone(), free.b().clone(), free.c().clone());
+        let (mut a, mut b) = (free.a().clone(), free.b().clone());
         for row in [2, 5] {
             a.row_mut(row).fill(0.0);
             b.row_mut(row).fill(0.0);
-            c[row] = 0.0;
         }
         a[(2, 2)] = 1.0;
-        Ok(LinearDynamics::new(a, b, Some(c))?)
+        Ok(LinearDynamics::new(a, b, None)?)
     }
 
     /// The discrete dynamics over `dt_secs` (see the module docs).
