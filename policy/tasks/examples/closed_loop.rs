@@ -356,6 +356,15 @@ fn main() {
                         parts.join(" | "),
                         step.fused.mean().norm()
                     );
+                    let fmt = |v: &[f64]| {
+                        v.iter().map(|a| format!("{a:.2}")).collect::<Vec<_>>().join(" ")
+                    };
+                    println!(
+                        "STATE q [{}] fused [{}] im [{}]",
+                        fmt(&obs.q_rad),
+                        fmt(step.fused.mean().as_slice()),
+                        fmt(step.experts[0].1.mean().as_slice())
+                    );
                 }
                 k += 1;
             })
