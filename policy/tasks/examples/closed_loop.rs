@@ -357,7 +357,10 @@ fn main() {
                         step.fused.mean().norm()
                     );
                     let fmt = |v: &[f64]| {
-                        v.iter().map(|a| format!("{a:.2}")).collect::<Vec<_>>().join(" ")
+                        v.iter()
+                            .map(|a| format!("{a:.2}"))
+                            .collect::<Vec<_>>()
+                            .join(" ")
                     };
                     println!(
                         "STATE q [{}] fused [{}] im [{}]",
