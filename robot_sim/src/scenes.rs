@@ -125,19 +125,76 @@ impl Scene {
         }
     }
 
-    /// The scene's MJCF text.
+    /// The scene's MJCF text, rendered with [`RenderQuality::DEFAULT`].
     pub fn mjcf(self) -> Cow<'static, str> {
+        self.mjcf_with(RenderQuality::DEFAULT)
+    }
+
+    /// The scene's MJCF text with the offscreen renderer's `quality` (the images change, the
+    /// physics does not).
+    pub fn mjcf_with(self, quality: RenderQuality) -> Cow<'static, str> {
+        let q = quality.mjcf();
         match self {
-            Scene::Smoke => Cow::Borrowed(include_str!("scenes/smoke.xml")),
-            Scene::ObstacleNavigation => Cow::Owned(obstacle_mjcf()),
-            Scene::PegInHole => Cow::Owned(peg_in_hole_mjcf()),
-            Scene::Wiping => Cow::Owned(wiping_mjcf()),
+            Scene::Smoke => {
+                let xml = include_str!("scenes/smoke.xml");
+                if quality == RenderQuality::DEFAULT {
+                    Cow::Borrowed(xml)
+                } else {
+                    Cow::Owned(xml.replace(&RenderQuality::DEFAULT.mjcf(), &q))
+                }
+            }
+            Scene::ObstacleNavigation => Cow::Owned(obstacle_mjcf(&q)),
+            Scene::PegInHole => Cow::Owned(peg_in_hole_mjcf(&q)),
+            Scene::Wiping => Cow::Owned(wiping_mjcf(&q)),
         }
     }
 
     /// Compiles the scene.
     pub fn load(self) -> Result<Arc<MjModel>, SimError> {
         load_mjcf(self.name(), &self.mjcf())
+    }
+
+    /// Compiles the scene with the offscreen renderer's `quality` (e.g. for a
+    /// [`crate::render::RenderThread`] beside a [`crate::panda::PandaSim`] of the default
+    /// scene: the state layout is the same).
+    pub fn load_with(self, quality: RenderQuality) -> Result<Arc<MjModel>, SimError> {
+        load_mjcf(self.name(), &self.mjcf_with(quality))
+    }
+}
+
+/// How the offscreen renderer samples and tessellates a scene (its MJCF `<quality>`; shadows
+/// are always off). On the CPU renderer (Mesa llvmpipe) multisampling is most of a render's
+/// time; the tracker does not need it (`cargo bench -p lfd_tests --bench pipeline` measures
+/// both the time and the tracker's error against the projected truth).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RenderQuality {
+    /// Samples per pixel of the offscreen buffer (`offsamples`; 0: no multisampling).
+    pub multisamples: u32,
+    /// Slices of the tessellated round geoms (`numslices`; MuJoCo's default is 28).
+    pub slices: u32,
+}
+
+impl RenderQuality {
+    /// The scenes' default: no multisampling, round geoms in 12 slices. Against
+    /// [`RenderQuality::MUJOCO`], on the same 720 peg-in-hole ticks: the two cameras at
+    /// 320x240 in 2.4 ms instead of 7.2 ms per tick (1.3 ms of the saving is the slices), the
+    /// tracker's mean error against the projected truth 0.67 px instead of 0.74 (peg) and 0.66
+    /// instead of 0.65 (tube top).
+    pub const DEFAULT: RenderQuality = RenderQuality {
+        multisamples: 0,
+        slices: 12,
+    };
+    /// MuJoCo's defaults (4 samples per pixel), which the scenes used until 2026-12-24.
+    pub const MUJOCO: RenderQuality = RenderQuality {
+        multisamples: 4,
+        slices: 28,
+    };
+
+    fn mjcf(self) -> String {
+        format!(
+            r#"<quality shadowsize="0" offsamples="{}" numslices="{}"/>"#,
+            self.multisamples, self.slices
+        )
     }
 }
 
@@ -166,14 +223,14 @@ struct SceneParts<'a> {
     actuator: String,
 }
 
-fn task_scene(parts: SceneParts<'_>) -> String {
+fn task_scene(parts: SceneParts<'_>, quality: &str) -> String {
     format!(
         r#"<mujoco model="{name}">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{TIMESTEP_SECS}" integrator="implicitfast"/>
   <visual>
     <global offwidth="640" offheight="480"/>
-    <quality shadowsize="0"/>
+    {quality}
     <headlight ambient="0.4 0.4 0.4" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
   <default>
@@ -202,6 +259,7 @@ fn task_scene(parts: SceneParts<'_>) -> String {
 </mujoco>
 "#,
         name = parts.name,
+        quality = quality,
         defaults = mjcf::defaults_xml(),
         arm = mjcf::arm_xml([0.0, 0.0, 0.0]),
         world = parts.world,
@@ -214,7 +272,7 @@ fn task_scene(parts: SceneParts<'_>) -> String {
     )
 }
 
-fn obstacle_mjcf() -> String {
+fn obstacle_mjcf(quality: &str) -> String {
     let [gx, gy, gz] = GRASP_TARGET_METRES;
     let world = format!(
         r#"<site name="start_region" type="box" pos="0.4 0.3 0.25" size="0.1 0.08 0.1" rgba="0.2 0.8 0.2 0.15"/>
@@ -230,14 +288,17 @@ fn obstacle_mjcf() -> String {
     </body>"#,
         dz = gz - 0.03,
     );
-    task_scene(SceneParts {
-        name: "obstacle",
-        world,
-        contact: String::new(),
-        sensor: String::new(),
-        key_qpos_rest: Vec::new(),
-        actuator: String::new(),
-    })
+    task_scene(
+        SceneParts {
+            name: "obstacle",
+            world,
+            contact: String::new(),
+            sensor: String::new(),
+            key_qpos_rest: Vec::new(),
+            actuator: String::new(),
+        },
+        quality,
+    )
 }
 
 /// The tube: `n` wall boxes around a circle of radius [`mjcf::HOLE_RADIUS_METRES`], a grey lower
@@ -287,7 +348,7 @@ fn receptacle_above_carrier_metres() -> f64 {
     0.005 + 0.5 * RECEPTACLE_BASE_METRES
 }
 
-fn peg_in_hole_mjcf() -> String {
+fn peg_in_hole_mjcf(quality: &str) -> String {
     let [cx, cy, cz] = CARRIER_START_METRES;
     let rz = cz + receptacle_above_carrier_metres();
     let rim = 0.5 * RECEPTACLE_BASE_METRES + TUBE_LOWER_HEIGHT_METRES + TUBE_TOP_HEIGHT_METRES;
@@ -313,21 +374,24 @@ fn peg_in_hole_mjcf() -> String {
         tube = tube_geoms(),
         travel = CARRIER_TRAVEL_METRES,
     );
-    task_scene(SceneParts {
-        name: "peg_in_hole",
-        world,
-        contact: String::new(),
-        sensor: String::new(),
-        key_qpos_rest: vec![0.0, 0.0, cx, cy, rz, 1.0, 0.0, 0.0, 0.0],
-        actuator: format!(
-            r#"<position name="carrier_x" joint="carrier_x" kp="3000" kv="170" ctrlrange="-{t} {t}"/>
+    task_scene(
+        SceneParts {
+            name: "peg_in_hole",
+            world,
+            contact: String::new(),
+            sensor: String::new(),
+            key_qpos_rest: vec![0.0, 0.0, cx, cy, rz, 1.0, 0.0, 0.0, 0.0],
+            actuator: format!(
+                r#"<position name="carrier_x" joint="carrier_x" kp="3000" kv="170" ctrlrange="-{t} {t}"/>
     <position name="carrier_y" joint="carrier_y" kp="3000" kv="170" ctrlrange="-{t} {t}"/>"#,
-            t = CARRIER_TRAVEL_METRES
-        ),
-    })
+                t = CARRIER_TRAVEL_METRES
+            ),
+        },
+        quality,
+    )
 }
 
-fn wiping_mjcf() -> String {
+fn wiping_mjcf(quality: &str) -> String {
     let [bx, by] = BOARD_CENTRE_XY_METRES;
     let world = format!(
         r#"<body name="board" pos="{bx} {by} {zc}">
@@ -345,14 +409,17 @@ fn wiping_mjcf() -> String {
         stand_h = 0.5 * (BOARD_SURFACE_Z_METRES - 0.02),
         stand_c = 0.01 + 0.5 * (BOARD_SURFACE_Z_METRES - 0.02),
     );
-    task_scene(SceneParts {
-        name: "wiping",
-        world,
-        contact: String::new(),
-        sensor: r#"<touch name="board_touch" site="board_touch_zone"/>"#.to_owned(),
-        key_qpos_rest: Vec::new(),
-        actuator: String::new(),
-    })
+    task_scene(
+        SceneParts {
+            name: "wiping",
+            world,
+            contact: String::new(),
+            sensor: r#"<touch name="board_touch" site="board_touch_zone"/>"#.to_owned(),
+            key_qpos_rest: Vec::new(),
+            actuator: String::new(),
+        },
+        quality,
+    )
 }
 
 /// Compiles an MJCF document.

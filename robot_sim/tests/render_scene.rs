@@ -64,3 +64,55 @@ fn both_cameras_render_the_peg_and_the_tube_top_at_their_projections() {
         assert_eq!(count(image, peg_px, 3, blue), 0, "{}", image.camera);
     }
 }
+
+#[test]
+fn every_scene_compiles_with_the_render_quality_it_is_given() {
+    use robot_sim::scenes::RenderQuality;
+    for scene in Scene::ALL {
+        for quality in [
+            RenderQuality::DEFAULT,
+            RenderQuality::MUJOCO,
+            RenderQuality {
+                multisamples: 2,
+                slices: 20,
+            },
+        ] {
+            let model = scene.load_with(quality).unwrap();
+            let q = &model.vis().quality;
+            assert_eq!(
+                (q.offsamples, q.numslices, q.shadowsize),
+                (quality.multisamples as i32, quality.slices as i32, 0),
+                "{} with {quality:?}",
+                scene.name()
+            );
+        }
+        // The default scene is the default quality's.
+        let model = scene.load().unwrap();
+        let q = &model.vis().quality;
+        assert_eq!(
+            (q.offsamples, q.numslices),
+            (
+                RenderQuality::DEFAULT.multisamples as i32,
+                RenderQuality::DEFAULT.slices as i32
+            ),
+            "{}",
+            scene.name()
+        );
+    }
+}
+
+#[test]
+fn the_physics_does_not_depend_on_the_render_quality() {
+    use robot_sim::mujoco_rs::prelude::*;
+    use robot_sim::scenes::RenderQuality;
+    let run = |quality| {
+        let model = Scene::PegInHole.load_with(quality).unwrap();
+        let mut data = MjData::new(model);
+        data.reset_keyframe(0);
+        for _ in 0..200 {
+            data.step();
+        }
+        data.qpos().to_vec()
+    };
+    assert_eq!(run(RenderQuality::DEFAULT), run(RenderQuality::MUJOCO));
+}

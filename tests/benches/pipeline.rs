@@ -19,7 +19,15 @@
 //! - **d** lockstep peg-in-hole ticks per second with both cameras rendered (`lfd-sim --scene
 //!   peg-in-hole --lockstep`, this process answering hold), beside the render time of the two
 //!   cameras alone (`RenderThread` on the peg-in-hole scene at 320x240, in this process, as
-//!   many renders as ticks, half before and half after the lockstep run).
+//!   many renders as ticks, half before and half after the lockstep run);
+//! - **e** the render floor: both cameras at 320x240 per tick on the same 720 ticks of four
+//!   scripted peg-in-hole approaches (the tip above the hole, then 1.5 cm into it), with the
+//!   scenes' [`RenderQuality::DEFAULT`] and with MuJoCo's defaults ([`RenderQuality::MUJOCO`],
+//!   4x multisampling, the scenes' quality before 2026-12-24), and the default tracker's error
+//!   against the projected truth on those frames (the peg only while it is wholly above the
+//!   rim).
+//!
+//! `-- --rows LETTERS` runs only those rows (b also runs a, its reference).
 //!
 //! Targets are printed next to the figures; nothing is asserted (timings depend on the
 //! machine and its load).
@@ -33,10 +41,12 @@ use lfd_msg::{ClockKind, Header};
 use lfd_sim::convert::{self, TickFlags};
 use lfd_sim::episode::Judge;
 use lfd_tests::{ChildProcess, TestBus, bin_dir};
+use robot_sim::camera::CameraModel;
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::{RenderThread, StateSnapshot};
-use robot_sim::scenes::Scene;
+use robot_sim::scenes::{RenderQuality, Scene, site_id};
 use std::time::{Duration, Instant};
+use vision::{Tracker, TrackerConfig};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
 
@@ -68,7 +78,14 @@ fn main() {
         .enable_all()
         .build()
         .expect("a tokio runtime");
-    rt.block_on(run());
+    // `--rows LETTERS` (e.g. `--rows de`): only those rows (b brings a, its reference).
+    let rows = args
+        .iter()
+        .position(|a| a == "--rows")
+        .and_then(|i| args.get(i + 1))
+        .cloned()
+        .unwrap_or_else(|| "abcdef".into());
+    rt.block_on(run(&rows));
 }
 
 /// Statistics of a sample in microseconds.
@@ -107,80 +124,133 @@ struct Row {
     target: String,
 }
 
-async fn run() {
+async fn run(want: &str) {
+    let want = |c: char| want.contains(c);
     let mut rows = Vec::new();
-    let rtt = raw_round_trip().await;
-    rows.push(Row {
-        name: "a. zenoh round trip, 2 processes, loopback, 90-byte CBOR",
-        figures: format!(
-            "p50 {}  p99 {}  (n={})",
-            fmt_us(rtt.p50),
-            fmt_us(rtt.p99),
-            rtt.n
-        ),
-        target: "reference of row b".into(),
-    });
+    if want('a') || want('b') {
+        let rtt = raw_round_trip().await;
+        rows.push(Row {
+            name: "a. zenoh round trip, 2 processes, loopback, 90-byte CBOR",
+            figures: format!(
+                "p50 {}  p99 {}  (n={})",
+                fmt_us(rtt.p50),
+                fmt_us(rtt.p99),
+                rtt.n
+            ),
+            target: "reference of row b".into(),
+        });
 
-    let (physics_us, tick_work_us) = physics_step_us();
-    let hop = control_hop().await;
-    let hop_net = hop.p50 - physics_us;
-    rows.push(Row {
-        name: "b. state -> hold command -> next state, lfd-sim obstacle lockstep",
-        figures: format!(
-            "p50 {}  p99 {}  (n={});  minus physics {} = p50 {};  minus the whole tick's work \
+        let (physics_us, tick_work_us) = physics_step_us();
+        let hop = control_hop().await;
+        let hop_net = hop.p50 - physics_us;
+        rows.push(Row {
+            name: "b. state -> hold command -> next state, lfd-sim obstacle lockstep",
+            figures: format!(
+                "p50 {}  p99 {}  (n={});  minus physics {} = p50 {};  minus the whole tick's work \
              in-process {} = p50 {}",
-            fmt_us(hop.p50),
-            fmt_us(hop.p99),
-            hop.n,
-            fmt_us(physics_us),
-            fmt_us(hop_net),
-            fmt_us(tick_work_us),
-            fmt_us(hop.p50 - tick_work_us)
-        ),
-        target: format!(
-            "<= 2 x round trip = {}: {:.2} x ({})",
-            fmt_us(2.0 * rtt.p50),
-            hop_net / rtt.p50,
-            if hop_net <= 2.0 * rtt.p50 {
-                "met"
-            } else {
-                "missed"
-            }
-        ),
-    });
+                fmt_us(hop.p50),
+                fmt_us(hop.p99),
+                hop.n,
+                fmt_us(physics_us),
+                fmt_us(hop_net),
+                fmt_us(tick_work_us),
+                fmt_us(hop.p50 - tick_work_us)
+            ),
+            target: format!(
+                "<= 2 x round trip = {}: {:.2} x ({})",
+                fmt_us(2.0 * rtt.p50),
+                hop_net / rtt.p50,
+                if hop_net <= 2.0 * rtt.p50 {
+                    "met"
+                } else {
+                    "missed"
+                }
+            ),
+        });
+    }
 
-    rows.push(Row {
-        name: "c. 320x240 frame pair -> pixel state, lfd-vision",
-        figures: match vision_latency().await {
-            Some(Ok(v)) => format!("p50 {}  p99 {}  (n={})", fmt_us(v.p50), fmt_us(v.p99), v.n),
-            Some(Err(e)) => format!("failed: {e}"),
-            None => "skipped: lfd-vision not built".into(),
-        },
-        target: "-".into(),
-    });
+    if want('c') {
+        rows.push(Row {
+            name: "c. 320x240 frame pair -> pixel state, lfd-vision",
+            figures: match vision_latency().await {
+                Some(Ok(v)) => format!("p50 {}  p99 {}  (n={})", fmt_us(v.p50), fmt_us(v.p99), v.n),
+                Some(Err(e)) => format!("failed: {e}"),
+                None => "skipped: lfd-vision not built".into(),
+            },
+            target: "-".into(),
+        });
+    }
 
-    // The render reference is measured half before and half after the lockstep run, so that
-    // a change of the machine's load affects both alike.
-    let mut render_us = render_alone(RENDER_TICKS / 2);
-    let (tick_us, ticks_per_sec) = peg_lockstep().await;
-    render_us.extend(render_alone(RENDER_TICKS - RENDER_TICKS / 2));
-    let render = stats(render_us);
-    let ratio = tick_us / render.p50;
-    rows.push(Row {
-        name: "d. peg-in-hole lockstep, 2 cameras rendered, hold controller",
-        figures: format!(
-            "{ticks_per_sec:.1} ticks/s ({} per tick); render 2 cameras alone p50 {} p99 {} \
+    if want('d') {
+        // The render reference is measured half before and half after the lockstep run, so that
+        // a change of the machine's load affects both alike.
+        let mut render_us = render_alone(RENDER_TICKS / 2);
+        let (tick_us, ticks_per_sec) = peg_lockstep().await;
+        render_us.extend(render_alone(RENDER_TICKS - RENDER_TICKS / 2));
+        let render = stats(render_us);
+        let ratio = tick_us / render.p50;
+        rows.push(Row {
+            name: "d. peg-in-hole lockstep, 2 cameras rendered, hold controller",
+            figures: format!(
+                "{ticks_per_sec:.1} ticks/s ({} per tick); render 2 cameras alone p50 {} p99 {} \
              (n={}); ratio {ratio:.2}",
-            fmt_us(tick_us),
-            fmt_us(render.p50),
-            fmt_us(render.p99),
-            render.n
-        ),
-        target: format!(
-            "tick <= 1.25 x render: {}",
-            if ratio <= 1.25 { "met" } else { "missed" }
-        ),
-    });
+                fmt_us(tick_us),
+                fmt_us(render.p50),
+                fmt_us(render.p99),
+                render.n
+            ),
+            target: format!(
+                "tick <= 1.25 x render: {}",
+                if ratio <= 1.25 { "met" } else { "missed" }
+            ),
+        });
+    }
+
+    if want('e') {
+        let floors = render_floor(&[RenderQuality::MUJOCO, RenderQuality::DEFAULT]);
+        let before = floors[0].render.p50;
+        for f in &floors {
+            let q = f.quality;
+            rows.push(Row {
+                name: if q == RenderQuality::DEFAULT {
+                    "e. 2 cameras 320x240 per tick, the scenes' render quality"
+                } else {
+                    "e. same ticks, MuJoCo's default quality (before)"
+                },
+                figures: format!(
+                    "offsamples {} numslices {}: render p50 {} p99 {} (n={}); tracker error vs \
+                 projected truth, px mean/p95/max: peg {:.2}/{:.2}/{:.2}, tube top \
+                 {:.2}/{:.2}/{:.2}; {} of {} images without both blobs",
+                    q.multisamples,
+                    q.slices,
+                    fmt_us(f.render.p50),
+                    fmt_us(f.render.p99),
+                    f.render.n,
+                    f.red_px[0],
+                    f.red_px[1],
+                    f.red_px[2],
+                    f.blue_px[0],
+                    f.blue_px[1],
+                    f.blue_px[2],
+                    f.misses,
+                    f.images
+                ),
+                target: if q == RenderQuality::DEFAULT {
+                    format!(
+                        "<= 5 ms: {} ({:.2} x before)",
+                        if f.render.p50 <= 5000.0 {
+                            "met"
+                        } else {
+                            "missed"
+                        },
+                        f.render.p50 / before
+                    )
+                } else {
+                    "reference of the row above".into()
+                },
+            });
+        }
+    }
 
     println!();
     println!("pipeline benchmark ({} cores)", num_cpus());
@@ -512,4 +582,145 @@ async fn vision_latency() -> Option<Result<Stats, String>> {
         }
     }
     Some(Ok(stats(out)))
+}
+
+/// One render quality's figures of row e.
+struct RenderFloor {
+    quality: RenderQuality,
+    render: Stats,
+    /// Peg (red part's centre) error in px over the ticks with the tip >= 1 cm above the rim
+    /// (the peg wholly visible): mean, p95, max.
+    red_px: [f64; 3],
+    /// Tube top (blue) error in px over every tick: mean, p95, max.
+    blue_px: [f64; 3],
+    /// Camera images without a valid red or blue blob.
+    misses: usize,
+    images: usize,
+}
+
+/// A recorded tick of row e: the state and the projected truth per camera (red, blue, and
+/// whether the peg is wholly above the rim).
+struct FloorTick {
+    snapshot: StateSnapshot,
+    truth: Vec<([f64; 2], [f64; 2])>,
+    above_rim: bool,
+}
+
+/// Row e's episodes: from the start postures of seeds 0-3, the peg tip driven (Cartesian
+/// velocity, 20 ms ticks) to 12 cm above the hole with an offset, to 3 cm above it, and 1.5
+/// cm down into it; every tick's state and the projection of the peg's red part and the tube's
+/// blue top in both cameras.
+fn floor_episodes(w: u32, h: u32) -> Vec<FloorTick> {
+    let mut ticks = Vec::new();
+    for seed in 0..4u64 {
+        let mut sim = PandaSim::new(Scene::PegInHole, seed).expect("the peg-in-hole scene");
+        let hole = site_id(sim.model(), "hole_top").expect("the hole's site");
+        let top = sim.data().site_xpos()[hole];
+        let side = if seed % 2 == 0 { 1.0 } else { -1.0 };
+        let waypoints = [
+            [top[0] + 0.04 * side, top[1] - 0.03 * side, top[2] + 0.12],
+            [top[0], top[1], top[2] + 0.03],
+            [top[0], top[1], top[2] - 0.015],
+        ];
+        for target in waypoints {
+            for _ in 0..60 {
+                let ee = sim.robot_state().ee_pos_metres;
+                let e: Vec<f64> = (0..3).map(|i| target[i] - ee[i]).collect();
+                let n = e.iter().map(|v| v * v).sum::<f64>().sqrt();
+                if n < 1e-3 {
+                    break;
+                }
+                let gain = (3.0f64).min(0.15 / n);
+                sim.command(Command::CartesianVelocity {
+                    v_metres_per_sec: [e[0] * gain, e[1] * gain, e[2] * gain],
+                })
+                .expect("a velocity command");
+                sim.step(CONTROL_PERIOD_SECS).expect("a step");
+                let (peg, band) = sim.tracked_points_metres().expect("peg-in-hole points");
+                let truth = ["cam1", "cam2"]
+                    .iter()
+                    .map(|cam| {
+                        let c = CameraModel::from_mujoco(sim.model(), sim.data(), cam, w, h)
+                            .expect("a camera model");
+                        let p = |x: nalgebra::Vector3<f64>| {
+                            c.project(&nalgebra::Point3::from(x))
+                                .expect("a point in front of the camera")
+                        };
+                        (p(peg), p(band))
+                    })
+                    .collect();
+                ticks.push(FloorTick {
+                    snapshot: StateSnapshot::of(sim.data()),
+                    truth,
+                    above_rim: sim.robot_state().ee_pos_metres[2] >= top[2] + 0.01,
+                });
+            }
+        }
+    }
+    ticks
+}
+
+fn mean_p95_max(mut v: Vec<f64>) -> [f64; 3] {
+    if v.is_empty() {
+        return [f64::NAN; 3];
+    }
+    v.sort_by(f64::total_cmp);
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    [
+        mean,
+        v[((v.len() - 1) as f64 * 0.95).round() as usize],
+        v[v.len() - 1],
+    ]
+}
+
+/// Row e: for each quality, the two-camera render time per tick of the same episodes and the
+/// default tracker's error against the projected truth.
+fn render_floor(qualities: &[RenderQuality]) -> Vec<RenderFloor> {
+    let (w, h) = (320, 240);
+    let ticks = floor_episodes(w, h);
+    let mut out = Vec::new();
+    for &quality in qualities {
+        let model = Scene::PegInHole
+            .load_with(quality)
+            .expect("the peg-in-hole scene");
+        let renderer =
+            RenderThread::spawn(model, &["cam1", "cam2"], w, h).expect("the offscreen renderer");
+        let mut tracker = Tracker::new(TrackerConfig::default()).expect("the tracker");
+        for t in ticks.iter().take(WARMUP) {
+            renderer.render(t.snapshot.clone()).expect("a render");
+        }
+        let (mut times, mut red, mut blue, mut misses) = (Vec::new(), Vec::new(), Vec::new(), 0);
+        for t in &ticks {
+            let t0 = Instant::now();
+            let images = renderer.render(t.snapshot.clone()).expect("a render");
+            times.push(us(t0.elapsed()));
+            for (image, (red_px, blue_px)) in images.iter().zip(&t.truth) {
+                let seen = tracker.track_rgb(&image.rgb, w, h).expect("tracking");
+                let d = |b: &vision::BlobDetection, p: &[f64; 2]| {
+                    ((b.u_px - p[0]).powi(2) + (b.v_px - p[1]).powi(2)).sqrt()
+                };
+                match (
+                    seen.red.filter(|b| b.is_valid()),
+                    seen.blue.filter(|b| b.is_valid()),
+                ) {
+                    (Some(r), Some(b)) => {
+                        if t.above_rim {
+                            red.push(d(&r, red_px));
+                        }
+                        blue.push(d(&b, blue_px));
+                    }
+                    _ => misses += 1,
+                }
+            }
+        }
+        out.push(RenderFloor {
+            quality,
+            render: stats(times),
+            red_px: mean_p95_max(red),
+            blue_px: mean_p95_max(blue),
+            misses,
+            images: 2 * ticks.len(),
+        });
+    }
+    out
 }

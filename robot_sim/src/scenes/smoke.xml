@@ -3,7 +3,7 @@
 <mujoco model="smoke">
   <visual>
     <global offwidth="640" offheight="480"/>
-    <quality shadowsize="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="12"/>
     <headlight ambient="0.4 0.4 0.4" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
   </visual>
   <worldbody>

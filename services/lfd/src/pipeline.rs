@@ -390,12 +390,15 @@ fn key_path(file: &Path) -> PathBuf {
 /// (the recoveries) instead of 20 s each, and their approach joins the circle moving along it;
 /// 4, peg-in-hole's pixel states are measured down into the hole (the tracker's
 /// `Occlusion::PegInTube`), not held from above the rim; 5, every second wiping recovery
-/// starts just above the board off the circle (`robot_sim::episodes::wiping_recovery_on_board`).
-const DEMONSTRATIONS_VERSION: u32 = 5;
+/// starts just above the board off the circle (`robot_sim::episodes::wiping_recovery_on_board`);
+/// 6, the cameras render without multisampling and with 12-slice round geoms
+/// (`robot_sim::scenes::RenderQuality::DEFAULT`), so the tracked pixels differ slightly.
+const DEMONSTRATIONS_VERSION: u32 = 6;
 
 /// Version of how the camera calibration is recorded and tracked, part of its cache key: 2,
-/// the tracker's `Occlusion::PegInTube`.
-const CALIBRATION_VERSION: u32 = 2;
+/// the tracker's `Occlusion::PegInTube`; 3, the cameras' `RenderQuality::DEFAULT` (as
+/// [`DEMONSTRATIONS_VERSION`] 6).
+const CALIBRATION_VERSION: u32 = 3;
 
 /// `Some(why)` when `file` is missing or its key is not `key`.
 fn stale_key(file: &Path, key: &str, what: &str) -> Option<String> {
