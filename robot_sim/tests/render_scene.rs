@@ -108,7 +108,7 @@ fn the_physics_does_not_depend_on_the_render_quality() {
     let run = |quality| {
         let model = Scene::PegInHole.load_with(quality).unwrap();
         let mut data = MjData::new(model);
-        data.reset_keyframe(0);
+        data.reset_keyframe(0).unwrap();
         for _ in 0..200 {
             data.step();
         }

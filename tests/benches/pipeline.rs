@@ -11,7 +11,8 @@
 //!   [`CONTROL_TICKS`], and the same minus the physics time of one control period (measured
 //!   here in-process: `PandaSim::step(0.02)` holding, on the obstacle scene), and minus the
 //!   simulator's whole work of a tick without the transport (physics, episode judge, read-outs,
-//!   conversion and encoding of the tick's three messages, also in-process);
+//!   conversion and encoding of the tick's three messages, also in-process); target: the
+//!   interval minus the physics within 1.3 x the round trip of row a;
 //! - **c** frame pair -> pixel state through `lfd-vision`: a synthetic 320x240 RGB frame pair
 //!   (a red and a blue disc) published on `camera/cam1/frame` and `camera/cam2/frame`, timed
 //!   until the pixel state stamped like the pair with both cameras measured at that stamp
@@ -27,11 +28,19 @@
 //!   against the projected truth on those frames (the peg only while it is wholly above the
 //!   rim).
 //!
+//! - **f** a 320x240 RGB frame (230 kB and an 8-byte sequence number) published by this process
+//!   and acknowledged from the subscriber's callback of a copy of it (role `frame_sink`), one
+//!   frame at a time, [`FRAME_HOPS`] per mode: both sessions with shared memory off (loopback
+//!   TCP), then on (`lfd_bus::SharedMemory::On`; the sink reports whether each payload came
+//!   through shared memory); the time from before the `put` to the callback, on the system
+//!   clock both processes read.
+//!
 //! `-- --rows LETTERS` runs only those rows (b also runs a, its reference).
 //!
 //! Targets are printed next to the figures; nothing is asserted (timings depend on the
 //! machine and its load).
 
+use lfd_bus::SharedMemory;
 use lfd_msg::camera::Frame;
 use lfd_msg::robot::{RobotCommand, RobotState};
 use lfd_msg::sim::SimClock;
@@ -71,6 +80,10 @@ fn main() {
     // `cargo bench` passes `--bench`; a role is the first argument that is not a flag.
     if let Some(i) = args.iter().position(|a| a == "echo") {
         echo(&args[i + 1], &args[i + 2]);
+        return;
+    }
+    if let Some(i) = args.iter().position(|a| a == "frame_sink") {
+        frame_sink(&args[i + 1], &args[i + 2], &args[i + 3]);
         return;
     }
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -157,10 +170,10 @@ async fn run(want: &str) {
                 fmt_us(hop.p50 - tick_work_us)
             ),
             target: format!(
-                "<= 2 x round trip = {}: {:.2} x ({})",
-                fmt_us(2.0 * rtt.p50),
+                "minus physics <= 1.3 x round trip = {}: {:.2} x ({})",
+                fmt_us(1.3 * rtt.p50),
                 hop_net / rtt.p50,
-                if hop_net <= 2.0 * rtt.p50 {
+                if hop_net <= 1.3 * rtt.p50 {
                     "met"
                 } else {
                     "missed"
@@ -250,6 +263,41 @@ async fn run(want: &str) {
                 },
             });
         }
+    }
+
+    if want('f') {
+        let tcp = frame_hop(SharedMemory::Off).await;
+        let shm = frame_hop(SharedMemory::On).await;
+        rows.push(Row {
+            name: "f. 320x240 RGB frame, publish -> callback, 2 processes: TCP",
+            figures: format!(
+                "p50 {}  p99 {}  (n={}; {} through shared memory)",
+                fmt_us(tcp.0.p50),
+                fmt_us(tcp.0.p99),
+                tcp.0.n,
+                tcp.1
+            ),
+            target: "reference of the row below".into(),
+        });
+        rows.push(Row {
+            name: "f. same, shared memory (lfd_bus --shared-memory on)",
+            figures: format!(
+                "p50 {}  p99 {}  (n={}; {} through shared memory)",
+                fmt_us(shm.0.p50),
+                fmt_us(shm.0.p99),
+                shm.0.n,
+                shm.1
+            ),
+            target: format!(
+                "<= 300 us: {} ({:.2} x TCP)",
+                if shm.0.p50 <= 300.0 && shm.1 == shm.0.n {
+                    "met"
+                } else {
+                    "missed"
+                },
+                shm.0.p50 / tcp.0.p50
+            ),
+        });
     }
 
     println!();
@@ -723,4 +771,132 @@ fn render_floor(qualities: &[RenderQuality]) -> Vec<RenderFloor> {
         });
     }
     out
+}
+
+/// Row f's payload: a 320x240 RGB frame after an 8-byte sequence number.
+const FRAME_BYTES: usize = 320 * 240 * 3;
+/// Frames of row f per mode (after [`WARMUP`]).
+const FRAME_HOPS: usize = 500;
+
+fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+fn shared_memory_arg(s: &str) -> SharedMemory {
+    match s {
+        "on" => SharedMemory::On,
+        "off" => SharedMemory::Off,
+        _ => SharedMemory::Auto,
+    }
+}
+
+/// The child of row f: in its subscriber's callback, acknowledges every sample of
+/// `PREFIX/bench/frame` on `PREFIX/bench/frame_ack` with 24 bytes: the frame's sequence
+/// number, the receive time (ns since the UNIX epoch, the same clock as the sender's on one
+/// machine) and 1 if the payload came through shared memory.
+fn frame_sink(endpoint: &str, prefix: &str, shared_memory: &str) {
+    let args = lfd_bus::BusArgs {
+        shared_memory: shared_memory_arg(shared_memory),
+        ..lfd_bus::BusArgs::loopback(&[], &[endpoint])
+    };
+    let session = lfd_bus::open(&args).expect("the frame sink's zenoh session");
+    let ack = std::sync::Arc::new(
+        session
+            .declare_publisher(format!("{prefix}/bench/frame_ack"))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+            .wait()
+            .expect("the ack publisher"),
+    );
+    lfd_bus::wait_for_subscriber(&ack, WAIT);
+    let ack_in_callback = ack.clone();
+    let _frames = session
+        .declare_subscriber(format!("{prefix}/bench/frame"))
+        .callback(move |sample| {
+            let received_ns = now_ns();
+            let payload = sample.payload();
+            let via_shm = payload.as_shm().is_some();
+            let bytes = payload.to_bytes();
+            let seq = bytes.get(..8).map_or(u64::MAX, |b| {
+                u64::from_le_bytes(b.try_into().unwrap_or([0xff; 8]))
+            });
+            let mut out = Vec::with_capacity(24);
+            out.extend_from_slice(&seq.to_le_bytes());
+            out.extend_from_slice(&received_ns.to_le_bytes());
+            out.extend_from_slice(&u64::from(via_shm).to_le_bytes());
+            let _ = ack_in_callback.put(out).wait();
+        })
+        .wait()
+        .expect("the frame subscriber");
+    let _token = session
+        .liveliness()
+        .declare_token(format!("{prefix}/alive/frame_sink"))
+        .wait()
+        .expect("the sink's token");
+    // Killed by the bench when the row is done.
+    loop {
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
+/// Row f: [`FRAME_HOPS`] frames, one at a time, from this process to a [`frame_sink`] child
+/// with both sessions' shared memory as `shared_memory` says; the publish -> callback times
+/// and how many frames came through shared memory.
+async fn frame_hop(shared_memory: SharedMemory) -> (Stats, usize) {
+    let bus = TestBus::open_with_shared_memory("bench_frame", shared_memory).await;
+    let acks = bus
+        .subscribe(&format!("{}/bench/frame_ack", bus.prefix))
+        .await;
+    let exe = std::env::current_exe().expect("this bench's path");
+    let mode = if shared_memory == SharedMemory::On {
+        "on"
+    } else {
+        "off"
+    };
+    let _child = ChildProcess::spawn(
+        "frame_sink",
+        exe.to_str().expect("a UTF-8 path"),
+        &[
+            "frame_sink".into(),
+            bus.endpoint.clone(),
+            bus.prefix.clone(),
+            mode.into(),
+        ],
+    );
+    assert!(
+        bus.wait_alive("frame_sink", WAIT).await,
+        "the frame sink did not start"
+    );
+    let frames = bus
+        .session
+        .declare_publisher(format!("{}/bench/frame", bus.prefix))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::Data)
+        .await
+        .expect("the frame publisher");
+    assert!(lfd_bus::wait_for_subscriber(&frames, WAIT));
+    let rgb: Vec<u8> = (0..FRAME_BYTES).map(|i| (i % 251) as u8).collect();
+    let (mut out, mut via_shm) = (Vec::with_capacity(FRAME_HOPS), 0);
+    for i in 0..WARMUP + FRAME_HOPS {
+        let mut payload = Vec::with_capacity(8 + FRAME_BYTES);
+        payload.extend_from_slice(&(i as u64).to_le_bytes());
+        payload.extend_from_slice(&rgb);
+        let sent_ns = now_ns();
+        frames.put(payload).await.expect("a frame put");
+        let sample = tokio::time::timeout(WAIT, acks.recv_async())
+            .await
+            .expect("an ack within the timeout")
+            .expect("the ack subscriber");
+        let b = sample.payload().to_bytes();
+        let word = |k: usize| u64::from_le_bytes(b[8 * k..8 * k + 8].try_into().expect("24 bytes"));
+        assert_eq!(word(0), i as u64, "acks come in order");
+        if i >= WARMUP {
+            out.push(word(1).saturating_sub(sent_ns) as f64 / 1e3);
+            via_shm += word(2) as usize;
+        }
+    }
+    (stats(out), via_shm)
 }

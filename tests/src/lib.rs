@@ -211,6 +211,26 @@ impl TestBus {
         }
     }
 
+    /// [`TestBus::open`] with shared memory as `shared_memory` says.
+    pub async fn open_with_shared_memory(
+        test: &str,
+        shared_memory: lfd_bus::SharedMemory,
+    ) -> TestBus {
+        let endpoint = Endpoints::next();
+        let args = BusArgs {
+            shared_memory,
+            ..BusArgs::loopback(&[&endpoint], &[])
+        };
+        let session = lfd_bus::open_async(&args)
+            .await
+            .expect("opening the test's zenoh session");
+        TestBus {
+            session,
+            prefix: unique_prefix(test),
+            endpoint,
+        }
+    }
+
     /// A session that connects to `endpoint` (e.g. an `lfd run --listen` started elsewhere),
     /// with the key prefix `prefix`.
     pub async fn connect(endpoint: &str, prefix: &str) -> TestBus {

@@ -7,7 +7,13 @@
 //!   where it is told (default `tcp/127.0.0.1:0`, loopback, an ephemeral port), never on all
 //!   interfaces;
 //! - `--connect` lists the peers or the router to reach; `--mode client` for a router set-up;
-//! - a short transport lease so a frozen peer is noticed in about a second.
+//! - a short transport lease so a frozen peer is noticed in about a second;
+//! - **shared memory between processes on one machine** (zenoh's `shared-memory` transport
+//!   optimisation): a message of 3 kB or more (a camera frame) is copied once into a pool of
+//!   [`SHM_POOL_BYTES`] and local subscribers map it instead of reading it off the socket;
+//!   subscribers on other machines get the same bytes over the network. `--shared-memory auto`
+//!   (the default) turns it on only where the process may lock that memory
+//!   ([`shared_memory_allowed`]); `on` and `off` force it.
 //!
 //! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only (services do it through
 //! `lfd_service`'s typed endpoints).
@@ -39,6 +45,68 @@ impl Mode {
     }
 }
 
+/// The shared-memory pool of a session that sends large messages (bytes): 18 frames of
+/// 320x240 RGB, 4 of 640x480. A message that finds the pool full goes over the socket.
+pub const SHM_POOL_BYTES: usize = 4 << 20;
+
+/// Locked memory a process needs, at least, for [`SharedMemory::Auto`] to turn shared memory
+/// on (zenoh locks its own pool and every pool it maps from a publisher).
+pub const SHM_MIN_MEMLOCK_BYTES: u64 = 64 << 20;
+
+/// Whether frames between processes of one machine go through shared memory.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum SharedMemory {
+    /// On where [`shared_memory_allowed`] says the process may lock the pools, else off.
+    #[default]
+    Auto,
+    /// On (zenoh logs an error and uses the socket if it cannot create the pool).
+    On,
+    /// Off: every message goes over the socket.
+    Off,
+}
+
+/// `Ok` when this process may lock the shared-memory pools zenoh maps (it has
+/// `CAP_IPC_LOCK`, e.g. root, or a locked-memory limit of at least
+/// [`SHM_MIN_MEMLOCK_BYTES`]); `Err` says why not (read from `/proc/self/status` and
+/// `/proc/self/limits`, Linux). Without it zenoh could map a publisher's pool and then fail
+/// to lock it.
+pub fn shared_memory_allowed() -> Result<(), String> {
+    let status = std::fs::read_to_string("/proc/self/status")
+        .map_err(|e| format!("cannot read /proc/self/status: {e}"))?;
+    const CAP_IPC_LOCK: u32 = 14;
+    let cap_eff = status
+        .lines()
+        .find_map(|l| l.strip_prefix("CapEff:"))
+        .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+        .ok_or("no CapEff line in /proc/self/status")?;
+    if cap_eff & (1 << CAP_IPC_LOCK) != 0 {
+        return Ok(());
+    }
+    let limits = std::fs::read_to_string("/proc/self/limits")
+        .map_err(|e| format!("cannot read /proc/self/limits: {e}"))?;
+    let soft = limits
+        .lines()
+        .find(|l| l.starts_with("Max locked memory"))
+        .and_then(|l| l.split_whitespace().nth(3))
+        .ok_or("no `Max locked memory` line in /proc/self/limits")?;
+    if soft == "unlimited" {
+        return Ok(());
+    }
+    let bytes: u64 = soft
+        .parse()
+        .map_err(|_| format!("unreadable locked-memory limit `{soft}`"))?;
+    if bytes >= SHM_MIN_MEMLOCK_BYTES {
+        Ok(())
+    } else {
+        Err(format!(
+            "the locked-memory limit is {} KiB (`ulimit -l`), below {} KiB, and the process \
+             has no CAP_IPC_LOCK",
+            bytes >> 10,
+            SHM_MIN_MEMLOCK_BYTES >> 10
+        ))
+    }
+}
+
 /// The zenoh flags every lfd binary accepts.
 #[derive(Debug, Clone, clap::Args)]
 pub struct BusArgs {
@@ -59,6 +127,10 @@ pub struct BusArgs {
     /// Prefix of every key expression (several systems can share one network).
     #[arg(long = "key-prefix", default_value = lfd_msg::topics::DEFAULT_PREFIX)]
     pub prefix: String,
+    /// Shared memory with the other processes of this machine (see the crate docs). `auto`
+    /// keeps a `--zenoh-config` file's setting.
+    #[arg(long = "shared-memory", value_enum, default_value = "auto")]
+    pub shared_memory: SharedMemory,
 }
 
 impl Default for BusArgs {
@@ -69,6 +141,7 @@ impl Default for BusArgs {
             listen: Vec::new(),
             connect: Vec::new(),
             prefix: lfd_msg::topics::DEFAULT_PREFIX.to_owned(),
+            shared_memory: SharedMemory::Auto,
         }
     }
 }
@@ -190,6 +263,21 @@ impl BusArgs {
             set("transport/link/tx/lease", "1000".into())?;
             set("transport/link/tx/keep_alive", "4".into())?;
         }
+        let shm = match self.shared_memory {
+            SharedMemory::On => Some(true),
+            SharedMemory::Off => Some(false),
+            SharedMemory::Auto if from_file => None,
+            SharedMemory::Auto => Some(shared_memory_allowed().is_ok()),
+        };
+        if let Some(on) = shm {
+            set("transport/shared_memory/enabled", on.to_string())?;
+            if on && !from_file {
+                set(
+                    "transport/shared_memory/transport_optimization/pool_size",
+                    SHM_POOL_BYTES.to_string(),
+                )?;
+            }
+        }
         Ok(config)
     }
 }
@@ -269,6 +357,36 @@ mod tests {
         assert!(!json.contains("[::]"), "{json}");
         let multicast = c.get_json("scouting/multicast/enabled").unwrap();
         assert_eq!(multicast, "false");
+    }
+
+    #[test]
+    fn shared_memory_follows_the_flag_and_auto_follows_the_locked_memory_check() {
+        let enabled = |shared_memory| {
+            let c = BusArgs {
+                shared_memory,
+                ..BusArgs::default()
+            }
+            .config()
+            .unwrap();
+            c.get_json("transport/shared_memory/enabled").unwrap()
+        };
+        assert_eq!(enabled(SharedMemory::On), "true");
+        assert_eq!(enabled(SharedMemory::Off), "false");
+        assert_eq!(
+            enabled(SharedMemory::Auto),
+            shared_memory_allowed().is_ok().to_string()
+        );
+        let on = BusArgs {
+            shared_memory: SharedMemory::On,
+            ..BusArgs::default()
+        }
+        .config()
+        .unwrap();
+        assert_eq!(
+            on.get_json("transport/shared_memory/transport_optimization/pool_size")
+                .unwrap(),
+            SHM_POOL_BYTES.to_string()
+        );
     }
 
     #[test]

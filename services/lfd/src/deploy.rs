@@ -592,6 +592,7 @@ fn network(
         listen: z.listen.clone(),
         connect: z.connect.clone(),
         prefix: args.sup.bus.prefix.clone(),
+        shared_memory: args.sup.bus.shared_memory,
     };
     let mut child_bus = vec![
         "--zenoh-mode".to_owned(),

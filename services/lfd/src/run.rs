@@ -1408,6 +1408,12 @@ impl Supervisor {
             }
             Some(d) => (d.bus, d.child_bus, d.grace, d.remote),
         };
+        // The children share memory as the supervisor was told (`auto` decides in each).
+        let mut child_bus = child_bus;
+        child_bus.extend([
+            "--shared-memory".to_owned(),
+            shared_memory_flag(args.bus.shared_memory).to_owned(),
+        ]);
         let prefix = bus.prefix.clone();
         topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
         let session = lfd_bus::open_async(&bus).await?;
@@ -2092,4 +2098,13 @@ async fn run_smoke(sup: &mut Supervisor, args: &RunArgs) -> Result<(), Stop> {
         )));
     }
     Ok(())
+}
+
+/// The `--shared-memory` value of `mode`.
+fn shared_memory_flag(mode: lfd_bus::SharedMemory) -> &'static str {
+    match mode {
+        lfd_bus::SharedMemory::Auto => "auto",
+        lfd_bus::SharedMemory::On => "on",
+        lfd_bus::SharedMemory::Off => "off",
+    }
 }
