@@ -197,18 +197,10 @@ pub struct TestBus {
 }
 
 impl TestBus {
-    /// Opens the test's session on a fresh endpoint with a unique prefix.
+    /// Opens the test's session on a fresh endpoint with a unique prefix (shared memory as the
+    /// services' default, `auto`).
     pub async fn open(test: &str) -> TestBus {
-        let endpoint = Endpoints::next();
-        let args = BusArgs::loopback(&[&endpoint], &[]);
-        let session = lfd_bus::open_async(&args)
-            .await
-            .expect("opening the test's zenoh session");
-        TestBus {
-            session,
-            prefix: unique_prefix(test),
-            endpoint,
-        }
+        Self::open_with_shared_memory(test, lfd_bus::SharedMemory::Auto).await
     }
 
     /// [`TestBus::open`] with shared memory as `shared_memory` says.
