@@ -343,6 +343,34 @@ fn echo(endpoint: &str, prefix: &str) {
     }
 }
 
+/// Starts a copy of this bench in `role` (its arguments: the bus's endpoint and prefix, then
+/// `extra`), waits for its liveliness token, and returns it with a publisher on
+/// `PREFIX/bench/{topic}` that it has matched.
+async fn start_role(
+    bus: &TestBus,
+    role: &str,
+    extra: &[&str],
+    topic: &str,
+) -> (ChildProcess, zenoh::pubsub::Publisher<'static>) {
+    let exe = std::env::current_exe().expect("this bench's path");
+    let mut args = vec![role.to_owned(), bus.endpoint.clone(), bus.prefix.clone()];
+    args.extend(extra.iter().map(|a| (*a).to_owned()));
+    let child = ChildProcess::spawn(role, exe.to_str().expect("a UTF-8 path"), &args);
+    assert!(
+        bus.wait_alive(role, WAIT).await,
+        "the {role} process did not start"
+    );
+    let publisher = bus
+        .session
+        .declare_publisher(format!("{}/bench/{topic}", bus.prefix))
+        .congestion_control(CongestionControl::Block)
+        .priority(Priority::Data)
+        .await
+        .expect("the bench's publisher");
+    assert!(lfd_bus::wait_for_subscriber(&publisher, WAIT));
+    (child, publisher)
+}
+
 fn small_message() -> Vec<u8> {
     let cmd = RobotCommand::hold(Header::new("bench", 0, 0, ClockKind::Sim), 12_345);
     lfd_msg::encode(&cmd).expect("a hold command")
@@ -351,24 +379,7 @@ fn small_message() -> Vec<u8> {
 async fn raw_round_trip() -> Stats {
     let bus = TestBus::open("bench_rtt").await;
     let pong = bus.subscribe(&format!("{}/bench/pong", bus.prefix)).await;
-    let exe = std::env::current_exe().expect("this bench's path");
-    let _child = ChildProcess::spawn(
-        "echo",
-        exe.to_str().expect("a UTF-8 path"),
-        &["echo".into(), bus.endpoint.clone(), bus.prefix.clone()],
-    );
-    assert!(
-        bus.wait_alive("echo", WAIT).await,
-        "the echo process did not start"
-    );
-    let ping = bus
-        .session
-        .declare_publisher(format!("{}/bench/ping", bus.prefix))
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::Data)
-        .await
-        .expect("the ping publisher");
-    assert!(lfd_bus::wait_for_subscriber(&ping, WAIT));
+    let (_child, ping) = start_role(&bus, "echo", &[], "ping").await;
     let payload = small_message();
     let mut out = Vec::with_capacity(ROUND_TRIPS);
     for i in 0..WARMUP + ROUND_TRIPS {
@@ -784,21 +795,13 @@ fn now_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
-fn shared_memory_arg(s: &str) -> SharedMemory {
-    match s {
-        "on" => SharedMemory::On,
-        "off" => SharedMemory::Off,
-        _ => SharedMemory::Auto,
-    }
-}
-
 /// The child of row f: in its subscriber's callback, acknowledges every sample of
 /// `PREFIX/bench/frame` on `PREFIX/bench/frame_ack` with 24 bytes: the frame's sequence
 /// number, the receive time (ns since the UNIX epoch, the same clock as the sender's on one
 /// machine) and 1 if the payload came through shared memory.
 fn frame_sink(endpoint: &str, prefix: &str, shared_memory: &str) {
     let args = lfd_bus::BusArgs {
-        shared_memory: shared_memory_arg(shared_memory),
+        shared_memory: shared_memory.parse().expect("auto, on or off"),
         ..lfd_bus::BusArgs::loopback(&[], &[endpoint])
     };
     let session = lfd_bus::open(&args).expect("the frame sink's zenoh session");
@@ -850,34 +853,7 @@ async fn frame_hop(shared_memory: SharedMemory) -> (Stats, usize) {
     let acks = bus
         .subscribe(&format!("{}/bench/frame_ack", bus.prefix))
         .await;
-    let exe = std::env::current_exe().expect("this bench's path");
-    let mode = if shared_memory == SharedMemory::On {
-        "on"
-    } else {
-        "off"
-    };
-    let _child = ChildProcess::spawn(
-        "frame_sink",
-        exe.to_str().expect("a UTF-8 path"),
-        &[
-            "frame_sink".into(),
-            bus.endpoint.clone(),
-            bus.prefix.clone(),
-            mode.into(),
-        ],
-    );
-    assert!(
-        bus.wait_alive("frame_sink", WAIT).await,
-        "the frame sink did not start"
-    );
-    let frames = bus
-        .session
-        .declare_publisher(format!("{}/bench/frame", bus.prefix))
-        .congestion_control(CongestionControl::Block)
-        .priority(Priority::Data)
-        .await
-        .expect("the frame publisher");
-    assert!(lfd_bus::wait_for_subscriber(&frames, WAIT));
+    let (_child, frames) = start_role(&bus, "frame_sink", &[shared_memory.as_str()], "frame").await;
     let rgb: Vec<u8> = (0..FRAME_BYTES).map(|i| (i % 251) as u8).collect();
     let (mut out, mut via_shm) = (Vec::with_capacity(FRAME_HOPS), 0);
     for i in 0..WARMUP + FRAME_HOPS {

@@ -65,6 +65,27 @@ pub enum SharedMemory {
     Off,
 }
 
+impl SharedMemory {
+    /// The `--shared-memory` value.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            SharedMemory::Auto => "auto",
+            SharedMemory::On => "on",
+            SharedMemory::Off => "off",
+        }
+    }
+}
+
+impl std::str::FromStr for SharedMemory {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        [SharedMemory::Auto, SharedMemory::On, SharedMemory::Off]
+            .into_iter()
+            .find(|m| m.as_str() == s)
+            .ok_or_else(|| format!("`{s}`: expected auto, on or off"))
+    }
+}
+
 /// `Ok` when this process may lock the shared-memory pools zenoh maps (it has
 /// `CAP_IPC_LOCK`, e.g. root, or a locked-memory limit of at least
 /// [`SHM_MIN_MEMLOCK_BYTES`]); `Err` says why not (read from `/proc/self/status` and
@@ -387,6 +408,14 @@ mod tests {
                 .unwrap(),
             SHM_POOL_BYTES.to_string()
         );
+    }
+
+    #[test]
+    fn the_shared_memory_flag_parses_what_it_prints() {
+        for m in [SharedMemory::Auto, SharedMemory::On, SharedMemory::Off] {
+            assert_eq!(m.as_str().parse::<SharedMemory>(), Ok(m));
+        }
+        assert!("yes".parse::<SharedMemory>().unwrap_err().contains("`yes`"));
     }
 
     #[test]

@@ -1412,7 +1412,7 @@ impl Supervisor {
         let mut child_bus = child_bus;
         child_bus.extend([
             "--shared-memory".to_owned(),
-            shared_memory_flag(args.bus.shared_memory).to_owned(),
+            args.bus.shared_memory.as_str().to_owned(),
         ]);
         let prefix = bus.prefix.clone();
         topics::check_prefix(&prefix).map_err(|e| anyhow!("--key-prefix: {e}"))?;
@@ -2098,13 +2098,4 @@ async fn run_smoke(sup: &mut Supervisor, args: &RunArgs) -> Result<(), Stop> {
         )));
     }
     Ok(())
-}
-
-/// The `--shared-memory` value of `mode`.
-fn shared_memory_flag(mode: lfd_bus::SharedMemory) -> &'static str {
-    match mode {
-        lfd_bus::SharedMemory::Auto => "auto",
-        lfd_bus::SharedMemory::On => "on",
-        lfd_bus::SharedMemory::Off => "off",
-    }
 }
