@@ -86,11 +86,24 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, CodecEr
             reason: format!("larger than the {MAX_MESSAGE_BYTES}-byte limit"),
         });
     }
-    let value: T = serde_cbor::from_slice(bytes).map_err(|e| CodecError::Decode {
+    let fail = |reason: String| CodecError::Decode {
         type_name,
         len: bytes.len(),
-        reason: e.to_string(),
+        reason,
+    };
+    // The path of the field that failed (`q_rad: invalid length 6, expected an array of length
+    // 7`), then the same trailing-bytes check as `serde_cbor::from_slice`.
+    let mut de = serde_cbor::Deserializer::from_slice(bytes);
+    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        fail(if path.is_empty() || path == "." {
+            inner.to_string()
+        } else {
+            format!("{path}: {inner}")
+        })
     })?;
+    de.end().map_err(|e| fail(e.to_string()))?;
     value.validate()?;
     Ok(value)
 }

@@ -3,7 +3,7 @@
 //!
 //! Frames: `world` is the robot base frame (z up). Joint order: joint 1 (base) to joint 7.
 
-use crate::codec::{CodecError, Message, Validate, check_finite};
+use crate::codec::{CodecError, MAX_MESSAGE_BYTES, Message, Validate, check_finite};
 use crate::header::Header;
 use serde::{Deserialize, Serialize};
 
@@ -225,6 +225,24 @@ impl RobotCommand {
             values: Vec::new(),
         }
     }
+}
+
+/// The header and tick of a robot state that failed to decode or validate (a NaN, an array of
+/// the wrong length, a missing field), so that a controller can still answer its tick with
+/// `hold` (deploy/CONTRACT.md, section 10b). `None` when even those are unreadable: not CBOR,
+/// no `tick`, a header of another schema version or with an invalid source name.
+pub fn answerable_state(bytes: &[u8]) -> Option<(Header, u64)> {
+    #[derive(Deserialize)]
+    struct HeaderAndTick {
+        header: Header,
+        tick: u64,
+    }
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return None;
+    }
+    let stub: HeaderAndTick = serde_cbor::from_slice(bytes).ok()?;
+    stub.header.validate("RobotState").ok()?;
+    Some((stub.header, stub.tick))
 }
 
 impl Validate for RobotState {

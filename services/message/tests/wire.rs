@@ -331,6 +331,63 @@ fn rejects_malformed_truncated_trailing_and_wrong_type() {
     assert!(decode::<RobotCommand>(&encode(&robot_state()).unwrap()).is_err());
 }
 
+/// A decode error names the field that failed, with its path from the message's top.
+#[test]
+fn decode_errors_name_the_field() {
+    use serde_cbor::Value;
+    let text = |s: &str| Value::Text(s.to_owned());
+    let state = serde_cbor::value::to_value(robot_state()).unwrap();
+    let Value::Map(fields) = state else {
+        panic!("a message is a map")
+    };
+    let with = |key: &str, value: Value| {
+        let mut m = fields.clone();
+        m.insert(text(key), value);
+        serde_cbor::to_vec(&Value::Map(m)).unwrap()
+    };
+    let six = Value::Array(vec![Value::Float(0.0); 6]);
+    let err = decode::<RobotState>(&with("q_rad", six))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("q_rad: invalid length 6, expected an array of length 7"),
+        "{err}"
+    );
+    let Value::Map(mut header) = fields[&text("header")].clone() else {
+        panic!("the header is a map")
+    };
+    header.insert(text("stamp_ns"), text("soon"));
+    let err = decode::<RobotState>(&with("header", Value::Map(header)))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("header.stamp_ns: invalid type"), "{err}");
+    // Still the whole payload: trailing bytes are an error.
+    let mut bytes = encode(&robot_state()).unwrap();
+    bytes.push(0);
+    assert!(decode::<RobotState>(&bytes).is_err());
+}
+
+/// A state that does not decode still gives its header and tick when those are readable, so a
+/// controller can answer it with `hold`; unreadable ones give nothing.
+#[test]
+fn an_invalid_state_s_tick_is_answerable() {
+    use lfd_msg::robot::answerable_state;
+    let mut state = robot_state();
+    state.tick = 41;
+    state.q_rad[3] = f64::NAN;
+    let nan = serde_cbor::to_vec(&state).unwrap();
+    assert!(decode::<RobotState>(&nan).is_err());
+    let (header, tick) = answerable_state(&nan).expect("header and tick readable");
+    assert_eq!((tick, header.seq), (41, state.header.seq));
+    assert!(answerable_state(&[0xff, 0x00]).is_none());
+    assert!(
+        answerable_state(&serde_cbor::to_vec(&h()).unwrap()).is_none(),
+        "no tick"
+    );
+    state.header.schema = 9;
+    assert!(answerable_state(&serde_cbor::to_vec(&state).unwrap()).is_none());
+}
+
 #[test]
 fn rejects_frames_whose_size_does_not_match() {
     let mut frame = Frame::rgb8(h(), "cam1", 2, 2, vec![9; 12]).unwrap();

@@ -26,7 +26,7 @@ use lfd_msg::vision::PixelState;
 use lfd_msg::{ClockKind, wall_clock_ns};
 use lfd_policy::{Decision, Offer, PolicyCore, PolicySpec, Settings, observation, pixels};
 use lfd_service::{
-    HealthCounters, Publisher, Received, Service, ServiceArgs, Subscriber, run_main,
+    HealthCounters, Incoming, Publisher, Received, Service, ServiceArgs, Subscriber, run_main,
 };
 use lfd_tasks::{CalibrationModel, Combination, Task, TaskModel};
 use std::collections::BTreeMap;
@@ -190,15 +190,38 @@ async fn run(cli: Cli) -> Result<()> {
     let mut episode_start_ns: Option<u64> = None;
     let mut start_pending = false;
     loop {
+        let incoming = tokio::select! {
+            r = states.recv_or_invalid() => match r { Some(r) => r, None => break },
+            _ = service.shutdown_requested() => break,
+        };
+        let received_at = Instant::now();
         let Received {
             msg: state,
             first_from_source,
             ..
-        } = tokio::select! {
-            r = states.recv() => match r { Some(r) => r, None => break },
-            _ = service.shutdown_requested() => break,
+        } = match incoming {
+            Incoming::Valid(r) => r,
+            Incoming::Invalid {
+                payload, reason, ..
+            } => {
+                // Every state whose tick can be read is answered, so that a lockstep robot
+                // never waits for its timeout (CONTRACT.md, section 10b); the rejection is
+                // counted already.
+                if let Some((header, tick)) = lfd_msg::robot::answerable_state(&payload) {
+                    let reason =
+                        format!("robot state tick {tick} rejected ({reason}): answered with hold");
+                    let d = lock(&core).safe(reason);
+                    let to = Answering {
+                        tick,
+                        stamp_ns: header.stamp_ns,
+                        clock: header.clock,
+                    };
+                    out.send(&core, to, d, received_at).await;
+                }
+                continue;
+            }
+            Incoming::Stale => continue,
         };
-        let received_at = Instant::now();
         while let Some(r) = episodes.try_recv() {
             if r.msg.phase == EpisodePhase::Started {
                 start_pending = true;
@@ -222,7 +245,7 @@ async fn run(cli: Cli) -> Result<()> {
             );
             out.health.reject(states.key(), &reason);
             let d = lock(&core).safe(reason);
-            out.send(&core, &state, d, received_at).await;
+            out.send(&core, Answering::of(&state), d, received_at).await;
             continue;
         }
         last_answered = Some(stamp);
@@ -298,14 +321,14 @@ async fn run(cli: Cli) -> Result<()> {
                     let reason = format!("{reason}: state tick {} answered with hold", state.tick);
                     out.health.reject(px.key(), &reason);
                     let d = lock(&core).safe(reason);
-                    out.send(&core, &state, d, received_at).await;
+                    out.send(&core, Answering::of(&state), d, received_at).await;
                     continue;
                 }
             }
         }
         let obs = observation(&state, t_secs, x_px);
         let d = lock(&core).act(&obs);
-        out.send(&core, &state, d, received_at).await;
+        out.send(&core, Answering::of(&state), d, received_at).await;
     }
     query_task.abort();
     for t in model_tasks {
@@ -321,17 +344,29 @@ struct Outputs {
     health: HealthCounters,
 }
 
+/// The robot state a command answers: its tick, stamp and clock.
+#[derive(Debug, Clone, Copy)]
+struct Answering {
+    tick: u64,
+    stamp_ns: u64,
+    clock: ClockKind,
+}
+
+impl Answering {
+    fn of(state: &RobotState) -> Self {
+        Answering {
+            tick: state.tick,
+            stamp_ns: state.header.stamp_ns,
+            clock: state.header.clock,
+        }
+    }
+}
+
 impl Outputs {
     /// Publishes the command answering `state`, then the policy output.
-    async fn send(
-        &self,
-        core: &Core,
-        state: &lfd_msg::robot::RobotState,
-        d: Decision,
-        received_at: Instant,
-    ) {
-        let stamp = state.header.stamp_ns;
-        let clock = state.header.clock;
+    async fn send(&self, core: &Core, state: Answering, d: Decision, received_at: Instant) {
+        let stamp = state.stamp_ns;
+        let clock = state.clock;
         let command = RobotCommand {
             header: self.commands.next_header(stamp, clock),
             tick: state.tick,

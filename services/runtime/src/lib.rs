@@ -732,6 +732,23 @@ impl<T: Message> Subscriber<T> {
         }
     }
 
+    /// The next sample that is valid or does not decode or validate (counted as rejected
+    /// either way, with the payload and the reason), for a service that answers every input
+    /// (a controller answers an invalid robot state with `hold`). Replays and stale messages,
+    /// which decode, are still skipped. `None` when the session closed.
+    pub async fn recv_or_invalid(&self) -> Option<Incoming<T>> {
+        loop {
+            let sample = match &self.handle {
+                SubscriberHandle::Fifo(s) => s.recv_async().await.ok()?,
+                SubscriberHandle::Ring(s) => s.recv_async().await.ok()?,
+            };
+            match check_sample(&sample, &self.health, &self.freshness) {
+                Incoming::Stale => continue,
+                other => return Some(other),
+            }
+        }
+    }
+
     /// A valid message already received, if any (invalid ones are rejected and skipped).
     pub fn try_recv(&self) -> Option<Received<T>> {
         loop {
@@ -744,6 +761,24 @@ impl<T: Message> Subscriber<T> {
             }
         }
     }
+}
+
+/// A sample taken by [`Subscriber::recv_or_invalid`].
+#[derive(Debug)]
+pub enum Incoming<T> {
+    /// A valid, fresh message.
+    Valid(Received<T>),
+    /// A sample that does not decode or validate as `T` (already counted as rejected).
+    Invalid {
+        /// Its key.
+        key: String,
+        /// Its payload.
+        payload: Vec<u8>,
+        /// Why it was rejected.
+        reason: String,
+    },
+    /// A valid message refused as a replay, a duplicate or stale (already counted).
+    Stale,
 }
 
 /// A subscriber declared with [`Service::subscribe_callback`]; undeclared when dropped.
@@ -909,14 +944,45 @@ fn accept_sample<T: Message>(
     health: &HealthCounters,
     freshness: &Mutex<Freshness>,
 ) -> Option<Received<T>> {
+    match check_sample(sample, health, freshness) {
+        Incoming::Valid(r) => Some(r),
+        Incoming::Invalid { .. } | Incoming::Stale => None,
+    }
+}
+
+/// As [`accept_sample`], with the payload and the reason of a sample that does not decode or
+/// validate.
+fn check_sample<T: Message>(
+    sample: &Sample,
+    health: &HealthCounters,
+    freshness: &Mutex<Freshness>,
+) -> Incoming<T> {
     let key = sample.key_expr().as_str().to_owned();
-    let msg = match lfd_msg::decode::<T>(&sample.payload().to_bytes()) {
-        Ok(msg) => msg,
+    let payload = sample.payload().to_bytes();
+    match lfd_msg::decode::<T>(&payload) {
+        Ok(msg) => match fresh(key, msg, health, freshness) {
+            Some(r) => Incoming::Valid(r),
+            None => Incoming::Stale,
+        },
         Err(e) => {
-            health.reject(&key, &e.to_string());
-            return None;
+            let reason = e.to_string();
+            health.reject(&key, &reason);
+            Incoming::Invalid {
+                key,
+                payload: payload.into_owned(),
+                reason,
+            }
         }
-    };
+    }
+}
+
+/// The freshness check of a decoded message (replays, stale stamps, clock changes).
+fn fresh<T: Message>(
+    key: String,
+    msg: T,
+    health: &HealthCounters,
+    freshness: &Mutex<Freshness>,
+) -> Option<Received<T>> {
     let checked = freshness
         .lock()
         .unwrap_or_else(|p| p.into_inner())
