@@ -21,6 +21,12 @@ with the motors replaced by integrating the commanded joint velocities. It serve
 
     python3 deploy/drivers/kinematic_robot.py --connect tcp/127.0.0.1:7447 --lockstep
 
+Fault injection, for the tests of a controller and of `lfd run`'s supervision (section 11):
+`--invalid-state TICK=nan|short` publishes, at that tick of each episode, a state with a NaN
+joint angle or a 6-element `q_rad` (the controller must answer it with `hold`, section 10b);
+`--stall-states AT=SECS` stops publishing states (token, health and ticking go on) at episode
+time AT for SECS seconds of wall time.
+
 Needs `pip install eclipse-zenoh==1.10.2 cbor2` (deploy/python-env.sh makes such a venv).
 SIGINT/SIGTERM: ends a running episode (`aborted`), publishes the `stopping` health, exits 0.
 """
@@ -53,20 +59,43 @@ Q_HOME = [0.0, -math.pi / 4, 0.0, -3 * math.pi / 4, 0.0, math.pi / 2, math.pi / 
 # --- Section 6: joint-velocity limits. ---------------------------------------------------------
 DQ_MAX = [2.175, 2.175, 2.175, 2.175, 2.61, 2.61, 2.61]
 DDQ_MAX = [15.0, 7.5, 10.0, 12.5, 15.0, 20.0, 20.0]
+LIMIT_MARGIN = 0.01        # the braking envelope stops this far inside the position limits
 # --- Section 14: the obstacle task. ------------------------------------------------------------
 GOAL_POS = [0.45, -0.3, 0.12]
 POS_TOL, ORI_TOL = 0.01, 0.1
 DEFAULT_TIME_LIMIT = {"obstacle": 30.0}
-# The simulator's start postures of the obstacle evaluation seeds (section 14's table).
+# The simulator's start postures of the obstacle seeds 1-30, exact (section 14's table).
 START_POSTURES = {
-    1: [-0.275447, -0.304584, 0.761873, -2.318787, 0.254995, 1.976964, 1.346938],
-    2: [0.385018, 0.095944, 0.168003, -1.865707, 0.054014, 1.884158, 1.033788],
-    3: [-0.301676, -0.160919, 0.839997, -2.384040, -0.002080, 2.284794, 1.652221],
-    4: [-0.178587, -0.125287, 0.588062, -2.056316, 0.167366, 1.855692, 0.924101],
-    5: [0.217179, -0.239962, 0.528490, -2.206097, 0.112494, 1.955424, 1.177802],
-    6: [-0.192940, -0.140626, 0.881123, -2.362914, 0.009159, 2.261847, 1.247793],
-    7: [0.116396, -0.477691, 0.506065, -2.471917, 0.192142, 2.042604, 1.090255],
-    8: [0.257061, -0.289699, 0.569674, -2.234271, 0.042788, 1.934875, 1.527644],
+    1: [-0.27544738334065455, -0.30458436561350305, 0.7618727293638895, -2.318786948761443, 0.2549948495429518, 1.9769639212243257, 1.346937715256754],
+    2: [0.3850178874247175, 0.09594443499967038, 0.16800280495584297, -1.8657069034088454, 0.05401399937996391, 1.884158208708286, 1.033788112326311],
+    3: [-0.30167641309142024, -0.16091851534387092, 0.8399972409921546, -2.3840404665356587, -0.002079709502467917, 2.2847938698607484, 1.6522205895137545],
+    4: [-0.1785872638459436, -0.1252868452943587, 0.5880615680324269, -2.0563158638016295, 0.167365768024324, 1.8556922389876231, 0.9241007109851277],
+    5: [0.2171794667710854, -0.23996207432871805, 0.5284903656018345, -2.2060965029165165, 0.11249409333195583, 1.9554243808111909, 1.1778018542432531],
+    6: [-0.19294018311296166, -0.14062618449712683, 0.881123347571672, -2.362913969119252, 0.009159452390434721, 2.261846662552161, 1.2477927531392834],
+    7: [0.11639569837224076, -0.4776907675238393, 0.5060649025694394, -2.471917462974875, 0.19214221651913238, 2.0426039178330067, 1.0902546370934558],
+    8: [0.25706139737083056, -0.28969899843121805, 0.5696737571052267, -2.234270794332754, 0.04278753751190199, 1.934875152771421, 1.5276438685317233],
+    9: [-0.2333225672520102, -0.2725556214051481, 1.04834341425283, -2.3893509043619123, 0.24080412993807604, 2.224466721025086, 1.6943679495366102],
+    10: [0.4281021182493392, -0.22662330652437, 0.06707275793233797, -2.391329291304824, 0.005628336983210618, 2.187511675762382, 0.986145724246973],
+    11: [-0.08636881938649132, -0.23525655413102078, 0.5913643530863318, -2.4104896523615413, 0.2535897455220008, 2.101855443150461, 1.0872660782892094],
+    12: [0.20044563403619392, -0.3317011197189926, 0.664009568904562, -2.334208602282773, 0.08627997453276204, 2.0487237114437105, 1.7752229094001386],
+    13: [-0.00117975690236709, -0.35447096526553384, 0.5967888158163521, -2.6190066144030952, 0.22143434338499499, 2.408435686309171, 1.391889659449808],
+    14: [-0.1521485776433283, 0.11628884722201921, 0.7327471729093763, -2.290972550467662, -0.135468971154077, 2.3651547553319294, 1.0977750952149874],
+    15: [-0.043573699880230715, -0.01856292996673347, 0.5139850095406097, -2.2627479371419374, 0.008835999842959553, 2.2392788201520006, 1.6485533484780575],
+    16: [0.020070993379195216, -0.02741109702692417, 0.744404051451782, -2.4434849153677938, 0.11766207693504202, 2.3670214745866933, 1.7392626426164823],
+    17: [0.1647693878162607, 0.04276567615641148, 0.4910829963559038, -2.065653735361415, -0.07351912649931203, 2.0710104436719265, 1.29492621903359],
+    18: [0.1237845478725419, -0.31100743453774354, 0.5566551762744653, -2.637786198961831, 0.2954550062113378, 2.3869018589596633, 1.504329114924266],
+    19: [-0.016083094679954762, -0.2975553527305885, 0.5536753149705747, -2.2497707375115272, 0.26800455911660415, 2.0190794108576093, 1.398037825141176],
+    20: [0.12977462455650715, 0.12446266913686604, 0.4932639491195687, -1.9581278096072259, -0.13776319459211767, 1.9723036872444188, 1.170490719076155],
+    21: [0.043344813442411714, 0.1399242420290287, 0.6569202169933596, -2.22522564862813, -0.14068607502974884, 2.207939796073628, 1.8639729791648654],
+    22: [0.021094980428076178, -0.16891797117107088, 0.4152811112229867, -2.2290652993950424, 0.23131887316402036, 2.102972990881489, 1.486284434502271],
+    23: [0.041550256825005835, -0.11759963574950946, 0.5239313723297792, -2.387686899474602, 0.06637992295173785, 2.2917458458481477, 1.0161498427796305],
+    24: [-0.06602757311959756, 0.15589768743279425, 0.6963166211950607, -1.7553690725466857, -0.07339828701367282, 1.8166003489771205, 1.1966818349951942],
+    25: [-0.008506736781520148, -0.2943973549307521, 0.7228433917366834, -2.429767175869867, 0.22524694107019141, 2.1708002191309004, 1.5706044375531918],
+    26: [-0.22736515256550727, 0.06549044584132915, 0.8735225138137508, -2.216764422640378, -0.03237147534559945, 2.2508901844182887, 1.7480894890912029],
+    27: [-0.10607017764052869, -0.005624596876077282, 0.7202581897406377, -2.2915266638041003, -0.030628838512979383, 2.3358213493312445, 1.4503734364550507],
+    28: [0.17298479525641253, 0.2520217285221412, 0.5722964922899879, -1.8872786071272454, -0.2445604574315567, 2.026382376080732, 1.3673880562231948],
+    29: [0.04088109561549704, -0.2622519039184645, 0.4672006364423367, -2.3899524068404756, 0.18719243221978749, 2.1102242951621197, 1.2733931305170128],
+    30: [0.297853497688589, -0.12244149707489436, 0.20493260828441895, -2.3677976239090097, 0.13073113951873425, 2.2231128195604093, 1.4404541253579228],
 }
 NAME_CHARS = set("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-.")
 
@@ -242,7 +271,11 @@ class Driver:
         self.received = self.published = self.rejected = 0
         self.rejected_by_key, self.recent = {}, []
         self.counters = {"ticks": 0.0, "commands_applied": 0.0, "lockstep_timeouts": 0.0,
-                         "watchdog_holds": 0.0, "episodes_ended": 0.0}
+                         "watchdog_holds": 0.0, "episodes_ended": 0.0,
+                         "invalid_states_sent": 0.0, "invalid_states_answered": 0.0,
+                         "state_stalls": 0.0}
+        self.invalid_sent_at = None   # (tick, kind, monotonic time) of the pending invalid state
+        self.ep_started = time.monotonic()
         self.q = list(Q_HOME)
         self.dq = [0.0] * 7
         self.tick = 0
@@ -352,7 +385,9 @@ class Driver:
         self.flags = dict.fromkeys(self.flags, False)
         self.last_cmd = time.monotonic()
         self.running = True
+        self.ep_started = time.monotonic()
         self.publish_status(self.status("started"))
+        print(f"kinematic_robot: episode {self.episode} started (seed {self.ep['seed']})", flush=True)
 
     def serve_queries(self):
         """Answers every pending episode-control query; True if a reset happened."""
@@ -406,6 +441,12 @@ class Driver:
             self.reject(key, str(e))
             return None
         self.received += 1
+        pending = self.invalid_sent_at
+        if pending is not None and msg["tick"] == pending[0]:
+            self.invalid_sent_at = None
+            self.counters["invalid_states_answered"] += 1
+            print(f"kinematic_robot: the invalid state of tick {pending[0]} ({pending[1]}) was "
+                  f"answered with {mode} in {(time.monotonic() - pending[2]) * 1e3:.1f} ms", flush=True)
         return msg["tick"], mode, values
 
     def apply(self, mode, values):
@@ -419,11 +460,16 @@ class Driver:
         target = getattr(self, "target", [0.0] * 7)
         clamped, at_limit, dq = False, False, []
         for i in range(7):
+            # Section 6: the velocity limit (flagged), the acceleration limit (not flagged;
+            # `hold` brakes under it too), the braking envelope before the position limits.
             v = max(-DQ_MAX[i], min(DQ_MAX[i], target[i]))
             clamped |= v != target[i]
             lo, hi = self.dq[i] - DDQ_MAX[i] * self.period, self.dq[i] + DDQ_MAX[i] * self.period
             w = max(lo, min(hi, v))
-            clamped |= abs(w - v) > 1e-12 and self.mode != "hold"
+            up = math.sqrt(2 * DDQ_MAX[i] * max(0.0, Q_MAX[i] - LIMIT_MARGIN - self.q[i]))
+            down = -math.sqrt(2 * DDQ_MAX[i] * max(0.0, self.q[i] - Q_MIN[i] - LIMIT_MARGIN))
+            if w > up or w < down:
+                w, at_limit = max(down, min(up, w)), True
             dq.append(w)
         q = []
         for i in range(7):
@@ -438,7 +484,26 @@ class Driver:
         if self.running:
             self.ep["ticks"] += 1
 
+    def stalled(self):
+        """Whether `--stall-states` holds the states back now."""
+        if self.args.stall_states is None or not self.running:
+            return False
+        at, secs = self.args.stall_states
+        t = time.monotonic() - self.ep_started
+        if at <= t < at + secs:
+            if not getattr(self, "in_stall", False):
+                self.in_stall = True
+                self.counters["state_stalls"] += 1
+                print(f"kinematic_robot: states stalled for {secs:g} s (episode time {t:.2f} s)", flush=True)
+            return True
+        if getattr(self, "in_stall", False):
+            self.in_stall = False
+            print("kinematic_robot: states resumed", flush=True)
+        return False
+
     def publish_state(self):
+        if self.stalled():
+            return
         pos, rot = tip_pose(self.q)
         prev = getattr(self, "prev_q", self.q)
         p0, r0 = tip_pose(prev)
@@ -453,6 +518,14 @@ class Driver:
             "at_position_limit": self.flags["at_position_limit"],
             "watchdog_hold": self.flags["watchdog_hold"],
         }
+        kind = self.args.invalid_state.get(self.tick) if self.running else None
+        if kind is not None and self.ep["ticks"] == self.tick:
+            if kind == "nan":
+                state["q_rad"] = list(self.q[:3]) + [float("nan")] + list(self.q[4:])
+            else:
+                state["q_rad"] = list(self.q[:6])
+            self.invalid_sent_at = (self.tick, kind, time.monotonic())
+            self.counters["invalid_states_sent"] += 1
         self.pub_state.put(cbor2.dumps(state))
         self.published += 1
 
@@ -545,7 +618,28 @@ def main():
     ap.add_argument("--health-period-ms", type=float, default=1000.0)
     ap.add_argument("--time-limit-secs", type=float, default=DEFAULT_TIME_LIMIT["obstacle"],
                     help="time limit of an episode whose reset gives none (seconds)")
+    ap.add_argument("--invalid-state", action="append", default=[], metavar="TICK=nan|short",
+                    help="fault injection: at this tick of each episode publish an invalid state "
+                         "(a NaN joint angle, or a 6-element q_rad); repeatable")
+    ap.add_argument("--stall-states", default=None, metavar="AT=SECS",
+                    help="fault injection: stop publishing states at episode time AT (wall "
+                         "seconds since the reset) for SECS seconds; health and liveliness go on")
     args = ap.parse_args()
+    invalid = {}
+    for spec in args.invalid_state:
+        tick, _, kind = spec.partition("=")
+        if not tick.isdigit() or kind not in ("nan", "short"):
+            ap.error(f"--invalid-state {spec!r}: give TICK=nan or TICK=short")
+        invalid[int(tick)] = kind
+    args.invalid_state = invalid
+    if args.stall_states is not None:
+        at, _, secs = args.stall_states.partition("=")
+        try:
+            args.stall_states = (float(at), float(secs))
+        except ValueError:
+            ap.error(f"--stall-states {args.stall_states!r}: give AT=SECS in seconds")
+        if not all(math.isfinite(v) and v >= 0 for v in args.stall_states):
+            ap.error("--stall-states: AT and SECS must be finite and >= 0")
     if not (math.isfinite(args.time_limit_secs) and args.time_limit_secs > 0):
         ap.error(f"--time-limit-secs must be > 0, got {args.time_limit_secs}")
     if not (0 < args.control_hz <= 1000):

@@ -10,6 +10,9 @@ use lfd_tests::{bin_dir, poll, temp_dir, unique_prefix};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+mod common;
+use common::drivers::{driver_path, obstacle_cache, python};
+
 fn zenoh_file(name: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../deploy/zenoh")
@@ -422,4 +425,117 @@ mod loopback {
             "{out}"
         );
     }
+}
+
+/// `robot = "external"` in a descriptor: the Python kinematic driver on its own host (a
+/// client of the router, as a real arm's driver would be), the learned policy and the
+/// supervisor on another; the supervising host waits for the driver, shows its ticks, survives
+/// the driver frozen for 3 s (its token gone after the lease, back within the grace) and runs
+/// the episodes to the driver's outcomes.
+#[test]
+fn an_external_robot_driver_on_its_own_host_runs_the_episodes_of_a_deployment() {
+    let prefix = unique_prefix("deployext");
+    let router = Lan::addr(0);
+    let text = format!(
+        "name = \"external robot\"\ntask = \"obstacle\"\nrobot = \"external\"\n\
+         key_prefix = \"{prefix}\"\nliveliness_grace_secs = 15\n\n[hosts.router]\n\
+         router = {{ listen = [\"tcp/{router}:7447\"], config = \"{}\" }}\n\n[hosts.brain]\n\
+         services = [\"policy\"]\nsupervisor = true\ncache = \"{}\"\n\
+         zenoh = {{ mode = \"client\", connect = [\"tcp/{router}:7447\"], config = \"{}\" }}\n",
+        zenoh_file("router.json5"),
+        obstacle_cache().display(),
+        zenoh_file("client.json5")
+    );
+    let Some(mut s) = setup("extrobot", &["router", "arm", "brain"], text) else {
+        return;
+    };
+    s.lan.spawn(
+        "router",
+        "router",
+        &s.lfd,
+        &part(&s.file, "router", &s.dir, &[]),
+        &log_in(&s.dir, "router"),
+    );
+    let driver_log = log_in(&s.dir, "arm");
+    let driver_args: Vec<String> = [
+        driver_path().as_str(),
+        "--zenoh-mode",
+        "client",
+        "--connect",
+        &format!("tcp/{router}:7447"),
+        "--key-prefix",
+        &prefix,
+        "--realtime",
+        "--time-limit-secs",
+        "8",
+    ]
+    .iter()
+    .map(|a| (*a).to_owned())
+    .collect();
+    s.lan.spawn(
+        "arm",
+        "driver",
+        Path::new(&python()),
+        &driver_args,
+        &driver_log,
+    );
+    let brain_log = log_in(&s.dir, "brain");
+    s.lan.spawn(
+        "brain",
+        "brain",
+        &s.lfd,
+        &part(
+            &s.file,
+            "brain",
+            &s.dir,
+            &["--episodes", "2", "--external-grace-secs", "10"],
+        ),
+        &brain_log,
+    );
+    // Freeze the driver for 3 s during the first episode.
+    let started = poll(Duration::from_secs(120), || {
+        read_log(&driver_log)
+            .contains("episode 1 started")
+            .then_some(())
+    });
+    let logs = |s: &Setup| {
+        format!(
+            "brain:\n{}\narm:\n{}\nrouter:\n{}",
+            read_log(&brain_log),
+            read_log(&driver_log),
+            read_log(&log_in(&s.dir, "router"))
+        )
+    };
+    assert!(started.is_some(), "{}", logs(&s));
+    std::thread::sleep(Duration::from_secs(1));
+    s.lan.signal("driver", "STOP");
+    std::thread::sleep(Duration::from_secs(3));
+    s.lan.signal("driver", "CONT");
+    let code = s.lan.wait("brain", Duration::from_secs(300));
+    let out = read_log(&brain_log);
+    assert_eq!(code, Some(0), "{}", logs(&s));
+    assert!(
+        out.contains("the external robot driver `sim`: connected"),
+        "{}",
+        logs(&s)
+    );
+    assert!(!out.contains("started sim"), "{}", logs(&s));
+    assert!(
+        out.contains("sim is back (out of sight for "),
+        "{}",
+        logs(&s)
+    );
+    // The status line (every 2 s without a terminal) shows the driver's ticks.
+    assert!(
+        out.lines()
+            .any(|l| l.starts_with("episode 1/2 (seed 1)  tick ")),
+        "{}",
+        logs(&s)
+    );
+    for e in ["episode 1 (seed 1): ", "episode 2 (seed 2): "] {
+        assert!(out.contains(e), "{}", logs(&s));
+    }
+    assert!(!out.contains("Aborted"), "{}", logs(&s));
+    s.lan.signal("driver", "TERM");
+    s.lan.wait("driver", Duration::from_secs(10));
 }

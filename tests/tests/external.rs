@@ -10,48 +10,11 @@ use lfd_msg::robot::RobotState;
 use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
 use lfd_msg::topics;
 use lfd_tests::{ChildProcess, Endpoints, TestBus, decode_all, run_lfd, temp_dir, unique_prefix};
-use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .expect("the workspace")
-        .to_path_buf()
-}
-
-fn contract() -> String {
-    std::fs::read_to_string(repo().join("deploy/CONTRACT.md")).expect("deploy/CONTRACT.md")
-}
-
-fn driver_path() -> String {
-    repo()
-        .join("deploy/drivers/kinematic_robot.py")
-        .display()
-        .to_string()
-}
-
-/// The interpreter of the interoperability venv (`deploy/python-env.sh`).
-fn python() -> String {
-    static PY: OnceLock<String> = OnceLock::new();
-    PY.get_or_init(|| {
-        let out = Command::new(repo().join("deploy/python-env.sh"))
-            .output()
-            .expect("running deploy/python-env.sh");
-        assert!(
-            out.status.success(),
-            "deploy/python-env.sh failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout)
-            .expect("a UTF-8 path")
-            .trim()
-            .to_owned()
-    })
-    .clone()
-}
+mod common;
+use common::drivers::{contract, driver_path, obstacle_cache, python, repo};
 
 /// The rows `| seed | q, q, ... |` of the contract's start-posture table.
 fn contract_postures() -> Vec<(u64, Vec<f64>)> {
@@ -80,18 +43,14 @@ fn the_contract_start_postures_are_the_simulator_s_and_the_driver_s() {
     let rows = contract_postures();
     assert_eq!(
         rows.iter().map(|r| r.0).collect::<Vec<_>>(),
-        (1..=8).collect::<Vec<_>>()
+        (1..=30).collect::<Vec<_>>()
     );
     for (seed, q) in &rows {
         let sim =
             robot_sim::episodes::start_posture(robot_sim::scenes::Scene::ObstacleNavigation, *seed)
                 .expect("a start posture");
-        for (a, b) in q.iter().zip(sim.iter()) {
-            assert!(
-                (a - b).abs() < 6e-7,
-                "seed {seed}: contract {q:?}, simulator {sim:?}"
-            );
-        }
+        // Exactly: the table's decimals parse back to the simulator's doubles.
+        assert_eq!(q.as_slice(), sim.as_slice(), "seed {seed}");
     }
     // The driver's table is the contract's.
     let out = Command::new(python())
@@ -182,22 +141,6 @@ fn the_driver_kinematics_from_the_contract_are_the_simulator_s() {
     let r = robot_sim::postures::tip_down_rotation();
     let dot = (goal[0] * r.w + goal[1] * r.i + goal[2] * r.j + goal[3] * r.k).abs();
     assert!(dot > 1.0 - 1e-9, "driver goal {goal:?}, simulator {r:?}");
-}
-
-/// A stage cache with an obstacle dataset and model (robot_sim's scripted demonstrations),
-/// made once per test process.
-fn obstacle_cache() -> &'static PathBuf {
-    static CACHE: OnceLock<PathBuf> = OnceLock::new();
-    CACHE.get_or_init(|| {
-        let dir = temp_dir("external_cache");
-        let task = lfd_tasks::Task::Obstacle;
-        let (data, _) = robot_sim::demos::obstacle::demonstrations(0).expect("demonstrations");
-        data.save(&dir.join("obstacle.dataset")).expect("saving");
-        let model = lfd_tasks::train(&[data], &lfd_tasks::Recipe::default_for(task), &mut |_| {})
-            .expect("training");
-        model.save(&dir.join("obstacle.model")).expect("saving");
-        dir
-    })
 }
 
 /// Polls `child`'s output until it contains `text` (at most `timeout`).
@@ -1033,6 +976,8 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
         &endpoint,
         "--key-prefix",
         &prefix,
+        "--external-grace-secs",
+        "2",
     ]
     .iter()
     .map(|s| (*s).to_owned())
@@ -1079,6 +1024,12 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
         )),
         "{out}"
     );
+    // After the grace: the episode is aborted, saying why.
+    assert!(
+        out.contains("did not come back within the grace of 2.0 s"),
+        "{out}"
+    );
+    assert!(out.contains("episode 1 (seed 1): Aborted — "), "{out}");
 }
 
 /// The same Python client against `lfd run obstacle --robot external` with the learned policy
@@ -1213,4 +1164,233 @@ fn lfd_run_without_the_cameras_names_the_missing_cameras() {
     ] {
         assert!(out.contains(text), "no `{text}` in:\n{out}");
     }
+}
+
+/// `lfd run obstacle --robot external` (one episode, `lfd_extra` flags) against the Python
+/// driver with `driver_extra`; `during` runs once the driver's episode has started. Returns
+/// lfd run's exit status and output, the driver's output, and what the test's session saw of
+/// the policy outputs and the supervisor's health.
+async fn faulty_driver_episode(
+    test: &str,
+    lfd_extra: &[&str],
+    driver_extra: &[&str],
+    during: impl FnOnce(&ChildProcess),
+) -> (
+    Option<std::process::ExitStatus>,
+    String,
+    String,
+    Vec<lfd_msg::policy::PolicyOutput>,
+    Vec<Health>,
+) {
+    let cache = obstacle_cache().display().to_string();
+    let endpoint = Endpoints::next();
+    let prefix = unique_prefix(test);
+    let mut args: Vec<String> = [
+        "run",
+        "obstacle",
+        "--robot",
+        "external",
+        "--cache",
+        &cache,
+        "--listen",
+        &endpoint,
+        "--key-prefix",
+        &prefix,
+        "--external-timeout-secs",
+        "120",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    args.extend(lfd_extra.iter().map(|s| (*s).to_owned()));
+    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
+    assert!(
+        wait_output(
+            &mut lfd,
+            "waiting for the external robot driver `sim`",
+            Duration::from_secs(60)
+        ),
+        "{}",
+        lfd.log()
+    );
+    let bus = TestBus::connect(&endpoint, &prefix).await;
+    let outputs = bus.subscribe(&bus.key(topics::POLICY_OUTPUT, &[])).await;
+    let own = bus.subscribe(&bus.key(topics::HEALTH, &["lfd-run"])).await;
+    let mut driver_args = vec![
+        driver_path(),
+        "--connect".into(),
+        endpoint.clone(),
+        "--key-prefix".into(),
+        prefix.clone(),
+        "--health-period-ms".into(),
+        "200".into(),
+    ];
+    driver_args.extend(driver_extra.iter().map(|s| (*s).to_owned()));
+    let mut driver = ChildProcess::spawn("kinematic_robot", &python(), &driver_args);
+    assert!(
+        wait_output(&mut driver, "episode 1 started", Duration::from_secs(120)),
+        "the driver's episode did not start:\n{}\n---- lfd ----\n{}",
+        driver.log(),
+        lfd.log()
+    );
+    during(&driver);
+    let status = lfd.wait_timeout(Duration::from_secs(300));
+    // The supervisor's last health (once a second) before it stopped.
+    let healths: Vec<Health> = decode_all(&own);
+    let outs = decode_all(&outputs);
+    driver.signal("TERM");
+    driver.wait_timeout(Duration::from_secs(10));
+    (status, lfd.log(), driver.log(), outs, healths)
+}
+
+/// The number after `prefix` in `text` (e.g. `in 3.2 ms`).
+fn number_after(text: &str, prefix: &str) -> Option<f64> {
+    let at = text.find(prefix)? + prefix.len();
+    let rest = &text[at..];
+    let end = rest
+        .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .unwrap_or(rest.len());
+    rest[..end].parse().ok()
+}
+
+/// A lockstep driver that sends a state with a NaN joint angle and one with a 6-element
+/// `q_rad` gets each answered with `hold` for its tick, with the reason in the policy output,
+/// at once: no lockstep timeout (2 s each before lfd-policy answered invalid states).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn invalid_states_of_a_lockstep_driver_are_answered_with_hold_and_the_reason() {
+    let (status, out, driver, outputs, _) = faulty_driver_episode(
+        "external_invalid",
+        &[],
+        &[
+            "--lockstep",
+            "--invalid-state",
+            "5=nan",
+            "--invalid-state",
+            "9=short",
+        ],
+        |_| {},
+    )
+    .await;
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{out}\n---- driver ----\n{driver}"
+    );
+    for (tick, kind, reason) in [
+        (5, "nan", "q_rad[3] is NaN"),
+        (
+            9,
+            "short",
+            "q_rad: invalid length 6, expected an array of length 7",
+        ),
+    ] {
+        let line = format!("the invalid state of tick {tick} ({kind}) was answered with hold in ");
+        let ms = number_after(&driver, &line)
+            .unwrap_or_else(|| panic!("the driver did not report `{line}`:\n{driver}"));
+        println!("tick {tick} ({kind}): answered with hold in {ms:.1} ms");
+        assert!(
+            ms < 1000.0,
+            "answered after {ms} ms, not before the 2 s lockstep timeout"
+        );
+        let o = outputs
+            .iter()
+            .find(|o| o.tick == tick && o.safe_reason.is_some())
+            .unwrap_or_else(|| panic!("no safe policy output for tick {tick}"));
+        assert_eq!(o.mode, lfd_msg::robot::ControlMode::Hold, "{o:?}");
+        let r = o.safe_reason.as_deref().unwrap_or_default();
+        assert!(r.contains(reason), "tick {tick}: {r}");
+    }
+    assert!(
+        !driver.contains("lockstep timeout") && !out.contains("lockstep_timeouts"),
+        "{driver}"
+    );
+    // The episode went on to the driver's own outcome.
+    assert!(out.contains("episode 1 (seed 1): "), "{out}");
+    assert!(!out.contains("episode 1 (seed 1): Aborted"), "{out}");
+}
+
+/// A real-time driver whose states stop for 5 s while its process, token and health go on:
+/// `lfd run` reports the stall within its threshold (25 periods of 20 ms, 0.5 s), shows it in
+/// its health (`health/lfd-run`), reports the resumption, and the episode goes on.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_state_stream_is_reported_and_its_resumption_too() {
+    let (status, out, driver, _, healths) = faulty_driver_episode(
+        "external_stall",
+        &[],
+        &[
+            "--realtime",
+            "--time-limit-secs",
+            "15",
+            "--stall-states",
+            "1=5",
+        ],
+        |_| {},
+    )
+    .await;
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{out}\n---- driver ----\n{driver}"
+    );
+    assert!(driver.contains("states stalled for 5 s"), "{driver}");
+    let silent = number_after(&out, "robot/state from `sim` stalled: nothing for ")
+        .unwrap_or_else(|| panic!("no stall reported:\n{out}"));
+    println!("stall reported after {silent:.2} s of silence");
+    assert!(
+        (0.5..1.5).contains(&silent),
+        "reported after {silent} s, threshold 0.5 s"
+    );
+    let after = number_after(&out, "robot/state from `sim` resumed after a stall of ")
+        .unwrap_or_else(|| panic!("no resumption reported:\n{out}"));
+    assert!(
+        (4.5..7.0).contains(&after),
+        "a stall of {after} s, not ~5 s"
+    );
+    let stalls = healths
+        .iter()
+        .filter_map(|h| h.counters.get("stalls/robot/state").copied())
+        .fold(0.0, f64::max);
+    let longest = healths
+        .iter()
+        .filter_map(|h| h.counters.get("longest_stall_secs/robot/state").copied())
+        .fold(0.0, f64::max);
+    assert_eq!(stalls, 1.0, "health/lfd-run: {:?}", healths.last());
+    assert!(longest > 4.0, "longest stall in health: {longest}");
+    assert!(
+        healths
+            .iter()
+            .any(|h| h.counters.get("stalled/robot/state") == Some(&1.0)),
+        "no health said stalled"
+    );
+    assert!(!out.contains("Aborted"), "{out}");
+}
+
+/// A driver frozen for 5 s (SIGSTOP: its liveliness token goes after the 1 s lease) comes
+/// back within the grace (`--external-grace-secs 10`): the run goes on and the episode ends
+/// with the driver's own outcome.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_driver_frozen_for_5_s_is_survived_within_the_grace() {
+    let (status, out, driver, _, _) = faulty_driver_episode(
+        "external_freeze",
+        &["--external-grace-secs", "10"],
+        &["--realtime", "--time-limit-secs", "15"],
+        |d| {
+            std::thread::sleep(Duration::from_millis(500));
+            d.signal("STOP");
+            std::thread::sleep(Duration::from_secs(5));
+            d.signal("CONT");
+        },
+    )
+    .await;
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{out}\n---- driver ----\n{driver}"
+    );
+    let away = number_after(&out, "sim is back (out of sight for ")
+        .unwrap_or_else(|| panic!("the driver's return was not reported:\n{out}"));
+    assert!((3.0..10.0).contains(&away), "out of sight {away} s");
+    assert!(
+        out.contains("within the grace of 10 s: the run goes on"),
+        "{out}"
+    );
+    assert!(out.contains("episode 1 (seed 1): "), "{out}");
+    assert!(!out.contains("Aborted"), "{out}");
 }

@@ -13,7 +13,9 @@
 
 use crate::pipeline::StageFiles;
 use crate::router::{Router, RouterArgs};
-use crate::run::{Controller, DeployedNetwork, RunArgs, Spec, Stop, Supervisor, Task};
+use crate::run::{
+    CameraSource, Controller, DeployedNetwork, RobotSource, RunArgs, Spec, Stop, Supervisor, Task,
+};
 use anyhow::{Context, Result, anyhow, bail};
 use lfd_bus::BusArgs;
 use serde::Deserialize;
@@ -131,9 +133,26 @@ pub struct Descriptor {
     /// The key prefix of every topic.
     #[serde(default = "default_prefix")]
     pub key_prefix: String,
-    /// The simulator's clock.
+    /// The simulator's clock (default lockstep; not with `robot = "external"`, whose driver
+    /// keeps its own).
     #[serde(default)]
-    pub clock: Clock,
+    pub clock: Option<Spanned<Clock>>,
+    /// The robot, as `lfd run --robot`: `sim` (lfd-sim on the host that lists it; the default)
+    /// or `external` (a driver speaking deploy/CONTRACT.md, started by someone else; no host
+    /// lists `sim`, the supervising host waits for the driver).
+    #[serde(default)]
+    pub robot: RobotSource,
+    /// With `robot = "external"`: the driver's name (`lfd run --robot-name`; default `sim`).
+    #[serde(default = "default_robot_name")]
+    pub robot_name: String,
+    /// Peg-in-hole: the cameras, as `lfd run --cameras`: `sim` (the default) or `external`
+    /// (camera drivers, or `camera_sources`).
+    #[serde(default)]
+    pub cameras: CameraSource,
+    /// With `cameras = "external"`: devices lfd-vision reads itself, as `lfd run
+    /// --camera-source` (`cam1=v4l2:/dev/video0`, ...), on the host that runs `vision`.
+    #[serde(default)]
+    pub camera_sources: Vec<String>,
     /// How long a service may be out of sight (liveliness lost, e.g. while a router restarts)
     /// before the supervisor counts it as dead (seconds). A local service that exits is
     /// reported at once.
@@ -148,6 +167,10 @@ pub struct Descriptor {
 
 fn default_prefix() -> String {
     lfd_msg::topics::DEFAULT_PREFIX.to_owned()
+}
+
+fn default_robot_name() -> String {
+    "sim".to_owned()
 }
 
 fn default_grace() -> f64 {
@@ -174,17 +197,22 @@ fn line_of(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].matches('\n').count() + 1
 }
 
-/// The service names of `task` with `controller`, in start order.
-pub fn task_services(task: Task, controller: &Controller) -> Vec<&'static str> {
+/// The service names of `task` with `controller`, in start order (without `sim` for an
+/// external robot).
+pub fn task_services(task: Task, controller: &Controller, robot: RobotSource) -> Vec<&'static str> {
     let control = match controller {
         Controller::Expert => "expert",
         Controller::Policy(_) => "policy",
     };
-    match task {
+    let mut services = match task {
         Task::Smoke => vec!["vision", "sim"],
         Task::Obstacle | Task::Wiping => vec![control, "sim"],
         Task::PegInHole => vec!["vision", control, "sim"],
+    };
+    if robot == RobotSource::External {
+        services.retain(|s| *s != "sim");
     }
+    services
 }
 
 impl Deployment {
@@ -225,12 +253,26 @@ impl Deployment {
                 descriptor.liveliness_grace_secs
             );
         }
-        let needed = task_services(task, &controller);
+        if let (RobotSource::External, Some(clock)) = (descriptor.robot, &descriptor.clock) {
+            bail!(
+                "{}: clock: with robot = \"external\" the driver keeps its own clock (lockstep \
+                 or real time, deploy/CONTRACT.md section 14): leave clock out",
+                at(clock.span().start)
+            );
+        }
+        let needed = task_services(task, &controller, descriptor.robot);
         let mut host_of: BTreeMap<String, String> = BTreeMap::new();
         for (host_name, host) in &descriptor.hosts {
             for s in &host.services {
                 let name = s.get_ref();
                 if !needed.contains(&name.as_str()) {
+                    if name == "sim" && descriptor.robot == RobotSource::External {
+                        bail!(
+                            "{}: hosts.{host_name}.services: `sim` with robot = \"external\": \
+                             the external driver is the robot, no host runs the simulator",
+                            at(s.span().start)
+                        );
+                    }
                     bail!(
                         "{}: hosts.{host_name}.services: `{name}` is not a service of {} with \
                          this policy: its services are {}",
@@ -440,10 +482,21 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     let (host_name, host) = (host_name.to_owned(), host.clone());
     let d = dep.descriptor.clone();
     args.task = Some(d.task);
-    args.realtime = d.clock == Clock::Realtime;
-    args.lockstep = !args.realtime;
+    args.robot = d.robot;
+    args.robot_name = d.robot_name.clone();
+    args.cameras = d.cameras;
+    args.camera_sources = d.camera_sources.clone();
+    if d.robot == RobotSource::External {
+        // The driver keeps its own clock.
+        (args.realtime, args.lockstep) = (false, false);
+    } else {
+        args.realtime = d.clock.as_ref().map(|c| *c.get_ref()) == Some(Clock::Realtime);
+        args.lockstep = !args.realtime;
+    }
     args.sup.bus.prefix = d.key_prefix.clone();
     let controller = dep.controller.clone();
+    crate::run::check_devices(&args, &controller)
+        .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
     let files = match (&controller, d.task.learned()) {
         (Controller::Policy(_), Some(task)) => Some(StageFiles::new(
             &crate::pipeline::cache_dir(host.cache.clone())?,
@@ -668,7 +721,8 @@ args = ["--camera-hz", "25"]
         assert_eq!(d.host_of["vision"], "camera-pc");
         assert_eq!(d.host_of["expert"], "brain");
         assert_eq!(d.descriptor.services["sim"].args, ["--camera-hz", "25"]);
-        assert_eq!(d.descriptor.clock, Clock::Lockstep);
+        // No clock given: lockstep, the default.
+        assert!(d.descriptor.clock.is_none());
         assert_eq!(d.descriptor.key_prefix, "lfd");
         let (name, host) = d.host(Some("router")).unwrap();
         assert_eq!(name, "router");
@@ -753,6 +807,36 @@ args = ["--camera-hz", "25"]
         assert_eq!(d.supervisor, "here");
         assert!(matches!(d.controller, Controller::Policy(_)));
         assert_eq!(d.host(None).unwrap().0, "here");
+    }
+
+    #[test]
+    fn an_external_robot_is_on_no_host_and_keeps_its_own_clock() {
+        let text = "task = \"obstacle\"\nrobot = \"external\"\nrobot_name = \"panda\"\n\
+                    [hosts.brain]\nservices = [\"policy\"]\n";
+        let d = parse(text).unwrap();
+        assert_eq!(d.descriptor.robot, RobotSource::External);
+        assert_eq!(d.descriptor.robot_name, "panda");
+        assert!(!d.host_of.contains_key("sim"));
+        // `sim` on a host, or a clock, is an error naming the line and why.
+        let e = err(&text.replace("[\"policy\"]", "[\"policy\", \"sim\"]"));
+        assert!(
+            e.contains("test.toml:5") && e.contains("no host runs the simulator"),
+            "{e}"
+        );
+        let e = err(&text.replace("robot_name", "clock = \"realtime\"\nrobot_name"));
+        assert!(
+            e.contains("test.toml:3") && e.contains("keeps its own clock"),
+            "{e}"
+        );
+        // Cameras are external only with peg-in-hole's services.
+        let d = parse(
+            "task = \"peg-in-hole\"\nrobot = \"external\"\ncameras = \"external\"\n\
+             camera_sources = [\"cam1=v4l2:/dev/video0\"]\n[hosts.brain]\n\
+             services = [\"vision\", \"policy\"]\n",
+        )
+        .unwrap();
+        assert_eq!(d.descriptor.cameras, CameraSource::External);
+        assert_eq!(d.descriptor.camera_sources, ["cam1=v4l2:/dev/video0"]);
     }
 
     #[test]

@@ -25,6 +25,7 @@ mod record;
 mod router;
 mod run;
 mod topic;
+mod watch;
 
 #[derive(Debug, Parser)]
 #[command(

@@ -16,6 +16,7 @@
 //! (peg-in-hole) has lfd-vision take external frames (or `--camera-source` devices) and the
 //! simulator render none. Flags that need the simulator are refused before anything starts.
 
+use crate::watch::{StreamEvent, StreamWatch};
 use anyhow::{Context, Result, anyhow, bail};
 use lfd_bus::BusArgs;
 use lfd_msg::health::{Health, ServiceState};
@@ -67,9 +68,11 @@ impl Task {
 }
 
 /// Where the robot of `lfd run` is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum RobotSource {
     /// lfd-sim, started by `lfd run`.
+    #[default]
     Sim,
     /// A driver started by someone else that speaks the topic contract (`deploy/CONTRACT.md`,
     /// section 14): `lfd run` starts no simulator and waits for it.
@@ -77,9 +80,11 @@ pub enum RobotSource {
 }
 
 /// Where the peg-in-hole camera frames come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
 pub enum CameraSource {
     /// lfd-sim renders them.
+    #[default]
     Sim,
     /// External camera drivers publishing `camera/{cam1,cam2}/frame`, or the devices given
     /// with `--camera-source`, read by lfd-vision itself; the simulator (if any) renders none.
@@ -206,6 +211,16 @@ pub struct RunArgs {
     /// devices (seconds; what is still missing is printed every 5 s).
     #[arg(long, default_value_t = 300, value_name = "SECS")]
     pub external_timeout_secs: u64,
+    /// With `--robot external`: how long the driver may be out of sight during the episodes
+    /// (its liveliness token gone: frozen, or its link down) before the run ends with the
+    /// episode `aborted`; back within it, the episode goes on (seconds).
+    #[arg(long, default_value_t = 10.0, value_name = "SECS")]
+    pub external_grace_secs: f64,
+    /// While an episode runs, the robot's states (and, in peg-in-hole, each camera's tracked
+    /// frames) count as stalled after this many of their periods without a message (at least
+    /// 0.5 s): reported in the output, on the status line and in `health/lfd-run`.
+    #[arg(long, default_value_t = 25.0, value_name = "N")]
+    pub stall_periods: f64,
     /// How many times each service started here is restarted when it dies or freezes (loses
     /// its liveliness) during the episodes; 0: a dead service ends the run. The episode goes on
     /// after a controller or lfd-vision restart (the simulator holds the arm meanwhile); a
@@ -474,6 +489,18 @@ pub fn check_devices(args: &RunArgs, controller: &Controller) -> Result<()> {
             args.robot_name
         );
     }
+    if !(args.external_grace_secs.is_finite() && args.external_grace_secs >= 0.0) {
+        bail!(
+            "--external-grace-secs {}: give a number of seconds >= 0",
+            args.external_grace_secs
+        );
+    }
+    if !(args.stall_periods.is_finite() && args.stall_periods >= 1.0) {
+        bail!(
+            "--stall-periods {}: give a number of periods >= 1",
+            args.stall_periods
+        );
+    }
     if external_cameras && args.task() != Task::PegInHole {
         bail!(
             "--cameras external is for peg-in-hole, the only task whose controller uses cameras \
@@ -611,6 +638,8 @@ pub(crate) enum Stop {
     Interrupted(&'static str),
     /// A child died; the report is printed.
     ChildDied(String),
+    /// An external device (`--robot external`) was out of sight for longer than its grace.
+    DeviceLost(String),
     /// Anything else.
     Error(anyhow::Error),
 }
@@ -667,6 +696,19 @@ pub(crate) struct Supervisor {
     smoke: Smoke,
     /// External devices (not children) whose liveliness loss ends the run (`--robot external`).
     pub(crate) external_devices: Vec<String>,
+    /// How long an external device may be out of sight before the run ends
+    /// (`--external-grace-secs`).
+    pub(crate) external_grace: Duration,
+    /// The streams watched for stalls while an episode runs ([`Supervisor::watch_streams`]).
+    streams: Vec<Watched>,
+    /// The robot's newest tick in the running episode, from its states (the status line's
+    /// tick for an external robot, which publishes no `sim/clock`).
+    robot_tick: Option<u64>,
+    /// The counters of this supervisor's own health (`health/lfd-run`), once it publishes one.
+    own_counters: Option<Arc<std::sync::Mutex<BTreeMap<String, f64>>>>,
+    own_health_task: Option<tokio::task::JoinHandle<()>>,
+    /// Why the episode being waited for cannot go on (its robot was restarted).
+    restart_reason: String,
     /// How many restarts each child may have (0 during the learning stages: a dead child ends
     /// the stage), and how many each had.
     pub(crate) max_restarts: u32,
@@ -677,6 +719,15 @@ pub(crate) struct Supervisor {
     pub(crate) edges: Vec<(&'static str, &'static str)>,
     /// The simulator was restarted during the episode being waited for.
     sim_restarted: bool,
+}
+
+/// A stream watched for stalls: its subscriber, and its key below the prefix (the health
+/// counters' suffix).
+struct Watched {
+    watch: StreamWatch,
+    sub: Fifo,
+    key: String,
+    robot: bool,
 }
 
 #[derive(Default)]
@@ -728,21 +779,38 @@ impl Supervisor {
         }
         while let Ok(Some(s)) = self.health_sub.try_recv() {
             if let Ok(h) = lfd_msg::decode::<Health>(&s.payload().to_bytes()) {
+                if h.service == "lfd-run" {
+                    continue; // this supervisor's own
+                }
                 // A simulator whose uptime went back was restarted (on another host: its own
                 // `lfd run --deploy` restarts it): the episode it ran is lost.
-                if h.service == "sim"
-                    && self.remote.iter().any(|r| r == "sim")
-                    && self
-                        .health
-                        .get("sim")
-                        .is_some_and(|old| h.uptime_secs + 0.5 < old.uptime_secs)
-                {
+                let restarted = self
+                    .health
+                    .get(&h.service)
+                    .is_some_and(|old| h.uptime_secs + 0.5 < old.uptime_secs);
+                if restarted && h.service == "sim" && self.remote.iter().any(|r| r == "sim") {
                     let who = self.who.clone();
                     self.line(&format!(
                         "{who}: sim (on another host) was restarted: {}",
                         "the episode it was running cannot be resumed"
                     ));
                     self.sim_restarted = true;
+                    self.restart_reason = "the simulator died during the episode and was \
+                                           restarted; a new simulator cannot resume it"
+                        .into();
+                } else if restarted && self.external_devices.contains(&h.service) {
+                    let who = self.who.clone();
+                    self.line(&format!(
+                        "{who}: the external device `{}` restarted (its uptime went back to \
+                         {:.1} s): the episode it was running cannot be resumed",
+                        h.service, h.uptime_secs
+                    ));
+                    self.sim_restarted = true;
+                    self.restart_reason = format!(
+                        "the external robot driver `{}` restarted during the episode; it \
+                         cannot resume it",
+                        h.service
+                    );
                 }
                 self.health.insert(h.service.clone(), h);
             }
@@ -773,10 +841,19 @@ impl Supervisor {
             if let Some(since) = self.lost_since.remove(name)
                 && self.watched(name)
             {
+                let external = self.external_devices.iter().any(|d| d == name);
                 let text = format!(
-                    "{}: {name} is back (out of sight for {:.2} s)",
+                    "{}: {name} is back (out of sight for {:.2} s){}",
                     self.who,
-                    since.elapsed().as_secs_f64()
+                    since.elapsed().as_secs_f64(),
+                    if external {
+                        format!(
+                            ", within the grace of {:.0} s: the run goes on",
+                            self.external_grace.as_secs_f64()
+                        )
+                    } else {
+                        String::new()
+                    }
                 );
                 self.line(&text);
             }
@@ -784,6 +861,7 @@ impl Supervisor {
         // A local child whose token went away is reported at once if it exited, else after
         // the grace period (a router restart hides every token for a moment).
         let grace = self.grace;
+        let external_grace = self.external_grace;
         let lost: Vec<String> =
             self.lost_since
                 .iter()
@@ -791,7 +869,12 @@ impl Supervisor {
                     let exited = self.children.0.iter_mut().any(|r| {
                         r.name == name.as_str() && matches!(r.child.try_wait(), Ok(Some(_)))
                     });
-                    exited || since.elapsed() >= grace
+                    let limit = if self.external_devices.contains(name) {
+                        external_grace
+                    } else {
+                        grace
+                    };
+                    exited || since.elapsed() >= limit
                 })
                 .map(|(name, _)| name.clone())
                 .collect();
@@ -807,6 +890,7 @@ impl Supervisor {
             }
         }
         self.pump_smoke();
+        self.pump_streams();
         // Children that exited.
         for i in 0..self.children.0.len() {
             let r = &mut self.children.0[i];
@@ -833,10 +917,15 @@ impl Supervisor {
             }
         }
         if let Some(name) = lost.iter().find(|n| self.external_devices.contains(n)) {
-            return Err(Stop::Error(anyhow!(
-                "the external device `{name}` lost its liveliness ({}/alive/{name}): it stopped, \
-                 or its link dropped (after the zenoh lease, 1 s with the contract's settings)",
-                self.prefix
+            let since = self.lost_since[name];
+            return Err(Stop::DeviceLost(format!(
+                "the external device `{name}` lost its liveliness ({}/alive/{name}) {:.1} s ago \
+                 and did not come back within the grace of {:.1} s (--external-grace-secs): it \
+                 stopped, or its link dropped (the token goes after the zenoh lease, 1 s with \
+                 the contract's settings)",
+                self.prefix,
+                since.elapsed().as_secs_f64(),
+                self.external_grace.as_secs_f64()
             )));
         }
         for name in lost {
@@ -952,6 +1041,9 @@ impl Supervisor {
             let who = self.who.clone();
             let what = if spec.name == "sim" {
                 self.sim_restarted = true;
+                self.restart_reason = "the simulator died during the episode and was restarted; \
+                                       a new simulator cannot resume it"
+                    .into();
                 "the simulator cannot resume the episode it was running: it ends as aborted and \
                  the next one starts"
             } else {
@@ -973,6 +1065,156 @@ impl Supervisor {
             .map(|(name, n)| format!("{name} {n}"))
             .collect::<Vec<_>>()
             .join(", ")
+    }
+
+    /// Watches the streams an episode lives on for stalls (deploy/CONTRACT.md, section 11):
+    /// the robot's states (`robot_name`: whose) and, for peg-in-hole, each camera's frames as
+    /// lfd-vision tracks them; silent for `periods` of their own period (at least 0.5 s) while
+    /// an episode runs, they are reported on the status line, in the output and in this
+    /// supervisor's health.
+    pub(crate) async fn watch_streams(
+        &mut self,
+        task: Task,
+        robot_name: &str,
+        periods: f64,
+    ) -> Result<()> {
+        let state_key = topics::ROBOT_STATE.key(&self.prefix, &[])?;
+        self.streams.push(Watched {
+            watch: StreamWatch::new(format!("robot/state from `{robot_name}`"), periods),
+            sub: subscribe(&self.session, state_key).await?,
+            key: "robot/state".into(),
+            robot: true,
+        });
+        if task == Task::PegInHole {
+            for cam in ["cam1", "cam2"] {
+                let key = topics::VISION_BLOBS.key(&self.prefix, &[cam])?;
+                self.streams.push(Watched {
+                    watch: StreamWatch::new(
+                        format!("the frames of {cam} (as lfd-vision tracks them)"),
+                        periods,
+                    ),
+                    sub: subscribe(&self.session, key).await?,
+                    key: format!("vision/{cam}/blobs"),
+                    robot: false,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Publishes this supervisor's health on `health/lfd-run` once a second: its state, and
+    /// per watched stream `stalled/KEY` (1 while stalled), `stalls/KEY`, `silence_secs/KEY`
+    /// and `longest_stall_secs/KEY`, KEY the stream's key below the prefix.
+    pub(crate) async fn publish_own_health(&mut self) -> Result<()> {
+        let key = topics::HEALTH.key(&self.prefix, &["lfd-run"])?;
+        let publisher = self
+            .session
+            .declare_publisher(key.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .priority(zenoh::qos::Priority::Data)
+            .await
+            .map_err(|e| anyhow!("declaring the publisher {key}: {e}"))?;
+        let counters = Arc::new(std::sync::Mutex::new(BTreeMap::new()));
+        self.own_counters = Some(counters.clone());
+        self.update_own_health();
+        let started = Instant::now();
+        self.own_health_task = Some(tokio::spawn(async move {
+            let mut seq = 0;
+            loop {
+                let counters = counters.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                let health = Health {
+                    header: Header::new("lfd-run", seq, lfd_msg::wall_clock_ns(), ClockKind::Wall),
+                    service: "lfd-run".into(),
+                    state: ServiceState::Running,
+                    uptime_secs: started.elapsed().as_secs_f64(),
+                    received: 0,
+                    rejected: 0,
+                    published: seq,
+                    rejected_by_key: BTreeMap::new(),
+                    recent_rejections: Vec::new(),
+                    counters,
+                };
+                if let Ok(bytes) = lfd_msg::encode(&health) {
+                    let _ = publisher.put(bytes).await;
+                }
+                seq += 1;
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+        }));
+        Ok(())
+    }
+
+    fn update_own_health(&self) {
+        let Some(counters) = &self.own_counters else {
+            return;
+        };
+        let now = Instant::now();
+        let mut c = counters.lock().unwrap_or_else(|p| p.into_inner());
+        for w in &self.streams {
+            let k = &w.key;
+            c.insert(
+                format!("stalled/{k}"),
+                if w.watch.is_stalled() { 1.0 } else { 0.0 },
+            );
+            c.insert(format!("stalls/{k}"), w.watch.stalls as f64);
+            c.insert(
+                format!("silence_secs/{k}"),
+                w.watch.silence(now).map_or(0.0, |d| d.as_secs_f64()),
+            );
+            c.insert(format!("longest_stall_secs/{k}"), w.watch.longest_secs);
+        }
+        c.insert(
+            "external_out_of_sight".into(),
+            self.external_devices
+                .iter()
+                .filter(|d| self.lost_since.contains_key(*d))
+                .count() as f64,
+        );
+    }
+
+    /// Takes in the watched streams' messages and reports their stalls and resumptions.
+    fn pump_streams(&mut self) {
+        let now = Instant::now();
+        let mut said = Vec::new();
+        for w in &mut self.streams {
+            while let Ok(Some(s)) = w.sub.try_recv() {
+                if w.robot
+                    && let Some((_, tick)) =
+                        lfd_msg::robot::answerable_state(&s.payload().to_bytes())
+                {
+                    self.robot_tick = Some(tick);
+                }
+                if let Some(StreamEvent::Resumed { after }) = w.watch.arrived(now) {
+                    said.push(format!(
+                        "{} resumed after a stall of {:.2} s",
+                        w.watch.what,
+                        after.as_secs_f64()
+                    ));
+                }
+            }
+            if let Some(StreamEvent::Stalled {
+                silent,
+                threshold,
+                period,
+            }) = w.watch.check(now)
+            {
+                said.push(format!(
+                    "{} stalled: nothing for {:.2} s (the stall threshold: {:.2} s, {:.0} periods \
+                     of {:.1} ms, at least 0.5 s); liveliness and health can go on while a \
+                     stream is stuck",
+                    w.watch.what,
+                    silent.as_secs_f64(),
+                    threshold.as_secs_f64(),
+                    threshold.as_secs_f64() / period.as_secs_f64().max(1e-9),
+                    period.as_secs_f64() * 1e3
+                ));
+            }
+        }
+        for text in said {
+            let who = self.who.clone();
+            self.line(&format!("{who}: {text}"));
+        }
+        self.update_own_health();
     }
 
     fn pump_smoke(&mut self) {
@@ -1034,9 +1276,10 @@ impl Supervisor {
         }
         self.last_status = Instant::now();
         let mut text = self.episode_label.clone();
-        if let Some(c) = &self.clock {
+        // Ticks within the episode: the simulator's clock, else the robot's own states (an
+        // external robot publishes no clock).
+        if let Some(total) = self.clock.as_ref().map(|c| c.tick).or(self.robot_tick) {
             let now = Instant::now();
-            let total = c.tick; // ticks within the episode
             let rate = match self.rate {
                 Some((t0, k0, r)) if now.duration_since(t0) > Duration::from_millis(900) => {
                     let r2 = if total >= k0 {
@@ -1058,6 +1301,11 @@ impl Supervisor {
             } else {
                 text.push_str(&format!("  tick {total}"));
             }
+        }
+        let now = Instant::now();
+        for w in self.streams.iter().filter(|w| w.watch.is_stalled()) {
+            let silent = w.watch.silence(now).unwrap_or_default().as_secs_f64();
+            text.push_str(&format!("  | {}: STALLED {silent:.1} s", w.key));
         }
         for (name, h) in &self.health {
             let state = match h.state {
@@ -1246,23 +1494,32 @@ impl Supervisor {
             None => None,
         };
         self.sim_restarted = false;
-        self.pump_until(timeout, &format!("the end of episode {number}"), |s| {
-            each_pump();
-            s.sim_restarted
-                || s.statuses
-                    .iter()
-                    .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
-        })
-        .await?;
+        self.robot_tick = None;
+        let started = Instant::now();
+        for w in &mut self.streams {
+            w.watch.start(started);
+        }
+        let waited = self
+            .pump_until(timeout, &format!("the end of episode {number}"), |s| {
+                each_pump();
+                s.sim_restarted
+                    || s.statuses
+                        .iter()
+                        .any(|st| st.episode == number && st.phase == EpisodePhase::Ended)
+            })
+            .await;
+        for w in &mut self.streams {
+            w.watch.stop();
+        }
+        waited?;
         if std::mem::take(&mut self.sim_restarted) {
-            // The new simulator numbers its episodes from 1 again: the old statuses go.
+            // The new simulator (or driver) numbers its episodes from 1 again: the old
+            // statuses go.
             self.statuses.clear();
             let mut end = reply.status.clone();
             end.phase = EpisodePhase::Ended;
             end.outcome = Some(OutcomeClass::Aborted);
-            end.reason = "the simulator died during the episode and was restarted; a new \
-                          simulator cannot resume it"
-                .into();
+            end.reason = std::mem::take(&mut self.restart_reason);
             return Ok(EpisodeRun {
                 reset: reply,
                 end,
@@ -1509,6 +1766,12 @@ impl Supervisor {
             episode_label: "starting".into(),
             smoke: Smoke::default(),
             external_devices: Vec::new(),
+            external_grace: Duration::ZERO,
+            streams: Vec::new(),
+            robot_tick: None,
+            own_counters: None,
+            own_health_task: None,
+            restart_reason: String::new(),
         })
     }
 
@@ -1756,11 +2019,18 @@ impl Supervisor {
                 eprintln!("{who}: stopping the other services");
                 std::process::ExitCode::FAILURE
             }
+            Err(Stop::DeviceLost(report)) => {
+                eprintln!("{who}: error: {report}");
+                std::process::ExitCode::FAILURE
+            }
             Err(Stop::Error(e)) => {
                 eprintln!("{who}: error: {e:#}");
                 std::process::ExitCode::FAILURE
             }
         };
+        if let Some(task) = self.own_health_task.take() {
+            task.abort();
+        }
         self.children.stop(self.stop_timeout, false, &who);
         let _ = self.session.close().await;
         code
@@ -1871,6 +2141,15 @@ pub(crate) async fn supervise(
     sup.wait_edges(&edges).await?;
     sup.edges = edges;
     sup.max_restarts = args.restarts;
+    sup.external_grace = Duration::from_secs_f64(args.external_grace_secs);
+    let robot_name = if external_robot {
+        args.robot_name.as_str()
+    } else {
+        "sim"
+    };
+    sup.watch_streams(args.task(), robot_name, args.stall_periods)
+        .await?;
+    sup.publish_own_health().await?;
     let mut results: Vec<EpisodeStatus> = Vec::new();
     let mut i = 0u64;
     let timeout =
@@ -1884,7 +2163,17 @@ pub(crate) async fn supervise(
         };
         sup.episode_label = format!("episode {}{of} (seed {seed})", i + 1);
         let wall = Instant::now();
-        let status = sup.episode(seed, timeout, None, || {}).await?.end;
+        let status = match sup.episode(seed, timeout, None, || {}).await {
+            Ok(run) => run.end,
+            Err(Stop::DeviceLost(report)) => {
+                sup.line(&format!(
+                    "episode {} (seed {seed}): Aborted — {report}",
+                    i + 1
+                ));
+                return Err(Stop::DeviceLost(report));
+            }
+            Err(e) => return Err(e),
+        };
         let metrics = status
             .metrics
             .iter()

@@ -624,6 +624,8 @@ async fn run_async(
             cameras: run::CameraSource::Sim,
             camera_sources: Vec::new(),
             external_timeout_secs: 0,
+            external_grace_secs: 0.0,
+            stall_periods: 25.0,
             restarts: 0,
             sup: args.sup.clone(),
         };
