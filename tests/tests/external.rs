@@ -884,10 +884,15 @@ async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract
         "joint 1 did not move: {:?}",
         s1.q_rad
     );
+    // 0.5 rad/s from rest in 20 ms is above joint 1's acceleration limit (15 rad/s^2): the
+    // velocity is rate-limited to 0.3 rad/s, which is not flagged (section 6: only the
+    // velocity limit sets `command_clamped`).
     assert!(
-        s1.command_clamped,
-        "0.5 rad/s from rest in 20 ms is above the acceleration limit"
+        (s1.dq_rad_per_sec[0] - 0.3).abs() < 1e-9,
+        "{:?}",
+        s1.dq_rad_per_sec
     );
+    assert!(!s1.command_clamped, "{s1:?}");
     // End: aborted, and idle.
     let mut end = lfd_msg::sim::EpisodeRequest::new(bus.header(), lfd_msg::sim::EpisodeAction::End);
     end.seed = None;
