@@ -100,6 +100,11 @@ pub struct Host {
     /// usual cache, see `lfd run --help`).
     #[serde(default)]
     pub cache: Option<PathBuf>,
+    /// An evaluation's worker host (`lfd eval --deploy`): how many pipelines (every service
+    /// of the task, under the key prefix `{key_prefix}/{host}-w{k}`) it runs for the
+    /// evaluator host's trials. A descriptor with worker hosts places no `services`.
+    #[serde(default)]
+    pub workers: Option<Spanned<usize>>,
 }
 
 /// Per-service settings, whichever host runs the service.
@@ -165,8 +170,11 @@ pub struct Deployment {
     pub controller: Controller,
     /// The host of each service.
     pub host_of: BTreeMap<String, String>,
-    /// The supervising host.
+    /// The supervising host (an evaluation's evaluator host).
     pub supervisor: String,
+    /// An evaluation's worker hosts and how many pipelines each runs, in name order (empty:
+    /// an `lfd run` deployment).
+    pub workers: Vec<(String, usize)>,
 }
 
 /// A 1-based line number of a byte offset in `text`.
@@ -185,6 +193,89 @@ pub fn task_services(task: Task, controller: &Controller) -> Vec<&'static str> {
         Task::Obstacle | Task::Wiping => vec![control, "sim"],
         Task::PegInHole => vec!["vision", control, "sim"],
     }
+}
+
+/// The worker hosts of an evaluation descriptor (hosts with `workers`), checked: at least one
+/// pipeline each, no `services` anywhere, the learned policy in lockstep, host names that make
+/// valid key prefixes, no shared `listen` endpoint between several sessions of one host.
+fn check_workers(
+    d: &Descriptor,
+    controller: &Controller,
+    file: &str,
+    at: &dyn Fn(usize) -> String,
+) -> Result<Vec<(String, usize)>> {
+    let workers: Vec<(String, usize, usize)> = d
+        .hosts
+        .iter()
+        .filter_map(|(name, h)| {
+            h.workers
+                .as_ref()
+                .map(|w| (name.clone(), *w.get_ref(), w.span().start))
+        })
+        .collect();
+    if workers.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (first, ..) = &workers[0];
+    for (name, h) in &d.hosts {
+        if let Some(s) = h.services.first() {
+            bail!(
+                "{}: hosts.{name}.services: this is an evaluation descriptor (host `{first}` has \
+                 `workers`): each worker pipeline runs every service of the task on its worker \
+                 host, so no host lists `services`",
+                at(s.span().start)
+            );
+        }
+    }
+    if !matches!(controller, Controller::Policy(_)) {
+        bail!(
+            "{file}: an evaluation descriptor (host `{first}` has `workers`) evaluates the \
+             learned policy: \
+             give `policy` a combination such as \"im+cs\" (`lfd eval --policies` chooses the \
+             ones evaluated), not \"expert\""
+        );
+    }
+    if d.clock != Clock::Lockstep {
+        bail!(
+            "{file}: an evaluation descriptor (host `{first}` has `workers`) runs in lockstep \
+             (each trial \
+             then depends only on its seed): remove `clock = \"realtime\"`"
+        );
+    }
+    let total: usize = workers.iter().map(|w| w.1).sum();
+    for (name, n, offset) in &workers {
+        if *n == 0 {
+            bail!(
+                "{}: hosts.{name}.workers: 0 pipelines: give at least 1, or remove `workers` \
+                 from a host that runs none",
+                at(*offset)
+            );
+        }
+        let prefix = crate::eval::hosts::pipeline_prefix(&d.key_prefix, name, n - 1);
+        lfd_msg::topics::check_prefix(&prefix).map_err(|e| {
+            anyhow!(
+                "{}: hosts.{name}: the host's pipelines run under `{prefix}`, not a valid key \
+                 prefix ({e}): rename the host",
+                at(*offset)
+            )
+        })?;
+    }
+    for (name, h) in &d.hosts {
+        let sessions = match h.workers.as_ref() {
+            Some(w) => *w.get_ref(),
+            None if h.supervisor.as_ref().is_some_and(|s| *s.get_ref()) => total,
+            None => 0,
+        };
+        if sessions > 1 && h.zenoh.mode == ZenohMode::Peer && !h.zenoh.listen.is_empty() {
+            bail!(
+                "{}: hosts.{name}.zenoh.listen: this host opens {sessions} zenoh sessions (one \
+                 per pipeline) that cannot all listen on one endpoint: leave `listen` out (each \
+                 listens on a loopback port of its own) or use a router (mode \"client\")",
+                file
+            );
+        }
+    }
+    Ok(workers.into_iter().map(|(h, n, _)| (h, n)).collect())
 }
 
 impl Deployment {
@@ -226,6 +317,7 @@ impl Deployment {
             );
         }
         let needed = task_services(task, &controller);
+        let workers = check_workers(&descriptor, &controller, &file.to_string(), &at)?;
         let mut host_of: BTreeMap<String, String> = BTreeMap::new();
         for (host_name, host) in &descriptor.hosts {
             for s in &host.services {
@@ -289,7 +381,7 @@ impl Deployment {
                 }
             }
         }
-        for name in &needed {
+        for name in needed.iter().filter(|_| workers.is_empty()) {
             if !host_of.contains_key(*name) {
                 bail!(
                     "{file}: service `{name}` of {} is on no host: add it to one host's \
@@ -349,12 +441,21 @@ impl Deployment {
                 at(s.span().start)
             ),
         };
+        if let Some((_, n)) = workers.iter().find(|(h, _)| *h == supervisor) {
+            bail!(
+                "{file}: hosts.{supervisor}: the evaluator host (`supervisor = true`, or the only \
+                 host) drives the trials and runs no pipeline (`workers = {n}`): give the \
+                 pipelines to a worker host of their own (it may be the same machine under \
+                 another host name) and `supervisor = true` to the evaluator"
+            );
+        }
         Ok(Deployment {
             path: path.to_path_buf(),
             controller,
             host_of,
             supervisor,
             descriptor,
+            workers,
         })
     }
 
@@ -405,6 +506,17 @@ impl Deployment {
             .map(|c| self.resolve(c.get_ref()))
     }
 
+    /// Adds to `spec` (a service started on `host`) its `[services.NAME] args` and zenoh file.
+    pub(crate) fn customise(&self, host: &Host, spec: &mut Spec) {
+        if let Some(extra) = self.descriptor.services.get(spec.name) {
+            spec.args.extend(extra.args.iter().cloned());
+        }
+        if let Some(config) = self.zenoh_config_of(host, spec.name) {
+            spec.args
+                .extend(["--zenoh-config".to_owned(), config.display().to_string()]);
+        }
+    }
+
     /// A path of the descriptor, relative to its directory.
     pub fn resolve(&self, p: &Path) -> PathBuf {
         resolve(&self.path, p)
@@ -439,6 +551,21 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     let (host_name, host) = dep.host(args.host.as_deref())?;
     let (host_name, host) = (host_name.to_owned(), host.clone());
     let d = dep.descriptor.clone();
+    if !dep.workers.is_empty() && dep.supervisor == host_name {
+        bail!(
+            "host `{host_name}` is the evaluator of the evaluation descriptor {}: run `lfd eval \
+             {} --deploy {} --host {host_name}` there (`lfd run --deploy` runs the parts of the \
+             worker hosts, {}, and of a router host)",
+            path.display(),
+            d.task.name(),
+            path.display(),
+            dep.workers
+                .iter()
+                .map(|(h, _)| h.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
     args.task = Some(d.task);
     args.realtime = d.clock == Clock::Realtime;
     args.lockstep = !args.realtime;
@@ -453,13 +580,7 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     };
     let mut all = crate::run::specs(&args, &controller, files.as_ref());
     for spec in &mut all {
-        if let Some(extra) = d.services.get(spec.name) {
-            spec.args.extend(extra.args.iter().cloned());
-        }
-        if let Some(config) = dep.zenoh_config_of(&host, spec.name) {
-            spec.args
-                .extend(["--zenoh-config".to_owned(), config.display().to_string()]);
-        }
+        dep.customise(&host, spec);
     }
     let (local, remote): (Vec<Spec>, Vec<Spec>) = all
         .into_iter()
@@ -501,13 +622,20 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
             ),
             None => None,
         };
+        if let Some(n) = host.workers.as_ref().map(|w| *w.get_ref()) {
+            let code = crate::eval::hosts::serve(&dep, &host_name, &host, n, &args).await;
+            if let Some(router) = router {
+                router.close().await;
+            }
+            return code;
+        }
         if local.is_empty() && !supervising {
             let router = router.expect("a host with nothing to run is rejected by the checks");
             println!("{who}: this host runs the router only; stop it with Ctrl-C");
             router.serve(&who).await?;
             return Ok(ExitCode::SUCCESS);
         }
-        let network = network(&dep, &host, &args, supervising, &remote)?;
+        let network = network(&dep, &host, &args.sup.bus, supervising, &remote)?;
         let connect = network.bus.connect.clone();
         let mut sup = Supervisor::open_with(&args.sup, &who, d.task == Task::Smoke, Some(network))
             .await
@@ -573,11 +701,12 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     })
 }
 
-/// The supervisor's session and the children's flags on `host`.
-fn network(
+/// The supervisor's session and the children's flags on `host` (the key prefix and the shared
+/// memory from `sup_bus`, the supervisor's flags).
+pub(crate) fn network(
     dep: &Deployment,
     host: &Host,
-    args: &RunArgs,
+    sup_bus: &BusArgs,
     supervising: bool,
     remote: &[Spec],
 ) -> Result<DeployedNetwork> {
@@ -591,8 +720,8 @@ fn network(
         zenoh_config: config,
         listen: z.listen.clone(),
         connect: z.connect.clone(),
-        prefix: args.sup.bus.prefix.clone(),
-        shared_memory: args.sup.bus.shared_memory,
+        prefix: sup_bus.prefix.clone(),
+        shared_memory: sup_bus.shared_memory,
     };
     let mut child_bus = vec![
         "--zenoh-mode".to_owned(),

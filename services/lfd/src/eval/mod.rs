@@ -46,6 +46,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+pub mod hosts;
 pub mod wiping;
 
 /// What `lfd eval` is asked to run: one experiment or all three.
@@ -235,6 +236,17 @@ pub struct EvalArgs {
     /// are the same as with one.
     #[arg(long, value_name = "N", default_value_t = 1)]
     pub workers: usize,
+    /// Spread the trials over the worker hosts of an evaluation descriptor (hosts with
+    /// `workers = N`, e.g. `deploy/deployments/eval-two-workers.toml`), this machine being
+    /// its evaluator (`supervisor = true`); each worker host runs `lfd run --deploy FILE
+    /// --host NAME`. The results are those of one local worker.
+    #[arg(long, value_name = "FILE", conflicts_with_all = [
+        "workers", "listen", "connect", "mode", "zenoh_config", "prefix",
+    ])]
+    pub deploy: Option<PathBuf>,
+    /// With `--deploy`: the evaluator host (default: the descriptor's supervising host).
+    #[arg(long, value_name = "NAME", requires = "deploy")]
+    pub host: Option<String>,
     /// How long each episode may take (seconds of wall time; 0: no limit).
     #[arg(long, default_value_t = 600)]
     pub episode_timeout_secs: u64,
@@ -400,6 +412,10 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
         Target::PegInHole => Experiment::PegInHole,
         Target::Obstacle => Experiment::Obstacle,
         Target::Wiping => Experiment::Wiping,
+        Target::All if args.deploy.is_some() => bail!(
+            "`eval all --deploy`: an evaluation descriptor is for one task (its `task`); run \
+             `lfd eval TASK --deploy FILE` for it"
+        ),
         Target::All => return run_all(args),
     };
     let policies = args
@@ -423,6 +439,9 @@ pub fn run(mut args: EvalArgs) -> Result<std::process::ExitCode> {
     }
     let runtime = prepare(&args)?;
     let mut progress = Progress::new(&[(args.experiment, args.trials * combos.len() as u64)]);
+    if args.deploy.is_some() {
+        return runtime.block_on(hosts::evaluate(args, combos, &mut progress));
+    }
     runtime.block_on(run_async(args, combos, &mut progress))
 }
 
@@ -495,6 +514,8 @@ fn run_all(args: EvalArgs) -> Result<std::process::ExitCode> {
             cache: args.cache.clone(),
             recipe: None,
             workers: args.workers,
+            deploy: None,
+            host: None,
             episode_timeout_secs: args.episode_timeout_secs,
             sup: args.sup.clone(),
         };
@@ -602,66 +623,19 @@ async fn run_async(
     let started = Instant::now();
     let result = async {
         let (task, run_task) = (args.experiment.task(), args.experiment.run_task());
-        let run_args = RunArgs {
-            task: Some(run_task),
-            deploy: None,
-            host: None,
-            policy: Some(combos[0].to_string()),
-            retrain: args.retrain,
-            learn_seed: args.learn_seed,
-            cache: Some(cache.clone()),
-            demos: None,
-            recipe: args.recipe.clone(),
-            seed: args.seed,
-            episodes: args.trials,
-            lockstep: true,
-            realtime: false,
-            frames: 0,
-            camera_hz: None,
-            episode_timeout_secs: args.episode_timeout_secs,
-            robot: run::RobotSource::Sim,
-            robot_name: "sim".into(),
-            cameras: run::CameraSource::Sim,
-            camera_sources: Vec::new(),
-            external_timeout_secs: 0,
-            restarts: 0,
-            sup: args.sup.clone(),
-        };
+        let run_args = stage_args(&args, &combos, &cache);
         let files = pipeline::ensure_stages(&mut sups[0], task, &cache, &run_args).await?;
-        let policy = run::policy_spec(run_task, &combos[0], &files);
-        let specs = match args.experiment {
-            Experiment::PegInHole => vec![
-                run::peg_vision_spec(),
-                policy,
-                run::sim_spec("peg-in-hole", false),
-            ],
-            Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
-            Experiment::Wiping => vec![policy, run::sim_spec("wiping", false)],
-        };
+        let specs = pipeline_specs(
+            args.experiment,
+            run::policy_spec(run_task, &combos[0], &files),
+        );
         let mut feeds = Vec::with_capacity(n);
         for sup in &mut sups {
             sup.check_bins(&specs)?;
             for spec in &specs {
                 sup.start(spec, false, true).await?;
             }
-            feeds.push(match args.experiment {
-                Experiment::PegInHole => Feeds {
-                    pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
-                    robot: None,
-                    outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
-                    truth: None,
-                },
-                Experiment::Obstacle | Experiment::Wiping => Feeds {
-                    pixels: None,
-                    robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
-                    outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
-                    truth: if args.experiment == Experiment::Wiping {
-                        Some(sup.subscriber(topics::SIM_TRUTH, &[]).await?)
-                    } else {
-                        None
-                    },
-                },
-            });
+            feeds.push(Feeds::open(sup, args.experiment).await?);
         }
         for sup in &mut sups {
             sup.wait_edges(&run::required_edges(run_task, "policy"))
@@ -669,36 +643,16 @@ async fn run_async(
         }
         let trials_started = Instant::now();
         let trials = trials(&mut sups, &args, &combos, &feeds, progress).await?;
-        let wall = trials_started.elapsed();
-        let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
-        sups[0].line(&format!(
-            "lfd eval: {} trials in {:.0} s, {:.0} ticks/s, {n} worker{} ({:.0} s in all with \
-             the stages)",
-            trials.len(),
-            wall.as_secs_f64(),
-            ticks as f64 / wall.as_secs_f64().max(1e-9),
-            if n == 1 { "" } else { "s" },
-            started.elapsed().as_secs_f64()
-        ));
-        let goal = lfd_tasks::TaskModel::load(&files.model)
-            .ok()
-            .filter(|_| args.experiment == Experiment::PegInHole)
-            .and_then(|m| m.final_state)
-            .map(|g| {
-                let m = g.mean();
-                [m[0], m[1], m[2], m[3]]
-            });
-        let demo_force = (args.experiment == Experiment::Wiping)
-            .then(|| lfd_data::Dataset::load(&files.dataset).ok())
-            .flatten()
-            .and_then(|d| lfd_tasks::demonstrated_normal_force(&d));
-        write_outputs(&args, &combos, &trials, wall, goal, demo_force)
-            .map_err(Stop::Error)
-            .map(|written| {
-                for w in written {
-                    sups[0].line(&format!("lfd eval: wrote {}", w.display()));
-                }
-            })
+        let workers = format!("{n} worker{}", if n == 1 { "" } else { "s" });
+        conclude(
+            &mut sups[0],
+            &args,
+            &combos,
+            &trials,
+            (trials_started.elapsed(), started.elapsed()),
+            &workers,
+            &files,
+        )
     }
     .await;
     let mut sups = sups.into_iter();
@@ -707,6 +661,92 @@ async fn run_async(
         sup.finish(Ok(())).await;
     }
     Ok(first.finish(result).await)
+}
+
+/// The `lfd run` flags of the learning stages of `args` (calibrate, record, train into
+/// `cache` when the files are missing).
+pub(crate) fn stage_args(args: &EvalArgs, combos: &[Combination], cache: &Path) -> RunArgs {
+    RunArgs {
+        task: Some(args.experiment.run_task()),
+        deploy: None,
+        host: None,
+        policy: Some(combos[0].to_string()),
+        retrain: args.retrain,
+        learn_seed: args.learn_seed,
+        cache: Some(cache.to_path_buf()),
+        demos: None,
+        recipe: args.recipe.clone(),
+        seed: args.seed,
+        episodes: args.trials,
+        lockstep: true,
+        realtime: false,
+        frames: 0,
+        camera_hz: None,
+        episode_timeout_secs: args.episode_timeout_secs,
+        robot: run::RobotSource::Sim,
+        robot_name: "sim".into(),
+        cameras: run::CameraSource::Sim,
+        camera_sources: Vec::new(),
+        external_timeout_secs: 0,
+        restarts: 0,
+        sup: args.sup.clone(),
+    }
+}
+
+/// The services of one evaluation pipeline of `e` in start order, `policy` its policy server.
+pub(crate) fn pipeline_specs(e: Experiment, policy: run::Spec) -> Vec<run::Spec> {
+    match e {
+        Experiment::PegInHole => vec![
+            run::peg_vision_spec(),
+            policy,
+            run::sim_spec("peg-in-hole", false),
+        ],
+        Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
+        Experiment::Wiping => vec![policy, run::sim_spec("wiping", false)],
+    }
+}
+
+/// After the trials: the counts per combination, the summary line (`wall`: the trials' wall
+/// time and the whole run's; `workers` says where they ran), then the results, report and
+/// figures.
+pub(crate) fn conclude(
+    sup: &mut Supervisor,
+    args: &EvalArgs,
+    combos: &[Combination],
+    trials: &[Trial],
+    wall: (Duration, Duration),
+    workers: &str,
+    files: &pipeline::StageFiles,
+) -> Result<(), Stop> {
+    print_counts(sup, args, combos, trials);
+    let (wall, total) = wall;
+    let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
+    sup.line(&format!(
+        "lfd eval: {} trials in {:.0} s, {:.0} ticks/s, {workers} ({:.0} s in all with the \
+         stages)",
+        trials.len(),
+        wall.as_secs_f64(),
+        ticks as f64 / wall.as_secs_f64().max(1e-9),
+        total.as_secs_f64()
+    ));
+    let goal = lfd_tasks::TaskModel::load(&files.model)
+        .ok()
+        .filter(|_| args.experiment == Experiment::PegInHole)
+        .and_then(|m| m.final_state)
+        .map(|g| {
+            let m = g.mean();
+            [m[0], m[1], m[2], m[3]]
+        });
+    let demo_force = (args.experiment == Experiment::Wiping)
+        .then(|| lfd_data::Dataset::load(&files.dataset).ok())
+        .flatten()
+        .and_then(|d| lfd_tasks::demonstrated_normal_force(&d));
+    let written =
+        write_outputs(args, combos, trials, wall, goal, demo_force).map_err(Stop::Error)?;
+    for w in written {
+        sup.line(&format!("lfd eval: wrote {}", w.display()));
+    }
+    Ok(())
 }
 
 /// One trial to run: the combination's index and the trial's index.
@@ -747,9 +787,13 @@ async fn trials(
         .map(|(k, (sup, feed))| worker(k, sup, feed, args, combos, &items, &shared));
     futures::future::try_join_all(workers).await?;
     let shared = shared.into_inner();
-    let out: Vec<Trial> = shared.done.into_iter().flatten().collect();
-    for (combo, counts) in counts(combos, &out) {
-        sups[0].line(&match args.experiment {
+    Ok(shared.done.into_iter().flatten().collect())
+}
+
+/// One line per combination: its outcomes.
+fn print_counts(sup: &mut Supervisor, args: &EvalArgs, combos: &[Combination], trials: &[Trial]) {
+    for (combo, counts) in counts(combos, trials) {
+        sup.line(&match args.experiment {
             Experiment::PegInHole => format!(
                 "lfd eval: {combo}: {} clean, {} touch, {} failure of {}",
                 counts.success_clean, counts.success_touch, counts.failure, counts.trials
@@ -764,11 +808,10 @@ async fn trials(
             ),
         });
     }
-    Ok(out)
 }
 
 /// Sets the policy server of `sup` to `combo` and checks that it took.
-async fn set_combination(sup: &mut Supervisor, combo: &Combination) -> Result<(), Stop> {
+pub(crate) async fn set_combination(sup: &mut Supervisor, combo: &Combination) -> Result<(), Stop> {
     let mut req = PolicyRequest {
         header: Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall),
         action: PolicyAction::SetCombination,
@@ -797,9 +840,11 @@ async fn worker(
     items: &[Item],
     shared: &std::cell::RefCell<Shared<'_>>,
 ) -> Result<(), Stop> {
-    let timeout =
-        (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
-    let several = args.workers > 1;
+    let worker_name = if args.workers > 1 {
+        format!("worker {k}: ")
+    } else {
+        String::new()
+    };
     let mut current: Option<usize> = None;
     loop {
         let index = {
@@ -811,89 +856,100 @@ async fn worker(
             s.next - 1
         };
         let (c, i) = items[index];
-        let combo = &combos[c];
         if current != Some(c) {
-            set_combination(sup, combo).await?;
+            set_combination(sup, &combos[c]).await?;
             current = Some(c);
         }
-        let seed = args.seed + i;
-        let every = args.moving_every.unwrap_or(0);
-        let moving = every > 0 && (i + 1).is_multiple_of(every);
-        let target = moving.then(|| receptacle_target(seed));
-        let pushes = args.push_every.unwrap_or(0);
-        let push = (pushes > 0 && (i + 1).is_multiple_of(pushes)).then(|| wiping::push_force(seed));
-        let header = Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall);
-        let after_reset = if let Some(t) = target {
-            let mut r = EpisodeRequest::new(header, EpisodeAction::MoveReceptacle);
-            r.target_xy_metres = Some(t);
-            Some(r)
-        } else if let Some(f) = push {
-            // Scheduled in episode time: the same tick in every run.
-            let mut r = EpisodeRequest::new(header, EpisodeAction::Push);
-            r.force_newtons = Some(f);
-            r.duration_secs = Some(wiping::PUSH_SECS);
-            r.at_secs = Some(wiping::PUSH_AT_SECS);
-            Some(r)
-        } else {
-            None
-        };
-        let what = match (moving, push.is_some()) {
-            (true, _) => ", receptacle moving",
-            (_, true) => ", pushed",
-            _ => "",
-        };
-        let worker_name = if several {
-            format!("worker {k}: ")
-        } else {
-            String::new()
-        };
-        sup.episode_label = format!(
-            "{} {worker_name}{} {combo} trial {}/{} (seed {seed}{what})",
-            shared.borrow().progress.label(),
-            args.experiment.name(),
-            i + 1,
-            args.trials,
-        );
+        let label = shared.borrow().progress.label();
         let trial_started = Instant::now();
-        // Every sample received while the episode runs, by stamp; those stamped before its
-        // start (an earlier episode's, still in flight) are dropped below.
-        let mut got = Samples::default();
-        let run = sup
-            .episode(seed, timeout, after_reset.as_ref(), || got.take(feed))
-            .await?;
-        got.take(feed);
-        let start_ns = run.reset.status.header.stamp_ns;
-        let (pixels, robot) = got.since(start_ns);
-        let (held_pixel_states, policy_holds) = got.holds_since(start_ns);
-        let (end, moved) = (run.end, run.after_reset);
-        sup.line(&format!(
-            "lfd eval: {worker_name}{combo} trial {}/{} (seed {seed}{what}): {} — {}",
-            i + 1,
-            args.trials,
-            outcome_name(end.outcome),
-            end.reason
-        ));
-        let trial = Trial {
-            combination: combo.to_string(),
-            trial: i,
-            seed,
-            moved_to_metres: target,
-            moved_at_tick: moved.filter(|_| moving).map(|m| m.status.ticks),
-            pushed_newtons: push,
-            outcome: outcome_name(end.outcome).to_owned(),
-            reason: end.reason.clone(),
-            ticks: end.ticks,
-            time_secs: end.time_secs,
-            metrics: end.metrics.clone(),
-            held_pixel_states,
-            policy_holds,
-            pixels,
-            robot,
-        };
+        let trial = run_trial(sup, feed, args, &combos[c], i, &worker_name, &label).await?;
         let mut s = shared.borrow_mut();
         s.done[index] = Some(trial);
         s.progress.done(args.experiment, trial_started.elapsed());
     }
+}
+
+/// Trial `i` of `combo` on `sup`'s pipeline (its policy server already runs `combo`), read
+/// from `feed`; `worker_name` (`worker 1: `, or empty) and the progress `label` go into its
+/// lines.
+pub(crate) async fn run_trial(
+    sup: &mut Supervisor,
+    feed: &Feeds,
+    args: &EvalArgs,
+    combo: &Combination,
+    i: u64,
+    worker_name: &str,
+    label: &str,
+) -> Result<Trial, Stop> {
+    let timeout =
+        (args.episode_timeout_secs > 0).then(|| Duration::from_secs(args.episode_timeout_secs));
+    let seed = args.seed + i;
+    let every = args.moving_every.unwrap_or(0);
+    let moving = every > 0 && (i + 1).is_multiple_of(every);
+    let target = moving.then(|| receptacle_target(seed));
+    let pushes = args.push_every.unwrap_or(0);
+    let push = (pushes > 0 && (i + 1).is_multiple_of(pushes)).then(|| wiping::push_force(seed));
+    let header = Header::new("lfd-eval", 0, lfd_msg::wall_clock_ns(), ClockKind::Wall);
+    let after_reset = if let Some(t) = target {
+        let mut r = EpisodeRequest::new(header, EpisodeAction::MoveReceptacle);
+        r.target_xy_metres = Some(t);
+        Some(r)
+    } else if let Some(f) = push {
+        // Scheduled in episode time: the same tick in every run.
+        let mut r = EpisodeRequest::new(header, EpisodeAction::Push);
+        r.force_newtons = Some(f);
+        r.duration_secs = Some(wiping::PUSH_SECS);
+        r.at_secs = Some(wiping::PUSH_AT_SECS);
+        Some(r)
+    } else {
+        None
+    };
+    let what = match (moving, push.is_some()) {
+        (true, _) => ", receptacle moving",
+        (_, true) => ", pushed",
+        _ => "",
+    };
+    sup.episode_label = format!(
+        "{label} {worker_name}{} {combo} trial {}/{} (seed {seed}{what})",
+        args.experiment.name(),
+        i + 1,
+        args.trials,
+    );
+    // Every sample received while the episode runs, by stamp; those stamped before its
+    // start (an earlier episode's, still in flight) are dropped below.
+    let mut got = Samples::default();
+    let run = sup
+        .episode(seed, timeout, after_reset.as_ref(), || got.take(feed))
+        .await?;
+    got.take(feed);
+    let start_ns = run.reset.status.header.stamp_ns;
+    let (pixels, robot) = got.since(start_ns);
+    let (held_pixel_states, policy_holds) = got.holds_since(start_ns);
+    let (end, moved) = (run.end, run.after_reset);
+    sup.line(&format!(
+        "lfd eval: {worker_name}{combo} trial {}/{} (seed {seed}{what}): {} — {}",
+        i + 1,
+        args.trials,
+        outcome_name(end.outcome),
+        end.reason
+    ));
+    Ok(Trial {
+        combination: combo.to_string(),
+        trial: i,
+        seed,
+        moved_to_metres: target,
+        moved_at_tick: moved.filter(|_| moving).map(|m| m.status.ticks),
+        pushed_newtons: push,
+        outcome: outcome_name(end.outcome).to_owned(),
+        reason: end.reason.clone(),
+        ticks: end.ticks,
+        time_secs: end.time_secs,
+        metrics: end.metrics.clone(),
+        held_pixel_states,
+        policy_holds,
+        pixels,
+        robot,
+    })
 }
 
 /// The subscribers an evaluation reads while an episode runs.
@@ -906,6 +962,30 @@ pub(crate) struct Feeds {
     outputs: Option<Fifo>,
     /// `sim/truth` (wiping: the board's normal force).
     truth: Option<Fifo>,
+}
+
+impl Feeds {
+    /// The subscribers of experiment `e` on `sup`'s pipeline.
+    pub(crate) async fn open(sup: &Supervisor, e: Experiment) -> Result<Feeds> {
+        Ok(match e {
+            Experiment::PegInHole => Feeds {
+                pixels: Some(sup.subscriber(topics::VISION_PIXEL_STATE, &[]).await?),
+                robot: None,
+                outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
+                truth: None,
+            },
+            Experiment::Obstacle | Experiment::Wiping => Feeds {
+                pixels: None,
+                robot: Some(sup.subscriber(topics::ROBOT_STATE, &[]).await?),
+                outputs: Some(sup.subscriber(topics::POLICY_OUTPUT, &[]).await?),
+                truth: if e == Experiment::Wiping {
+                    Some(sup.subscriber(topics::SIM_TRUTH, &[]).await?)
+                } else {
+                    None
+                },
+            },
+        })
+    }
 }
 
 /// The samples of one episode, by stamp.
