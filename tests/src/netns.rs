@@ -134,6 +134,23 @@ impl Lan {
             .status();
     }
 
+    /// SIGKILLs every process in `host`'s namespace (a machine that loses power: its `lfd`
+    /// part and the services it started); the number of processes killed.
+    pub fn kill_host(&self, host: &str) -> usize {
+        let Ok(out) = Command::new("ip")
+            .args(["netns", "pids", &self.ns(host)])
+            .output()
+        else {
+            return 0;
+        };
+        let pids = String::from_utf8_lossy(&out.stdout).to_string();
+        let pids: Vec<&str> = pids.split_whitespace().collect();
+        if !pids.is_empty() {
+            let _ = Command::new("kill").arg("-9").args(&pids).status();
+        }
+        pids.len()
+    }
+
     /// Waits up to `timeout` for the process `name` to exit; its exit code (`None`: still
     /// running, or killed by a signal).
     pub fn wait(&mut self, name: &str, timeout: Duration) -> Option<i32> {

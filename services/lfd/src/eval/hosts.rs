@@ -318,21 +318,7 @@ pub(crate) async fn evaluate(
     }
     let (e, specs) = specs(&dep, host)?;
     let cache = pipeline::cache_dir(args.cache.clone().or_else(|| host.cache.clone()))?;
-    let started = Instant::now();
-    // The learning stages (when the cache lacks the files) run here, on loopback, under a
-    // prefix of their own.
-    let mut stage_sup_args = args.sup.clone();
-    stage_sup_args.bus.prefix = format!("{}/{host_name}-stages", dep.descriptor.key_prefix);
-    let mut stage_sup = Supervisor::open(&stage_sup_args, "lfd eval", false).await?;
-    let stage_args = stage_args(&args, &combos, &cache);
-    let files = match pipeline::ensure_stages(&mut stage_sup, e.task(), &cache, &stage_args).await {
-        Ok(files) => {
-            stage_sup.finish(Ok(())).await;
-            files
-        }
-        Err(stop) => return Ok(stage_sup.finish(Err(stop)).await),
-    };
-    let models = Models::load(&files, e.task())?;
+    // Every pipeline's session first: an unreachable router is said before any stage runs.
     let mut pipes = Vec::new();
     let mut sups = Vec::new();
     for (worker, n) in &dep.workers {
@@ -354,6 +340,21 @@ pub(crate) async fn evaluate(
             sups.push(sup);
         }
     }
+    let started = Instant::now();
+    // The learning stages (when the cache lacks the files) run here, on loopback, under a
+    // prefix of their own.
+    let mut stage_sup_args = args.sup.clone();
+    stage_sup_args.bus.prefix = format!("{}/{host_name}-stages", dep.descriptor.key_prefix);
+    let mut stage_sup = Supervisor::open(&stage_sup_args, "lfd eval", false).await?;
+    let stage_args = stage_args(&args, &combos, &cache);
+    let files = match pipeline::ensure_stages(&mut stage_sup, e.task(), &cache, &stage_args).await {
+        Ok(files) => {
+            stage_sup.finish(Ok(())).await;
+            files
+        }
+        Err(stop) => return Ok(stage_sup.finish(Err(stop)).await),
+    };
+    let models = Models::load(&files, e.task())?;
     let mut bus = args.sup.bus.clone();
     bus.prefix = dep.descriptor.key_prefix.clone();
     let session = lfd_bus::open_async(&network(&dep, host, &bus, true, &[])?.bus).await?;

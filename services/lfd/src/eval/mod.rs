@@ -722,7 +722,7 @@ pub(crate) fn conclude(
     let (wall, total) = wall;
     let ticks: u64 = trials.iter().map(|t| t.ticks).sum();
     sup.line(&format!(
-        "lfd eval: {} trials in {:.0} s, {:.0} ticks/s, {workers} ({:.0} s in all with the \
+        "lfd eval: {} trials in {:.1} s, {:.0} ticks/s, {workers} ({:.0} s in all with the \
          stages)",
         trials.len(),
         wall.as_secs_f64(),
