@@ -875,6 +875,76 @@ args = ["--camera-hz", "25"]
         );
     }
 
+    const EVAL: &str = r#"
+task = "obstacle"
+policy = "im+cs"
+
+[hosts.router]
+router = { listen = ["tcp/10.0.0.1:7447"] }
+
+[hosts.w1]
+workers = 2
+zenoh = { mode = "client", connect = ["tcp/10.0.0.1:7447"] }
+
+[hosts.w2]
+workers = 1
+zenoh = { mode = "client", connect = ["tcp/10.0.0.1:7447"] }
+
+[hosts.ev]
+supervisor = true
+zenoh = { mode = "client", connect = ["tcp/10.0.0.1:7447"] }
+"#;
+
+    #[test]
+    fn an_evaluation_descriptor_names_its_worker_hosts_and_their_pipelines() {
+        let d = parse(EVAL).unwrap();
+        assert_eq!(d.supervisor, "ev");
+        assert_eq!(d.workers, [("w1".to_owned(), 2), ("w2".to_owned(), 1)]);
+        assert!(d.host_of.is_empty());
+        assert!(parse(THREE_HOSTS).unwrap().workers.is_empty());
+        assert_eq!(
+            crate::eval::hosts::pipeline_prefix("lfd", "w1", 1),
+            "lfd/w1-w1"
+        );
+    }
+
+    #[test]
+    fn the_evaluation_descriptor_checks_name_the_line_and_the_fix() {
+        let e = err(&EVAL.replace("workers = 1", "workers = 1\nservices = [\"sim\"]"));
+        assert!(
+            e.contains("test.toml:14") && e.contains("no host lists `services`"),
+            "{e}"
+        );
+        let e = err(&EVAL.replace("workers = 1", "workers = 0"));
+        assert!(
+            e.contains("test.toml:13") && e.contains("hosts.w2.workers: 0"),
+            "{e}"
+        );
+        let e = err(&EVAL.replace("supervisor = true", "supervisor = true\nworkers = 1"));
+        assert!(
+            e.contains("hosts.ev") && e.contains("runs no pipeline"),
+            "{e}"
+        );
+        let e = err(&EVAL.replace("policy = \"im+cs\"", "policy = \"expert\""));
+        assert!(e.contains("evaluates the learned policy"), "{e}");
+        let e = err(&EVAL.replace(
+            "policy = \"im+cs\"",
+            "policy = \"im+cs\"\nclock = \"realtime\"",
+        ));
+        assert!(e.contains("runs in lockstep"), "{e}");
+        let e = err(&EVAL.replace("[hosts.w2]", "[hosts.\"w*2\"]"));
+        assert!(e.contains("not a valid key prefix"), "{e}");
+        let peer = EVAL.replace(
+            "workers = 2\nzenoh = { mode = \"client\", connect = [\"tcp/10.0.0.1:7447\"] }",
+            "workers = 2\nzenoh = { listen = [\"tcp/10.0.0.2:7447\"] }",
+        );
+        let e = err(&peer);
+        assert!(
+            e.contains("hosts.w1.zenoh.listen") && e.contains("2 zenoh sessions"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn one_host_supervises_by_default() {
         let d =

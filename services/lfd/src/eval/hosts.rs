@@ -141,6 +141,7 @@ pub(crate) async fn serve(
                     e.name(),
                 ));
                 sup.max_restarts = 0;
+                sup.episode_label = format!("{who}: serving the evaluator host `{evaluator}`");
                 match sup.pump_until(None, "Ctrl-C", |_| false).await {
                     Err(Stop::Interrupted(sig)) => {
                         sup.line(&format!("{who}: {sig}: stopping this pipeline"));
