@@ -53,6 +53,7 @@ struct Reference {
     cache: PathBuf,
     results: serde_json::Value,
     trials: Vec<serde_json::Value>,
+    report: String,
 }
 
 fn reference() -> &'static Reference {
@@ -79,8 +80,20 @@ fn reference() -> &'static Reference {
             cache,
             results: read_json(&out, "results.json"),
             trials: trial_keys(&read_json(&out, "trials.json")),
+            report: report_without_wall_time(&out),
         }
     })
+}
+
+/// `report.md` without its sentence on the wall time (the one part that differs).
+fn report_without_wall_time(dir: &Path) -> String {
+    let path = dir.join("report.md");
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let at = text
+        .find("The trials took ")
+        .expect("the report's wall time");
+    let end = at + text[at..].find('\n').expect("a line end");
+    format!("{}{}", &text[..at], &text[end..])
 }
 
 fn read_json(dir: &Path, name: &str) -> serde_json::Value {
@@ -217,6 +230,7 @@ fn assert_same_as_reference(out: &Path, log: &str) {
         r.trials,
         "{log}"
     );
+    assert_eq!(report_without_wall_time(out), r.report, "{log}");
 }
 
 #[test]

@@ -372,6 +372,9 @@ pub(crate) async fn evaluate(
                 "lfd eval: waiting for pipeline {} of worker host `{}` (key prefix `{}`)",
                 p.name, p.host, p.key_prefix
             ));
+            // The evaluator's own subscribers first: known to the router well before the
+            // first trial's first state.
+            feeds.push(Feeds::open(sup, e).await?);
             let ready = async {
                 for name in sup.remote.clone() {
                     let timeout = sup.start_timeout;
@@ -381,8 +384,9 @@ pub(crate) async fn evaluate(
                 sup.wait_edges(&edges).await
             }
             .await;
-            ready.map_err(|stop| {
-                Stop::Error(anyhow!(
+            ready.map_err(|stop| match stop {
+                Stop::Interrupted(sig) => Stop::Interrupted(sig),
+                stop => Stop::Error(anyhow!(
                     "worker host `{}`, pipeline {} (key prefix `{}`): {}; is its part running \
                      there (`lfd run --deploy {file} --host {}`) and connected to the router?",
                     p.host,
@@ -390,10 +394,9 @@ pub(crate) async fn evaluate(
                     p.key_prefix,
                     describe(&stop),
                     p.host
-                ))
+                )),
             })?;
             sup.edges = edges.clone();
-            feeds.push(Feeds::open(sup, e).await?);
             sup.line(&format!(
                 "lfd eval: pipeline {} of `{}` has the models and is connected",
                 p.name, p.host
