@@ -306,7 +306,8 @@ fn an_evaluation_over_two_worker_hosts_gives_the_results_of_one_local_worker() {
 #[test]
 fn a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
     let prefix = unique_prefix("evh_kill");
-    let text = descriptor(&prefix, &[("w1", 1), ("w2", 1)]);
+    // Two pipelines on w1, one on w2.
+    let text = descriptor(&prefix, &[("w1", 2), ("w2", 1)]);
     let Some((mut s, file)) = setup("evh_kill", "b", &text) else {
         return;
     };
@@ -315,9 +316,11 @@ fn a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
     let args = evaluator(&s, &file, &out, "ev");
     let ev_log = log_in(&s.dir, "ev");
     s.lan.spawn("ev", "ev", &s.lfd, &args, &ev_log);
-    // Once w2 has finished a trial and started its second: it has one in flight.
+    // Once w2 has started a trial: it has one in flight.
     let started = poll(Duration::from_secs(300), || {
-        (read_log(&ev_log).matches("lfd eval: w2-w0 runs ").count() >= 2).then_some(())
+        read_log(&ev_log)
+            .contains("lfd eval: w2-w0 runs ")
+            .then_some(())
     });
     assert!(started.is_some(), "{}", logs(&s, &["ev", "w1", "w2"]));
     let killed = s.lan.kill_host("w2");
@@ -335,6 +338,7 @@ fn a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
     );
     assert!(ev.contains("goes back to the queue"), "{log}");
     assert!(ev.contains("worker host(s) lost: w2"), "{log}");
+    assert!(ev.contains("3 pipelines on 2 worker hosts"), "{log}");
     assert_same_as_reference(&out, &log);
     let ran = ran_on(&out);
     let hosts = read_json(&out, "hosts.json");
@@ -344,16 +348,19 @@ fn a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
     assert_eq!(requeued.len(), 1, "{hosts}");
     let (combo, trial, from) = &requeued[0];
     assert_eq!(from, "w2-w0");
-    // The trial w2 lost was run by w1, once.
+    // The trial w2 lost was run by a pipeline of w1, once.
     assert!(
         ran.iter()
-            .any(|r| (&r.0, r.1, r.2.as_str()) == (combo, *trial, "w1-w0")),
+            .any(|r| (&r.0, r.1) == (combo, *trial) && r.2.starts_with("w1-w")),
         "{ran:?}"
     );
-    // w2 finished its first trial (or, if the kill came late, its second) before it died; w1
-    // ran the rest.
+    // w2 died during its first trial (or, if the kill came late, its second); w1's two
+    // pipelines ran the rest.
     let by_w2 = ran.iter().filter(|r| r.2 == "w2-w0").count();
-    assert!((1..=2).contains(&by_w2), "{ran:?}");
+    assert!(by_w2 <= 1, "{ran:?}");
+    for p in ["w1-w0", "w1-w1"] {
+        assert!(ran.iter().any(|r| r.2 == p), "{p} ran nothing: {ran:?}");
+    }
 }
 
 /// The errors a user meets first, on loopback: a descriptor without worker hosts, a host that
