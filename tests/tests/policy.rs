@@ -947,6 +947,20 @@ async fn bad_input_on_every_topic_is_rejected_and_every_command_published_is_fin
     );
     let cases = s.build();
     let mut answered: u64 = cases.iter().map(|c| c.prelude.len() as u64).sum();
+    // An invalid state whose header and tick are readable is answered too, with `hold`
+    // (CONTRACT.md section 10b); a replayed or stale one, which decodes, is not.
+    let held = cases
+        .iter()
+        .filter(|c| {
+            lfd_msg::decode::<RobotState>(&c.bytes).is_err()
+                && lfd_msg::robot::answerable_state(&c.bytes).is_some()
+        })
+        .count() as u64;
+    assert!(
+        held >= 3,
+        "the flood has invalid states with a readable tick"
+    );
+    answered += held;
     let mut rows = flood(bus, "policy", "robot/state", &cases).await;
 
     // The policy reads `sim/episode` when a state comes: each case is followed by a valid
@@ -1043,7 +1057,15 @@ async fn bad_input_on_every_topic_is_rejected_and_every_command_published_is_fin
     assert_eq!(
         commands.len() as u64,
         answered,
-        "one command per valid state"
+        "one command per valid state and per invalid one with a readable tick"
+    );
+    let holds = commands
+        .iter()
+        .filter(|c| c.mode == ControlMode::Hold)
+        .count() as u64;
+    assert!(
+        holds >= held,
+        "{holds} holds, {held} invalid states answered"
     );
     let lfd_msg::robot::CommandLimit::PerValue(limits) = ControlMode::JointVelocity.limit() else {
         unreachable!("joint velocities are limited per joint")
