@@ -169,14 +169,14 @@ fn outcome_word(o: Option<OutcomeClass>) -> &'static str {
     }
 }
 
-/// `lfd run obstacle --robot external` with the learned policy against the Python driver
-/// (`clock`: `--lockstep` or `--realtime`): the run waits for the driver, the episode runs to
-/// the driver's own outcome, the commands move the arm, and the driver rejected nothing.
-async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
+/// Starts `lfd run obstacle --robot external` (the learned policy, `extra` flags) on a loopback
+/// endpoint of its own and waits until it says it waits for the driver; the process, the
+/// endpoint and the key prefix.
+fn lfd_run_external(test: &str, extra: &[&str]) -> (ChildProcess, String, String) {
     let cache = obstacle_cache().display().to_string();
     let endpoint = Endpoints::next();
     let prefix = unique_prefix(test);
-    let args: Vec<String> = [
+    let mut args: Vec<String> = [
         "run",
         "obstacle",
         "--robot",
@@ -193,6 +193,7 @@ async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
     .iter()
     .map(|s| (*s).to_owned())
     .collect();
+    args.extend(extra.iter().map(|s| (*s).to_owned()));
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
         wait_output(
@@ -203,22 +204,38 @@ async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
         "lfd run did not say it waits for the driver:\n{}",
         lfd.log()
     );
+    (lfd, endpoint, prefix)
+}
+
+/// The kinematic driver's command line against `endpoint` under `prefix`, health every
+/// 200 ms, then `extra`.
+fn kinematic_driver_args(endpoint: &str, prefix: &str, extra: &[&str]) -> Vec<String> {
+    let mut args = vec![
+        driver_path(),
+        "--connect".into(),
+        endpoint.to_owned(),
+        "--key-prefix".into(),
+        prefix.to_owned(),
+        "--health-period-ms".into(),
+        "200".into(),
+    ];
+    args.extend(extra.iter().map(|s| (*s).to_owned()));
+    args
+}
+
+/// `lfd run obstacle --robot external` with the learned policy against the Python driver
+/// (`clock`: `--lockstep` or `--realtime`): the run waits for the driver, the episode runs to
+/// the driver's own outcome, the commands move the arm, and the driver rejected nothing.
+async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
+    let (mut lfd, endpoint, prefix) = lfd_run_external(test, &[]);
     // The test's own view of the bus, then the driver.
     let bus = TestBus::connect(&endpoint, &prefix).await;
     let states = bus.subscribe(&bus.key(topics::ROBOT_STATE, &[])).await;
     let episodes = bus.subscribe(&bus.key(topics::SIM_EPISODE, &[])).await;
     let health = bus.subscribe(&bus.key(topics::HEALTH, &["sim"])).await;
-    let mut driver_args = vec![
-        driver_path(),
-        "--connect".into(),
-        endpoint.clone(),
-        "--key-prefix".into(),
-        prefix.clone(),
-        clock.into(),
-        "--health-period-ms".into(),
-        "200".into(),
-    ];
-    driver_args.extend(extra.iter().map(|s| (*s).to_owned()));
+    let mut extra = extra.to_vec();
+    extra.insert(0, clock);
+    let driver_args = kinematic_driver_args(&endpoint, &prefix, &extra);
     let mut driver = ChildProcess::spawn("kinematic_robot", &python(), &driver_args);
     let status = lfd.wait_timeout(Duration::from_secs(300));
     let out = lfd.log();
@@ -1187,50 +1204,11 @@ async fn faulty_driver_episode(
     Vec<lfd_msg::policy::PolicyOutput>,
     Vec<Health>,
 ) {
-    let cache = obstacle_cache().display().to_string();
-    let endpoint = Endpoints::next();
-    let prefix = unique_prefix(test);
-    let mut args: Vec<String> = [
-        "run",
-        "obstacle",
-        "--robot",
-        "external",
-        "--cache",
-        &cache,
-        "--listen",
-        &endpoint,
-        "--key-prefix",
-        &prefix,
-        "--external-timeout-secs",
-        "120",
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
-    args.extend(lfd_extra.iter().map(|s| (*s).to_owned()));
-    let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
-    assert!(
-        wait_output(
-            &mut lfd,
-            "waiting for the external robot driver `sim`",
-            Duration::from_secs(60)
-        ),
-        "{}",
-        lfd.log()
-    );
+    let (mut lfd, endpoint, prefix) = lfd_run_external(test, lfd_extra);
     let bus = TestBus::connect(&endpoint, &prefix).await;
     let outputs = bus.subscribe(&bus.key(topics::POLICY_OUTPUT, &[])).await;
     let own = bus.subscribe(&bus.key(topics::HEALTH, &["lfd-run"])).await;
-    let mut driver_args = vec![
-        driver_path(),
-        "--connect".into(),
-        endpoint.clone(),
-        "--key-prefix".into(),
-        prefix.clone(),
-        "--health-period-ms".into(),
-        "200".into(),
-    ];
-    driver_args.extend(driver_extra.iter().map(|s| (*s).to_owned()));
+    let driver_args = kinematic_driver_args(&endpoint, &prefix, driver_extra);
     let mut driver = ChildProcess::spawn("kinematic_robot", &python(), &driver_args);
     assert!(
         wait_output(&mut driver, "episode 1 started", Duration::from_secs(120)),

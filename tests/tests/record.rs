@@ -9,6 +9,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
+mod common;
+use common::drivers::python;
+
 fn read_all(path: &Path) -> (Vec<RecordedMessage>, Ending) {
     let mut r = RecordingReader::open(path).unwrap_or_else(|e| panic!("{e}"));
     let mut v = Vec::new();
@@ -34,21 +37,6 @@ fn by_key(messages: &[RecordedMessage], prefix: &str) -> BTreeMap<String, Vec<Ve
             .push(m.data.clone());
     }
     out
-}
-
-/// The Python interpreter with `mcap` and `cbor2` (deploy/python-env.sh).
-fn python() -> PathBuf {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/python-env.sh");
-    let out = Command::new("bash")
-        .arg(&script)
-        .output()
-        .expect("running deploy/python-env.sh");
-    assert!(
-        out.status.success(),
-        "deploy/python-env.sh failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    PathBuf::from(String::from_utf8(out.stdout).unwrap().trim())
 }
 
 /// Runs a Python script with `args`; its stdout parsed as JSON.
