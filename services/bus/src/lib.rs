@@ -13,7 +13,11 @@
 //!   [`SHM_POOL_BYTES`] and local subscribers map it instead of reading it off the socket;
 //!   subscribers on other machines get the same bytes over the network. `--shared-memory auto`
 //!   (the default) turns it on only where the process may lock that memory
-//!   ([`shared_memory_allowed`]); `on` and `off` force it.
+//!   ([`shared_memory_allowed`]); `on` and `off` force it;
+//! - **TLS** (zenoh's `tls/HOST:PORT` endpoints, in `--listen` and `--connect` like `tcp/`): the
+//!   certificates and keys come from the `--zenoh-config` file (`transport/link/tls`, as the
+//!   secure profile of `deploy/make-credentials.sh` writes them); a file it names that cannot
+//!   be read, or a `tls/` listener without a certificate, is an error naming the setting.
 //!
 //! Payloads go through [`lfd_msg::encode`]/[`lfd_msg::decode`] only (services do it through
 //! `lfd_service`'s typed endpoints).
@@ -138,8 +142,9 @@ pub struct BusArgs {
     /// scouting stays off whatever the file says.
     #[arg(long = "zenoh-config", value_name = "FILE")]
     pub zenoh_config: Option<std::path::PathBuf>,
-    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` (repeatable). Default: loopback with
-    /// an ephemeral port. Give an address other than loopback only on purpose.
+    /// Endpoints to listen on, e.g. `tcp/127.0.0.1:7447` or `tls/10.0.0.1:7447` (TLS: the
+    /// certificates in the --zenoh-config file) (repeatable). Default: loopback with an
+    /// ephemeral port. Give an address other than loopback only on purpose.
     #[arg(long = "listen", value_name = "ENDPOINT")]
     pub listen: Vec<String>,
     /// Endpoints of peers or of a router to connect to (repeatable).
@@ -299,8 +304,70 @@ impl BusArgs {
                 )?;
             }
         }
+        check_tls(&config, self.zenoh_config.as_deref())?;
         Ok(config)
     }
+}
+
+/// The TLS settings that name files (under `transport/link/tls/`).
+pub const TLS_FILE_SETTINGS: [&str; 5] = [
+    "root_ca_certificate",
+    "listen_certificate",
+    "listen_private_key",
+    "connect_certificate",
+    "connect_private_key",
+];
+
+/// A JSON string's value (`"a\\b"` -> `a\b`); `None` for anything else (`null`).
+fn json_string(json: &str) -> Option<String> {
+    let inner = json.strip_prefix('"')?.strip_suffix('"')?;
+    let mut out = String::with_capacity(inner.len());
+    let mut chars = inner.chars();
+    while let Some(c) = chars.next() {
+        if c == '\\' {
+            out.extend(chars.next());
+        } else {
+            out.push(c);
+        }
+    }
+    Some(out)
+}
+
+/// The TLS transport's settings (zenoh's `tls/HOST:PORT` endpoints), checked before zenoh
+/// reads them: every file they name must be readable, and a `tls/` listening endpoint needs
+/// a certificate and its key. zenoh's own errors would not name the file or the setting.
+fn check_tls(config: &zenoh::Config, file: Option<&std::path::Path>) -> Result<(), BusError> {
+    let origin = file.map_or_else(String::new, |f| format!(" in {}", f.display()));
+    let setting = |name: &str| {
+        config
+            .get_json(&format!("transport/link/tls/{name}"))
+            .ok()
+            .as_deref()
+            .and_then(json_string)
+    };
+    for name in TLS_FILE_SETTINGS {
+        if let Some(path) = setting(name) {
+            std::fs::File::open(&path).map_err(|e| BusError::Config {
+                what: format!("transport/link/tls/{name} = {path:?}{origin}"),
+                reason: format!("cannot read {path}: {e}"),
+            })?;
+        }
+    }
+    let listen = config.get_json("listen/endpoints").unwrap_or_default();
+    if listen.contains("\"tls/") {
+        for name in ["listen_certificate", "listen_private_key"] {
+            if setting(name).is_none() {
+                return Err(BusError::Config {
+                    what: format!("listen/endpoints = {listen}{origin}"),
+                    reason: format!(
+                        "a tls/ endpoint to listen on needs transport/link/tls/{name} (the \
+                         secure profile's router.json5, deploy/make-credentials.sh, has it)"
+                    ),
+                });
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Opens a session with these arguments.
@@ -416,6 +483,72 @@ mod tests {
             assert_eq!(m.as_str().parse::<SharedMemory>(), Ok(m));
         }
         assert!("yes".parse::<SharedMemory>().unwrap_err().contains("`yes`"));
+    }
+
+    #[test]
+    fn tls_endpoints_are_accepted_with_the_same_safe_defaults() {
+        let c = BusArgs {
+            mode: Some(Mode::Client),
+            ..BusArgs::loopback(&[], &["tls/10.0.0.1:7447"])
+        }
+        .config()
+        .unwrap();
+        assert_eq!(
+            c.get_json("connect/endpoints").unwrap(),
+            r#"["tls/10.0.0.1:7447"]"#
+        );
+        assert_eq!(c.get_json("scouting/multicast/enabled").unwrap(), "false");
+        assert_eq!(c.get_json("transport/link/tx/lease").unwrap(), "1000");
+    }
+
+    /// A zenoh file named after the test, with `text`.
+    fn config_file(name: &str, text: &str) -> std::path::PathBuf {
+        let path =
+            std::env::temp_dir().join(format!("lfd-bus-{}-{name}.json5", std::process::id()));
+        std::fs::write(&path, text).unwrap();
+        path
+    }
+
+    #[test]
+    fn a_missing_tls_file_is_an_error_naming_the_setting_and_the_file() {
+        let file = config_file(
+            "missing-cert",
+            r#"{ mode: "client", connect: { endpoints: ["tls/127.0.0.1:7447"] },
+                 transport: { link: { tls: { root_ca_certificate: "/nonexistent/ca.crt" } } } }"#,
+        );
+        let args = BusArgs {
+            zenoh_config: Some(file.clone()),
+            ..BusArgs::default()
+        };
+        let err = args.config().unwrap_err().to_string();
+        std::fs::remove_file(&file).unwrap();
+        assert!(
+            err.contains("transport/link/tls/root_ca_certificate")
+                && err.contains("/nonexistent/ca.crt")
+                && err.contains(&file.display().to_string())
+                && err.contains("No such file"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn a_tls_listener_without_a_certificate_is_an_error_naming_what_is_missing() {
+        let err = BusArgs::loopback(&["tls/127.0.0.1:0"], &[])
+            .config()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("tls/127.0.0.1:0")
+                && err.contains("transport/link/tls/listen_certificate"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn json_strings_are_unescaped_and_null_is_none() {
+        assert_eq!(json_string(r#""/a/b c""#).as_deref(), Some("/a/b c"));
+        assert_eq!(json_string(r#""a\\b\"c""#).as_deref(), Some(r#"a\b"c"#));
+        assert_eq!(json_string("null"), None);
     }
 
     #[test]
