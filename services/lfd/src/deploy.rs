@@ -809,6 +809,36 @@ args = ["--camera-hz", "25"]
             router.map(|c| d.resolve(c.get_ref())),
             Some(secrets.join("router.json5"))
         );
+        // Over three machines, on TLS: each service its role's file, each host the
+        // supervisor's, the router its own.
+        let name = "secure-three-machines.toml";
+        let text = std::fs::read_to_string(root.join("deploy/deployments").join(name)).unwrap();
+        assert!(text.contains("tls/10.0.0.1:7447") && !text.contains("tcp/"));
+        let file = tmp.join("deployments").join(name);
+        std::fs::write(&file, &text).unwrap();
+        let d = Deployment::load(&file).unwrap_or_else(|e| panic!("{e:#}"));
+        for (host, services) in [
+            ("rig", &[("sim", "robot"), ("vision", "vision")][..]),
+            ("brain", &[("policy", "controller")][..]),
+        ] {
+            let (_, h) = d.host(Some(host)).unwrap();
+            assert_eq!(h.zenoh.mode, ZenohMode::Client);
+            for (service, role) in services {
+                assert_eq!(
+                    d.zenoh_config_of(h, service),
+                    Some(secrets.join(format!("{role}.json5"))),
+                    "{host}: {service}"
+                );
+            }
+            let supervisor = h.zenoh.config.as_ref().map(|c| d.resolve(c.get_ref()));
+            assert_eq!(supervisor, Some(secrets.join("supervisor.json5")));
+        }
+        let (_, h) = d.host(Some("router")).unwrap();
+        let router = h.router.as_ref().and_then(|r| r.config.as_ref());
+        assert_eq!(
+            router.map(|c| d.resolve(c.get_ref())),
+            Some(secrets.join("router.json5"))
+        );
         std::fs::remove_dir_all(&tmp).unwrap();
     }
 
