@@ -35,6 +35,14 @@
 //!   through shared memory); the time from before the `put` to the callback, on the system
 //!   clock both processes read.
 //!
+//! - **g** the control hop through a router, plain TCP against TLS: this process as the `robot`
+//!   of the secure profile (`deploy/make-credentials.sh`) publishes a `RobotState` and waits
+//!   for the `RobotCommand` that a copy of it (role `controller_echo`, the `controller`)
+//!   answers it with, through `lfd router`; two routers with the same user/password login and
+//!   access-control rules, one on `tcp/` and one on `tls/` with mutual authentication, each
+//!   with its own robot and controller sessions, measured alternately in blocks of 100 round
+//!   trips ([`CONTROL_TICKS`] each); p50, p95 and p99 of each, and the ratio.
+//!
 //! `-- --rows LETTERS` runs only those rows (b also runs a, its reference).
 //!
 //! Targets are printed next to the figures; nothing is asserted (timings depend on the
@@ -49,7 +57,7 @@ use lfd_msg::vision::{PixelState, PixelStatus};
 use lfd_msg::{ClockKind, Header};
 use lfd_sim::convert::{self, TickFlags};
 use lfd_sim::episode::Judge;
-use lfd_tests::{ChildProcess, TestBus, bin_dir};
+use lfd_tests::{ChildProcess, Endpoints, TestBus, bin_dir, make_credentials, temp_dir};
 use robot_sim::camera::CameraModel;
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::{RenderThread, StateSnapshot};
@@ -86,6 +94,10 @@ fn main() {
         frame_sink(&args[i + 1], &args[i + 2], &args[i + 3]);
         return;
     }
+    if let Some(i) = args.iter().position(|a| a == "controller_echo") {
+        controller_echo(&args[i + 1], &args[i + 2]);
+        return;
+    }
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -97,7 +109,7 @@ fn main() {
         .position(|a| a == "--rows")
         .and_then(|i| args.get(i + 1))
         .cloned()
-        .unwrap_or_else(|| "abcdef".into());
+        .unwrap_or_else(|| "abcdefg".into());
     rt.block_on(run(&rows));
 }
 
@@ -105,6 +117,7 @@ fn main() {
 #[derive(Debug, Clone, Copy)]
 struct Stats {
     p50: f64,
+    p95: f64,
     p99: f64,
     n: usize,
 }
@@ -114,6 +127,7 @@ fn stats(mut us: Vec<f64>) -> Stats {
     let at = |p: f64| us[((us.len() - 1) as f64 * p).round() as usize];
     Stats {
         p50: at(0.5),
+        p95: at(0.95),
         p99: at(0.99),
         n: us.len(),
     }
@@ -296,6 +310,36 @@ async fn run(want: &str) {
                     "missed"
                 },
                 shm.0.p50 / tcp.0.p50
+            ),
+        });
+    }
+
+    if want('g') {
+        let (tcp, tls) = router_hop().await;
+        rows.push(Row {
+            name: "g. state -> command through lfd router, secure profile: tcp/",
+            figures: format!(
+                "p50 {}  p95 {}  p99 {}  (n={})",
+                fmt_us(tcp.p50),
+                fmt_us(tcp.p95),
+                fmt_us(tcp.p99),
+                tcp.n
+            ),
+            target: "reference of the row below".into(),
+        });
+        rows.push(Row {
+            name: "g. same, tls/ with mutual authentication",
+            figures: format!(
+                "p50 {}  p95 {}  p99 {}  (n={})",
+                fmt_us(tls.p50),
+                fmt_us(tls.p95),
+                fmt_us(tls.p99),
+                tls.n
+            ),
+            target: format!(
+                "ratio tls/tcp: p50 {:.2} x, p95 {:.2} x",
+                tls.p50 / tcp.p50,
+                tls.p95 / tcp.p95
             ),
         });
     }
@@ -875,4 +919,177 @@ async fn frame_hop(shared_memory: SharedMemory) -> (Stats, usize) {
         }
     }
     (stats(out), via_shm)
+}
+
+/// The child of row g, the `controller` of the secure profile (its client file `config`):
+/// answers every `RobotState` on `PREFIX/robot/state` with a hold naming its tick on
+/// `PREFIX/robot/command`, from the subscriber's callback.
+fn controller_echo(config: &str, prefix: &str) {
+    let args = lfd_bus::BusArgs {
+        zenoh_config: Some(config.into()),
+        prefix: prefix.to_owned(),
+        ..lfd_bus::BusArgs::default()
+    };
+    let session = lfd_bus::open(&args).expect("the controller's zenoh session");
+    let commands = std::sync::Arc::new(
+        session
+            .declare_publisher(format!("{prefix}/robot/command"))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::InteractiveHigh)
+            .express(true)
+            .wait()
+            .expect("the command publisher"),
+    );
+    lfd_bus::wait_for_subscriber(&commands, WAIT);
+    let in_callback = commands.clone();
+    let _states = session
+        .declare_subscriber(format!("{prefix}/robot/state"))
+        .callback(move |sample| {
+            let Ok(state) = lfd_msg::decode::<RobotState>(&sample.payload().to_bytes()) else {
+                return;
+            };
+            let cmd = RobotCommand::hold(
+                Header::new("expert", state.tick, state.header.stamp_ns, ClockKind::Sim),
+                state.tick,
+            );
+            if let Ok(bytes) = lfd_msg::encode(&cmd) {
+                let _ = in_callback.put(bytes).wait();
+            }
+        })
+        .wait()
+        .expect("the state subscriber");
+    // `expert` is a name the controller role may hold a token under.
+    let _token = session
+        .liveliness()
+        .declare_token(format!("{prefix}/alive/expert"))
+        .wait()
+        .expect("the controller's token");
+    loop {
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
+/// One router of row g: `lfd router` with a secure profile, a `robot` session of this process
+/// (a state publisher matched by the controller, a command subscriber) and the
+/// [`controller_echo`] child.
+struct RoutedHop {
+    _router: ChildProcess,
+    _controller: ChildProcess,
+    _robot: TestBus,
+    states: zenoh::pubsub::Publisher<'static>,
+    commands: Sub,
+    tick: u64,
+}
+
+impl RoutedHop {
+    /// `tls`: the profile on `tls/`, else on `tcp/`.
+    async fn start(tls: bool) -> RoutedHop {
+        let name = if tls {
+            "bench_router_tls"
+        } else {
+            "bench_router_tcp"
+        };
+        let dir = temp_dir(name).join("secrets");
+        let tcp = Endpoints::next();
+        let endpoint = if tls {
+            tcp.replacen("tcp/", "tls/", 1)
+        } else {
+            tcp
+        };
+        let prefix = lfd_tests::unique_prefix(name);
+        make_credentials(&dir, &prefix, &endpoint, 20_000);
+        let router = ChildProcess::spawn(
+            "router",
+            "lfd",
+            &[
+                "router".into(),
+                "--zenoh-config".into(),
+                dir.join("router.json5").display().to_string(),
+            ],
+        );
+        let robot = TestBus::client(&dir.join("robot.json5"), &endpoint, &prefix)
+            .await
+            .unwrap_or_else(|e| panic!("the robot session on {endpoint}: {e}"));
+        let commands = robot
+            .subscribe(&robot.key(topics::ROBOT_COMMAND, &[]))
+            .await;
+        let exe = std::env::current_exe().expect("this bench's path");
+        let controller = ChildProcess::spawn(
+            "controller_echo",
+            exe.to_str().expect("a UTF-8 path"),
+            &[
+                "controller_echo".into(),
+                dir.join("controller.json5").display().to_string(),
+                prefix.clone(),
+            ],
+        );
+        assert!(
+            robot.wait_alive("expert", WAIT).await,
+            "the controller_echo process did not join {endpoint}:\n{}",
+            controller.log()
+        );
+        let states = robot
+            .session
+            .declare_publisher(robot.key(topics::ROBOT_STATE, &[]))
+            .congestion_control(CongestionControl::Block)
+            .priority(Priority::Data)
+            .await
+            .expect("the state publisher");
+        assert!(lfd_bus::wait_for_subscriber(&states, WAIT));
+        // The controller's command publisher may match only after its first state: wait for
+        // the first command before measuring.
+        let mut hop = RoutedHop {
+            _router: router,
+            _controller: controller,
+            _robot: robot,
+            states,
+            commands,
+            tick: 0,
+        };
+        hop.round_trips(WARMUP).await;
+        hop
+    }
+
+    /// `n` states, one at a time, each until its command arrives; microseconds each.
+    async fn round_trips(&mut self, n: usize) -> Vec<f64> {
+        let mut out = Vec::with_capacity(n);
+        for _ in 0..n {
+            self.tick += 1;
+            let state = RobotState::at_rest(
+                Header::new("sim", self.tick, self.tick * 20_000_000, ClockKind::Sim),
+                self.tick,
+                lfd_msg::robot::ControlMode::Hold,
+                [0.0; lfd_msg::robot::N_JOINTS],
+                [0.5, 0.0, 0.3],
+            );
+            let bytes = lfd_msg::encode(&state).expect("a state");
+            let t0 = Instant::now();
+            self.states.put(bytes).await.expect("a state put");
+            loop {
+                let sample = tokio::time::timeout(WAIT, self.commands.recv_async())
+                    .await
+                    .expect("a command within the timeout")
+                    .expect("the command subscriber");
+                let cmd: RobotCommand =
+                    lfd_msg::decode(&sample.payload().to_bytes()).expect("a valid command");
+                if cmd.tick == self.tick {
+                    break;
+                }
+            }
+            out.push(us(t0.elapsed()));
+        }
+        out
+    }
+}
+
+/// Row g: (tcp, tls) round trips, [`CONTROL_TICKS`] each, in alternate blocks of 100.
+async fn router_hop() -> (Stats, Stats) {
+    let mut tcp = RoutedHop::start(false).await;
+    let mut tls = RoutedHop::start(true).await;
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    while a.len() < CONTROL_TICKS {
+        a.extend(tcp.round_trips(100).await);
+        b.extend(tls.round_trips(100).await);
+    }
+    (stats(a), stats(b))
 }
