@@ -56,7 +56,7 @@ declare -A names=([robot]="sim" [controller]="expert policy" [vision]="vision"
     [learner]="learner" [supervisor]="lfd-run" [tools]="recorder")
 
 usage() {
-    sed -n '2,42p' "$0" | sed 's/^# \{0,1\}//'
+    sed -n '2,43p' "$0" | sed 's/^# \{0,1\}//'
     exit "${1:-0}"
 }
 

@@ -6,7 +6,8 @@
 # It installs, idempotently:
 #   1. Debian packages: OpenCV (dev), clang/libclang (for opencv-rust's binding generator),
 #      the Mesa EGL runtime (headless offscreen rendering on the CPU), python3-pip, python3-venv,
-#      pkg-config, iproute2 (the multi-host tests' network namespaces).
+#      pkg-config, iproute2 (the multi-host tests' network namespaces), openssl (the secure
+#      profile's certificates, deploy/make-credentials.sh).
 #   2. MuJoCo 3.17.0 (libmujoco.so, what mujoco-rs 7.0.0 wraps), unpacked from the official
 #      Python wheel on the package index, sha256-pinned, with its licence files, into
 #      /opt/mujoco-3.17.0, and registered with ldconfig so binaries find it at run time.
@@ -23,7 +24,7 @@ MUJOCO_WHEEL_SHA256=d66928d86a2d1b601bbaa4dc11db50214d17d5301bb8afd84721313b67ff
 MUJOCO_LIB_SHA256=23496b023ee80fb61ab71167e94bc649f9941710fde96b18bb8204fb332523ad
 MUJOCO_PREFIX=/opt/mujoco-${MUJOCO_VERSION}
 APT_PACKAGES=(libopencv-dev clang libclang-dev libegl1 libegl-mesa0 libgl1-mesa-dri
-    pkg-config python3 python3-pip python3-venv ca-certificates fonts-dejavu-core iproute2)
+    pkg-config python3 python3-pip python3-venv ca-certificates fonts-dejavu-core iproute2 openssl)
 
 step=""
 fail() {
