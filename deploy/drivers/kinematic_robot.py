@@ -412,11 +412,15 @@ class Driver:
                 else:
                     raise Invalid(f"cannot decode EpisodeRequest: unknown action {action!r}")
                 self.received += 1
-                if self.last_status is None:
+                # Section 5, EpisodeReply: after a reset, the `started` status as published
+                # (its header too); otherwise the status now, header seq 0 stamped now.
+                if action == "reset":
+                    st = self.last_status
+                elif self.last_status is None:
                     st = self.status("started", reason="no episode yet")
                 else:
-                    st = dict(self.last_status, ticks=self.ep["ticks"], time_secs=self.ep["ticks"] * self.period)
-                st = dict(st, header=self.header(None))
+                    st = dict(self.last_status, ticks=self.ep["ticks"], time_secs=self.ep["ticks"] * self.period,
+                              header=self.header(None))
                 query.reply(query.key_expr, cbor2.dumps({"header": self.header(None), "status": st}))
             except Invalid as e:
                 self.reject(key, str(e))

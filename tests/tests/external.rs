@@ -839,6 +839,13 @@ async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract
         (reply.status.episode, reply.status.phase),
         (1, EpisodePhase::Started)
     );
+    // The reply's status is the `started` status as published, header included (CONTRACT.md,
+    // section 5, `EpisodeReply`).
+    let started: EpisodeStatus = lfd_tests::next_msg(&episodes, Duration::from_secs(10))
+        .await
+        .expect("the started status on sim/episode");
+    assert_eq!(started, reply.status);
+    assert_eq!(reply.header.seq, 0);
     let s0: RobotState = lfd_tests::next_msg(&states, Duration::from_secs(10))
         .await
         .expect("tick 0");
