@@ -11,7 +11,9 @@ when trying `lfd run peg-in-hole --cameras external`.
 
 `--clock sim` stamps each frame with the newest `sim/clock` stamp (for a simulated robot with
 external cameras, section 14: the policy pairs states and pixel states on one clock), and
-publishes only when the simulation clock has moved on.
+publishes only when the simulation clock has moved on. `--stall AT=SECS` (fault injection)
+publishes no frame from AT to AT + SECS seconds (wall time) after the first frame; health and
+liveliness go on.
 """
 
 import argparse
@@ -48,7 +50,16 @@ def main():
     ap.add_argument("--name", default="synthetic-cameras")
     ap.add_argument("--clock", choices=["wall", "sim"], default="wall")
     ap.add_argument("--fps", type=float, default=25.0)
+    ap.add_argument("--stall", default=None, metavar="AT=SECS",
+                    help="fault injection: no frames from AT to AT + SECS seconds after the first")
     args = ap.parse_args()
+    stall = None
+    if args.stall is not None:
+        at, _, secs = args.stall.partition("=")
+        try:
+            stall = (float(at), float(secs))
+        except ValueError:
+            ap.error(f"--stall {args.stall!r}: give AT=SECS in seconds")
     p = args.key_prefix
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
@@ -72,6 +83,7 @@ def main():
     signal.signal(signal.SIGINT, lambda *_: stop.append(1))
     seq = {c: 0 for c in CAMERAS}
     health_seq, published, start, last_stamp, next_health = 0, 0, time.monotonic(), None, 0.0
+    first, stalled = None, False
 
     def send_health(state):
         nonlocal health_seq
@@ -99,6 +111,18 @@ def main():
         else:
             stamp, kind = time.time_ns(), "wall"
         t = time.monotonic() - start
+        if first is None:
+            first = time.monotonic()
+        since = time.monotonic() - first
+        if stall is not None and stall[0] <= since < stall[0] + stall[1]:
+            if not stalled:
+                print(f"synthetic_cameras: frames stalled for {stall[1]:g} s", flush=True)
+            stalled = True
+            time.sleep(1.0 / args.fps)
+            continue
+        if stalled:
+            print("synthetic_cameras: frames resumed", flush=True)
+            stalled = False
         for c in CAMERAS:
             frames[c].put(cbor2.dumps({
                 "header": {"schema": 1, "source": args.name, "seq": seq[c], "stamp_ns": stamp,

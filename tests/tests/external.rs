@@ -482,8 +482,31 @@ fn external_device_errors_name_what_is_wrong_and_start_nothing() {
 /// episode runs once both cameras are tracked.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn lfd_run_peg_in_hole_with_external_cameras_tracks_the_camera_driver() {
+    external_cameras_episode("external_cameras", &[]).await;
+}
+
+/// A camera driver whose frames stop (`--stall`) during the episode: `lfd run` reports that
+/// the tracked frames of each camera stalled, and the episode (lfd-expert steers by the
+/// scene truth) still ends.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_camera_is_reported() {
+    let (out, camera) =
+        external_cameras_episode("external_cam_stall", &["--stall", "0.8=30"]).await;
+    assert!(camera.contains("frames stalled for 30 s"), "{camera}");
+    for cam in ["cam1", "cam2"] {
+        let line = format!("the frames of {cam} (as lfd-vision tracks them) stalled: nothing for ");
+        let silent = number_after(&out, &line).unwrap_or_else(|| panic!("no `{line}`:\n{out}"));
+        println!("{cam}: stall reported after {silent:.2} s of silence");
+        assert!(silent < 3.0, "{silent} s");
+    }
+}
+
+/// `lfd run peg-in-hole --policy expert --realtime --cameras external` against the synthetic
+/// cameras with `camera_extra`: the run succeeds, every frame is the driver's and the tracker
+/// saw both discs; lfd run's output and the driver's.
+async fn external_cameras_episode(test: &str, camera_extra: &[&str]) -> (String, String) {
     let endpoint = Endpoints::next();
-    let prefix = unique_prefix("external_cameras");
+    let prefix = unique_prefix(test);
     let args: Vec<String> = [
         "run",
         "peg-in-hole",
@@ -515,28 +538,28 @@ async fn lfd_run_peg_in_hole_with_external_cameras_tracks_the_camera_driver() {
         lfd.log()
     );
     let bus = TestBus::connect(&endpoint, &prefix).await;
-    let pixels = bus
-        .subscribe(&bus.key(topics::VISION_PIXEL_STATE, &[]))
+    // The tracker's blobs, not the pixel state: a subscriber of `vision/pixel_state` here
+    // would stand in for the one lfd-expert does not have, and hide a run waiting for it.
+    let blobs = bus
+        .subscribe(&topics::VISION_BLOBS.wildcard(&prefix).expect("a key"))
         .await;
     let frames = bus
         .subscribe(&topics::CAMERA_FRAME.wildcard(&prefix).expect("a key"))
         .await;
-    let camera = ChildProcess::spawn(
-        "camera",
-        &python(),
-        &[
-            repo()
-                .join("deploy/drivers/synthetic_cameras.py")
-                .display()
-                .to_string(),
-            "--connect".into(),
-            endpoint.clone(),
-            "--key-prefix".into(),
-            prefix.clone(),
-            "--clock".into(),
-            "sim".into(),
-        ],
-    );
+    let mut camera_args = vec![
+        repo()
+            .join("deploy/drivers/synthetic_cameras.py")
+            .display()
+            .to_string(),
+        "--connect".into(),
+        endpoint.clone(),
+        "--key-prefix".into(),
+        prefix.clone(),
+        "--clock".into(),
+        "sim".into(),
+    ];
+    camera_args.extend(camera_extra.iter().map(|s| (*s).to_owned()));
+    let camera = ChildProcess::spawn("camera", &python(), &camera_args);
     let status = lfd.wait_timeout(Duration::from_secs(240));
     let out = lfd.log();
     assert!(
@@ -554,13 +577,17 @@ async fn lfd_run_peg_in_hole_with_external_cameras_tracks_the_camera_driver() {
             .all(|f| f.header.source == "synthetic-cameras"),
         "a frame not from the camera driver (the simulator rendered some?)"
     );
-    let pixels: Vec<lfd_msg::vision::PixelState> = decode_all(&pixels);
-    let tracked = pixels.iter().filter(|p| p.x_px.is_some()).count();
+    let blobs: Vec<lfd_msg::vision::BlobObservation> = decode_all(&blobs);
+    let tracked = blobs
+        .iter()
+        .filter(|b| b.red.is_some() && b.blue.is_some())
+        .count();
     assert!(
         tracked > 10,
-        "{tracked} pixel states with x_px of {}",
-        pixels.len()
+        "{tracked} observations with both discs of {}",
+        blobs.len()
     );
+    (out, camera.log())
 }
 
 /// A Python `eclipse-zenoh` 1.10.2 client with the generic `cbor2` decoder subscribes to a

@@ -2130,12 +2130,15 @@ pub(crate) async fn supervise(
     if external_robot {
         sup.external_devices.push(args.robot_name.clone());
     }
-    // The external devices' edges were checked by `wait_external`.
+    // The external devices' edges were checked by `wait_external`. lfd-expert with external
+    // cameras steers by the scene truth and does not wait for pixel states (no subscriber of
+    // `vision/pixel_state` to wait for).
     let edges: Vec<_> = required_edges(args.task(), control)
         .into_iter()
         .filter(|(service, key)| {
             !(external_robot && *key == "robot/state"
-                || external_cameras && *service == "sim" && key.starts_with("camera/"))
+                || external_cameras && *service == "sim" && key.starts_with("camera/")
+                || external_cameras && control == "expert" && *key == "vision/pixel_state")
         })
         .collect();
     sup.wait_edges(&edges).await?;
