@@ -203,3 +203,35 @@ pub fn read_log(path: &Path) -> String {
 pub fn log_in(dir: &Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.out"))
 }
+
+/// The absolute path of `deploy/zenoh/NAME` (a descriptor's zenoh file).
+pub fn zenoh_file(name: &str) -> String {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/zenoh")
+        .join(name)
+        .canonicalize()
+        .expect("deploy/zenoh's files")
+        .display()
+        .to_string()
+}
+
+/// The arguments of `lfd run --deploy FILE --host HOST` with the services' logs in
+/// `dir/HOST`, then `extra`.
+pub fn deploy_part(file: &Path, host: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
+    let mut args: Vec<String> = [
+        "run",
+        "--deploy",
+        &file.display().to_string(),
+        "--host",
+        host,
+        "--bin-dir",
+        &crate::bin_dir().display().to_string(),
+        "--log-dir",
+        &dir.join(host).display().to_string(),
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    args.extend(extra.iter().map(|s| (*s).to_owned()));
+    args
+}

@@ -5,23 +5,13 @@
 //! These tests need root for the namespaces; without it they say so and are skipped (they
 //! pass without checking anything, and print why).
 
-use lfd_tests::netns::{Lan, log_in, read_log};
+use lfd_tests::netns::{Lan, deploy_part, log_in, read_log, zenoh_file};
 use lfd_tests::{bin_dir, poll, temp_dir, unique_prefix};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 mod common;
 use common::drivers::{driver_path, obstacle_cache, python};
-
-fn zenoh_file(name: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../deploy/zenoh")
-        .join(name)
-        .canonicalize()
-        .expect("deploy/zenoh's files")
-        .display()
-        .to_string()
-}
 
 /// A descriptor: the router on the first host of the LAN, then `(host, services)` on the
 /// others (clients of the router); the last host supervises.
@@ -49,26 +39,6 @@ fn descriptor(task: &str, clock: &str, prefix: &str, hosts: &[(&str, &[&str])]) 
         }
     }
     text
-}
-
-/// The arguments of `lfd run --deploy FILE --host HOST` with its logs in `dir`.
-fn part(file: &Path, host: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
-    let mut args: Vec<String> = [
-        "run",
-        "--deploy",
-        &file.display().to_string(),
-        "--host",
-        host,
-        "--bin-dir",
-        &bin_dir().display().to_string(),
-        "--log-dir",
-        &dir.join(host).display().to_string(),
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
-    args.extend(extra.iter().map(|s| (*s).to_owned()));
-    args
 }
 
 struct Setup {
@@ -119,7 +89,7 @@ fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
         "router",
         "router",
         &s.lfd,
-        &part(&s.file, "router", &s.dir, &[]),
+        &deploy_part(&s.file, "router", &s.dir, &[]),
         &router_log,
     );
     for host in ["rig", "eyes"] {
@@ -127,7 +97,7 @@ fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
             host,
             host,
             &s.lfd,
-            &part(&s.file, host, &s.dir, &[]),
+            &deploy_part(&s.file, host, &s.dir, &[]),
             &log_in(&s.dir, host),
         );
     }
@@ -136,7 +106,7 @@ fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
         "brain",
         "brain",
         &s.lfd,
-        &part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
+        &deploy_part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
         &brain_log,
     );
     let code = s.lan.wait("brain", Duration::from_secs(300));
@@ -178,7 +148,7 @@ fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
     ) else {
         return;
     };
-    let router_args = part(&s.file, "router", &s.dir, &[]);
+    let router_args = deploy_part(&s.file, "router", &s.dir, &[]);
     s.lan.spawn(
         "router",
         "router",
@@ -190,7 +160,7 @@ fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
         "rig",
         "rig",
         &s.lfd,
-        &part(&s.file, "rig", &s.dir, &[]),
+        &deploy_part(&s.file, "rig", &s.dir, &[]),
         &log_in(&s.dir, "rig"),
     );
     let brain_log = log_in(&s.dir, "brain");
@@ -198,7 +168,7 @@ fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
         "brain",
         "brain",
         &s.lfd,
-        &part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
+        &deploy_part(&s.file, "brain", &s.dir, &["--episodes", "1"]),
         &brain_log,
     );
     // Mid-episode: once the status line shows tick 50 or more (1 s of the real-time episode).
@@ -341,9 +311,9 @@ mod loopback {
             ),
         )
         .unwrap();
-        let mut rig = ChildProcess::spawn("rig", "lfd", &part(&file, "rig", &dir, &[]));
+        let mut rig = ChildProcess::spawn("rig", "lfd", &deploy_part(&file, "rig", &dir, &[]));
         let (status, out) = run_lfd(
-            &part(&file, "brain", &dir, &["--episodes", "1"])
+            &deploy_part(&file, "brain", &dir, &["--episodes", "1"])
                 .iter()
                 .map(String::as_str)
                 .collect::<Vec<_>>(),
@@ -453,7 +423,7 @@ fn an_external_robot_driver_on_its_own_host_runs_the_episodes_of_a_deployment() 
         "router",
         "router",
         &s.lfd,
-        &part(&s.file, "router", &s.dir, &[]),
+        &deploy_part(&s.file, "router", &s.dir, &[]),
         &log_in(&s.dir, "router"),
     );
     let driver_log = log_in(&s.dir, "arm");
@@ -484,7 +454,7 @@ fn an_external_robot_driver_on_its_own_host_runs_the_episodes_of_a_deployment() 
         "brain",
         "brain",
         &s.lfd,
-        &part(
+        &deploy_part(
             &s.file,
             "brain",
             &s.dir,

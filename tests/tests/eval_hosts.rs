@@ -7,7 +7,7 @@
 //! The namespace tests need root; without it they say so and are skipped (they pass without
 //! checking anything, and print why). The error tests run on loopback.
 
-use lfd_tests::netns::{Lan, log_in, read_log};
+use lfd_tests::netns::{Lan, deploy_part, log_in, read_log, zenoh_file};
 use lfd_tests::{bin_dir, poll, run_lfd, temp_dir, unique_prefix};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -15,16 +15,6 @@ use std::time::Duration;
 
 /// The evaluation: obstacle, two combinations, four trials each (eight items).
 const EVAL: [&str; 5] = ["obstacle", "--trials", "4", "--policies", "im+cs,gmr"];
-
-fn zenoh_file(name: &str) -> String {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../deploy/zenoh")
-        .join(name)
-        .canonicalize()
-        .expect("deploy/zenoh's files")
-        .display()
-        .to_string()
-}
 
 /// An evaluation descriptor: the router on the LAN's first host, the worker hosts
 /// `(name, pipelines)` and the evaluator `ev`, clients of the router; a 3 s grace.
@@ -153,26 +143,11 @@ fn setup(test: &str, tag: &str, file_text: &str) -> Option<(Setup, PathBuf)> {
         lfd: bin_dir().join("lfd"),
     };
     for host in ["router", "w1", "w2"] {
-        let args = part(&s, &file, host);
+        let args = deploy_part(&file, host, &s.dir, &[]);
         let log = log_in(&s.dir, host);
         s.lan.spawn(host, host, &s.lfd, &args, &log);
     }
     Some((s, file))
-}
-
-/// `lfd run --deploy FILE --host HOST`, its services' logs in `dir/HOST`.
-fn part(s: &Setup, file: &Path, host: &str) -> Vec<String> {
-    strings(&[
-        "run",
-        "--deploy",
-        &file.display().to_string(),
-        "--host",
-        host,
-        "--bin-dir",
-        &bin_dir().display().to_string(),
-        "--log-dir",
-        &s.dir.join(host).display().to_string(),
-    ])
 }
 
 /// `lfd eval EVAL --deploy FILE --host ev --out OUT` on the reference's cache.

@@ -16,7 +16,7 @@
 //! fooled by a certificate naming another address (verify_name_on_connect), and a role's
 //! certificate does not go with another role's password (the rules' subjects pair them).
 
-use lfd_tests::netns::{Lan, log_in, read_log};
+use lfd_tests::netns::{Lan, deploy_part, log_in, read_log};
 use lfd_tests::{
     ChildProcess, Endpoints, Fifo, TIMEOUT, TestBus, bin_dir, make_credentials_with, temp_dir,
     unique_prefix,
@@ -90,26 +90,6 @@ fn tls_descriptor(prefix: &str, router: &str, secrets: &Path) -> String {
     )
 }
 
-/// The arguments of `lfd run --deploy FILE --host HOST` with its logs in `dir`.
-fn part(file: &Path, host: &str, dir: &Path, extra: &[&str]) -> Vec<String> {
-    let mut args: Vec<String> = [
-        "run",
-        "--deploy",
-        &file.display().to_string(),
-        "--host",
-        host,
-        "--bin-dir",
-        &bin_dir().display().to_string(),
-        "--log-dir",
-        &dir.join(host).display().to_string(),
-    ]
-    .iter()
-    .map(|s| (*s).to_owned())
-    .collect();
-    args.extend(extra.iter().map(|s| (*s).to_owned()));
-    args
-}
-
 /// `lfd topic echo PREFIX/health/** --count 2 --zenoh-config CONFIG`.
 fn echo_health(prefix: &str, config: &Path) -> Vec<String> {
     [
@@ -164,17 +144,23 @@ fn over_tls_an_episode_runs_across_hosts_and_clients_without_the_deployment_cert
         "router",
         "router",
         &lfd,
-        &part(&file, "router", &dir, &[]),
+        &deploy_part(&file, "router", &dir, &[]),
         &router_log,
     );
     let rig_log = log_in(&dir, "rig");
-    lan.spawn("rig", "rig", &lfd, &part(&file, "rig", &dir, &[]), &rig_log);
+    lan.spawn(
+        "rig",
+        "rig",
+        &lfd,
+        &deploy_part(&file, "rig", &dir, &[]),
+        &rig_log,
+    );
     let brain_log = log_in(&dir, "brain");
     lan.spawn(
         "brain",
         "brain",
         &lfd,
-        &part(&file, "brain", &dir, &["--episodes", "1"]),
+        &deploy_part(&file, "brain", &dir, &["--episodes", "1"]),
         &brain_log,
     );
     let code = lan.wait("brain", Duration::from_secs(300));
