@@ -156,6 +156,13 @@ def main():
     counts, seen_keys, alive_seen = {}, {}, set()
     deadline = time.monotonic() + args.timeout_secs
     next_query = 0.0
+    # Ready once connected: the first liveliness token seen (a test starts the publishers it
+    # checks only then).
+    while not alive_seen and time.monotonic() < deadline:
+        while (s := alive.try_recv()) is not None:
+            alive_seen.add(str(s.key_expr).rsplit("/", 1)[-1])
+        time.sleep(0.005)
+    print(f"ready: connected, alive {sorted(alive_seen)}", flush=True)
 
     def fail(text):
         print(f"FAIL {text}", flush=True)

@@ -409,6 +409,10 @@ impl TestBus {
     }
 }
 
+/// A raw subscriber of the test's bus ([`TestBus::subscribe`]): a FIFO of samples.
+pub type Zsub =
+    zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
 /// The next message of type `T` on a raw subscriber, at most `timeout` away; undecodable
 /// samples are an error naming the key.
 pub async fn next_msg<T: Message>(
@@ -434,6 +438,45 @@ pub fn decode_all<T: Message>(
         out.push(lfd_msg::decode::<T>(&sample.payload().to_bytes()).expect("a valid message"));
     }
     out
+}
+
+/// Messages of type `T` on a raw subscriber until one satisfies `pred`, at most `timeout`
+/// overall: every message received, the matching one last, or `Err` with those received when
+/// none matched in time. The event waits of the tests (instead of sleeping before reading what
+/// arrived).
+pub async fn collect_until<T: Message>(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    timeout: Duration,
+    mut pred: impl FnMut(&T) -> bool,
+) -> Result<Vec<T>, Vec<T>> {
+    let deadline = Instant::now() + timeout;
+    let mut got = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match next_msg::<T>(sub, left).await {
+            Some(m) => {
+                let done = pred(&m);
+                got.push(m);
+                if done {
+                    return Ok(got);
+                }
+            }
+            None => return Err(got),
+        }
+    }
+}
+
+/// The first health message on a raw subscriber (of one service's `health/NAME`) that
+/// satisfies `pred`, at most `timeout` away: e.g. a counter reaching the count a test sent.
+pub async fn health_until(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    timeout: Duration,
+    mut pred: impl FnMut(&lfd_msg::health::Health) -> bool,
+) -> Option<lfd_msg::health::Health> {
+    collect_until(sub, timeout, |h| pred(h))
+        .await
+        .ok()
+        .and_then(|mut all| all.pop())
 }
 
 /// Runs the `lfd` CLI with `args` to its end (at most `timeout`); its exit status (`None`:

@@ -3,7 +3,9 @@
 //! other only over their virtual Ethernet links).
 //!
 //! Needs root (or CAP_NET_ADMIN) and iproute2's `ip`; [`Lan::new`] returns why not when it
-//! cannot, so that a test says so and is skipped. Everything is removed on drop: the processes
+//! cannot. The tests that use it are named `needs_root_*` and call [`Lan::for_test`]: without
+//! root they print `SKIPPED` and pass; as root (as CI runs) a LAN that cannot be made fails the
+//! test, so a `needs_root_*` test that passes as root has run. Everything is removed on drop: the processes
 //! started in the namespaces (killed), then the namespaces (the veth pairs and the bridge go
 //! with them).
 
@@ -43,7 +45,39 @@ fn ip(args: &[&str]) -> Result<(), String> {
     }
 }
 
+/// Whether this process runs as root (uid 0).
+pub fn is_root() -> bool {
+    Command::new("id")
+        .arg("-u")
+        .output()
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim() == "0")
+        .unwrap_or(false)
+}
+
+/// The rule of the `needs_root_*` tests for a set-up that needs root (`why` says why it could
+/// not be made): without root, prints `SKIPPED test: why` and the test returns (passes); as root
+/// the set-up must work, so this panics naming `why`.
+pub fn skip_without_root(test: &str, why: &str) {
+    assert!(
+        !is_root(),
+        "{test} runs as root but its set-up failed (a needs_root test does not skip as root): {why}"
+    );
+    eprintln!("SKIPPED {test}: {why}");
+}
+
 impl Lan {
+    /// [`Lan::new`] under the rule of [`skip_without_root`]: `None` (the test returns) only when
+    /// not root.
+    pub fn for_test(test: &str, tag: &str, hosts: &[&str]) -> Option<Lan> {
+        match Lan::new(tag, hosts) {
+            Ok(lan) => Some(lan),
+            Err(why) => {
+                skip_without_root(test, &why);
+                None
+            }
+        }
+    }
+
     /// Creates the namespaces of `hosts` (named `{tag}-{host}`) on one bridge; `Err(why)` when
     /// this machine does not allow it (not root, no `ip`, no netns support).
     pub fn new(tag: &str, hosts: &[&str]) -> Result<Lan, String> {

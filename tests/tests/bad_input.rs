@@ -20,7 +20,7 @@ use lfd_tests::bad_input::{Cases, at, flood, flood_poked, flood_query, print_row
 use lfd_tests::{TIMEOUT, TestBus, decode_all, next_msg};
 use serde_cbor::Value;
 use std::collections::BTreeMap;
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0, |m, x| m.max(x.abs()))
@@ -338,11 +338,23 @@ async fn lfd_recorder_skips_and_counts_bad_messages_and_records_the_good_ones() 
     let cases = cases.build();
     let rows = flood(&bus, "recorder", "robot/command", &cases).await;
     print_rows(&rows);
-    // The valid messages made by the cases (none was sent whole) plus one sent now.
+    // The valid messages made by the cases (none was sent whole) plus one sent now, once the
+    // recorder's health has counted it as received (it writes every received message before
+    // it exits on SIGINT).
+    let health = bus.subscribe(&bus.key(topics::HEALTH, &["recorder"])).await;
+    let before = lfd_tests::health_until(&health, TIMEOUT, |_| true)
+        .await
+        .expect("a health message of the recorder")
+        .received;
     let key = bus.key(topics::ROBOT_COMMAND, &[]);
     bus.put_bytes(&key, lfd_msg::encode(&valid).expect("encode"))
         .await;
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    assert!(
+        lfd_tests::health_until(&health, TIMEOUT, |h| h.received > before)
+            .await
+            .is_some(),
+        "the recorder never counted the valid command"
+    );
     recorder.signal("INT");
     recorder
         .wait_timeout(TIMEOUT)

@@ -2,8 +2,9 @@
 //! (one "machine" each, joined by veth pairs to a bridge) through `lfd router`, each host's part
 //! started with `lfd run --deploy FILE --host NAME` as a user would on each machine.
 //!
-//! These tests need root for the namespaces; without it they say so and are skipped (they
-//! pass without checking anything, and print why).
+//! The namespace tests need root and are named `needs_root_*`: without root they print
+//! `SKIPPED` and pass without checking anything; as root (CI) a set-up failure fails them
+//! (`lfd_tests::netns::skip_without_root`). The `loopback` tests need no root.
 
 use lfd_tests::netns::{Lan, deploy_part, log_in, read_log, zenoh_file};
 use lfd_tests::{bin_dir, poll, temp_dir, unique_prefix};
@@ -51,13 +52,7 @@ struct Setup {
 fn setup(test: &str, hosts: &[&str], descriptor: String) -> Option<Setup> {
     // A short tag: namespace names stay readable in `ip netns list`.
     let tag = format!("lfd{}{}", std::process::id(), &test[..3]);
-    let lan = match Lan::new(&tag, hosts) {
-        Ok(lan) => lan,
-        Err(why) => {
-            eprintln!("SKIPPED {test}: {why}");
-            return None;
-        }
-    };
+    let lan = Lan::for_test(test, &tag, hosts)?;
     let dir = temp_dir(test);
     let file = dir.join("deployment.toml");
     std::fs::write(&file, descriptor).unwrap();
@@ -70,7 +65,7 @@ fn setup(test: &str, hosts: &[&str], descriptor: String) -> Option<Setup> {
 }
 
 #[test]
-fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
+fn needs_root_a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
     let prefix = unique_prefix("deploy4");
     let hosts = [
         ("rig", &["sim"][..]),
@@ -138,7 +133,7 @@ fn a_lockstep_peg_in_hole_episode_runs_across_four_hosts_through_a_router() {
 }
 
 #[test]
-fn after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
+fn needs_root_after_a_router_restart_the_clients_reconnect_and_the_episode_goes_on() {
     let prefix = unique_prefix("restart");
     let hosts = [("rig", &["sim"][..]), ("brain", &["expert"][..])];
     let Some(mut s) = setup(
@@ -403,7 +398,7 @@ mod loopback {
 /// the driver frozen for 3 s (its token gone after the lease, back within the grace) and runs
 /// the episodes to the driver's outcomes.
 #[test]
-fn an_external_robot_driver_on_its_own_host_runs_the_episodes_of_a_deployment() {
+fn needs_root_an_external_robot_driver_on_its_own_host_runs_the_episodes_of_a_deployment() {
     let prefix = unique_prefix("deployext");
     let router = Lan::addr(0);
     let text = format!(

@@ -4,8 +4,9 @@
 //! trials over the network. The results must be those of one local worker (`lfd eval` without
 //! `--deploy`) on the same seeds, also when a worker host dies mid-evaluation.
 //!
-//! The namespace tests need root; without it they say so and are skipped (they pass without
-//! checking anything, and print why). The error tests run on loopback.
+//! The namespace tests need root and are named `needs_root_*`: without root they print
+//! `SKIPPED` and pass without checking anything; as root (CI) a set-up failure fails them.
+//! The error tests run on loopback.
 
 use lfd_tests::netns::{Lan, deploy_part, log_in, read_log, zenoh_file};
 use lfd_tests::{bin_dir, poll, run_lfd, temp_dir, unique_prefix};
@@ -124,16 +125,11 @@ struct Setup {
 /// The LAN `router`, `w1`, `w2`, `ev` (namespaces `ev{pid}{tag}-HOST`), the router and the
 /// two worker hosts' parts of `file` started.
 fn setup(test: &str, tag: &str, file_text: &str) -> Option<(Setup, PathBuf)> {
-    let lan = match Lan::new(
+    let lan = Lan::for_test(
+        test,
         &format!("ev{}{tag}", std::process::id()),
         &["router", "w1", "w2", "ev"],
-    ) {
-        Ok(lan) => lan,
-        Err(why) => {
-            eprintln!("SKIPPED {test}: {why}");
-            return None;
-        }
-    };
+    )?;
     let dir = temp_dir(test);
     let file = dir.join("evaluation.toml");
     std::fs::write(&file, file_text).unwrap();
@@ -209,7 +205,7 @@ fn assert_same_as_reference(out: &Path, log: &str) {
 }
 
 #[test]
-fn an_evaluation_over_two_worker_hosts_gives_the_results_of_one_local_worker() {
+fn needs_root_an_evaluation_over_two_worker_hosts_gives_the_results_of_one_local_worker() {
     let prefix = unique_prefix("evh_two");
     let text = descriptor(&prefix, &[("w1", 1), ("w2", 1)]);
     let Some((mut s, file)) = setup("evh_two", "a", &text) else {
@@ -279,7 +275,7 @@ fn an_evaluation_over_two_worker_hosts_gives_the_results_of_one_local_worker() {
 }
 
 #[test]
-fn a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
+fn needs_root_a_worker_host_killed_mid_evaluation_gives_its_trial_to_the_other() {
     let prefix = unique_prefix("evh_kill");
     // Two pipelines on w1, one on w2.
     let text = descriptor(&prefix, &[("w1", 2), ("w2", 1)]);

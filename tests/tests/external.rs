@@ -9,7 +9,9 @@ use lfd_msg::health::Health;
 use lfd_msg::robot::RobotState;
 use lfd_msg::sim::{EpisodePhase, EpisodeStatus, OutcomeClass};
 use lfd_msg::topics;
-use lfd_tests::{ChildProcess, Endpoints, TestBus, decode_all, run_lfd, temp_dir, unique_prefix};
+use lfd_tests::{
+    ChildProcess, Endpoints, TIMEOUT, TestBus, decode_all, run_lfd, temp_dir, unique_prefix,
+};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -253,8 +255,12 @@ async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
         "lfd run started a simulator:\n{out}"
     );
     // The driver's own outcome is the one lfd run reports.
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let statuses: Vec<EpisodeStatus> = decode_all(&episodes);
+    let statuses: Vec<EpisodeStatus> =
+        lfd_tests::collect_until(&episodes, TIMEOUT, |s: &EpisodeStatus| {
+            s.episode == 1 && s.phase == EpisodePhase::Ended
+        })
+        .await
+        .unwrap_or_else(|got| got);
     let ended = statuses
         .iter()
         .find(|s| s.episode == 1 && s.phase == EpisodePhase::Ended)
@@ -319,9 +325,11 @@ async fn external_obstacle_episode(test: &str, clock: &str, extra: &[&str]) {
         "driver exit {exit:?}:\n{}",
         driver.log()
     );
-    let healths: Vec<Health> = decode_all(&health);
-    let h = healths.last().expect("the driver's health");
-    assert_eq!(h.state, lfd_msg::health::ServiceState::Stopping, "{h:?}");
+    let h = lfd_tests::health_until(&health, TIMEOUT, |h| {
+        h.state == lfd_msg::health::ServiceState::Stopping
+    })
+    .await
+    .expect("the driver's last health, stopping");
     assert_eq!(
         h.rejected, 0,
         "the driver rejected: {:?}",
@@ -726,15 +734,29 @@ async fn the_contract_s_minimal_robot_driver_runs_against_lfd_policy() {
         "{}",
         driver.log()
     );
-    tokio::time::sleep(Duration::from_secs(4)).await;
+    // More than 100 states (2 s at 50 Hz), the last one away from home.
+    let home = robot_sim::panda::Q_HOME_RAD;
+    let moved_from_home = |s: &RobotState| {
+        home.iter()
+            .zip(s.q_rad.iter())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max)
+    };
+    let mut n = 0;
+    let states = lfd_tests::collect_until(&states, Duration::from_secs(30), |s: &RobotState| {
+        n += 1;
+        n > 100 && moved_from_home(s) > 0.01
+    })
+    .await;
     assert!(driver.is_running(), "the example exited:\n{}", driver.log());
-    let states: Vec<RobotState> = decode_all(&states);
+    let states = states.unwrap_or_else(|got| {
+        panic!(
+            "{} states in 30 s at 50 Hz, the arm moved by {} rad",
+            got.len(),
+            got.last().map(moved_from_home).unwrap_or(0.0)
+        )
+    });
     let commands: Vec<lfd_msg::robot::RobotCommand> = decode_all(&commands);
-    assert!(
-        states.len() > 100,
-        "{} states in 4 s at 50 Hz",
-        states.len()
-    );
     assert!(
         commands
             .iter()
@@ -742,24 +764,16 @@ async fn the_contract_s_minimal_robot_driver_runs_against_lfd_policy() {
         "lfd-policy sent no joint-velocity command ({} commands)",
         commands.len()
     );
-    let home = robot_sim::panda::Q_HOME_RAD;
-    let last = states.last().expect("states").q_rad;
-    let moved = home
-        .iter()
-        .zip(last.iter())
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0, f64::max);
-    assert!(
-        moved > 0.01,
-        "the arm moved by {moved} rad: the commands were not applied"
-    );
-    let d: Vec<Health> = decode_all(&driver_health);
-    let d = d.last().expect("the example's health");
+    assert!(states.len() > 100);
+    let d = lfd_tests::health_until(&driver_health, TIMEOUT, |h| {
+        h.counters.get("matched/robot/state") == Some(&1.0)
+    })
+    .await
+    .expect("the example's health, its state publisher matched");
     assert_eq!(d.rejected, 0, "{:?}", d.recent_rejections);
-    assert_eq!(d.counters.get("matched/robot/state"), Some(&1.0), "{d:?}");
-    let p: Vec<Health> = decode_all(&policy_health);
-    let p = p.last().expect("the policy's health");
-    assert!(p.received > 100, "{p:?}");
+    let p = lfd_tests::health_until(&policy_health, TIMEOUT, |h| h.received > 100)
+        .await
+        .expect("the policy's health counting more than 100 states");
     assert_eq!(
         p.rejected, 0,
         "lfd-policy rejected: {:?}",
@@ -909,7 +923,14 @@ async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract
     for (payload, _) in &bad {
         commands.put(payload.clone()).await.expect("put");
     }
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Once the driver has counted the 6 rejections (after the idle command and the 2 refused
+    // requests), no state has followed.
+    assert!(
+        lfd_tests::health_until(&health, TIMEOUT, |h| h.rejected >= 9)
+            .await
+            .is_some(),
+        "the driver did not count the invalid commands as rejected"
+    );
     assert!(
         decode_all::<RobotState>(&states).is_empty(),
         "a state followed an invalid command"
@@ -952,16 +973,16 @@ async fn the_python_driver_rejects_invalid_commands_and_requests_as_the_contract
         .await
         .expect("an end");
     assert_eq!(reply.status.outcome, Some(OutcomeClass::Aborted));
-    let ended: Vec<EpisodeStatus> = decode_all(&episodes);
-    assert!(
-        ended
-            .iter()
-            .any(|s| s.phase == EpisodePhase::Ended && s.reason == "ended on request"),
-        "{ended:?}"
-    );
-    tokio::time::sleep(Duration::from_millis(400)).await;
-    let h: Vec<Health> = decode_all(&health);
-    let h = h.last().expect("health");
+    let ended = lfd_tests::collect_until(&episodes, TIMEOUT, |s: &EpisodeStatus| {
+        s.phase == EpisodePhase::Ended && s.reason == "ended on request"
+    })
+    .await;
+    assert!(ended.is_ok(), "{ended:?}");
+    let h = lfd_tests::health_until(&health, TIMEOUT, |h| {
+        h.counters.get("commands_applied") == Some(&1.0)
+    })
+    .await
+    .expect("the driver's health counting the applied command");
     // 1 idle command + 2 refused requests + 6 invalid commands.
     assert_eq!(h.rejected, 9, "{:?}", h.recent_rejections);
     assert_eq!(
@@ -1067,7 +1088,16 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
         "{}",
         lfd.log()
     );
-    std::thread::sleep(Duration::from_secs(2));
+    // Killed mid-episode: once the driver has started episode 1.
+    assert!(
+        wait_output(
+            &mut driver,
+            "kinematic_robot: episode 1 started",
+            Duration::from_secs(60)
+        ),
+        "{}",
+        driver.log()
+    );
     driver.kill();
     let killed = Instant::now();
     let status = lfd.wait_timeout(Duration::from_secs(30));
@@ -1123,7 +1153,7 @@ fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_f
         "{}",
         lfd.log()
     );
-    let client = Command::new(python())
+    let mut client = Command::new(python())
         .arg(repo().join("tests/python/contract_topics.py"))
         .args([
             "--connect",
@@ -1144,7 +1174,31 @@ fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_f
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("the Python client");
-    std::thread::sleep(Duration::from_secs(2));
+    // The driver starts once the client is connected (it prints `ready` on seeing the policy
+    // server's liveliness), so the client sees the episodes from their start.
+    let (lines_tx, lines) = std::sync::mpsc::channel::<String>();
+    let stdout = client.stdout.take().expect("the client's stdout");
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            let _ = lines_tx.send(line);
+        }
+    });
+    let mut client_out = String::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !client_out.contains("ready: connected") {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match lines.recv_timeout(left) {
+            Ok(line) => client_out.push_str(&format!("{line}\n")),
+            Err(_) => panic!(
+                "the Python client never connected:\n{client_out}\n{}",
+                lfd.log()
+            ),
+        }
+    }
     let mut driver = ChildProcess::spawn(
         "kinematic_robot",
         &python(),
@@ -1162,14 +1216,12 @@ fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_f
     let out = client
         .wait_with_output()
         .expect("the Python client's output");
+    reader.join().expect("the client's stdout reader");
+    client_out.extend(lines.try_iter().map(|l| format!("{l}\n")));
     let status = lfd.wait_timeout(Duration::from_secs(60));
     driver.signal("TERM");
     let _ = driver.wait_timeout(Duration::from_secs(10));
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let text = format!("{client_out}{}", String::from_utf8_lossy(&out.stderr));
     assert!(
         out.status.success(),
         "the Python client failed:\n{text}\n---- lfd run ----\n{}",

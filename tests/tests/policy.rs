@@ -124,8 +124,18 @@ async fn lockstep_episode(
             break st;
         }
     };
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let outs = decode_all::<PolicyOutput>(&outputs);
+    // The output for the last published state (tick `ticks - 1`: the end is decided in the
+    // step after it), every output before it.
+    let outs =
+        lfd_tests::collect_until::<PolicyOutput>(&outputs, TIMEOUT, |o| o.tick + 1 >= end.ticks)
+            .await
+            .unwrap_or_else(|got| {
+                panic!(
+                    "no output for the last state (tick {}): {} outputs",
+                    end.ticks - 1,
+                    got.len()
+                )
+            });
     drop(children);
     (end, outs)
 }

@@ -75,8 +75,9 @@ fn stop(child: &mut ChildProcess) {
     );
 }
 
-/// Records the real-time obstacle simulator with `lfd-recorder` for about `secs`.
-async fn record_sim(bus: &TestBus, out: &Path, secs: f64) -> ChildProcess {
+/// Records the real-time obstacle simulator with `lfd-recorder` until its health counts
+/// `messages` written and a chunk on disk.
+async fn record_sim(bus: &TestBus, out: &Path, messages: f64) -> ChildProcess {
     let out = out.to_str().unwrap();
     let mut recorder = bus.start("recorder", "lfd-recorder", &["--out", out]).await;
     let mut sim = bus
@@ -89,11 +90,15 @@ async fn record_sim(bus: &TestBus, out: &Path, secs: f64) -> ChildProcess {
     let health = bus
         .subscribe(&bus.key(lfd_msg::topics::HEALTH, &["recorder"]))
         .await;
-    tokio::time::sleep(Duration::from_secs_f64(secs)).await;
     // The recorder's health counts what it wrote.
-    let h = lfd_tests::decode_all::<lfd_msg::health::Health>(&health)
-        .pop()
-        .expect("a health message of the recorder");
+    let h = lfd_tests::health_until(&health, Duration::from_secs(30), |h| {
+        h.counters.get("messages").is_some_and(|n| *n >= messages)
+            && h.counters.get("chunks").is_some_and(|n| *n > 0.0)
+    })
+    .await
+    .unwrap_or_else(|| {
+        panic!("the recorder's health never counted {messages} messages in a chunk")
+    });
     for counter in ["messages", "bytes", "chunks"] {
         assert!(
             h.counters.get(counter).is_some_and(|v| *v > 0.0),
@@ -113,7 +118,8 @@ async fn a_replayed_recording_records_byte_for_byte_the_same() {
     let dir = temp_dir("record_replay");
     let bus = TestBus::open("record_replay").await;
     let first = dir.join("first.mcap");
-    let recorder = record_sim(&bus, &first, 3.0).await;
+    // About 3 s of the simulator (some 150 messages a second).
+    let recorder = record_sim(&bus, &first, 400.0).await;
     let (recorded, ending) = read_all(&first);
     assert_eq!(ending, Ending::Complete, "{}", recorder.log());
     let original = by_key(&recorded, &bus.prefix);
@@ -141,6 +147,9 @@ async fn a_replayed_recording_records_byte_for_byte_the_same() {
         endpoint: bus.endpoint.clone(),
     };
     let second = dir.join("second.mcap");
+    let health2 = replay_bus
+        .subscribe(&replay_bus.key(lfd_msg::topics::HEALTH, &["recorder"]))
+        .await;
     let mut recorder2 = replay_bus
         .start(
             "recorder",
@@ -171,7 +180,15 @@ async fn a_replayed_recording_records_byte_for_byte_the_same() {
         out.contains(&format!("total: {} messages replayed", recorded.len())),
         "{out}"
     );
-    tokio::time::sleep(Duration::from_millis(500)).await;
+    // Stopped once it has received every replayed message.
+    assert!(
+        lfd_tests::health_until(&health2, TIMEOUT, |h| h.received >= recorded.len() as u64)
+            .await
+            .is_some(),
+        "the second recorder did not receive the {} replayed messages:\n{}",
+        recorded.len(),
+        recorder2.log()
+    );
     stop(&mut recorder2);
     let (again, ending) = read_all(&second);
     assert_eq!(ending, Ending::Complete);
@@ -346,6 +363,9 @@ async fn kill_9_leaves_a_file_read_up_to_its_last_complete_chunk() {
             &["--scene", "obstacle", "--realtime", "--seed", "3"],
         )
         .await;
+    let health = bus
+        .subscribe(&bus.key(lfd_msg::topics::HEALTH, &["recorder"]))
+        .await;
     let mut recorder = bus
         .start(
             "recorder",
@@ -354,8 +374,16 @@ async fn kill_9_leaves_a_file_read_up_to_its_last_complete_chunk() {
         )
         .await;
     // A few seconds at ~150 small messages a second: far below the 4 MiB chunk size, so only
-    // the 1 s age rule puts chunks on disk.
-    tokio::time::sleep(Duration::from_millis(3500)).await;
+    // the 1 s age rule puts chunks on disk. Killed once its health counts 3 chunks written.
+    assert!(
+        lfd_tests::health_until(&health, Duration::from_secs(30), |h| {
+            h.counters.get("chunks").is_some_and(|n| *n >= 3.0)
+        })
+        .await
+        .is_some(),
+        "the recorder never wrote 3 chunks:\n{}",
+        recorder.log()
+    );
     recorder.kill();
     stop(&mut sim);
 
@@ -563,11 +591,14 @@ impl Drop for Tmpfs {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_full_disk_ends_the_recording_keeping_every_complete_chunk() {
+async fn needs_root_a_full_disk_ends_the_recording_keeping_every_complete_chunk() {
     let fs = match Tmpfs::mount("record_full", "2m") {
         Ok(fs) => fs,
         Err(why) => {
-            println!("SKIPPED: needs root to mount a 2 MB tmpfs: {why}");
+            lfd_tests::netns::skip_without_root(
+                "record_full",
+                &format!("needs root to mount a 2 MB tmpfs: {why}"),
+            );
             return;
         }
     };
@@ -702,8 +733,25 @@ async fn replay_into(bus: &TestBus, file: &Path) -> (bool, String, usize) {
     })
     .await
     .unwrap();
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let got = lfd_tests::decode_all::<lfd_msg::sim::SimClock>(&sub).len();
+    // Every message replay says it sent, then any more already there.
+    let sent: usize = out
+        .split("total: ")
+        .nth(1)
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    let mut n = 0;
+    let mut got = 0;
+    if sent > 0 {
+        got = lfd_tests::collect_until::<lfd_msg::sim::SimClock>(&sub, TIMEOUT, |_| {
+            n += 1;
+            n == sent
+        })
+        .await
+        .unwrap_or_else(|v| v)
+        .len();
+    }
+    got += lfd_tests::decode_all::<lfd_msg::sim::SimClock>(&sub).len();
     (status.is_some_and(|s| s.success()), out, got)
 }
 

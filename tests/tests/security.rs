@@ -454,7 +454,8 @@ async fn a_role_publishes_health_and_holds_liveliness_only_under_its_own_names()
             &["vision", "cam-driver"][..],
         ),
         ("learner", &["sim", "vision"][..], &["learner"][..]),
-        ("supervisor", &["sim", "policy"][..], &[][..]),
+        // `lfd run`'s own name: its health comes after its impersonations, last of all.
+        ("supervisor", &["sim", "policy"][..], &["lfd-run"][..]),
     ] {
         let bus = secure.session(role).await.expect("a session");
         let impersonated = others.iter().map(|n| (n, INTRUDER_BYTES.to_vec()));
@@ -474,14 +475,15 @@ async fn a_role_publishes_health_and_holds_liveliness_only_under_its_own_names()
         round_trip(&bus).await;
         sessions.push(bus);
     }
-    let own = ["cam-driver", "learner", "vision"];
+    // Every role's own health arrived (each after its impersonations): any impersonation that
+    // got through would be here too.
+    let own = ["cam-driver", "learner", "lfd-run", "vision"];
     let deadline = Instant::now() + TIMEOUT;
     let mut seen_health: Vec<(String, Vec<u8>)> = Vec::new();
     while seen_health.len() < own.len() && Instant::now() < deadline {
         seen_health.extend(drain(&health));
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
-    tokio::time::sleep(Duration::from_millis(500)).await;
     seen_health.extend(drain(&health));
     let mut health_names: Vec<String> = seen_health
         .iter()

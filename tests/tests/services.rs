@@ -48,8 +48,21 @@ async fn lockstep_episode(
             break st;
         }
     };
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let all = decode_all::<RobotState>(&states);
+    // The episode's last published state is tick `ticks - 1` (the end is decided in the step
+    // after it): every state up to it, once it has arrived.
+    let mut began = false;
+    let all = lfd_tests::collect_until::<RobotState>(&states, TIMEOUT, |s| {
+        began |= s.tick == 0;
+        began && s.tick + 1 >= end.ticks
+    })
+    .await
+    .unwrap_or_else(|got| {
+        panic!(
+            "the last state (tick {}) never came: {} states",
+            end.ticks - 1,
+            got.len()
+        )
+    });
     let start = all
         .iter()
         .rposition(|s| s.tick == 0)

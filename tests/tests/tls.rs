@@ -2,8 +2,8 @@
 //! DEPLOY.md "Authentication and access control"): mutual TLS authentication under the
 //! user/password login and the access-control rules.
 //!
-//! Over network namespaces (one "machine" each, see `tests/tests/deploy.rs`; needs root, else
-//! the test says so and is skipped):
+//! Over network namespaces (one "machine" each, see `tests/tests/deploy.rs`; needs root: named
+//! `needs_root_*`, it prints `SKIPPED` without root and fails as root if the LAN cannot be made):
 //!
 //! - an obstacle episode runs end to end through `lfd router` on `tls/`, the simulator and
 //!   the expert on two other hosts, each with its role's certificate;
@@ -109,17 +109,13 @@ fn echo_health(prefix: &str, config: &Path) -> Vec<String> {
 }
 
 #[test]
-fn over_tls_an_episode_runs_across_hosts_and_clients_without_the_deployment_certificate_cannot_join()
+fn needs_root_over_tls_an_episode_runs_across_hosts_and_clients_without_the_deployment_certificate_cannot_join()
  {
     let test = "tls_hosts";
     // A tag of its own (`tls`): namespace names do not collide with deploy.rs's.
     let tag = format!("tls{}{}", std::process::id(), &test[4..7]);
-    let mut lan = match Lan::new(&tag, &["router", "rig", "brain", "outsider"]) {
-        Ok(lan) => lan,
-        Err(why) => {
-            eprintln!("SKIPPED {test}: {why}");
-            return;
-        }
+    let Some(mut lan) = Lan::for_test(test, &tag, &["router", "rig", "brain", "outsider"]) else {
+        return;
     };
     let dir = temp_dir(test);
     let prefix = unique_prefix(test);
