@@ -12,9 +12,9 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Instant;
 
+use lfd_data::matrix::write_npy;
 use nalgebra::DMatrix;
 use policy::bgmm::{BgmmParams, WeightPrior};
-use policy::io::write_npy;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;

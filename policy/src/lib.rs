@@ -10,7 +10,6 @@ pub mod bgmm;
 pub mod error;
 pub mod gaussian;
 pub mod gmm;
-pub mod io;
 pub mod kmeans;
 pub mod lqt;
 pub mod mixture;

@@ -10,6 +10,7 @@
 //! the crates' own encoders; the message seeds are the golden bytes of
 //! `services/message/tests/wire.rs`.
 
+use lfd_data::matrix::{parse_csv, parse_npy, to_csv, write_npy};
 use lfd_data::{Dataset, Demo, FileKind, PixelSource, decode_file, encode_file};
 use lfd_msg::Message;
 use lfd_policy::{PolicySpec, Settings};
@@ -18,7 +19,6 @@ use lfd_recorder::reader::{RecordingReader, scan};
 use lfd_tasks::{CalibrationModel, Controller, Observation, Recipe, Task, TaskModel};
 use lfd_vision::input::{SourceArg, SourceSpec};
 use policy::BayesianGmm;
-use policy::io::{parse_csv, parse_npy, to_csv, write_npy};
 use policy::nalgebra::DMatrix;
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};

@@ -1,7 +1,8 @@
 //! # lfd_data: demonstration datasets and the one file codec
 //!
 //! The data types every part of the project exchanges through files, without MuJoCo, OpenCV
-//! or middleware: reading demonstrations or a fitted model links only serde.
+//! or middleware: reading demonstrations or a fitted model links only serde (and `nalgebra`,
+//! for [`matrix`]).
 //!
 //! - [`Dataset`], [`Demo`], [`PixelSource`]: demonstrations of one task, states `x` and
 //!   commands `u` sampled together (the simulator's demonstrators in `robot_sim::demos` build
@@ -11,6 +12,8 @@
 //!   [`write_atomic`] replaces a file without ever leaving a half-written one, [`read_file`]
 //!   reads one. Which format a file holds is recorded inside it ([`FileKind`]), never guessed
 //!   from its extension.
+//! - [`matrix`]: the plain data matrices of `lfd bgmm fit` and `predict` (CSV or `.npy`,
+//!   read by extension; not lfd files, so no envelope) and the CSV `predict` writes.
 //!
 //! ## File layout
 //!
@@ -73,9 +76,11 @@
 pub mod codec;
 pub mod dataset;
 pub mod error;
+pub mod matrix;
 
 pub use codec::{
     FileKind, crc32, decode_file, encode_file, load_file, read_file, save_file, write_atomic,
 };
 pub use dataset::{DEFAULT_SAMPLE_PERIOD_SECS, Dataset, Demo, PixelSource};
 pub use error::DataError;
+pub use matrix::MatrixError;

@@ -18,10 +18,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
+use lfd_data::matrix::{read_matrix, to_csv};
 use lfd_data::{FileKind, load_file, save_file};
 use policy::bgmm::BayesianGmm;
 use policy::bgmm::{BgmmParams, CovPrior, DEFAULT_SEED, WeightPrior};
-use policy::io::{read_matrix, to_csv};
 use policy::nalgebra::DMatrix;
 
 /// Fit and query Bayesian GMMs.

@@ -130,7 +130,7 @@ fn npy_data_and_stdout() {
     }
     let m = policy::nalgebra::DMatrix::from_row_slice(n, 2, &vals);
     let data = dir.join("d.npy");
-    std::fs::write(&data, policy::io::write_npy(&m, false)).unwrap();
+    std::fs::write(&data, lfd_data::matrix::write_npy(&m, false)).unwrap();
     let model = dir.join("m.lfd");
     let out = lfd(&[
         "bgmm",
@@ -156,7 +156,7 @@ fn npy_data_and_stdout() {
     let q = dir.join("q.npy");
     std::fs::write(
         &q,
-        policy::io::write_npy(
+        lfd_data::matrix::write_npy(
             &policy::nalgebra::DMatrix::from_row_slice(1, 1, &[3.0]),
             true,
         ),

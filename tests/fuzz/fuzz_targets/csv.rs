@@ -1,9 +1,9 @@
-//! `policy::io::parse_csv`, the CSV data files of `lfd bgmm fit --data` and `predict --query`
+//! `lfd_data::matrix::parse_csv`, the CSV data files of `lfd bgmm fit --data` and `predict --query`
 //! (`read_matrix` refuses what is not UTF-8 before parsing).
 #![no_main]
 
 use lfd_fuzz::{NAME, assert_names};
-use policy::io::{parse_csv, to_csv};
+use lfd_data::matrix::{parse_csv, to_csv};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {

@@ -1,9 +1,9 @@
-//! `policy::io::parse_npy`, the `.npy` data files of `lfd bgmm fit --data` and
+//! `lfd_data::matrix::parse_npy`, the `.npy` data files of `lfd bgmm fit --data` and
 //! `predict --query`.
 #![no_main]
 
 use lfd_fuzz::{NAME, assert_names};
-use policy::io::{parse_npy, write_npy};
+use lfd_data::matrix::{parse_npy, write_npy};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     match parse_npy(data, NAME) {

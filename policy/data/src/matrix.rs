@@ -1,9 +1,10 @@
-//! Reading data (CSV with an optional header row, or `.npy` 2-D little-endian float64 in C or
-//! Fortran order), the inputs of `lfd bgmm fit` and `predict`.
+//! Data matrices in files (CSV with an optional header row, or `.npy` 2-D little-endian
+//! float64 in C or Fortran order), the inputs of `lfd bgmm fit` and `predict`, and the CSV
+//! `predict` writes. Here rather than in the `policy` crate, which does no file I/O.
 //!
-//! Fitted models are not written here: [`crate::BayesianGmm`] is serde, and model files go
-//! through the one file codec of the `lfd_data` crate (`lfd_data::FileKind::BgmmModel`), which
-//! records the format inside the file; call [`crate::BayesianGmm::validate`] after decoding.
+//! Fitted models are not written here: `policy::BayesianGmm` is serde, and model files go
+//! through the one file codec of this crate ([`crate::FileKind::BgmmModel`]), which records
+//! the format inside the file; call `policy::BayesianGmm::validate` after decoding.
 //!
 //! Data errors name the place: `line 18 (data row 16), column 3 is NaN` (lines count from 1 as
 //! in an editor, data rows and columns from 0 as in `--inputs`).
@@ -12,17 +13,45 @@ use std::path::Path;
 
 use nalgebra::DMatrix;
 
-use crate::error::{PolicyError, Result};
+/// An error reading or parsing a data matrix; every message names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum MatrixError {
+    /// A value that is NaN or infinite: every data value must be finite.
+    #[error("non-finite value in {context}")]
+    NonFinite {
+        /// The file, row and column.
+        context: String,
+    },
+    /// Reading the file failed.
+    #[error("I/O error on {path}: {cause}")]
+    Io {
+        /// The file.
+        path: String,
+        /// The underlying error (shown in the message, so not also chained as a source).
+        cause: std::io::Error,
+    },
+    /// The file could not be parsed (not UTF-8, ragged rows, a bad `.npy` header, ...).
+    #[error("cannot read {path}: {reason}")]
+    Format {
+        /// The file.
+        path: String,
+        /// What is wrong with it.
+        reason: String,
+    },
+}
 
-fn fmt_err(path: &str, reason: impl Into<String>) -> PolicyError {
-    PolicyError::Format {
+/// Short alias for this module's results.
+pub type Result<T, E = MatrixError> = std::result::Result<T, E>;
+
+fn fmt_err(path: &str, reason: impl Into<String>) -> MatrixError {
+    MatrixError::Format {
         path: path.to_string(),
         reason: reason.into(),
     }
 }
 
-fn io_err(path: &Path, cause: std::io::Error) -> PolicyError {
-    PolicyError::Io {
+fn io_err(path: &Path, cause: std::io::Error) -> MatrixError {
+    MatrixError::Io {
         path: path.display().to_string(),
         cause,
     }
@@ -94,7 +123,7 @@ pub fn parse_csv(text: &str, name: &str) -> Result<DMatrix<f64>> {
                 )
             })?;
             if !v.is_finite() {
-                return Err(PolicyError::NonFinite {
+                return Err(MatrixError::NonFinite {
                     context: format!(
                         "{name}: line {line_no} (data row {r}), column {c} is {v}; remove or fix \
                          that row"
@@ -207,7 +236,7 @@ pub fn parse_npy(bytes: &[u8], name: &str) -> Result<DMatrix<f64>> {
     for i in 0..n {
         for j in 0..d {
             if !m[(i, j)].is_finite() {
-                return Err(PolicyError::NonFinite {
+                return Err(MatrixError::NonFinite {
                     context: format!(
                         "{name}: row {i}, column {j} is {}; remove or fix that row",
                         m[(i, j)]
@@ -294,7 +323,7 @@ mod tests {
             assert_eq!((b.len() - m.len() * 8) % 64, 0);
             assert_eq!(parse_npy(&b, "t").unwrap(), m);
             let e = parse_npy(&b[..b.len() - 3], "t").unwrap_err();
-            assert!(matches!(e, PolicyError::Format { .. }));
+            assert!(matches!(e, MatrixError::Format { .. }));
         }
     }
 
