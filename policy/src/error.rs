@@ -41,22 +41,6 @@ pub enum PolicyError {
     /// Not enough data for the requested model.
     #[error("not enough data: {0}")]
     NotEnoughData(String),
-    /// Reading or writing a file failed.
-    #[error("I/O error on {path}: {cause}")]
-    Io {
-        /// The file.
-        path: String,
-        /// The underlying error (shown in the message, so not also chained as a source).
-        cause: std::io::Error,
-    },
-    /// A file could not be parsed (corrupt, truncated, wrong version or wrong format).
-    #[error("cannot read {path}: {reason}")]
-    Format {
-        /// The file.
-        path: String,
-        /// What is wrong with it.
-        reason: String,
-    },
 }
 
 /// Short alias used throughout the crate.
