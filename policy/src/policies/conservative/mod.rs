@@ -123,7 +123,6 @@ mod solve;
 #[cfg(test)]
 mod tests;
 
-
 /// One Student-t component, prepared for the quadratic model.
 #[derive(Debug, Clone)]
 struct Component {

@@ -41,11 +41,10 @@ fn discounted_feedforward_equals_the_augmented_state_lqr() {
         let (n, m) = (dynamics.state_dim(), dynamics.control_dim());
         let r = DMatrix::identity(m, m) * 0.1;
         for gamma in [0.99, 0.9] {
-            let mut policy =
-                ConservativePolicy::new(density.clone(), dynamics.clone(), r.clone())
-                    .unwrap()
-                    .with_discount(gamma)
-                    .unwrap();
+            let mut policy = ConservativePolicy::new(density.clone(), dynamics.clone(), r.clone())
+                .unwrap()
+                .with_discount(gamma)
+                .unwrap();
             assert_eq!(policy.integrator.is_some(), closed_form);
             let x = DVector::from_vec(vec![1.0, 2.0]);
             let (target, q) = policy.quadratic_model(&x).unwrap();
@@ -279,14 +278,13 @@ fn responsible_cost_on_a_marginal_takes_the_responsibilities_of_the_leading_dime
     let cov = q.try_inverse().unwrap();
     assert!((&cov - &want_cov).norm() < 1e-10, "{cov} vs {want_cov}");
     // The whole state's marginal is the plain responsible cost.
-    let all =
-        ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
-            .unwrap()
-            .with_state_cost(StateCost::Responsible {
-                min_weight: 0.01,
-                marginal_dims: None,
-            })
-            .unwrap();
+    let all = ConservativePolicy::new(density.clone(), dynamics.clone(), DMatrix::identity(2, 2))
+        .unwrap()
+        .with_state_cost(StateCost::Responsible {
+            min_weight: 0.01,
+            marginal_dims: None,
+        })
+        .unwrap();
     let y = DVector::from_vec(vec![0.3, -0.1]);
     let (a, qa) = all.quadratic_model(&y).unwrap();
     let (b, qb) = make(2).unwrap().quadratic_model(&y).unwrap();
