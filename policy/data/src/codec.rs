@@ -8,7 +8,7 @@
 //! | `format` | text | what the file holds: [`FileKind::format`], e.g. `"lfd-dataset"` |
 //! | `version` | unsigned | the version of that format, [`FileKind::version`] |
 //! | `crc32` | unsigned | CRC-32 (IEEE 802.3, as zlib and PNG) of the payload bytes |
-//! | `payload` | bytes | the value itself, serialised as CBOR by `serde_cbor` |
+//! | `payload` | bytes | the value itself, serialised as CBOR by `lfd_cbor` (as the messages) |
 //!
 //! Nothing may follow the map. Reading checks, in order: that the bytes are such a map
 //! ([`DataError::Truncated`], [`DataError::Corrupt`], or [`DataError::LegacyFormat`] for the
@@ -118,14 +118,14 @@ pub fn crc32(bytes: &[u8]) -> u32 {
 /// If `value`'s `Serialize` implementation fails, which the serde derives of this workspace
 /// never do (CBOR has no unrepresentable values: NaN and infinities are encoded as such).
 pub fn encode_file<T: Serialize>(kind: FileKind, value: &T) -> Vec<u8> {
-    let payload = serde_cbor::to_vec(value).expect("a serde-derived value serialises to CBOR");
+    let payload = lfd_cbor::to_vec(value).expect("a serde-derived value serialises to CBOR");
     let envelope = EnvelopeRef {
         format: kind.format(),
         version: kind.version(),
         crc32: crc32(&payload),
         payload: &payload,
     };
-    serde_cbor::to_vec(&envelope).expect("the envelope serialises to CBOR")
+    lfd_cbor::to_vec(&envelope).expect("the envelope serialises to CBOR")
 }
 
 /// Decodes an lfd file of `kind`; `name` (usually the path) is used in the errors.
@@ -144,7 +144,7 @@ pub fn decode_file<T: DeserializeOwned>(
             detail: "the file is empty".into(),
         });
     }
-    let envelope: Envelope<'_> = match serde_cbor::from_slice(bytes) {
+    let envelope: Envelope<'_> = match lfd_cbor::from_slice(bytes) {
         Ok(e) => e,
         Err(e) => {
             if let Some(detail) = legacy_model(bytes) {
@@ -186,7 +186,7 @@ pub fn decode_file<T: DeserializeOwned>(
             computed,
         });
     }
-    serde_cbor::from_slice(envelope.payload).map_err(|e| DataError::InvalidPayload {
+    lfd_cbor::from_slice(envelope.payload).map_err(|e| DataError::InvalidPayload {
         name,
         kind,
         detail: e.to_string(),
@@ -207,7 +207,7 @@ fn legacy_model(bytes: &[u8]) -> Option<String> {
     let (legacy, encoding): (Legacy, _) = if bytes.first() == Some(&b'{') {
         (serde_json::from_slice(bytes).ok()?, "JSON")
     } else {
-        (serde_cbor::from_slice(bytes).ok()?, "CBOR")
+        (lfd_cbor::from_slice(bytes).ok()?, "CBOR")
     };
     (legacy.format == LEGACY_MODEL_FORMAT).then(|| {
         format!(

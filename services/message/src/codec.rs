@@ -1,7 +1,7 @@
-//! The single encode/decode pair. CBOR (RFC 8949) through `serde_cbor`, structs as maps with
-//! field names, so that adding an optional field is a compatible change. Both directions check
-//! the message's invariants ([`Validate`]): nothing invalid is sent, nothing invalid is
-//! accepted.
+//! The single encode/decode pair. CBOR (RFC 8949) through `lfd_cbor`, the codec the data files
+//! use too (`serde_cbor`, structs as maps with field names), so that adding an optional field
+//! is a compatible change. Both directions check the message's invariants ([`Validate`]):
+//! nothing invalid is sent, nothing invalid is accepted.
 
 use serde::{Serialize, de::DeserializeOwned};
 
@@ -69,7 +69,7 @@ pub trait Validate {
 /// Checks then encodes a message.
 pub fn encode<T: Serialize + Validate>(value: &T) -> Result<Vec<u8>, CodecError> {
     value.validate()?;
-    serde_cbor::to_vec(value).map_err(|e| CodecError::Encode {
+    lfd_cbor::to_vec(value).map_err(|e| CodecError::Encode {
         type_name: short_type_name::<T>(),
         reason: e.to_string(),
     })
@@ -86,24 +86,13 @@ pub fn decode<T: DeserializeOwned + Validate>(bytes: &[u8]) -> Result<T, CodecEr
             reason: format!("larger than the {MAX_MESSAGE_BYTES}-byte limit"),
         });
     }
-    let fail = |reason: String| CodecError::Decode {
+    // The path of the field that failed (`q_rad: invalid length 6, expected an array of length
+    // 7`); trailing bytes are an error.
+    let value: T = lfd_cbor::from_slice_traced(bytes).map_err(|e| CodecError::Decode {
         type_name,
         len: bytes.len(),
-        reason,
-    };
-    // The path of the field that failed (`q_rad: invalid length 6, expected an array of length
-    // 7`), then the same trailing-bytes check as `serde_cbor::from_slice`.
-    let mut de = serde_cbor::Deserializer::from_slice(bytes);
-    let value: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        fail(if path.is_empty() || path == "." {
-            inner.to_string()
-        } else {
-            format!("{path}: {inner}")
-        })
+        reason: e.to_string(),
     })?;
-    de.end().map_err(|e| fail(e.to_string()))?;
     value.validate()?;
     Ok(value)
 }

@@ -2,8 +2,9 @@
 //!
 //! Every message that crosses zenoh is defined here, one module per channel, together with the
 //! typed topics it is published on ([`topics`]) and the one codec ([`encode`] / [`decode`]).
-//! Call sites never name the codec (CBOR through `serde_cbor`, structs as maps with field
-//! names), so it stays swappable from this file. Every message starts with a [`Header`]
+//! Call sites never name the codec (CBOR through `lfd_cbor`, the one CBOR codec of the
+//! workspace, shared with the data files: structs as maps with field names), so it stays
+//! swappable from this file. Every message starts with a [`Header`]
 //! (schema version, source, sequence number, stamp and which clock); [`encode`] and
 //! [`decode`] both check the message's invariants, and [`decode`] rejects malformed,
 //! truncated, oversized and trailing bytes with a [`CodecError`], never a panic.

@@ -240,7 +240,7 @@ pub fn answerable_state(bytes: &[u8]) -> Option<(Header, u64)> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return None;
     }
-    let stub: HeaderAndTick = serde_cbor::from_slice(bytes).ok()?;
+    let stub: HeaderAndTick = lfd_cbor::from_slice(bytes).ok()?;
     stub.header.validate("RobotState").ok()?;
     Some((stub.header, stub.tick))
 }
