@@ -22,7 +22,9 @@
 //! - [`camera`]: the pinhole model of a MuJoCo camera ([`camera::CameraModel`]), to project 3-D
 //!   points to pixels for ground truth;
 //! - [`render`]: headless offscreen rendering (EGL on the CPU) on a dedicated thread
-//!   ([`render::RenderThread`]), because MuJoCo's renderer is not `Send`.
+//!   ([`render::RenderThread`]), because MuJoCo's renderer is not `Send`;
+//! - [`wire`]: the conversions between these types and the contract's wire types (`lfd_msg`,
+//!   serde and CBOR only), field for field, for the services that wrap the simulation.
 //!
 //! Pixel convention everywhere: `u` right, `v` down, `(0, 0)` at the centre of the top-left
 //! pixel (OpenCV's convention for centroids).
@@ -37,6 +39,7 @@ pub mod panda;
 pub mod postures;
 pub mod render;
 pub mod scenes;
+pub mod wire;
 
 pub use error::SimError;
 

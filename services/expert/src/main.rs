@@ -24,9 +24,9 @@ use lfd_msg::sim::{
 use lfd_msg::topics;
 use lfd_msg::vision::PixelState;
 use lfd_service::{Received, Service, ServiceArgs, Subscriber, run_main};
-use lfd_sim::convert;
 use robot_sim::experts::TaskExpert;
 use robot_sim::scenes::Scene;
+use robot_sim::wire as convert;
 use std::collections::BTreeMap;
 use std::time::Duration;
 
