@@ -131,38 +131,20 @@ fn check_message<T: Message + PartialEq + std::fmt::Debug>(bytes: &[u8]) -> bool
     }
 }
 
-/// The `message` target: `data[0]` picks the type (the order of
-/// `lfd_recorder::messages::MESSAGE_TYPES`).
+/// The `message` target: `data[0]` picks the type (the order of `lfd_msg::types::NAMES`).
 fn message(data: &[u8]) -> bool {
-    use lfd_msg::camera::Frame;
-    use lfd_msg::health::Health;
-    use lfd_msg::learner::{LearnerProgress, ModelUpdate};
-    use lfd_msg::policy::{PolicyOutput, PolicyReply, PolicyRequest};
-    use lfd_msg::robot::{RobotCommand, RobotState};
-    use lfd_msg::sim::{EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock};
-    use lfd_msg::vision::{BlobObservation, GroundTruthPixels, PixelState};
+    struct Check<'a>(&'a [u8]);
+    impl lfd_msg::types::MessageFn for Check<'_> {
+        type Output = bool;
+        fn call<T: lfd_msg::types::AnyMessage>(&mut self) -> bool {
+            check_message::<T>(self.0)
+        }
+    }
     let Some((&selector, bytes)) = data.split_first() else {
         return false;
     };
-    match selector as usize % 17 {
-        0 => check_message::<RobotState>(bytes),
-        1 => check_message::<RobotCommand>(bytes),
-        2 => check_message::<Frame>(bytes),
-        3 => check_message::<BlobObservation>(bytes),
-        4 => check_message::<PixelState>(bytes),
-        5 => check_message::<SimClock>(bytes),
-        6 => check_message::<SceneTruth>(bytes),
-        7 => check_message::<GroundTruthPixels>(bytes),
-        8 => check_message::<EpisodeStatus>(bytes),
-        9 => check_message::<EpisodeRequest>(bytes),
-        10 => check_message::<EpisodeReply>(bytes),
-        11 => check_message::<PolicyOutput>(bytes),
-        12 => check_message::<PolicyRequest>(bytes),
-        13 => check_message::<PolicyReply>(bytes),
-        14 => check_message::<ModelUpdate>(bytes),
-        15 => check_message::<LearnerProgress>(bytes),
-        _ => check_message::<Health>(bytes),
-    }
+    let index = selector as usize % lfd_msg::types::NAMES.len();
+    lfd_msg::types::with_index(index, &mut Check(bytes)).expect("an index below the count")
 }
 
 fn dataset_file(data: &[u8]) -> bool {
@@ -425,14 +407,15 @@ fn input(target: &'static str) -> impl Strategy<Value = Vec<u8>> {
 fn message_seeds_decode_or_are_refused_as_named() {
     seeds_behave("message", message);
     // Every message type has a valid seed.
-    let mut types: Vec<u8> = seeds("message")
+    let count = lfd_msg::types::NAMES.len();
+    let mut types: Vec<usize> = seeds("message")
         .into_iter()
         .filter(|(n, _)| n.starts_with("valid-"))
-        .map(|(_, b)| b[0] % 17)
+        .map(|(_, b)| b[0] as usize % count)
         .collect();
     types.sort();
     types.dedup();
-    assert_eq!(types, (0..17).collect::<Vec<u8>>());
+    assert_eq!(types, (0..count).collect::<Vec<usize>>());
 }
 
 #[test]

@@ -7,11 +7,8 @@
 use anyhow::{Result, anyhow};
 use lfd_bus::BusArgs;
 use lfd_msg::camera::Frame;
-use lfd_msg::health::Health;
-use lfd_msg::robot::{RobotCommand, RobotState};
-use lfd_msg::sim::{EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock};
 use lfd_msg::topics::{self, Kind, TopicInfo};
-use lfd_msg::vision::{BlobObservation, GroundTruthPixels, PixelState};
+use lfd_msg::types::{AnyMessage, MessageFn};
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
@@ -141,8 +138,6 @@ fn show<T: lfd_msg::Message>(bytes: &[u8], pretty: bool) -> Result<String, Strin
 /// size, not its pixels).
 pub fn decode_readable(message: &str, bytes: &[u8], pretty: bool) -> Result<String, String> {
     match message {
-        "RobotState" => show::<RobotState>(bytes, pretty),
-        "RobotCommand" => show::<RobotCommand>(bytes, pretty),
         "Frame" => lfd_msg::decode::<Frame>(bytes)
             .map(|f| {
                 format!(
@@ -156,18 +151,6 @@ pub fn decode_readable(message: &str, bytes: &[u8], pretty: bool) -> Result<Stri
                 )
             })
             .map_err(|e| e.to_string()),
-        "BlobObservation" => show::<BlobObservation>(bytes, pretty),
-        "PixelState" => show::<PixelState>(bytes, pretty),
-        "SimClock" => show::<SimClock>(bytes, pretty),
-        "SceneTruth" => show::<SceneTruth>(bytes, pretty),
-        "GroundTruthPixels" => show::<GroundTruthPixels>(bytes, pretty),
-        "EpisodeStatus" => show::<EpisodeStatus>(bytes, pretty),
-        "EpisodeRequest" => show::<EpisodeRequest>(bytes, pretty),
-        "EpisodeReply" => show::<EpisodeReply>(bytes, pretty),
-        "Health" => show::<Health>(bytes, pretty),
-        "PolicyOutput" => show::<lfd_msg::policy::PolicyOutput>(bytes, pretty),
-        "PolicyRequest" => show::<lfd_msg::policy::PolicyRequest>(bytes, pretty),
-        "PolicyReply" => show::<lfd_msg::policy::PolicyReply>(bytes, pretty),
         "ModelUpdate" => lfd_msg::decode::<lfd_msg::learner::ModelUpdate>(bytes)
             .map(|m| {
                 format!(
@@ -179,8 +162,20 @@ pub fn decode_readable(message: &str, bytes: &[u8], pretty: bool) -> Result<Stri
                 )
             })
             .map_err(|e| e.to_string()),
-        "LearnerProgress" => show::<lfd_msg::learner::LearnerProgress>(bytes, pretty),
-        other => Err(format!("no decoder for message type `{other}`")),
+        other => lfd_msg::types::with_name(other, &mut Show { bytes, pretty })
+            .unwrap_or_else(|| Err(format!("no decoder for message type `{other}`"))),
+    }
+}
+
+/// [`show`] for a message type chosen by name (`lfd_msg::types`).
+struct Show<'a> {
+    bytes: &'a [u8],
+    pretty: bool,
+}
+impl MessageFn for Show<'_> {
+    type Output = Result<String, String>;
+    fn call<T: AnyMessage>(&mut self) -> Self::Output {
+        show::<T>(self.bytes, self.pretty)
     }
 }
 

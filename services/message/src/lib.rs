@@ -31,6 +31,7 @@ pub mod policy;
 pub mod robot;
 pub mod sim;
 pub mod topics;
+pub mod types;
 pub mod vision;
 
 pub use codec::{CodecError, Message, Validate, decode, encode};

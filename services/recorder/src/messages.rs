@@ -3,15 +3,10 @@
 //! and a check that decodes and validates a payload, returning its header; and the registry
 //! row of a key.
 
-use lfd_msg::camera::Frame;
-use lfd_msg::health::Health;
-use lfd_msg::learner::{LearnerProgress, ModelUpdate};
-use lfd_msg::policy::{PolicyOutput, PolicyReply, PolicyRequest};
-use lfd_msg::robot::{RobotCommand, RobotState};
-use lfd_msg::sim::{EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock};
 use lfd_msg::topics::{self, Kind, TopicInfo};
-use lfd_msg::vision::{BlobObservation, GroundTruthPixels, PixelState};
+use lfd_msg::types::{self, AnyMessage, MessageFn};
 use lfd_msg::{CodecError, Header, Message};
+use std::sync::LazyLock;
 
 /// One message type of the contract.
 #[derive(Debug, Clone, Copy)]
@@ -52,27 +47,18 @@ const fn ty<T: Message + schemars::JsonSchema>() -> MessageType {
     }
 }
 
+struct Describe;
+impl MessageFn for Describe {
+    type Output = MessageType;
+    fn call<T: AnyMessage>(&mut self) -> MessageType {
+        ty::<T>()
+    }
+}
+
 /// Every message type of the contract (the published ones and the queryables' requests and
-/// replies).
-pub const MESSAGE_TYPES: &[MessageType] = &[
-    ty::<RobotState>(),
-    ty::<RobotCommand>(),
-    ty::<Frame>(),
-    ty::<BlobObservation>(),
-    ty::<PixelState>(),
-    ty::<SimClock>(),
-    ty::<SceneTruth>(),
-    ty::<GroundTruthPixels>(),
-    ty::<EpisodeStatus>(),
-    ty::<EpisodeRequest>(),
-    ty::<EpisodeReply>(),
-    ty::<PolicyOutput>(),
-    ty::<PolicyRequest>(),
-    ty::<PolicyReply>(),
-    ty::<ModelUpdate>(),
-    ty::<LearnerProgress>(),
-    ty::<Health>(),
-];
+/// replies), in the order of `lfd_msg::types::NAMES`.
+pub static MESSAGE_TYPES: LazyLock<Vec<MessageType>> =
+    LazyLock::new(|| types::map_all(&mut Describe));
 
 /// The message type named `name` in the contract.
 pub fn message_type(name: &str) -> Option<&'static MessageType> {
