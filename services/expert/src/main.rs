@@ -157,10 +157,16 @@ async fn run(cli: Cli) -> Result<()> {
         }
         if let Some(px) = &pixels {
             // A pixel state counts for stamp T once both cameras' frames of T are in it.
-            drain(px, &mut pixels_at, complete_stamp);
-            if wait_for(px, &mut pixels_at, stamp, timeout, complete_stamp)
-                .await
-                .is_none()
+            drain(px, &mut pixels_at, PixelState::complete_stamp);
+            if wait_for(
+                px,
+                &mut pixels_at,
+                stamp,
+                timeout,
+                PixelState::complete_stamp,
+            )
+            .await
+            .is_none()
             {
                 service.health().add("pixel_state_timeouts", 1.0);
             }
@@ -280,15 +286,6 @@ fn drain_episodes(
             EpisodePhase::Started => *started = Some((r.msg.episode, r.msg.seed)),
             EpisodePhase::Ended => *ended = (*ended).max(r.msg.episode),
         }
-    }
-}
-
-/// The stamp a pixel state is complete for (both cameras' newest frames at its stamp), or 0.
-fn complete_stamp(p: &PixelState) -> u64 {
-    if p.pixels.iter().all(|c| c.frame_ns == p.header.stamp_ns) {
-        p.header.stamp_ns
-    } else {
-        0
     }
 }
 

@@ -10,9 +10,7 @@
 //! publishes the model on `learner/model/calibration`.
 
 use crate::motion::RandomMotion;
-use crate::{
-    Reporter, complete_stamp, episode_request, existing_version, file_in, finish, publish_model,
-};
+use crate::{Reporter, episode_request, existing_version, file_in, finish, publish_model};
 use anyhow::{Context, Result, anyhow, bail};
 use lfd_data::{Dataset, Demo, PixelSource};
 use lfd_msg::learner::LearnerJob;
@@ -279,7 +277,7 @@ async fn wait_pixels(
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
         while let Some(r) = sub.try_recv() {
-            let s = complete_stamp(&r.msg);
+            let s = r.msg.complete_stamp();
             if s != 0 {
                 into.insert(s, r.msg);
             }
@@ -292,7 +290,7 @@ async fn wait_pixels(
         }
         match tokio::time::timeout_at(deadline, sub.recv()).await {
             Ok(Some(r)) => {
-                let s = complete_stamp(&r.msg);
+                let s = r.msg.complete_stamp();
                 if s != 0 {
                     into.insert(s, r.msg);
                 }

@@ -42,7 +42,6 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand};
 use lfd_msg::learner::{LearnerJob, LearnerProgress, ModelUpdate};
 use lfd_msg::sim::{EpisodeReply, EpisodeRequest};
-use lfd_msg::vision::PixelState;
 use lfd_msg::{ClockKind, topics, wall_clock_ns};
 use lfd_service::{Publisher, Service};
 use lfd_tasks::Task;
@@ -262,15 +261,6 @@ pub async fn episode_request(service: &Service, req: &EpisodeRequest) -> Result<
             );
         }
         tokio::time::sleep(Duration::from_millis(200)).await;
-    }
-}
-
-/// The stamp a pixel state is complete for (both cameras' newest frames at its stamp), or 0.
-pub fn complete_stamp(p: &PixelState) -> u64 {
-    if p.pixels.iter().all(|c| c.frame_ns == p.header.stamp_ns) {
-        p.header.stamp_ns
-    } else {
-        0
     }
 }
 

@@ -14,7 +14,7 @@
 //! camera ticks are samples, and the dataset's sample period is the camera period (the
 //! policy server holds the last pixel state in between, `lfd_policy::pixels`).
 
-use crate::{MAX_ATTEMPTS, Reporter, complete_stamp, episode_request, file_in, finish, parse_task};
+use crate::{MAX_ATTEMPTS, Reporter, episode_request, file_in, finish, parse_task};
 use anyhow::{Result, bail};
 use lfd_data::{Dataset, Demo, PixelSource};
 use lfd_msg::learner::LearnerJob;
@@ -203,8 +203,8 @@ impl Inbox {
                 self.command_at.insert(c.header.stamp_ns, c);
                 None
             }
-            Event::Pixels(p) if complete_stamp(&p) >= since.max(1) => {
-                self.pixels_at.insert(complete_stamp(&p), p);
+            Event::Pixels(p) if p.complete_stamp() >= since.max(1) => {
+                self.pixels_at.insert(p.complete_stamp(), p);
                 None
             }
             Event::Episode(e) => Some(e),

@@ -80,6 +80,33 @@ pub struct PixelState {
     pub x_px: Option<[f64; 4]>,
 }
 
+impl PixelState {
+    /// Whether the state is complete: both cameras' newest frames are at its stamp
+    /// (`pixels[i].frame_ns == header.stamp_ns`), so that it is the pixel state of the tick
+    /// of that stamp (its `x_px` may still be `None`: no valid pair of blobs). The one rule
+    /// that the learner, the expert and the policy server wait for.
+    pub fn is_complete(&self) -> bool {
+        self.pixels
+            .iter()
+            .all(|c| c.frame_ns == self.header.stamp_ns)
+    }
+
+    /// The stamp the state is complete for ([`PixelState::is_complete`]), or 0 when it is not
+    /// complete (0 is never a complete frame's stamp to a consumer that keys by it).
+    pub fn complete_stamp(&self) -> u64 {
+        if self.is_complete() {
+            self.header.stamp_ns
+        } else {
+            0
+        }
+    }
+
+    /// Whether the state is complete at `stamp`: stamped `stamp` and complete.
+    pub fn complete_at(&self, stamp: u64) -> bool {
+        self.header.stamp_ns == stamp && self.is_complete()
+    }
+}
+
 /// Projected ground-truth pixels of the tracked objects (simulation only).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct GroundTruthPixels {
@@ -193,5 +220,54 @@ impl Message for GroundTruthPixels {
     const NAME: &'static str = "GroundTruthPixels";
     fn header(&self) -> &Header {
         &self.header
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ClockKind;
+
+    fn state(stamp: u64, frames: [u64; 2], valid: bool) -> PixelState {
+        let cam = |f: u64| CameraPixels {
+            displacement_px: valid.then_some([1.0, 2.0]),
+            status: if valid {
+                PixelStatus::Fresh
+            } else {
+                PixelStatus::Invalid
+            },
+            measured_ns: if valid { f } else { 0 },
+            frame_ns: f,
+        };
+        PixelState {
+            header: Header::new("vision", 0, stamp, ClockKind::Sim),
+            cameras: ["cam1".into(), "cam2".into()],
+            pixels: [cam(frames[0]), cam(frames[1])],
+            x_px: valid.then_some([1.0, 2.0, 3.0, 4.0]),
+        }
+    }
+
+    #[test]
+    fn a_pixel_state_is_complete_when_both_frames_are_at_its_stamp() {
+        let both = state(80, [80, 80], true);
+        assert!(both.is_complete());
+        assert_eq!(both.complete_stamp(), 80);
+        assert!(both.complete_at(80));
+        assert!(!both.complete_at(60));
+        // One camera's newest frame is older: not complete, at any stamp.
+        for frames in [[80, 60], [60, 80], [60, 60]] {
+            let s = state(80, frames, true);
+            assert!(!s.is_complete(), "{frames:?}");
+            assert_eq!(s.complete_stamp(), 0, "{frames:?}");
+            assert!(!s.complete_at(80) && !s.complete_at(60), "{frames:?}");
+        }
+        // Complete without a valid value: still the tick's pixel state (the consumer counts
+        // it as dropped).
+        let invalid = state(40, [40, 40], false);
+        assert!(invalid.is_complete() && invalid.complete_at(40));
+        assert_eq!(invalid.complete_stamp(), 40);
+        // Stamp 0 with frames at 0 (no frame yet) keys as 0, which no consumer uses.
+        assert_eq!(state(0, [0, 0], false).complete_stamp(), 0);
+        assert!(state(0, [0, 0], false).complete_at(0));
     }
 }

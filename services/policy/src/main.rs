@@ -598,7 +598,7 @@ async fn wait_for(
 ) -> Option<PixelState> {
     let deadline = tokio::time::Instant::now() + timeout;
     loop {
-        if let Some(v) = into.get(&stamp).filter(|p| pixels::complete_at(p, stamp)) {
+        if let Some(v) = into.get(&stamp).filter(|p| p.complete_at(stamp)) {
             return Some(v.clone());
         }
         if into.keys().next_back().is_some_and(|s| *s > stamp) {

@@ -12,6 +12,9 @@
 //!   (`--pixel-max-age-ms`) older than the state. No waiting: the last measurement is held, as
 //!   a visual servo at the control rate does between camera frames.
 //!
+//! A pixel state is complete at a stamp as [`PixelState::complete_at`] says (the one rule, in
+//! `lfd_msg`).
+//!
 //! Stamps are compared only on one clock: a pixel state on another clock than the robot state
 //! is not used (and the reason says so).
 
@@ -33,11 +36,6 @@ pub fn frame_due(clock: Option<&SimClock>, state: &RobotState) -> bool {
     }
     let every = (c.camera_period_ns as f64 / c.control_period_ns as f64).round() as u64;
     every <= 1 || state.tick.is_multiple_of(every)
-}
-
-/// Whether `p` is complete at `stamp`: both cameras' frames have that stamp.
-pub fn complete_at(p: &PixelState, stamp: u64) -> bool {
-    p.header.stamp_ns == stamp && p.pixels.iter().all(|c| c.frame_ns == stamp)
 }
 
 /// The newest usable pixel state for `state` among `pixels` (keyed by their header stamp),
@@ -221,7 +219,7 @@ mod tests {
             map.keys().copied().collect::<Vec<_>>(),
             vec![80 * MS, 120 * MS]
         );
-        assert!(complete_at(&map[&(80 * MS)], 80 * MS));
-        assert!(!complete_at(&pixels([80 * MS, 60 * MS], true), 80 * MS));
+        assert!(map[&(80 * MS)].complete_at(80 * MS));
+        assert!(!pixels([80 * MS, 60 * MS], true).complete_at(80 * MS));
     }
 }
