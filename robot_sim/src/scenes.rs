@@ -31,8 +31,9 @@ pub const TUBE_TOP_HEIGHT_METRES: f64 = 0.02;
 pub const RECEPTACLE_BASE_METRES: f64 = 0.02;
 /// Wiping: height of the whiteboard's surface (metres).
 pub const BOARD_SURFACE_Z_METRES: f64 = 0.15;
-/// Wiping: centre of the whiteboard's surface in x and y (metres).
-pub const BOARD_CENTRE_XY_METRES: [f64; 2] = [0.45, 0.0];
+/// Wiping: centre of the whiteboard's surface in x and y (metres): the wiped circle's
+/// ([`lfd_tasks::outcome::BOARD_CENTRE_XY_METRES`]).
+pub const BOARD_CENTRE_XY_METRES: [f64; 2] = lfd_tasks::outcome::BOARD_CENTRE_XY_METRES;
 /// Wiping: sliding friction coefficient of every contact with the board (the board's geom has
 /// contact `priority`, so its friction, `solref` and `solimp` are used, not the arm's 0.8).
 pub const BOARD_FRICTION: f64 = 0.3;

@@ -13,6 +13,8 @@
 //!   mean's Jacobian is the pixel Jacobian of the peg-in-hole dynamics;
 //! - [`TaskModel`]: everything the policy of one task needs, fitted by [`train`];
 //! - [`Combination`]: which experts are fused (`im`, `im+cs`, `im+cs+oc`, `oc`, `gmr`, ...);
+//! - [`outcome`]: each task's verdict (success and failure criteria) on an episode's measured
+//!   state, which the simulator's judge and the evaluation share;
 //! - [`Controller`]: the fused policy of one task and combination, stepped once per robot
 //!   state with an [`Observation`]; it keeps the episode's time and re-linearises the
 //!   peg-in-hole dynamics at every step.
@@ -32,6 +34,7 @@
 mod controller;
 mod error;
 mod model;
+pub mod outcome;
 mod pixel;
 mod recipe;
 mod wiping;

@@ -3,13 +3,15 @@
 //! The episode **collides** (failure) at the first contact of an arm geom with anything: itself,
 //! the table, a pillar or the object to grasp. It **reaches** the grasp pose (success) when the
 //! peg tip is within `position_tol` of the target position and the angle of
-//! `R_target R_tip^T` is below `orientation_tol`. It **times out** at `timeout`.
+//! `R_target R_tip^T` is below `orientation_tol`. It **times out** at `timeout`. The criteria,
+//! the statuses and the verdict are [`lfd_tasks::outcome::obstacle`]'s; the monitor here
+//! compares the tip's pose with the scene's grasp pose.
 
 use crate::panda::{PandaSim, RobotState, SceneTruth};
 use crate::postures::tip_down_rotation;
 use crate::scenes::GRASP_TARGET_METRES;
+pub use lfd_tasks::outcome::{ObstacleCriteria, ObstacleStatus};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
-use serde::{Deserialize, Serialize};
 
 /// The pose the peg tip must reach: above the object, peg pointing down (world frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -26,28 +28,6 @@ impl Default for GraspPose {
         GraspPose {
             position_metres: Vector3::from(GRASP_TARGET_METRES),
             rotation: tip_down_rotation(),
-        }
-    }
-}
-
-/// Thresholds of the obstacle-navigation outcomes.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct ObstacleCriteria {
-    /// Position tolerance at the grasp pose (metres).
-    pub position_tol_metres: f64,
-    /// Orientation tolerance at the grasp pose (radians).
-    pub orientation_tol_rad: f64,
-    /// Episode duration (seconds).
-    pub timeout_secs: f64,
-}
-
-impl Default for ObstacleCriteria {
-    /// 1 cm, 0.1 rad, 30 s.
-    fn default() -> Self {
-        ObstacleCriteria {
-            position_tol_metres: 0.01,
-            orientation_tol_rad: 0.1,
-            timeout_secs: 30.0,
         }
     }
 }
@@ -83,19 +63,6 @@ impl ObstacleState {
             collision_geoms: truth.arm_collision_geoms,
         }
     }
-}
-
-/// Where an obstacle-navigation episode stands.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-pub enum ObstacleStatus {
-    /// Not decided yet.
-    InProgress,
-    /// The tip is at the grasp pose within tolerance (success).
-    Reached,
-    /// The arm touched itself or the scene (failure).
-    Collided,
-    /// The episode's time ran out (failure).
-    TimedOut,
 }
 
 /// Follows one episode; the first terminal status sticks.

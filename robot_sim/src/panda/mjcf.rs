@@ -18,8 +18,9 @@ use super::{N_JOINTS, PANDA_DH, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write;
 
-/// Inner radius of the peg-in-hole tube (metres).
-pub const HOLE_RADIUS_METRES: f64 = 0.02;
+/// Inner radius of the peg-in-hole tube (metres): the insertion criterion's
+/// ([`lfd_tasks::outcome::HOLE_RADIUS_METRES`]).
+pub const HOLE_RADIUS_METRES: f64 = lfd_tasks::outcome::HOLE_RADIUS_METRES;
 /// Peg radius (metres): its diameter is 15 % smaller than the hole's.
 pub const PEG_RADIUS_METRES: f64 = 0.85 * HOLE_RADIUS_METRES;
 /// Peg length (metres).

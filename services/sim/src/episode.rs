@@ -1,10 +1,13 @@
-//! Deciding an episode's outcome from the scene's monitors (robot_sim's outcome module), in the
-//! contract's outcome classes. No maths here: the monitors decide, this maps.
+//! Deciding an episode's outcome from the scene's monitors, in the contract's outcome classes.
+//! No criteria here: each task's verdict is `lfd_tasks::outcome`'s (re-exported as
+//! `robot_sim::outcome`, where the evaluation reads it too); this feeds the monitors with the
+//! simulator's state and maps the verdict's class onto [`OutcomeClass`].
 
 use lfd_msg::sim::OutcomeClass;
 use robot_sim::outcome::{
-    GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, ObstacleStatus, PegInHoleCriteria,
-    PegInHoleMonitor, PegInHoleStatus, WipingCriteria, WipingMonitor,
+    GraspPose, ObstacleCriteria, ObstacleMonitor, ObstacleState, PegInHoleCriteria,
+    PegInHoleMonitor, VerdictClass, WIPING_PRESSING_WINDOW_SECS, WipingCriteria, WipingMonitor,
+    obstacle_verdict,
 };
 use robot_sim::panda::PandaSim;
 use robot_sim::scenes::Scene;
@@ -55,10 +58,9 @@ pub fn demonstration_time_limit_secs(scene: Scene, index: u32) -> Option<f64> {
 }
 
 /// The wiping episode succeeds at its time limit when the tip pressed harder than the
-/// threshold in at least this fraction of the samples of the last 2 s.
-pub const WIPING_PRESSING_FRACTION: f64 = 0.9;
-/// The window at the end of a wiping episode that the pressing fraction is taken over (s).
-const PRESSING_WINDOW_SECS: f64 = 2.0;
+/// threshold in at least this fraction of the samples of the last 2 s
+/// (`lfd_tasks::outcome`'s).
+pub use robot_sim::outcome::WIPING_PRESSING_FRACTION;
 
 /// What an episode's monitor says after one tick.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,6 +69,21 @@ pub struct Verdict {
     pub class: OutcomeClass,
     /// For a person.
     pub reason: String,
+}
+
+impl From<robot_sim::outcome::Verdict> for Verdict {
+    /// The task's verdict in the contract's outcome classes (one to one).
+    fn from(v: robot_sim::outcome::Verdict) -> Self {
+        Verdict {
+            class: match v.class {
+                VerdictClass::Success => OutcomeClass::Success,
+                VerdictClass::SuccessTouch => OutcomeClass::SuccessTouch,
+                VerdictClass::Failure => OutcomeClass::Failure,
+                VerdictClass::Timeout => OutcomeClass::Timeout,
+            },
+            reason: v.reason,
+        }
+    }
 }
 
 /// One episode's monitor.
@@ -115,57 +132,23 @@ impl Judge {
         episode_secs: f64,
         time_limit_secs: f64,
     ) -> Option<Verdict> {
-        match self {
+        let verdict = match self {
             Judge::Peg(m) => {
                 let state = sim.peg_in_hole_state()?;
-                let status = m.update(&state);
-                let touched_before = m.first_touch_secs().is_some_and(|t| t <= state.time_secs);
-                let verdict = |class, reason: String| Some(Verdict { class, reason });
-                match status {
-                    PegInHoleStatus::InProgress => None,
-                    PegInHoleStatus::Inserted if touched_before => verdict(
-                        OutcomeClass::SuccessTouch,
-                        "inserted after touching the receptacle (not displaced)".into(),
-                    ),
-                    PegInHoleStatus::Inserted => {
-                        verdict(OutcomeClass::Success, "inserted without a touch".into())
-                    }
-                    PegInHoleStatus::ReceptacleDisplaced => verdict(
-                        OutcomeClass::Failure,
-                        "the receptacle was displaced or tilted".into(),
-                    ),
-                    PegInHoleStatus::Stuck => verdict(
-                        OutcomeClass::Failure,
-                        "stuck in contact with the receptacle".into(),
-                    ),
-                    PegInHoleStatus::TimedOut => verdict(
-                        OutcomeClass::Timeout,
-                        format!("not inserted within {time_limit_secs} s"),
-                    ),
-                }
+                m.update(&state);
+                m.verdict(state.time_secs, time_limit_secs)
             }
-            Judge::Obstacle(m) => match m.update(&ObstacleState::of(sim)) {
-                ObstacleStatus::InProgress => None,
-                ObstacleStatus::Reached => Some(Verdict {
-                    class: OutcomeClass::Success,
-                    reason: "grasp pose reached without collision".into(),
-                }),
-                ObstacleStatus::Collided => Some(Verdict {
-                    class: OutcomeClass::Failure,
-                    reason: match m.collision_geoms() {
-                        Some([a, b]) => format!(
-                            "collision between {} and {}",
-                            sim.geom_label(a),
-                            sim.geom_label(b)
-                        ),
-                        None => "collision".into(),
-                    },
-                }),
-                ObstacleStatus::TimedOut => Some(Verdict {
-                    class: OutcomeClass::Timeout,
-                    reason: format!("grasp pose not reached within {time_limit_secs} s"),
-                }),
-            },
+            Judge::Obstacle(m) => {
+                let status = m.update(&ObstacleState::of(sim));
+                obstacle_verdict(status, time_limit_secs, || match m.collision_geoms() {
+                    Some([a, b]) => format!(
+                        "collision between {} and {}",
+                        sim.geom_label(a),
+                        sim.geom_label(b)
+                    ),
+                    None => "collision".into(),
+                })
+            }
             Judge::Wiping(m) => {
                 let truth = sim.scene_truth();
                 m.update(
@@ -173,32 +156,10 @@ impl Judge {
                     sim.robot_state().ee_pos_metres,
                     truth.board_normal_force_newtons.unwrap_or(0.0),
                 );
-                if episode_secs + 1e-9 < time_limit_secs {
-                    return None;
-                }
-                let pressing = m.pressing_fraction(PRESSING_WINDOW_SECS);
-                let wiped = m.wiped_fraction();
-                Some(if pressing >= WIPING_PRESSING_FRACTION {
-                    Verdict {
-                        class: OutcomeClass::Success,
-                        reason: format!(
-                            "pressed in {:.0} % of the last 2 s, wiped {:.0} % of the circle",
-                            100.0 * pressing,
-                            100.0 * wiped
-                        ),
-                    }
-                } else {
-                    Verdict {
-                        class: OutcomeClass::Failure,
-                        reason: format!(
-                            "pressed in only {:.0} % of the last 2 s (needs {:.0} %)",
-                            100.0 * pressing,
-                            100.0 * WIPING_PRESSING_FRACTION
-                        ),
-                    }
-                })
+                m.verdict(episode_secs, time_limit_secs)
             }
-        }
+        };
+        verdict.map(Verdict::from)
     }
 
     /// Task metrics so far, by name with units.
@@ -228,7 +189,7 @@ impl Judge {
                 out.insert("wiped_fraction".into(), m.wiped_fraction());
                 out.insert(
                     "pressing_fraction_last_2s".into(),
-                    m.pressing_fraction(PRESSING_WINDOW_SECS),
+                    m.pressing_fraction(WIPING_PRESSING_WINDOW_SECS),
                 );
                 if let Some(f) = m.mean_pressing_force_newtons() {
                     out.insert("mean_pressing_force_newtons".into(), f);

@@ -5,10 +5,35 @@
 //! sample with tip `p` and normal force `f_n` wipes the bin of angle `atan2(p_y - c_y, p_x - c_x)`
 //! when `| |p_xy - c| - r | <= radial_tol` and `f_n >= force_threshold`. The wiped fraction is the
 //! number of bins wiped at least once over `n_bins`.
+//!
+//! The episode is judged at its time limit ([`WipingMonitor::verdict`]): a success when the
+//! tip pressed harder than the threshold in at least [`WIPING_PRESSING_FRACTION`] of the
+//! samples of the last [`WIPING_PRESSING_WINDOW_SECS`], else a failure.
 
-use crate::scenes::BOARD_CENTRE_XY_METRES;
+use super::{Verdict, VerdictClass};
 use serde::{Deserialize, Serialize};
 use std::f64::consts::{PI, TAU};
+
+/// Centre of the wiping board's top face (world x, y; metres): the scene's
+/// (`robot_sim::scenes` builds the board there) and the wiped circle's.
+pub const BOARD_CENTRE_XY_METRES: [f64; 2] = [0.45, 0.0];
+
+/// The wiping episode succeeds at its time limit when the tip pressed harder than the
+/// threshold in at least this fraction of the samples of the last
+/// [`WIPING_PRESSING_WINDOW_SECS`].
+pub const WIPING_PRESSING_FRACTION: f64 = 0.9;
+/// The window at the end of a wiping episode that the pressing fraction is taken over (s).
+pub const WIPING_PRESSING_WINDOW_SECS: f64 = 2.0;
+
+/// The wiping criteria: the board's centre, 8 cm radius, 1.5 cm tolerance, 3 N, 36 bins of 10
+/// degrees ([`WipingCriteria::default`]).
+pub const WIPING_CRITERIA: WipingCriteria = WipingCriteria {
+    centre_xy_metres: BOARD_CENTRE_XY_METRES,
+    radius_metres: 0.08,
+    radial_tol_metres: 0.015,
+    force_threshold_newtons: 3.0,
+    n_bins: 36,
+};
 
 /// The wiping path and thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -26,15 +51,10 @@ pub struct WipingCriteria {
 }
 
 impl Default for WipingCriteria {
-    /// The board's centre, 8 cm radius, 1.5 cm tolerance, 3 N, 36 bins of 10 degrees.
+    /// [`WIPING_CRITERIA`]: the board's centre, 8 cm radius, 1.5 cm tolerance, 3 N, 36 bins of
+    /// 10 degrees.
     fn default() -> Self {
-        WipingCriteria {
-            centre_xy_metres: BOARD_CENTRE_XY_METRES,
-            radius_metres: 0.08,
-            radial_tol_metres: 0.015,
-            force_threshold_newtons: 3.0,
-            n_bins: 36,
-        }
+        WIPING_CRITERIA
     }
 }
 
@@ -120,6 +140,67 @@ impl WipingMonitor {
         });
         pressing as f64 / n.max(1) as f64
     }
+
+    /// The episode's verdict at `episode_secs` of an episode of `time_limit_secs` (`None`
+    /// before the limit): a success when [`WipingMonitor::pressing_fraction`] over the last
+    /// [`WIPING_PRESSING_WINDOW_SECS`] is at least [`WIPING_PRESSING_FRACTION`], else a
+    /// failure.
+    pub fn verdict(&self, episode_secs: f64, time_limit_secs: f64) -> Option<Verdict> {
+        if episode_secs + 1e-9 < time_limit_secs {
+            return None;
+        }
+        let pressing = self.pressing_fraction(WIPING_PRESSING_WINDOW_SECS);
+        let wiped = self.wiped_fraction();
+        Some(if pressing >= WIPING_PRESSING_FRACTION {
+            Verdict::new(
+                VerdictClass::Success,
+                format!(
+                    "pressed in {:.0} % of the last 2 s, wiped {:.0} % of the circle",
+                    100.0 * pressing,
+                    100.0 * wiped
+                ),
+            )
+        } else {
+            Verdict::new(
+                VerdictClass::Failure,
+                format!(
+                    "pressed in only {:.0} % of the last 2 s (needs {:.0} %)",
+                    100.0 * pressing,
+                    100.0 * WIPING_PRESSING_FRACTION
+                ),
+            )
+        })
+    }
+}
+
+/// One recorded sample of a wiping episode, as an evaluator records it from the robot state
+/// and the simulator's truth of a tick.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct WipingSample {
+    /// Seconds since the episode started.
+    pub episode_secs: f64,
+    /// Tip position (world, metres).
+    pub tip_metres: [f64; 3],
+    /// Normal force of the tip on the board (newtons).
+    pub normal_force_newtons: f64,
+}
+
+/// The verdict of a recorded wiping episode of `time_limit_secs`: its samples in time order
+/// (one per control tick after the start), judged as [`WipingMonitor`] judges them while the
+/// episode runs (the first decided verdict; `None` if the recording ends before the limit).
+pub fn judge_trace<'a>(
+    criteria: WipingCriteria,
+    time_limit_secs: f64,
+    samples: impl IntoIterator<Item = &'a WipingSample>,
+) -> Option<Verdict> {
+    let mut monitor = WipingMonitor::new(criteria);
+    for s in samples {
+        monitor.update(s.episode_secs, s.tip_metres, s.normal_force_newtons);
+        if let Some(v) = monitor.verdict(s.episode_secs, time_limit_secs) {
+            return Some(v);
+        }
+    }
+    None
 }
 
 #[cfg(test)]
@@ -163,5 +244,34 @@ mod tests {
             WipingMonitor::new(WipingCriteria::default()).mean_pressing_force_newtons(),
             None
         );
+    }
+
+    #[test]
+    fn judged_at_the_time_limit_on_the_last_2_s() {
+        // 5 s at 50 Hz on the circle: 10 N, then 0 N from 3.5 s (the last 1.5 s of 2 s).
+        let trace = |lift_at: f64| -> Vec<WipingSample> {
+            (1..=250)
+                .map(|k| {
+                    let t = k as f64 * 0.02;
+                    WipingSample {
+                        episode_secs: t,
+                        tip_metres: on_circle(t, 0.08),
+                        normal_force_newtons: if t < lift_at { 10.0 } else { 0.0 },
+                    }
+                })
+                .collect()
+        };
+        let c = WipingCriteria::default();
+        assert_eq!(c, WIPING_CRITERIA);
+        let v = judge_trace(c, 5.0, &trace(99.0)).unwrap();
+        assert_eq!(v.class, VerdictClass::Success, "{}", v.reason);
+        let v = judge_trace(c, 5.0, &trace(3.5)).unwrap();
+        assert_eq!(v.class, VerdictClass::Failure, "{}", v.reason);
+        assert!(v.reason.contains("needs 90 %"), "{}", v.reason);
+        // Lifted for 0.1 s of the last 2 s: still at least 90 %.
+        let v = judge_trace(c, 5.0, &trace(4.9)).unwrap();
+        assert_eq!(v.class, VerdictClass::Success, "{}", v.reason);
+        // Before the limit: undecided.
+        assert_eq!(judge_trace(c, 6.0, &trace(99.0)), None);
     }
 }

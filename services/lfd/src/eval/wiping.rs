@@ -37,6 +37,7 @@ use super::{
 };
 use anyhow::{Result, anyhow};
 use lfd_tasks::Combination;
+use lfd_tasks::outcome::{WIPING_CRITERIA, WIPING_PRESSING_FRACTION, WIPING_PRESSING_WINDOW_SECS};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -51,15 +52,16 @@ pub const PUSH_ALONG_NEWTONS: f64 = 12.0;
 pub const PUSH_UP_NEWTONS: f64 = 6.0;
 /// The measures' window: the last seconds of the episode.
 pub const WINDOW_SECS: f64 = 10.0;
-/// The normal force that counts as pressing (newtons): the simulator's wiping threshold.
-pub const PRESSING_NEWTONS: f64 = 3.0;
+/// The normal force that counts as pressing (newtons): the wiping criteria's threshold
+/// ([`lfd_tasks::outcome::WIPING_CRITERIA`], the simulator's).
+pub const PRESSING_NEWTONS: f64 = WIPING_CRITERIA.force_threshold_newtons;
 /// Pressing this long without a break counts as recovered (seconds).
 pub const RECOVERED_FOR_SECS: f64 = 0.5;
-/// The demonstrated circle's centre on the board (world x, y; metres): robot_sim's
-/// `BOARD_CENTRE_XY_METRES` (this binary does not link the simulator).
-pub const CIRCLE_CENTRE_XY_METRES: [f64; 2] = [0.45, 0.0];
-/// The demonstrated circle's radius (metres): robot_sim's wiping criteria.
-pub const CIRCLE_RADIUS_METRES: f64 = 0.08;
+/// The demonstrated circle's centre on the board (world x, y; metres): the wiping criteria's
+/// (the board's centre; this binary does not link the simulator).
+pub const CIRCLE_CENTRE_XY_METRES: [f64; 2] = WIPING_CRITERIA.centre_xy_metres;
+/// The demonstrated circle's radius (metres): the wiping criteria's.
+pub const CIRCLE_RADIUS_METRES: f64 = WIPING_CRITERIA.radius_metres;
 
 /// The push of the trial with `seed` (world, newtons): [`PUSH_ALONG_NEWTONS`] along the board
 /// in a direction drawn from the seed, [`PUSH_UP_NEWTONS`] up.
@@ -258,6 +260,7 @@ pub fn report(
     let demo = summaries
         .first()
         .and_then(|(_, x)| x.demonstrated_normal_force_newtons);
+    let needed_pct = 100.0 * WIPING_PRESSING_FRACTION;
     s += &format!(
         "The demonstrated normal force is {} N (the cyclic demonstration's mean pushing force \
          after its first {} s). Over the last {WINDOW_SECS} s of each 20 s episode: the mean \
@@ -266,7 +269,8 @@ pub fn report(
          {:.0} cm circle; the wiped fraction of the circle is the simulator's. Pushed trials: \
          {} ({PUSH_ALONG_NEWTONS} N along the board in a seeded direction and {PUSH_UP_NEWTONS} N up for {PUSH_SECS} s at \
          {PUSH_AT_SECS} s); recovered: pressing again for {RECOVERED_FOR_SECS} s without a \
-         break. Success: the simulator's (pressing in at least 90 % of the last 2 s), with the \
+         break. Success: the simulator's (pressing in at least {needed_pct:.0} % of the last \
+         {WIPING_PRESSING_WINDOW_SECS} s), with the \
          95 % Wilson interval.\n\n",
         opt(demo, 2),
         lfd_tasks::DEMONSTRATED_FORCE_AFTER_SECS,
