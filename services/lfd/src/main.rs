@@ -15,8 +15,6 @@ use std::process::ExitCode;
 
 mod bgmm;
 mod deploy;
-#[cfg(test)]
-mod deploy_props;
 mod doctor;
 mod eval;
 mod figures;

@@ -20,10 +20,12 @@ use super::{
     EvalArgs, Experiment, Feeds, Progress, Trial, conclude, pipeline_specs, run_trial,
     set_combination, stage_args,
 };
-use crate::deploy::{Deployment, Host, ZenohMode, network};
+use crate::deploy::{Customise, network};
 use crate::pipeline;
 use crate::run::{Controller, RunArgs, Spec, Stop, Supervisor, Task};
 use anyhow::{Context, Result, anyhow, bail};
+pub(crate) use lfd_deploy::pipeline_prefix;
+use lfd_deploy::{Deployment, Host, ZenohMode};
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyRequest};
 use lfd_msg::{ClockKind, Header, topics};
@@ -33,11 +35,6 @@ use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-
-/// The key prefix of pipeline `k` of the worker host `host`.
-pub(crate) fn pipeline_prefix(prefix: &str, host: &str, k: usize) -> String {
-    format!("{prefix}/{host}-w{k}")
-}
 
 /// The experiment of a descriptor's task.
 fn experiment_of(task: Task) -> Result<Experiment> {

@@ -1,14 +1,14 @@
-//! The bounded fuzzing of the launch descriptors (`Deployment::parse`), which lives in this
-//! binary crate (with zenoh), so not a libFuzzer target of `tests/fuzz`: the committed
+//! The bounded fuzzing of the launch descriptors (`Deployment::parse`), a proptest (not a
+//! libFuzzer target of `tests/fuzz`): the committed
 //! descriptors `deploy/deployments/*.toml`, mutated (bytes flipped, cut, inserted, lines
 //! dropped or repeated), never panic, and an error names the file.
 
-use crate::deploy::Deployment;
+use crate::Deployment;
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 
 fn descriptors() -> Vec<(PathBuf, String)> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/deployments");
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deployments");
     let mut v: Vec<(PathBuf, String)> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
