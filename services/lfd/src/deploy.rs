@@ -7,30 +7,11 @@
 
 use crate::pipeline::StageFiles;
 use crate::router::{Router, RouterArgs};
-use crate::run::{DeployedNetwork, RunArgs, Spec, Stop, Supervisor};
+use crate::run_args::{RunArgs, check_devices};
+use crate::supervisor::{Customise, Spec, Stop, Supervisor, network, specs};
 use anyhow::{Context, Result, anyhow, bail};
-use lfd_bus::BusArgs;
-use lfd_deploy::{Clock, Controller, Deployment, Host, RobotSource, Task, ZenohMode};
+use lfd_deploy::{Clock, Controller, Deployment, RobotSource, Task, ZenohMode};
 use std::process::ExitCode;
-use std::time::Duration;
-
-/// What a deployment adds to the services it starts.
-pub(crate) trait Customise {
-    /// Adds to `spec` (a service started on `host`) its `[services.NAME] args` and zenoh file.
-    fn customise(&self, host: &Host, spec: &mut Spec);
-}
-
-impl Customise for Deployment {
-    fn customise(&self, host: &Host, spec: &mut Spec) {
-        if let Some(extra) = self.descriptor.services.get(spec.name) {
-            spec.args.extend(extra.args.iter().cloned());
-        }
-        if let Some(config) = self.zenoh_config_of(host, spec.name) {
-            spec.args
-                .extend(["--zenoh-config".to_owned(), config.display().to_string()]);
-        }
-    }
-}
 
 /// Runs this machine's part of the deployment `args.deploy` (`lfd run --deploy FILE
 /// [--host NAME]`): the router if the host has one, its services, and the supervision of the
@@ -70,8 +51,7 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
     }
     args.sup.bus.prefix = d.key_prefix.clone();
     let controller = dep.controller.clone();
-    crate::run::check_devices(&args, &controller)
-        .map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
+    check_devices(&args, &controller).map_err(|e| anyhow!("{}: {e:#}", path.display()))?;
     let files = match (&controller, d.task.learned()) {
         (Controller::Policy(_), Some(task)) => Some(StageFiles::new(
             &crate::pipeline::cache_dir(host.cache.clone())?,
@@ -79,7 +59,7 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
         )),
         _ => None,
     };
-    let mut all = crate::run::specs(&args, &controller, files.as_ref());
+    let mut all = specs(&args.launch(), &controller, files.as_ref());
     for spec in &mut all {
         dep.customise(&host, spec);
     }
@@ -199,60 +179,5 @@ pub fn run(mut args: RunArgs) -> Result<ExitCode> {
             router.close().await;
         }
         Ok(code)
-    })
-}
-
-/// The supervisor's session and the children's flags on `host` (the key prefix and the shared
-/// memory from `sup_bus`, the supervisor's flags).
-pub(crate) fn network(
-    dep: &Deployment,
-    host: &Host,
-    sup_bus: &BusArgs,
-    supervising: bool,
-    remote: &[Spec],
-) -> Result<DeployedNetwork> {
-    let z = &host.zenoh;
-    let config = z.config.as_ref().map(|c| dep.resolve(c.get_ref()));
-    let mut bus = BusArgs {
-        mode: Some(match z.mode {
-            ZenohMode::Peer => lfd_bus::Mode::Peer,
-            ZenohMode::Client => lfd_bus::Mode::Client,
-        }),
-        zenoh_config: config,
-        listen: z.listen.clone(),
-        connect: z.connect.clone(),
-        prefix: sup_bus.prefix.clone(),
-        shared_memory: sup_bus.shared_memory,
-    };
-    let mut child_bus = vec![
-        "--zenoh-mode".to_owned(),
-        bus.mode.expect("set above").as_str().to_owned(),
-    ];
-    // The children's `--zenoh-config` (the host's, or a service's own) is in their arguments
-    // (`Deployment::zenoh_config_of`).
-    match z.mode {
-        ZenohMode::Client => {
-            for c in &z.connect {
-                child_bus.extend(["--connect".to_owned(), c.clone()]);
-            }
-        }
-        ZenohMode::Peer => {
-            // The children connect to this host's supervisor session (which listens on
-            // loopback unless told where), and through it to the other peers.
-            if bus.listen.is_empty() {
-                bus.listen.push(lfd_bus::free_loopback_endpoint()?);
-            }
-            child_bus.extend(["--connect".to_owned(), bus.listen[0].clone()]);
-        }
-    }
-    Ok(DeployedNetwork {
-        bus,
-        child_bus,
-        grace: Duration::from_secs_f64(dep.descriptor.liveliness_grace_secs),
-        remote: if supervising {
-            remote.iter().map(|s| s.name.to_owned()).collect()
-        } else {
-            Vec::new()
-        },
     })
 }

@@ -14,6 +14,7 @@ use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
 mod bgmm;
+mod cache;
 mod deploy;
 mod doctor;
 mod eval;
@@ -22,6 +23,8 @@ mod pipeline;
 mod record;
 mod router;
 mod run;
+mod run_args;
+mod supervisor;
 mod topic;
 mod watch;
 
@@ -42,7 +45,7 @@ enum Command {
     Doctor,
     /// Run a task's services as separate processes and supervise them: episodes, outcomes,
     /// health.
-    Run(run::RunArgs),
+    Run(run_args::RunArgs),
     /// A zenoh router for deployments over several machines (loopback only unless given the
     /// addresses to listen on).
     Router(router::RouterArgs),
@@ -92,7 +95,7 @@ fn main() -> ExitCode {
                 return ExitCode::FAILURE;
             }
         }
-        Command::Run(args) => return exit_code(run::run(args)),
+        Command::Run(args) => return exit_code(run_command(args)),
         Command::Eval(args) => return exit_code(eval::run(args)),
         Command::Calibrate(args) => return exit_code(pipeline::calibrate(args)),
         Command::Demos {
@@ -105,7 +108,7 @@ fn main() -> ExitCode {
                 .map(String::from)
                 .chain(args);
             match Cli::parse_from(argv).command {
-                Command::Run(args) => return exit_code(run::run(args)),
+                Command::Run(args) => return exit_code(run_command(args)),
                 _ => unreachable!("parsed as `lfd run`"),
             }
         }
@@ -123,6 +126,15 @@ fn main() -> ExitCode {
             eprintln!("lfd: error: {e:#}");
             ExitCode::FAILURE
         }
+    }
+}
+
+/// `lfd run`: this machine's part of a deployment with `--deploy`, else the task's services.
+fn run_command(args: run_args::RunArgs) -> Result<ExitCode> {
+    if args.deploy.is_some() {
+        deploy::run(args)
+    } else {
+        run::run(args)
     }
 }
 

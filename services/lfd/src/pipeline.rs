@@ -16,56 +16,14 @@
 //!
 //! `{task}` is `obstacle`, `peg_in_hole` or `wiping`.
 
-use crate::run::{self, RunArgs, Stop, SuperviseArgs, Supervisor};
+pub use crate::cache::{StageFiles, cache_dir};
+use crate::run_args::RunArgs;
+use crate::supervisor::launch::{self, Spec};
+use crate::supervisor::{Stop, SuperviseArgs, Supervisor, required_edges};
 use anyhow::{Context, Result, anyhow};
+use lfd_deploy::Task;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-
-/// The stage files of one task in a cache directory.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct StageFiles {
-    /// The directory.
-    pub dir: PathBuf,
-    /// `calibration.model` (peg-in-hole's camera model).
-    pub calibration: PathBuf,
-    /// `{task}.dataset`: the recorded demonstrations.
-    pub dataset: PathBuf,
-    /// `{task}.model`: the trained task model.
-    pub model: PathBuf,
-}
-
-impl StageFiles {
-    /// The files of `task` in `dir`.
-    pub fn new(dir: &Path, task: lfd_tasks::Task) -> Self {
-        StageFiles {
-            dir: dir.to_path_buf(),
-            calibration: dir.join("calibration.model"),
-            dataset: dir.join(format!("{}.dataset", task.name())),
-            model: dir.join(format!("{}.model", task.name())),
-        }
-    }
-}
-
-/// The cache directory: `explicit`, else `$LFD_CACHE_DIR`, else `$XDG_CACHE_HOME/lfd/pipeline`,
-/// else `$HOME/.cache/lfd/pipeline` (empty variables count as unset).
-pub fn cache_dir(explicit: Option<PathBuf>) -> Result<PathBuf> {
-    let var = |name: &str| std::env::var_os(name).filter(|v| !v.is_empty());
-    if let Some(d) = explicit {
-        return Ok(d);
-    }
-    if let Some(d) = var("LFD_CACHE_DIR") {
-        return Ok(PathBuf::from(d));
-    }
-    if let Some(d) = var("XDG_CACHE_HOME") {
-        return Ok(PathBuf::from(d).join("lfd").join("pipeline"));
-    }
-    match var("HOME") {
-        Some(h) => Ok(PathBuf::from(h).join(".cache").join("lfd").join("pipeline")),
-        None => Err(anyhow!(
-            "no cache directory: set LFD_CACHE_DIR (or XDG_CACHE_HOME or HOME), or pass --cache"
-        )),
-    }
-}
 
 /// A learned task on the command line (`obstacle`, `peg-in-hole`, `wiping`).
 fn parse_task(s: &str) -> Result<lfd_tasks::Task, String> {
@@ -73,11 +31,11 @@ fn parse_task(s: &str) -> Result<lfd_tasks::Task, String> {
 }
 
 /// The run task (scene and service names) of a learned task.
-fn run_task(task: lfd_tasks::Task) -> run::Task {
+fn run_task(task: lfd_tasks::Task) -> Task {
     match task {
-        lfd_tasks::Task::Obstacle => run::Task::Obstacle,
-        lfd_tasks::Task::PegInHole => run::Task::PegInHole,
-        lfd_tasks::Task::Wiping => run::Task::Wiping,
+        lfd_tasks::Task::Obstacle => Task::Obstacle,
+        lfd_tasks::Task::PegInHole => Task::PegInHole,
+        lfd_tasks::Task::Wiping => Task::Wiping,
     }
 }
 
@@ -166,8 +124,8 @@ fn written(path: &Path) -> Result<(), Stop> {
 }
 
 /// The learner with `args` (its subcommand and flags).
-fn learner_spec(args: Vec<String>) -> run::Spec {
-    run::Spec {
+fn learner_spec(args: Vec<String>) -> Spec {
+    Spec {
         name: "learner",
         bin: "lfd-learner",
         args,
@@ -193,7 +151,10 @@ async fn calibrate_stage(
         args.extend(["--duration-secs".to_owned(), d.to_string()]);
     }
     let learner = learner_spec(args);
-    let services = [run::vision_spec(), run::sim_spec("peg-in-hole", false)];
+    let services = [
+        launch::vision_spec(),
+        launch::sim_spec("peg-in-hole", false),
+    ];
     sup.check_bins(&services)?;
     sup.check_bins(std::slice::from_ref(&learner))?;
     for s in &services {
@@ -239,16 +200,16 @@ async fn record_stage(
     }
     let learner = learner_spec(args);
     let mut services = Vec::new();
-    if rt == run::Task::PegInHole {
-        services.push(run::peg_vision_spec());
+    if rt == Task::PegInHole {
+        services.push(launch::peg_vision_spec());
     }
-    services.extend([run::expert_spec(rt), run::sim_spec(rt.name(), false)]);
+    services.extend([launch::expert_spec(rt), launch::sim_spec(rt.name(), false)]);
     sup.check_bins(&services)?;
     sup.check_bins(std::slice::from_ref(&learner))?;
     for s in &services {
         sup.start(s, false, true).await?;
     }
-    sup.wait_edges(&run::required_edges(rt, "expert")).await?;
+    sup.wait_edges(&required_edges(rt, "expert")).await?;
     sup.job(&learner, "record").await?;
     sup.end_stage().await;
     let path = StageFiles::new(dir, task).dataset;

@@ -20,12 +20,12 @@ use super::{
     EvalArgs, Experiment, Feeds, Progress, Trial, conclude, pipeline_specs, run_trial,
     set_combination, stage_args,
 };
-use crate::deploy::{Customise, network};
 use crate::pipeline;
-use crate::run::{Controller, RunArgs, Spec, Stop, Supervisor, Task};
+use crate::run_args::RunArgs;
+use crate::supervisor::{Customise, Spec, Stop, Supervisor, network};
 use anyhow::{Context, Result, anyhow, bail};
 pub(crate) use lfd_deploy::pipeline_prefix;
-use lfd_deploy::{Deployment, Host, ZenohMode};
+use lfd_deploy::{Controller, Deployment, Host, Task, ZenohMode};
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyRequest};
 use lfd_msg::{ClockKind, Header, topics};
@@ -362,7 +362,7 @@ pub(crate) async fn evaluate(
         seq: 0,
     };
     let result = async {
-        let edges = crate::run::required_edges(dep.descriptor.task, "policy");
+        let edges = crate::supervisor::required_edges(dep.descriptor.task, "policy");
         let mut feeds = Vec::with_capacity(sups.len());
         for (p, sup) in pipes.iter().zip(&mut sups) {
             sup.line(&format!(

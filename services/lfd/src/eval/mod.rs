@@ -31,10 +31,11 @@
 //! (`DIR/pixels_<combo>.png`).
 
 use crate::pipeline;
-use crate::run::{
-    self, Fifo, RunArgs, Stop, SuperviseArgs, Supervisor, Task as RunTask, outcome_name,
-};
+use crate::run_args::RunArgs;
+use crate::supervisor::launch;
+use crate::supervisor::{Fifo, Stop, SuperviseArgs, Supervisor, outcome_name, required_edges};
 use anyhow::{Context, Result, anyhow, bail};
+use lfd_deploy::Task as RunTask;
 use lfd_msg::policy::{PolicyAction, PolicyOutput, PolicyRequest};
 use lfd_msg::robot::RobotState;
 use lfd_msg::sim::{EpisodeAction, EpisodeRequest, OutcomeClass};
@@ -627,7 +628,7 @@ async fn run_async(
         let files = pipeline::ensure_stages(&mut sups[0], task, &cache, &run_args).await?;
         let specs = pipeline_specs(
             args.experiment,
-            run::policy_spec(run_task, &combos[0], &files),
+            launch::policy_spec(run_task, &combos[0], &files),
         );
         let mut feeds = Vec::with_capacity(n);
         for sup in &mut sups {
@@ -638,8 +639,7 @@ async fn run_async(
             feeds.push(Feeds::open(sup, args.experiment).await?);
         }
         for sup in &mut sups {
-            sup.wait_edges(&run::required_edges(run_task, "policy"))
-                .await?;
+            sup.wait_edges(&required_edges(run_task, "policy")).await?;
         }
         let trials_started = Instant::now();
         let trials = trials(&mut sups, &args, &combos, &feeds, progress).await?;
@@ -683,9 +683,9 @@ pub(crate) fn stage_args(args: &EvalArgs, combos: &[Combination], cache: &Path) 
         frames: 0,
         camera_hz: None,
         episode_timeout_secs: args.episode_timeout_secs,
-        robot: run::RobotSource::Sim,
+        robot: lfd_deploy::RobotSource::Sim,
         robot_name: "sim".into(),
-        cameras: run::CameraSource::Sim,
+        cameras: lfd_deploy::CameraSource::Sim,
         camera_sources: Vec::new(),
         external_timeout_secs: 0,
         external_grace_secs: 0.0,
@@ -696,15 +696,15 @@ pub(crate) fn stage_args(args: &EvalArgs, combos: &[Combination], cache: &Path) 
 }
 
 /// The services of one evaluation pipeline of `e` in start order, `policy` its policy server.
-pub(crate) fn pipeline_specs(e: Experiment, policy: run::Spec) -> Vec<run::Spec> {
+pub(crate) fn pipeline_specs(e: Experiment, policy: launch::Spec) -> Vec<launch::Spec> {
     match e {
         Experiment::PegInHole => vec![
-            run::peg_vision_spec(),
+            launch::peg_vision_spec(),
             policy,
-            run::sim_spec("peg-in-hole", false),
+            launch::sim_spec("peg-in-hole", false),
         ],
-        Experiment::Obstacle => vec![policy, run::sim_spec("obstacle", false)],
-        Experiment::Wiping => vec![policy, run::sim_spec("wiping", false)],
+        Experiment::Obstacle => vec![policy, launch::sim_spec("obstacle", false)],
+        Experiment::Wiping => vec![policy, launch::sim_spec("wiping", false)],
     }
 }
 
