@@ -42,6 +42,8 @@ pub(crate) mod pump;
 pub(crate) mod smoke;
 pub(crate) mod status;
 pub(crate) mod streams;
+#[cfg(test)]
+mod tests;
 
 pub(crate) use episode::outcome_name;
 pub(crate) use launch::{Customise, Launch, Spec, required_edges, specs};

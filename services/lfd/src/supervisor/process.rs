@@ -7,6 +7,7 @@
 use super::{Spec, Stop, Supervisor};
 use anyhow::anyhow;
 use anyhow::{Context, Result, bail};
+use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -172,23 +173,19 @@ impl Supervisor {
     /// else the run stops with the report.
     pub(super) fn died(&mut self, spec: Spec, report: String) -> Result<(), Stop> {
         let done = self.restarts.get(spec.name).copied().unwrap_or(0);
-        if done >= self.max_restarts {
-            if self.max_restarts > 0 {
-                return Err(Stop::ChildDied(format!(
-                    "{report}\n(restarted {done} time(s) already, --restarts {})",
-                    self.max_restarts
-                )));
-            }
-            return Err(Stop::ChildDied(report));
-        }
+        let Some(attempt) = restart_attempt(done, self.max_restarts) else {
+            return Err(Stop::ChildDied(stop_report(
+                report,
+                done,
+                self.max_restarts,
+            )));
+        };
         let who = self.who.clone();
         self.line(&format!(
-            "{who}: a service died: {report}\n{who}: restarting {} (restart {} of {})",
-            spec.name,
-            done + 1,
-            self.max_restarts
+            "{who}: a service died: {report}\n{who}: restarting {} (restart {attempt} of {})",
+            spec.name, self.max_restarts
         ));
-        self.restarts.insert(spec.name, done + 1);
+        self.restarts.insert(spec.name, attempt);
         self.lost_since.remove(spec.name);
         if !self.to_restart.iter().any(|s| s.name == spec.name) {
             self.to_restart.push(spec);
@@ -261,10 +258,31 @@ impl Supervisor {
 
     /// The restarts so far, for the summary (`policy 1, sim 1`; empty if none).
     pub(crate) fn restart_summary(&self) -> String {
-        self.restarts
-            .iter()
-            .map(|(name, n)| format!("{name} {n}"))
-            .collect::<Vec<_>>()
-            .join(", ")
+        restart_summary(&self.restarts)
     }
+}
+
+/// The restart of a child that died after `done` restarts, `max` allowed: its number (from
+/// 1), or `None` when the run is to stop.
+pub(super) fn restart_attempt(done: u32, max: u32) -> Option<u32> {
+    (done < max).then_some(done + 1)
+}
+
+/// What the run stops with when a child that died is not restarted: its `report`, and how
+/// many restarts it had if it had any allowed.
+pub(super) fn stop_report(report: String, done: u32, max: u32) -> String {
+    if max > 0 {
+        format!("{report}\n(restarted {done} time(s) already, --restarts {max})")
+    } else {
+        report
+    }
+}
+
+/// The restarts per service, `policy 1, sim 1` (empty if none).
+pub(super) fn restart_summary(restarts: &BTreeMap<&'static str, u32>) -> String {
+    restarts
+        .iter()
+        .map(|(name, n)| format!("{name} {n}"))
+        .collect::<Vec<_>>()
+        .join(", ")
 }

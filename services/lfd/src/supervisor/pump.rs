@@ -52,7 +52,7 @@ impl Supervisor {
                 let restarted = self
                     .health
                     .get(&h.service)
-                    .is_some_and(|old| h.uptime_secs + 0.5 < old.uptime_secs);
+                    .is_some_and(|old| uptime_went_back(old.uptime_secs, h.uptime_secs));
                 if restarted && h.service == "sim" && self.remote.iter().any(|r| r == "sim") {
                     let who = self.who.clone();
                     self.line(&format!(
@@ -322,4 +322,11 @@ impl Supervisor {
         )
         .await
     }
+}
+
+/// Whether a service whose health said `old` seconds of uptime and now says `new` was
+/// restarted (its uptime went back by more than half a second, more than the jitter of two
+/// health messages).
+pub(super) fn uptime_went_back(old: f64, new: f64) -> bool {
+    new + 0.5 < old
 }
