@@ -1,4 +1,4 @@
-//! Unit tests of `lfd eval`: the intervals, the seeds' targets, the counts and the report.
+//! Unit tests of `lfd eval`'s arguments and arithmetic: the Wilson intervals, the time-left estimate, the receptacle targets, the policy lists.
 
 use super::*;
 
