@@ -20,10 +20,12 @@ use super::{
     EvalArgs, Experiment, Feeds, Progress, Trial, conclude, pipeline_specs, run_trial,
     set_combination, stage_args,
 };
-use crate::deploy::{Deployment, Host, ZenohMode, network};
 use crate::pipeline;
-use crate::run::{Controller, RunArgs, Spec, Stop, Supervisor, Task};
+use crate::run_args::RunArgs;
+use crate::supervisor::{Customise, Spec, Stop, Supervisor, network};
 use anyhow::{Context, Result, anyhow, bail};
+pub(crate) use lfd_deploy::pipeline_prefix;
+use lfd_deploy::{Controller, Deployment, Host, Task, ZenohMode};
 use lfd_msg::learner::ModelUpdate;
 use lfd_msg::policy::{PolicyAction, PolicyRequest};
 use lfd_msg::{ClockKind, Header, topics};
@@ -33,11 +35,6 @@ use std::cell::RefCell;
 use std::collections::VecDeque;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
-
-/// The key prefix of pipeline `k` of the worker host `host`.
-pub(crate) fn pipeline_prefix(prefix: &str, host: &str, k: usize) -> String {
-    format!("{prefix}/{host}-w{k}")
-}
 
 /// The experiment of a descriptor's task.
 fn experiment_of(task: Task) -> Result<Experiment> {
@@ -365,7 +362,7 @@ pub(crate) async fn evaluate(
         seq: 0,
     };
     let result = async {
-        let edges = crate::run::required_edges(dep.descriptor.task, "policy");
+        let edges = crate::supervisor::required_edges(dep.descriptor.task, "policy");
         let mut feeds = Vec::with_capacity(sups.len());
         for (p, sup) in pipes.iter().zip(&mut sups) {
             sup.line(&format!(
