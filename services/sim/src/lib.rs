@@ -2,8 +2,7 @@
 //!
 //! The `lfd-sim` binary (src/main.rs) is the service; this library holds its episode judge
 //! ([`episode`]). The conversions between robot_sim's types and the contract's wire types live
-//! in the library `robot_sim::wire`, which other services use directly; [`convert`] is that
-//! module under the name the simulator's code and the pipeline benchmark use.
+//! in the library `robot_sim::wire`, which the simulator, `lfd-expert` and the pipeline
+//! benchmark use directly.
 
-pub use robot_sim::wire as convert;
 pub mod episode;

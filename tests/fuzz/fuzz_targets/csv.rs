@@ -2,8 +2,8 @@
 //! (`read_matrix` refuses what is not UTF-8 before parsing).
 #![no_main]
 
-use lfd_fuzz::{NAME, assert_names};
 use lfd_data::matrix::{parse_csv, to_csv};
+use lfd_fuzz::{NAME, assert_names};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else {

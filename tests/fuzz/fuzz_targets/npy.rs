@@ -2,8 +2,8 @@
 //! `predict --query`.
 #![no_main]
 
-use lfd_fuzz::{NAME, assert_names};
 use lfd_data::matrix::{parse_npy, write_npy};
+use lfd_fuzz::{NAME, assert_names};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     match parse_npy(data, NAME) {

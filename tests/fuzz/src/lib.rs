@@ -7,13 +7,6 @@
 
 use lfd_data::FileKind;
 use lfd_msg::Message;
-use lfd_msg::camera::Frame;
-use lfd_msg::health::Health;
-use lfd_msg::learner::{LearnerProgress, ModelUpdate};
-use lfd_msg::policy::{PolicyOutput, PolicyReply, PolicyRequest};
-use lfd_msg::robot::{RobotCommand, RobotState};
-use lfd_msg::sim::{EpisodeReply, EpisodeRequest, EpisodeStatus, SceneTruth, SimClock};
-use lfd_msg::vision::{BlobObservation, GroundTruthPixels, PixelState};
 use serde::Serialize;
 
 /// The name the file decoders are given; every error must contain it.
@@ -58,27 +51,19 @@ pub fn assert_names(message: &str, what: &str) {
     );
 }
 
-/// The message types, in the order of `lfd_recorder::messages::MESSAGE_TYPES`: the first
-/// byte of a `message` input, modulo their number, picks the type.
-pub const MESSAGE_TYPES: [&str; 17] = [
-    "RobotState",
-    "RobotCommand",
-    "Frame",
-    "BlobObservation",
-    "PixelState",
-    "SimClock",
-    "SceneTruth",
-    "GroundTruthPixels",
-    "EpisodeStatus",
-    "EpisodeRequest",
-    "EpisodeReply",
-    "PolicyOutput",
-    "PolicyRequest",
-    "PolicyReply",
-    "ModelUpdate",
-    "LearnerProgress",
-    "Health",
-];
+/// The message types, in the registry's order (`lfd_msg::types::NAMES`): the first byte of a
+/// `message` input, modulo their number, picks the type.
+pub use lfd_msg::types::NAMES as MESSAGE_TYPES;
+
+/// [`check_message`] as a [`lfd_msg::types::MessageFn`], for the type picked at run time.
+struct Check<'a>(&'a [u8]);
+
+impl lfd_msg::types::MessageFn for Check<'_> {
+    type Output = ();
+    fn call<T: lfd_msg::types::AnyMessage>(&mut self) {
+        check_message::<T>(self.0)
+    }
+}
 
 /// Decodes `data[1..]` as the message type `data[0]` picks, with the checks of
 /// [`check_message`].
@@ -86,25 +71,7 @@ pub fn message(data: &[u8]) {
     let Some((&selector, bytes)) = data.split_first() else {
         return;
     };
-    match selector as usize % MESSAGE_TYPES.len() {
-        0 => check_message::<RobotState>(bytes),
-        1 => check_message::<RobotCommand>(bytes),
-        2 => check_message::<Frame>(bytes),
-        3 => check_message::<BlobObservation>(bytes),
-        4 => check_message::<PixelState>(bytes),
-        5 => check_message::<SimClock>(bytes),
-        6 => check_message::<SceneTruth>(bytes),
-        7 => check_message::<GroundTruthPixels>(bytes),
-        8 => check_message::<EpisodeStatus>(bytes),
-        9 => check_message::<EpisodeRequest>(bytes),
-        10 => check_message::<EpisodeReply>(bytes),
-        11 => check_message::<PolicyOutput>(bytes),
-        12 => check_message::<PolicyRequest>(bytes),
-        13 => check_message::<PolicyReply>(bytes),
-        14 => check_message::<ModelUpdate>(bytes),
-        15 => check_message::<LearnerProgress>(bytes),
-        _ => check_message::<Health>(bytes),
-    }
+    lfd_msg::types::with_index(selector as usize % MESSAGE_TYPES.len(), &mut Check(bytes));
 }
 
 /// `lfd_msg::decode::<T>`: an error names `T`; a value encodes, and its encoding decodes to

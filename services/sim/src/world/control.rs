@@ -7,9 +7,9 @@ use lfd_msg::Header;
 use lfd_msg::sim::{
     EpisodeAction, EpisodePhase, EpisodeReply, EpisodeRequest, EpisodeStatus, OutcomeClass,
 };
-use lfd_sim::convert::TickFlags;
 use lfd_sim::episode::{Judge, Verdict, default_time_limit_secs};
 use robot_sim::panda::Command;
+use robot_sim::wire::TickFlags;
 use std::time::Instant;
 
 use super::{Episode, ScheduledPush, World};

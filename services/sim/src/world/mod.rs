@@ -22,12 +22,12 @@ use lfd_msg::sim::{
 use lfd_msg::topics::{self, Qos};
 use lfd_msg::vision::GroundTruthPixels;
 use lfd_service::{HealthCounters, Publisher, Service};
-use lfd_sim::convert::TickFlags;
 use lfd_sim::episode::{Judge, Verdict};
 use robot_sim::camera::CameraModel;
 use robot_sim::panda::{Command, PandaSim};
 use robot_sim::render::RenderThread;
 use robot_sim::scenes::Scene;
+use robot_sim::wire::TickFlags;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use tokio::sync::oneshot;

@@ -9,7 +9,6 @@ use lfd_msg::sim::{EpisodeAction, EpisodeRequest, OutcomeClass, SimClock};
 use lfd_msg::vision::GroundTruthPixels;
 use lfd_msg::{ClockKind, Header, wall_clock_ns};
 use lfd_service::{HealthCounters, Publisher};
-use lfd_sim::convert::{self, TickFlags};
 use lfd_sim::episode::Verdict;
 use nalgebra::Point3;
 use robot_sim::camera::CameraModel;
@@ -18,6 +17,7 @@ use robot_sim::panda::{
     sim::FORCE_MAX_NEWTONS,
 };
 use robot_sim::render::{RenderThread, StateSnapshot};
+use robot_sim::wire::{self as convert, TickFlags};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
