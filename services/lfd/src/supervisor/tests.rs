@@ -273,10 +273,26 @@ fn running(script: &str) -> Running {
 
 #[test]
 fn stopping_terminates_each_child_and_kills_one_that_ignores_sigterm() {
+    // The second child says when its trap is set: a SIGTERM sent before would end it as any
+    // other.
+    let ready = std::env::temp_dir().join(format!("lfd-sup-trap-{}", std::process::id()));
+    let _ = std::fs::remove_file(&ready);
     let mut children = Children(vec![
         running("exec sleep 30"),
-        running("trap '' TERM; sleep 30; sleep 30"),
+        running(&format!(
+            "trap '' TERM; touch '{}'; sleep 30; sleep 30",
+            ready.display()
+        )),
     ]);
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !ready.exists() {
+        assert!(
+            Instant::now() < deadline,
+            "the trapping child never started"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let _ = std::fs::remove_file(&ready);
     let t = Instant::now();
     children.stop(Duration::from_millis(300), true, "test");
     assert!(t.elapsed() < Duration::from_secs(10), "{:?}", t.elapsed());
