@@ -29,8 +29,8 @@ pub const TUBE_LOWER_HEIGHT_METRES: f64 = 0.06;
 pub const TUBE_TOP_HEIGHT_METRES: f64 = 0.02;
 /// Peg-in-hole: thickness of the receptacle's base plate (metres).
 pub const RECEPTACLE_BASE_METRES: f64 = 0.02;
-/// Wiping: height of the whiteboard's surface (metres).
-pub const BOARD_SURFACE_Z_METRES: f64 = 0.15;
+/// Wiping: height of the whiteboard's surface (metres; [`lfd_tasks::outcome::BOARD_SURFACE_Z_METRES`]).
+pub const BOARD_SURFACE_Z_METRES: f64 = lfd_tasks::outcome::BOARD_SURFACE_Z_METRES;
 /// Wiping: centre of the whiteboard's surface in x and y (metres): the wiped circle's
 /// ([`lfd_tasks::outcome::BOARD_CENTRE_XY_METRES`]).
 pub const BOARD_CENTRE_XY_METRES: [f64; 2] = lfd_tasks::outcome::BOARD_CENTRE_XY_METRES;
@@ -394,11 +394,12 @@ fn peg_in_hole_mjcf(quality: &str) -> String {
 
 fn wiping_mjcf(quality: &str) -> String {
     let [bx, by] = BOARD_CENTRE_XY_METRES;
+    let [hx, hy] = lfd_tasks::outcome::BOARD_HALF_SIZE_XY_METRES;
     let world = format!(
         r#"<body name="board" pos="{bx} {by} {zc}">
-      <geom name="board" type="box" size="0.2 0.3 0.01" rgba="0.97 0.97 0.97 1" priority="1" friction="{BOARD_FRICTION} 0.005 0.0001" solref="{sr0} {sr1}" solimp="{si0} {si1} {si2}"/>
+      <geom name="board" type="box" size="{hx} {hy} 0.01" rgba="0.97 0.97 0.97 1" priority="1" friction="{BOARD_FRICTION} 0.005 0.0001" solref="{sr0} {sr1}" solimp="{si0} {si1} {si2}"/>
       <geom name="board_stand" type="box" pos="0 0 -{stand_c}" size="0.15 0.25 {stand_h}" rgba="0.5 0.5 0.5 1"/>
-      <site name="board_touch_zone" type="box" pos="0 0 0.01" size="0.2 0.3 0.004" rgba="0 0 0 0"/>
+      <site name="board_touch_zone" type="box" pos="0 0 0.01" size="{hx} {hy} 0.004" rgba="0 0 0 0"/>
       <site name="board_centre" pos="0 0 0.01" size="0.004" rgba="0 0 1 1"/>
     </body>"#,
         zc = BOARD_SURFACE_Z_METRES - 0.01,

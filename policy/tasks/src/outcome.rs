@@ -25,8 +25,9 @@ pub use peg::{
     HOLE_RADIUS_METRES, PegInHoleCriteria, PegInHoleMonitor, PegInHoleState, PegInHoleStatus,
 };
 pub use wiping::{
-    BOARD_CENTRE_XY_METRES, ForceSample, WIPING_CRITERIA, WIPING_PRESSING_FRACTION,
-    WIPING_PRESSING_WINDOW_SECS, WipingCriteria, WipingMonitor, WipingSample,
+    BOARD_CENTRE_XY_METRES, BOARD_HALF_SIZE_XY_METRES, BOARD_SURFACE_Z_METRES, ForceSample,
+    WIPING_CRITERIA, WIPING_PRESSING_FRACTION, WIPING_PRESSING_WINDOW_SECS, WipingCriteria,
+    WipingMonitor, WipingSample,
 };
 
 use serde::{Deserialize, Serialize};

@@ -15,7 +15,6 @@
 //! face, the site `flange` at the DH flange frame.
 
 use super::{N_JOINTS, PANDA_DH, Q_MAX_RAD, Q_MIN_RAD, TAU_MAX_NEWTON_METRES};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use std::fmt::Write;
 
 /// Inner radius of the peg-in-hole tube (metres): the insertion criterion's
@@ -23,8 +22,7 @@ use std::fmt::Write;
 pub const HOLE_RADIUS_METRES: f64 = lfd_tasks::outcome::HOLE_RADIUS_METRES;
 /// Peg radius (metres): its diameter is 15 % smaller than the hole's.
 pub const PEG_RADIUS_METRES: f64 = 0.85 * HOLE_RADIUS_METRES;
-/// Peg length (metres).
-pub const PEG_LENGTH_METRES: f64 = 0.09;
+pub use panda_kinematics::PEG_LENGTH_METRES;
 /// Length of the peg's red part, from the tip up to just below the fingers (metres). The
 /// fingers hide the rest of the peg from some views, so only this part is red: what the
 /// cameras track is then never partly hidden by the hand, and its centre is
@@ -32,23 +30,12 @@ pub const PEG_LENGTH_METRES: f64 = 0.09;
 pub const PEG_MARKER_LENGTH_METRES: f64 = 0.038;
 /// Distance from the peg tip to the centre of its red part, along the peg's axis (metres).
 pub const PEG_MARKER_CENTRE_FROM_TIP_METRES: f64 = 0.5 * PEG_MARKER_LENGTH_METRES;
-/// Distance from the flange to the peg tip along the flange's z axis (metres).
-pub const EE_OFFSET_METRES: f64 = 0.15;
-/// Rotation of the hand about the flange's z axis (radians), as on the real robot.
-pub const HAND_YAW_RAD: f64 = -std::f64::consts::FRAC_PI_4;
+pub use panda_kinematics::{EE_OFFSET_METRES, HAND_YAW_RAD, flange_from_ee};
 
 /// Joint damping (newton metre seconds per radian), per joint.
 pub const JOINT_DAMPING: [f64; N_JOINTS] = [1.0, 1.0, 1.0, 1.0, 0.5, 0.5, 0.5];
 /// Reflected rotor inertia (kilogram square metres), per joint.
 pub const JOINT_ARMATURE: [f64; N_JOINTS] = [0.1, 0.1, 0.1, 0.1, 0.05, 0.05, 0.05];
-
-/// The pose of the `ee` site (peg tip) in the flange frame.
-pub fn flange_from_ee() -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(0.0, 0.0, EE_OFFSET_METRES),
-        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), HAND_YAW_RAD),
-    )
-}
 
 /// Geoms of each link in its own DH frame: (MJCF geom attributes, mass in kilograms).
 const LINK_GEOMS: [&[(&str, f64)]; N_JOINTS] = [

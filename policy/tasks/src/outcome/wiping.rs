@@ -17,6 +17,10 @@ use std::f64::consts::{PI, TAU};
 /// Centre of the wiping board's top face (world x, y; metres): the scene's
 /// (`robot_sim::scenes` builds the board there) and the wiped circle's.
 pub const BOARD_CENTRE_XY_METRES: [f64; 2] = [0.45, 0.0];
+/// Height of the wiping board's top face (world z; metres): the scene's.
+pub const BOARD_SURFACE_Z_METRES: f64 = 0.15;
+/// Half the wiping board's side lengths in x and y (metres): the scene's 0.4 m x 0.6 m board.
+pub const BOARD_HALF_SIZE_XY_METRES: [f64; 2] = [0.2, 0.3];
 
 /// The wiping episode succeeds at its time limit when the tip pressed harder than the
 /// threshold in at least this fraction of the samples of the last
