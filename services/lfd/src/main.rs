@@ -5,7 +5,8 @@
 //! machine where they are missing. `lfd run` starts and supervises the services (with the
 //! scripted expert or the learned policy); `lfd calibrate`, `lfd demos record` and `lfd train`
 //! run the learning stages through lfd-learner; `lfd topic` inspects the wire; `lfd record` and
-//! `lfd replay` write and replay MCAP recordings of it; `lfd run --deploy FILE` runs one
+//! `lfd replay` write and replay MCAP recordings of it; `lfd view` shows it live in Foxglove and
+//! `lfd export-foxglove` turns a recording into a file the Foxglove app shows; `lfd run --deploy FILE` runs one
 //! machine's part of a launch descriptor and `lfd router` is the zenoh router of deployments
 //! over several machines.
 
@@ -71,8 +72,15 @@ enum Command {
     /// Record topics into an MCAP file (a channel per key, cbor messages, a JSON Schema per
     /// message type); prints per-topic counts and MB at the end.
     Record(record::RecordArgs),
-    /// Publish an MCAP recording again, in its recorded timing scaled by --rate.
+    /// Publish an MCAP recording again, in its recorded timing scaled by --rate (`--view`:
+    /// and show it in Foxglove).
     Replay(record::ReplayArgs),
+    /// The live view: a Foxglove WebSocket server (loopback, port 8765) showing the cameras
+    /// with the tracked blobs, the arm, the scene and the policy's uncertainty from the bus.
+    View(lfd_view::live::ViewArgs),
+    /// Rewrite an `lfd record` MCAP file for the Foxglove app: the raw CBOR channels as they
+    /// were, and beside them the live view's channels (images, annotations, transforms, ...).
+    ExportFoxglove(record::ExportArgs),
     /// The smoke demo: an alias of `lfd run smoke` (same flags).
     Demo {
         /// Flags of `lfd run smoke`.
@@ -116,6 +124,8 @@ fn main() -> ExitCode {
         Command::Router(args) => router::run(args),
         Command::Record(args) => record::record(args),
         Command::Replay(args) => record::replay(args),
+        Command::View(args) => runtime().and_then(|r| r.block_on(lfd_view::live::run(args))),
+        Command::ExportFoxglove(args) => record::export_foxglove(args),
         Command::Bgmm(args) => bgmm::run(args),
         Command::Figures(args) => figures::run(args),
     };

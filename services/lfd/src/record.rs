@@ -76,6 +76,48 @@ pub struct ReplayArgs {
     /// Endpoints of peers or of a router to connect to (repeatable).
     #[arg(long = "connect", value_name = "ENDPOINT")]
     connect: Vec<String>,
+    /// Show the replay in Foxglove as it goes: a Foxglove WebSocket server (loopback,
+    /// `--view-port`) with the live view's channels (`lfd view`); the replay then starts
+    /// without waiting for a bus subscriber.
+    #[arg(long)]
+    view: bool,
+    /// Port of `--view`'s server.
+    #[arg(long, default_value_t = lfd_view::live::DEFAULT_PORT, requires = "view")]
+    view_port: u16,
+}
+
+/// `lfd export-foxglove` flags.
+#[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// The `lfd record` MCAP file.
+    input: PathBuf,
+    /// The MCAP file to write (refused if it exists).
+    output: PathBuf,
+    /// The recording's key prefix (default: the one its channels' metadata name).
+    #[arg(long = "key-prefix", value_name = "P")]
+    key_prefix: Option<String>,
+}
+
+/// Runs `lfd export-foxglove`: prints what it wrote.
+pub fn export_foxglove(args: ExportArgs) -> Result<()> {
+    let s = lfd_view::export::export(&args.input, &args.output, args.key_prefix.as_deref())?;
+    println!(
+        "lfd export-foxglove: {} messages read from {}, {} raw messages and {} view messages \
+         written to {}",
+        s.read,
+        args.input.display(),
+        s.raw,
+        s.view,
+        args.output.display()
+    );
+    println!("view channels: {}", s.view_topics.join(" "));
+    for (key, (n, reason)) in &s.rejected {
+        println!("not shown: {n} messages of {key} ({reason})");
+    }
+    if let Some(reason) = &s.truncated {
+        println!("note: the recording is truncated: {reason}");
+    }
+    Ok(())
 }
 
 use crate::runtime;
@@ -296,7 +338,24 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
     };
     runtime()?.block_on(async move {
         let session = lfd_bus::open_async(&bus).await?;
-        let result = publish(&session, &args, &plan).await;
+        let mut view = match args.view {
+            true => {
+                let (ctx, server) =
+                    lfd_view::live::start_server("127.0.0.1", args.view_port, 64, "lfd replay")
+                        .await?;
+                let prefix = found
+                    .channels
+                    .iter()
+                    .find_map(|c| c.metadata.get(META_PREFIX).cloned())
+                    .unwrap_or_else(|| lfd_msg::topics::DEFAULT_PREFIX.to_owned());
+                Some((lfd_view::viewer::Viewer::new(&ctx, &prefix), server))
+            }
+            false => None,
+        };
+        let result = publish(&session, &args, &plan, view.as_mut().map(|v| &mut v.0)).await;
+        if let Some((_, server)) = view {
+            server.stop().wait().await;
+        }
         // Let the last messages leave before the transport closes.
         tokio::time::sleep(Duration::from_millis(300)).await;
         let _ = session.close().await;
@@ -322,6 +381,7 @@ async fn publish(
     session: &zenoh::Session,
     args: &ReplayArgs,
     plan: &BTreeMap<u16, (String, lfd_msg::topics::Qos)>,
+    mut view: Option<&mut lfd_view::viewer::Viewer>,
 ) -> Result<(BTreeMap<u16, Target>, Ending)> {
     let mut targets: BTreeMap<u16, Target> = BTreeMap::new();
     for (id, (key, qos)) in plan {
@@ -338,7 +398,7 @@ async fn publish(
     // Messages put before a subscriber is known are lost: wait for a first one, then a moment
     // for the others to be known too.
     let deadline = tokio::time::Instant::now() + Duration::from_secs_f64(args.wait_secs);
-    while matched(&targets).await == 0 {
+    while view.is_none() && matched(&targets).await == 0 {
         if tokio::time::Instant::now() >= deadline {
             bail!(
                 "no subscriber for any of the {} keys to replay ({}) within {} s: start the \
@@ -384,6 +444,13 @@ async fn publish(
             let offset = m.publish_time.saturating_sub(t0) as f64 / 1e9 / args.rate;
             if offset.is_finite() && offset < 1e9 {
                 tokio::time::sleep_until(start + Duration::from_secs_f64(offset)).await;
+            }
+        }
+        if let Some(v) = view.as_deref_mut() {
+            // The recorded key (the viewer reads it under the recorded prefix); a message the
+            // view cannot show is still replayed.
+            if let Err(e) = v.handle(&m.channel.key, &m.data, None) {
+                eprintln!("lfd replay: not shown: {e}");
             }
         }
         t.publisher

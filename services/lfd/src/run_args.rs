@@ -126,6 +126,14 @@ pub struct RunArgs {
     /// one starts.
     #[arg(long, default_value_t = 3, value_name = "N")]
     pub restarts: u32,
+    /// Show the run in Foxglove: start `lfd-view` too, a Foxglove WebSocket server on
+    /// loopback (`--view-port`) with the cameras, the tracked blobs, the arm, the scene and
+    /// the policy's uncertainty (layout: deploy/foxglove/lfd.json).
+    #[arg(long)]
+    pub view: bool,
+    /// Port of `--view`'s Foxglove WebSocket server.
+    #[arg(long, default_value_t = lfd_view::live::DEFAULT_PORT, requires = "view")]
+    pub view_port: u16,
     #[command(flatten)]
     pub sup: SuperviseArgs,
 }
@@ -147,12 +155,13 @@ impl RunArgs {
             robot: self.robot,
             cameras: self.cameras,
             camera_sources: self.camera_sources.clone(),
+            view_port: self.view.then_some(self.view_port),
         }
     }
 }
 
 /// The service names of `lfd run`'s own services (a driver may not take one).
-const OWN_NAMES: [&str; 5] = ["vision", "expert", "policy", "learner", "lfd-run"];
+const OWN_NAMES: [&str; 6] = ["vision", "expert", "policy", "learner", "lfd-run", "view"];
 
 /// Checks the `--robot`, `--cameras` and `--camera-source` flags against the task and the
 /// controller, before anything starts; the error says what is wrong and what to do.

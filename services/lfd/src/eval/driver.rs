@@ -124,6 +124,8 @@ pub(crate) fn stage_args(args: &EvalArgs, combos: &[Combination], cache: &Path) 
         external_grace_secs: 0.0,
         stall_periods: 25.0,
         restarts: 0,
+        view: false,
+        view_port: lfd_view::live::DEFAULT_PORT,
         sup: args.sup.clone(),
     }
 }

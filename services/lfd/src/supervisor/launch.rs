@@ -117,6 +117,8 @@ pub(crate) struct Launch {
     pub cameras: CameraSource,
     /// Devices lfd-vision reads itself (`--camera-source`).
     pub camera_sources: Vec<String>,
+    /// `--view`: the port of lfd-view's Foxglove server.
+    pub view_port: Option<u16>,
 }
 
 /// The services of `lfd run`'s episodes, in start order (the controller before the
@@ -168,7 +170,20 @@ pub(crate) fn specs(
     if external_robot {
         specs.retain(|s| s.bin != "lfd-sim");
     }
+    if let Some(port) = launch.view_port {
+        // First, so that it sees the first episode from its start.
+        specs.insert(0, view_spec(port));
+    }
     specs
+}
+
+/// `lfd-view` with its Foxglove WebSocket server on `port` (loopback).
+pub(crate) fn view_spec(port: u16) -> Spec {
+    Spec {
+        name: "view",
+        bin: "lfd-view",
+        args: vec!["--port".into(), port.to_string()],
+    }
 }
 
 /// The (service, key below the prefix) publishers that must have a subscriber before an

@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 fn launch(task: Task) -> Launch {
     Launch {
+        view_port: None,
         task,
         realtime: false,
         camera_hz: None,
@@ -70,6 +71,19 @@ fn smoke_starts_vision_then_the_simulator_with_its_frames() {
         value(&spec(&s, "vision").args, "--cameras"),
         Some("cam1,cam2")
     );
+}
+
+#[test]
+fn the_view_starts_first_with_its_port_only_when_asked() {
+    let mut l = launch(Task::PegInHole);
+    l.view_port = Some(9001);
+    let s = specs(&l, &Controller::Expert, None);
+    assert_eq!(names(&s), ["view", "vision", "expert", "sim"]);
+    let view = spec(&s, "view");
+    assert_eq!(view.bin, "lfd-view");
+    assert_eq!(value(&view.args, "--port"), Some("9001"));
+    let s = specs(&launch(Task::PegInHole), &Controller::Expert, None);
+    assert!(!names(&s).contains(&"view"));
 }
 
 #[test]
