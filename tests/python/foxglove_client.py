@@ -463,6 +463,17 @@ class FoxgloveClient:
         if op == "status":
             self.status.append(msg)
             print(f"server status: level {msg.get('level')}: {msg.get('message')}", file=sys.stderr, flush=True)
+            # The SDK (foxglove 0.30.3) sends a channel's advertise before it registers the
+            # channel for the connection: a subscription sent at once can be refused with
+            # `Unknown channel ID: N` although the channel exists. Subscribe to it again.
+            m = re.match(r"Unknown channel ID: (\d+)", str(msg.get("message", "")))
+            ch = self.channels.get(int(m.group(1))) if m else None
+            if ch is not None and any(c.id == ch.id for c in self.subscriptions.values()):
+                for sid in [s for s, c in self.subscriptions.items() if c.id == ch.id]:
+                    del self.subscriptions[sid]
+                await asyncio.sleep(0.01)
+                await self.subscribe([ch])
+                print(f"resubscribed: {ch.topic}", file=sys.stderr, flush=True)
         return ("other", msg)
 
     async def wait_server_info(self) -> dict:
@@ -566,8 +577,13 @@ async def mode_subscribe(args) -> int:
                 ch = client.subscriptions.get(sub_id)
                 if ch is None or counts.get(ch.topic, args.count) >= args.count:
                     continue
-                d = decode_payload(ch, log_time, payload)
                 counts[ch.topic] += 1
+                if args.no_decode:
+                    # A viewer elsewhere: every byte read off the socket, nothing decoded.
+                    emit({"event": "message", "topic": ch.topic, "log_time": log_time,
+                          "bytes": len(payload)})
+                    continue
+                d = decode_payload(ch, log_time, payload)
                 emit(d.event())
                 if args.save_image and ch.is_image:
                     last_image[ch.topic] = d
@@ -668,6 +684,8 @@ def parse_args(argv=None):
     s.add_argument("--topics", required=True)
     s.add_argument("--count", type=int, default=1, help="messages per topic")
     s.add_argument("--save-image", metavar="DIR", help="save the last image of each image topic")
+    s.add_argument("--no-decode", action="store_true",
+                   help="read every message but decode none (print its topic, log time and size)")
     ch = sub.add_parser("churn", help="connect, subscribe to everything, disconnect; N times")
     ch.add_argument("--cycles", type=int, default=10)
     ch.add_argument("--abrupt", action="store_true", help="drop the TCP connection without a close handshake")

@@ -80,6 +80,37 @@ impl Endpoints {
     }
 }
 
+/// The interpreter of the interoperability venv (`deploy/python-env.sh`, which creates it once:
+/// eclipse-zenoh, cbor2, mcap, websockets, protobuf, Pillow); panics with the script's error.
+pub fn interop_python() -> String {
+    static PY: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PY.get_or_init(|| {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/python-env.sh");
+        let out = Command::new(&script)
+            .output()
+            .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
+        assert!(
+            out.status.success(),
+            "{} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout)
+            .expect("a UTF-8 path")
+            .trim()
+            .to_owned()
+    })
+    .clone()
+}
+
+/// A free TCP port on loopback (bound to 127.0.0.1:0, then released).
+pub fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free loopback port")
+        .port()
+}
+
 /// A key prefix unique to one test (so tests never see each other's messages).
 pub fn unique_prefix(test: &str) -> String {
     static N: AtomicU16 = AtomicU16::new(0);
@@ -144,6 +175,22 @@ impl ChildProcess {
     /// Whether it is still running.
     pub fn is_running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
+    }
+
+    /// Polls its output until it contains `text` (at most `timeout`; false if it exits first
+    /// without having printed it).
+    pub fn wait_output(&mut self, text: &str, timeout: Duration) -> bool {
+        let deadline = std::time::Instant::now() + timeout;
+        while std::time::Instant::now() < deadline {
+            if self.log().contains(text) {
+                return true;
+            }
+            if !self.is_running() {
+                return self.log().contains(text);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        false
     }
 
     /// Sends a signal (`libc`-free: through `kill(1)`).

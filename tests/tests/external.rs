@@ -145,21 +145,6 @@ fn the_driver_kinematics_from_the_contract_are_the_simulator_s() {
     assert!(dot > 1.0 - 1e-9, "driver goal {goal:?}, simulator {r:?}");
 }
 
-/// Polls `child`'s output until it contains `text` (at most `timeout`).
-fn wait_output(child: &mut ChildProcess, text: &str, timeout: Duration) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if child.log().contains(text) {
-            return true;
-        }
-        if !child.is_running() {
-            return child.log().contains(text);
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    false
-}
-
 fn outcome_word(o: Option<OutcomeClass>) -> &'static str {
     match o {
         Some(OutcomeClass::Success) => "Success",
@@ -198,8 +183,7 @@ fn lfd_run_external(test: &str, extra: &[&str]) -> (ChildProcess, String, String
     args.extend(extra.iter().map(|s| (*s).to_owned()));
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(
-            &mut lfd,
+        lfd.wait_output(
             "waiting for the external robot driver `sim`",
             Duration::from_secs(60)
         ),
@@ -537,11 +521,7 @@ async fn external_cameras_episode(test: &str, camera_extra: &[&str]) -> (String,
     .collect();
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(
-            &mut lfd,
-            "waiting for external frames",
-            Duration::from_secs(60)
-        ),
+        lfd.wait_output("waiting for external frames", Duration::from_secs(60)),
         "lfd run did not say it waits for the cameras:\n{}",
         lfd.log()
     );
@@ -623,7 +603,7 @@ fn a_python_zenoh_client_decodes_every_topic_into_the_contract_s_fields() {
     .collect();
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(&mut lfd, "zenoh peer listening", Duration::from_secs(30)),
+        lfd.wait_output("zenoh peer listening", Duration::from_secs(30)),
         "{}",
         lfd.log()
     );
@@ -1061,8 +1041,7 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
     .collect();
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(
-            &mut lfd,
+        lfd.wait_output(
             "waiting for the external robot driver",
             Duration::from_secs(60)
         ),
@@ -1084,14 +1063,13 @@ fn a_driver_that_dies_mid_episode_is_reported_by_name() {
         ],
     );
     assert!(
-        wait_output(&mut lfd, "`sim`: connected", Duration::from_secs(60)),
+        lfd.wait_output("`sim`: connected", Duration::from_secs(60)),
         "{}",
         lfd.log()
     );
     // Killed mid-episode: once the driver has started episode 1.
     assert!(
-        wait_output(
-            &mut driver,
+        driver.wait_output(
             "kinematic_robot: episode 1 started",
             Duration::from_secs(60)
         ),
@@ -1145,8 +1123,7 @@ fn a_python_zenoh_client_decodes_the_external_obstacle_run_into_the_contract_s_f
     .collect();
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(
-            &mut lfd,
+        lfd.wait_output(
             "waiting for the external robot driver",
             Duration::from_secs(60)
         ),
@@ -1297,7 +1274,7 @@ async fn faulty_driver_episode(
     let driver_args = kinematic_driver_args(&endpoint, &prefix, driver_extra);
     let mut driver = ChildProcess::spawn("kinematic_robot", &python(), &driver_args);
     assert!(
-        wait_output(&mut driver, "episode 1 started", Duration::from_secs(120)),
+        driver.wait_output("episode 1 started", Duration::from_secs(120)),
         "the driver's episode did not start:\n{}\n---- lfd ----\n{}",
         driver.log(),
         lfd.log()

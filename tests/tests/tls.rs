@@ -413,20 +413,7 @@ async fn a_client_checks_the_routers_name_and_a_certificate_goes_with_its_roles_
 
 /// The interpreter of the interoperability venv (`deploy/python-env.sh`: eclipse-zenoh 1.10.2).
 fn python() -> String {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/python-env.sh");
-    let out = std::process::Command::new(&script)
-        .output()
-        .unwrap_or_else(|e| panic!("running {}: {e}", script.display()));
-    assert!(
-        out.status.success(),
-        "{} failed: {}",
-        script.display(),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout)
-        .expect("a UTF-8 path")
-        .trim()
-        .to_owned()
+    lfd_tests::interop_python()
 }
 
 /// A Python client: opens `zenoh.Config.from_file(argv[1])`, subscribes to argv[2] and prints

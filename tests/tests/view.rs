@@ -19,35 +19,14 @@ use serde_json::Value;
 use std::collections::BTreeMap;
 use std::process::{Command, Output, Stdio};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free loopback port")
-        .port()
-}
-
-fn wait_output(child: &mut ChildProcess, text: &str, timeout: Duration) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if child.log().contains(text) {
-            return true;
-        }
-        if !child.is_running() {
-            return child.log().contains(text);
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    false
-}
+use std::time::Duration;
 
 /// `lfd run peg-in-hole --policy expert --realtime --view` with `episodes`, on its own
 /// endpoint, prefix and view port.
 fn start_run(test: &str, episodes: u32) -> (ChildProcess, String, String, u16) {
     let endpoint = Endpoints::next();
     let prefix = unique_prefix(test);
-    let port = free_port();
+    let port = lfd_tests::free_tcp_port();
     let args: Vec<String> = [
         "run",
         "peg-in-hole",
@@ -69,7 +48,7 @@ fn start_run(test: &str, episodes: u32) -> (ChildProcess, String, String, u16) {
     .collect();
     let mut lfd = ChildProcess::spawn("lfd", "lfd", &args);
     assert!(
-        wait_output(&mut lfd, "zenoh peer listening", Duration::from_secs(30)),
+        lfd.wait_output("zenoh peer listening", Duration::from_secs(30)),
         "{}",
         lfd.log()
     );
@@ -168,7 +147,7 @@ async fn a_foxglove_client_sees_the_cameras_and_the_detections_of_a_peg_in_hole_
         subs.push(sub);
     }
     assert!(
-        wait_output(&mut lfd, "view is alive", Duration::from_secs(60)),
+        lfd.wait_output("view is alive", Duration::from_secs(60)),
         "{}",
         lfd.log()
     );
@@ -289,7 +268,9 @@ async fn a_foxglove_client_sees_the_cameras_and_the_detections_of_a_peg_in_hole_
                     // A detection before the first pixel state: annotated alone.
                     continue;
                 }
-                // The camera's part of every bus pixel state that includes this frame.
+                // The camera's part of the bus pixel states that include this frame: the
+                // annotation shows one of them (the first the view saw; a later one can differ,
+                // e.g. a held value that expired in between).
                 let parts: Vec<_> = seen
                     .states
                     .iter()
@@ -302,22 +283,27 @@ async fn a_foxglove_client_sees_the_cameras_and_the_detections_of_a_peg_in_hole_
                     !parts.is_empty(),
                     "no bus pixel state of {camera} at {stamp}"
                 );
-                for p in parts {
-                    let name = match p.status {
-                        PixelStatus::Fresh => "fresh",
-                        PixelStatus::Held => "held",
-                        PixelStatus::Invalid => "invalid",
-                    };
-                    assert_eq!(status, name, "{line}");
-                    let du = kv(&m["texts"][0]["metadata"], "du_px").map(|v| v.parse::<f64>());
-                    let dv = kv(&m["texts"][0]["metadata"], "dv_px").map(|v| v.parse::<f64>());
-                    match p.displacement_px {
-                        Some([u, v]) => {
-                            assert_eq!((du.unwrap().unwrap(), dv.unwrap().unwrap()), (u, v))
-                        }
-                        None => assert!(du.is_none() && dv.is_none(), "{line}"),
-                    }
-                }
+                let text_meta = &m["texts"][0]["metadata"];
+                let number =
+                    |k: &str| kv(text_meta, k).map(|v| v.parse::<f64>().expect("a number"));
+                let shown = (status.clone(), number("du_px"), number("dv_px"));
+                let on_bus: Vec<_> = parts
+                    .iter()
+                    .map(|p| {
+                        let name = match p.status {
+                            PixelStatus::Fresh => "fresh",
+                            PixelStatus::Held => "held",
+                            PixelStatus::Invalid => "invalid",
+                        };
+                        let [u, v] = p.displacement_px.map_or([None, None], |d| d.map(Some));
+                        (name.to_owned(), u, v)
+                    })
+                    .collect();
+                assert!(
+                    on_bus.contains(&shown),
+                    "{camera} at {stamp}: the annotation shows {shown:?}, the bus states of the \
+                     frame say {on_bus:?}\n{line}"
+                );
                 fresh += usize::from(status == "fresh");
                 matched += 1;
             }
@@ -337,7 +323,7 @@ async fn a_foxglove_client_sees_the_cameras_and_the_detections_of_a_peg_in_hole_
 async fn viewers_that_churn_or_read_nothing_harm_neither_the_run_nor_another_viewer() {
     let (mut lfd, _endpoint, _prefix, port) = start_run("view_churn", 3);
     assert!(
-        wait_output(&mut lfd, "view is alive", Duration::from_secs(60)),
+        lfd.wait_output("view is alive", Duration::from_secs(60)),
         "{}",
         lfd.log()
     );
@@ -422,7 +408,7 @@ fn a_recording_exports_for_foxglove_and_replays_into_the_view() {
         ]),
     );
     assert!(
-        wait_output(&mut lfd, "zenoh peer listening", Duration::from_secs(30)),
+        lfd.wait_output("zenoh peer listening", Duration::from_secs(30)),
         "{}",
         lfd.log()
     );
@@ -495,7 +481,7 @@ fn a_recording_exports_for_foxglove_and_replays_into_the_view() {
     }
 
     // The recording replayed into the view (no bus subscriber needed), at half speed.
-    let port = free_port();
+    let port = lfd_tests::free_tcp_port();
     let mut replay = ChildProcess::spawn(
         "replay",
         "lfd",
@@ -510,6 +496,11 @@ fn a_recording_exports_for_foxglove_and_replays_into_the_view() {
             "--listen",
             &Endpoints::next(),
         ]),
+    );
+    assert!(
+        replay.wait_output("Foxglove WebSocket server on", Duration::from_secs(60)),
+        "{}",
+        replay.log()
     );
     let got = run_client(
         port,

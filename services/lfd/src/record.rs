@@ -348,7 +348,19 @@ pub fn replay(args: ReplayArgs) -> Result<()> {
                     .iter()
                     .find_map(|c| c.metadata.get(META_PREFIX).cloned())
                     .unwrap_or_else(|| lfd_msg::topics::DEFAULT_PREFIX.to_owned());
-                Some((lfd_view::viewer::Viewer::new(&ctx, &prefix), server))
+                let mut viewer = lfd_view::viewer::Viewer::new(&ctx, &prefix)?;
+                // The recording's cameras, before the first client connects.
+                let cameras: Vec<String> = found
+                    .channels
+                    .iter()
+                    .filter_map(|c| {
+                        let rest = c.key.strip_prefix(&prefix)?.strip_prefix("/camera/")?;
+                        rest.strip_suffix("/frame").map(str::to_owned)
+                    })
+                    .collect();
+                let cameras: Vec<&str> = cameras.iter().map(String::as_str).collect();
+                viewer.create_channels(&cameras)?;
+                Some((viewer, server))
             }
             false => None,
         };

@@ -1,7 +1,7 @@
 //! The bus's messages as Foxglove's well-known messages: pure functions, no zenoh, no server.
 //!
-//! - [`raw_image`]: a camera [`Frame`] as a `foxglove.RawImage` (`rgb8`, no copy of the
-//!   layout: the bytes are the frame's);
+//! - [`raw_image`]: a camera [`Frame`] as a `foxglove.RawImage` (`rgb8`; the frame's bytes
+//!   moved, not copied);
 //! - [`annotations`]: one camera's tracked blobs ([`BlobObservation`]) and its part of the
 //!   pixel state ([`CameraPixels`]) as `foxglove.ImageAnnotations` on that camera's image;
 //! - [`arm_transforms`]: the arm's link frames from the joint angles of a [`RobotState`]
@@ -49,19 +49,20 @@ pub fn timestamp(ns: u64) -> Timestamp {
     Timestamp::new(sec, (ns % 1_000_000_000) as u32)
 }
 
-/// A camera frame as a `foxglove.RawImage` in the camera's frame (`frame_id` = camera name).
-pub fn raw_image(frame: &Frame) -> RawImage {
+/// A camera frame as a `foxglove.RawImage` in the camera's frame (`frame_id` = camera name);
+/// the frame's bytes move into the image (no copy).
+pub fn raw_image(frame: Frame) -> RawImage {
     let (encoding, bpp) = match frame.encoding {
         PixelEncoding::Rgb8 => ("rgb8", 3),
     };
     RawImage {
         timestamp: Some(timestamp(frame.header.stamp_ns)),
-        frame_id: frame.camera.clone(),
+        frame_id: frame.camera,
         width: frame.width,
         height: frame.height,
         encoding: encoding.to_owned(),
         step: frame.width * bpp,
-        data: frame.data.clone().into(),
+        data: frame.data.into(),
     }
 }
 

@@ -74,6 +74,7 @@ pub fn export(
         .map_err(|e| out_err(e.to_string()))?;
     // Made at the first message, under the given prefix or the one its channel names.
     let mut viewer: Option<Viewer> = None;
+    let view_err = |e: crate::viewer::ViewError| out_err(e.to_string());
     let mut raw: HashMap<u16, Arc<RawChannel>> = HashMap::new();
     let mut summary = ExportSummary::default();
     while let Some(msg) = reader.next_message()? {
@@ -106,13 +107,16 @@ pub fn export(
             },
         );
         summary.raw += 1;
-        let viewer = viewer.get_or_insert_with(|| {
-            let recorded = msg.channel.metadata.get(lfd_recorder::writer::META_PREFIX);
-            let p = prefix
-                .or(recorded.map(String::as_str))
-                .unwrap_or(lfd_msg::topics::DEFAULT_PREFIX);
-            Viewer::new(&ctx, p)
-        });
+        let viewer = match &mut viewer {
+            Some(v) => v,
+            None => {
+                let recorded = msg.channel.metadata.get(lfd_recorder::writer::META_PREFIX);
+                let p = prefix
+                    .or(recorded.map(String::as_str))
+                    .unwrap_or(lfd_msg::topics::DEFAULT_PREFIX);
+                viewer.insert(Viewer::new(&ctx, p).map_err(view_err)?)
+            }
+        };
         match viewer.handle(&msg.channel.key, &msg.data, Some(msg.publish_time)) {
             Ok(Handled::Logged(n)) => summary.view += n as u64,
             Ok(Handled::Skipped) => {}

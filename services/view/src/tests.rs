@@ -232,7 +232,7 @@ fn annotations_mark_each_blob_and_the_camera_status() {
 #[test]
 fn raw_images_keep_size_encoding_and_bytes() {
     let f = frame("cam2", 3, 9_000);
-    let img = convert::raw_image(&f);
+    let img = convert::raw_image(f.clone());
     assert_eq!((img.width, img.height, img.step), (4, 3, 12));
     assert_eq!(img.encoding, "rgb8");
     assert_eq!(img.frame_id, "cam2");
@@ -335,7 +335,7 @@ fn read_mcap(path: &std::path::Path) -> (Channels, Messages) {
 fn viewer_to_mcap(path: &std::path::Path, feed: impl FnOnce(&mut Viewer)) -> (Channels, Messages) {
     let ctx = foxglove::Context::new();
     let writer = ctx.mcap_writer().create_new_buffered_file(path).unwrap();
-    let mut viewer = Viewer::new(&ctx, "lfd");
+    let mut viewer = Viewer::new(&ctx, "lfd").unwrap();
     feed(&mut viewer);
     writer.close().unwrap();
     read_mcap(path)
@@ -618,4 +618,44 @@ fn the_foxglove_layout_names_only_served_topics_and_fields() {
         }
         assert!(v.is_number(), "{id}: {path} is {v} in a PolicyView");
     }
+}
+
+#[test]
+fn a_source_is_watched_only_while_a_sink_subscribes_to_its_channels() {
+    let ctx = foxglove::Context::new();
+    let mut viewer = Viewer::new(&ctx, "lfd").unwrap();
+    let watch = viewer.sink_watch();
+    viewer.create_channels(&["cam1", "cam2"]).unwrap();
+    for source in crate::viewer::Source::ALL {
+        assert!(!watch.watched(source), "no sink yet: {source:?}");
+    }
+    // Without a sink a frame is not decoded: even garbage passes as nothing logged.
+    assert_eq!(
+        viewer
+            .handle("lfd/camera/cam1/frame", b"not cbor", None)
+            .unwrap(),
+        Handled::Logged(0)
+    );
+    let dir = tempdir("watch");
+    let writer = ctx
+        .mcap_writer()
+        .create_new_buffered_file(dir.join("w.mcap"))
+        .unwrap();
+    for source in crate::viewer::Source::ALL {
+        assert!(
+            watch.watched(source),
+            "an MCAP writer subscribes to every channel: {source:?}"
+        );
+    }
+    assert!(
+        viewer
+            .handle("lfd/camera/cam1/frame", b"not cbor", None)
+            .is_err()
+    );
+    writer.close().unwrap();
+    assert!(
+        !watch.watched(crate::viewer::Source::Frames),
+        "the writer closed"
+    );
+    let _ = std::fs::remove_dir_all(dir);
 }

@@ -13,7 +13,7 @@
 use crate::convert;
 use crate::policy_view::PolicyView;
 use foxglove::messages::{FrameTransforms, ImageAnnotations, RawImage, SceneUpdate};
-use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, Schema};
+use foxglove::{ChannelBuilder, Context, Encode, PartialMetadata, RawChannel, Schema};
 use lfd_msg::camera::Frame;
 use lfd_msg::health::Health;
 use lfd_msg::policy::PolicyOutput;
@@ -22,7 +22,7 @@ use lfd_msg::sim::{EpisodeStatus, SceneTruth};
 use lfd_msg::vision::{BlobObservation, PixelState};
 use lfd_msg::{CodecError, Message};
 use std::collections::HashMap;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 /// The Foxglove topics served, with their schema: `(topic, schema name, what)`. `{camera}` and
 /// `{service}` stand for a camera's and a service's name.
@@ -156,20 +156,89 @@ pub enum Handled {
 }
 
 struct CameraChannels {
-    image: Channel<RawImage>,
-    annotations: Channel<ImageAnnotations>,
+    image: Arc<RawChannel>,
+    annotations: Arc<RawChannel>,
     /// The newest detection, kept until the pixel state of its frame arrives.
     blobs: Option<BlobObservation>,
     /// The stamp of the newest frame annotated.
     annotated_ns: Option<u64>,
 }
 
+/// What the view takes from the bus, by what its channels need.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Source {
+    /// The camera frames (`camera/{camera}/frame`): the images.
+    Frames,
+    /// The tracked blobs and the pixel state (`vision/{camera}/blobs`, `vision/pixel_state`):
+    /// the annotations and `/pixel_state`.
+    Detections,
+    /// The robot's state (`robot/state`): `/tf` and `/robot/state`.
+    RobotState,
+    /// The scene truth (`sim/truth`): `/scene`.
+    Truth,
+    /// The policy's output (`policy/output`): `/policy`.
+    Policy,
+}
+
+impl Source {
+    /// Every source.
+    pub const ALL: [Source; 5] = [
+        Source::Frames,
+        Source::Detections,
+        Source::RobotState,
+        Source::Truth,
+        Source::Policy,
+    ];
+
+    /// Its name in the view's health counters (`subscribed/NAME`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Source::Frames => "frames",
+            Source::Detections => "detections",
+            Source::RobotState => "robot_state",
+            Source::Truth => "truth",
+            Source::Policy => "policy",
+        }
+    }
+}
+
+/// Whether any sink (a client of the server, an MCAP writer) subscribes to a channel made from
+/// a [`Source`]: what the live view asks before it subscribes to that source on the bus, so that
+/// what nobody watches is not even transported to the view (the episode status and the health
+/// messages, small and rare, are always taken).
+#[derive(Debug, Clone, Default)]
+pub struct SinkWatch {
+    channels: Arc<Mutex<Vec<Watched>>>,
+}
+
+/// A channel and the source it is made from.
+type Watched = (Source, Arc<RawChannel>);
+
+impl SinkWatch {
+    /// Whether a sink subscribes to a channel made from `source`.
+    pub fn watched(&self, source: Source) -> bool {
+        self.channels
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|(s, c)| *s == source && c.has_sinks())
+    }
+
+    fn add(&self, source: Source, channel: &Arc<RawChannel>) {
+        self.channels
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .push((source, channel.clone()));
+    }
+}
+
 /// The conversion state and the channels of one foxglove context.
 pub struct Viewer {
     ctx: Arc<Context>,
+    watch: SinkWatch,
     cameras: HashMap<String, CameraChannels>,
-    tf: Channel<FrameTransforms>,
-    scene: Channel<SceneUpdate>,
+    tf: Arc<RawChannel>,
+    scene: Arc<RawChannel>,
     json: HashMap<String, Arc<RawChannel>>,
     pixel_state: Option<PixelState>,
     /// The cameras a pixel state named: their detections wait for the state of their frame;
@@ -187,23 +256,83 @@ impl std::fmt::Debug for Viewer {
     }
 }
 
+/// A channel of a well-known foxglove message type, made raw (so that a [`SinkWatch`] can hold
+/// it) with the type's schema and encoding.
+fn raw_channel<T: Encode>(ctx: &Arc<Context>, topic: &str) -> Result<Arc<RawChannel>, ViewError> {
+    ChannelBuilder::new(topic)
+        .message_encoding(T::get_message_encoding())
+        .schema(T::get_schema())
+        .context(ctx)
+        .build_raw()
+        .map_err(|e| ViewError::Channel {
+            topic: topic.to_owned(),
+            reason: e.to_string(),
+        })
+}
+
+/// Encodes `msg` and logs it on `channel` (when a sink subscribes to it): 1 if logged.
+fn log_encoded<T: Encode>(
+    channel: &RawChannel,
+    msg: &T,
+    meta: PartialMetadata,
+) -> Result<usize, ViewError> {
+    if !channel.has_sinks() {
+        return Ok(0);
+    }
+    let mut buf = Vec::with_capacity(msg.encoded_len().unwrap_or(0));
+    msg.encode(&mut buf).map_err(|e| ViewError::Channel {
+        topic: channel.topic().to_owned(),
+        reason: format!("encoding a message: {e}"),
+    })?;
+    channel.log_with_meta(&buf, meta);
+    Ok(1)
+}
+
 fn json_schema<T: schemars::JsonSchema>() -> Vec<u8> {
     serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
 }
 
 impl Viewer {
     /// A viewer logging on `ctx`, for the bus keys under `prefix`.
-    pub fn new(ctx: &Arc<Context>, prefix: &str) -> Viewer {
-        Viewer {
+    pub fn new(ctx: &Arc<Context>, prefix: &str) -> Result<Viewer, ViewError> {
+        let watch = SinkWatch::default();
+        let tf = raw_channel::<FrameTransforms>(ctx, "/tf")?;
+        watch.add(Source::RobotState, &tf);
+        let scene = raw_channel::<SceneUpdate>(ctx, "/scene")?;
+        watch.add(Source::Truth, &scene);
+        Ok(Viewer {
             ctx: ctx.clone(),
             cameras: HashMap::new(),
-            tf: ChannelBuilder::new("/tf").context(ctx).build(),
-            scene: ChannelBuilder::new("/scene").context(ctx).build(),
+            watch,
+            tf,
+            scene,
             json: HashMap::new(),
             pixel_state: None,
             state_cameras: Vec::new(),
             prefix: prefix.to_owned(),
+        })
+    }
+
+    /// Creates, before any message arrives, the channels of `cameras` and the JSON channels
+    /// (all but the health ones, which are per service): a server advertises them to each
+    /// client as it connects rather than while it is connected. (The Foxglove SDK 0.30 sends a
+    /// channel's advertisement before it registers the channel for the client's
+    /// subscriptions, so a client that subscribes at once to a channel advertised while it is
+    /// connected can be refused `Unknown channel ID`; channels that exist before the client
+    /// connects are registered before it can subscribe.)
+    pub fn create_channels(&mut self, cameras: &[&str]) -> Result<(), ViewError> {
+        for camera in cameras {
+            self.camera(camera)?;
         }
+        self.json_channel("/policy", "lfd.view.PolicyView", json_schema::<PolicyView>)?;
+        self.json_channel("/pixel_state", PixelState::NAME, json_schema::<PixelState>)?;
+        self.json_channel("/robot/state", RobotState::NAME, json_schema::<RobotState>)?;
+        self.json_channel(
+            "/episode",
+            EpisodeStatus::NAME,
+            json_schema::<EpisodeStatus>,
+        )?;
+        Ok(())
     }
 
     /// The foxglove topics of the channels created so far, sorted.
@@ -223,20 +352,32 @@ impl Viewer {
         &self.ctx
     }
 
-    fn camera(&mut self, name: &str) -> &mut CameraChannels {
-        let ctx = &self.ctx;
-        self.cameras
-            .entry(name.to_owned())
-            .or_insert_with(|| CameraChannels {
-                image: ChannelBuilder::new(format!("/camera/{name}/image"))
-                    .context(ctx)
-                    .build(),
-                annotations: ChannelBuilder::new(format!("/camera/{name}/annotations"))
-                    .context(ctx)
-                    .build(),
-                blobs: None,
-                annotated_ns: None,
-            })
+    /// What tells whether anyone watches the channels made from each source ([`SinkWatch`]).
+    pub fn sink_watch(&self) -> SinkWatch {
+        self.watch.clone()
+    }
+
+    fn camera(&mut self, name: &str) -> Result<&mut CameraChannels, ViewError> {
+        if !self.cameras.contains_key(name) {
+            let image = raw_channel::<RawImage>(&self.ctx, &format!("/camera/{name}/image"))?;
+            self.watch.add(Source::Frames, &image);
+            let annotations =
+                raw_channel::<ImageAnnotations>(&self.ctx, &format!("/camera/{name}/annotations"))?;
+            self.watch.add(Source::Detections, &annotations);
+            self.cameras.insert(
+                name.to_owned(),
+                CameraChannels {
+                    image,
+                    annotations,
+                    blobs: None,
+                    annotated_ns: None,
+                },
+            );
+        }
+        Ok(self
+            .cameras
+            .get_mut(name)
+            .expect("the camera's channels, just made"))
     }
 
     fn json_channel(
@@ -257,6 +398,15 @@ impl Viewer {
                 topic: topic.to_owned(),
                 reason: e.to_string(),
             })?;
+        let source = match topic {
+            "/pixel_state" => Some(Source::Detections),
+            "/robot/state" => Some(Source::RobotState),
+            "/policy" => Some(Source::Policy),
+            _ => None,
+        };
+        if let Some(source) = source {
+            self.watch.add(source, &channel);
+        }
         self.json.insert(topic.to_owned(), channel.clone());
         Ok(channel)
     }
@@ -298,25 +448,23 @@ impl Viewer {
         };
         let n = match route {
             Route::Frame(camera) => {
-                let cam = self.camera(&camera);
+                let cam = self.camera(&camera)?;
                 if !cam.image.has_sinks() {
                     // Not even decoded: nobody watches this camera.
                     return Ok(Handled::Logged(0));
                 }
                 let frame: Frame = lfd_msg::decode(bytes).map_err(decode_err)?;
-                cam.image
-                    .log_with_meta(&convert::raw_image(&frame), meta);
-                1
+                log_encoded(&cam.image, &convert::raw_image(frame), meta)?
             }
             Route::Blobs(camera) => {
                 let obs: BlobObservation = lfd_msg::decode(bytes).map_err(decode_err)?;
                 let named = self.state_cameras.contains(&camera);
                 let state = self.pixel_state.clone();
-                let cam = self.camera(&camera);
+                let cam = self.camera(&camera)?;
                 cam.blobs = Some(obs);
                 match state {
-                    Some(s) if named => annotate(cam, &camera, &s, meta),
-                    _ => annotate_alone(cam, meta),
+                    Some(s) if named => annotate(cam, &camera, &s, meta)?,
+                    _ => annotate_alone(cam, meta)?,
                 }
             }
             Route::PixelState => {
@@ -328,8 +476,8 @@ impl Viewer {
                 }
                 let mut n = 0;
                 for camera in state.cameras.clone() {
-                    let cam = self.camera(&camera);
-                    n += annotate(cam, &camera, &state, meta);
+                    let cam = self.camera(&camera)?;
+                    n += annotate(cam, &camera, &state, meta)?;
                 }
                 n += self.log_json(
                     "/pixel_state",
@@ -343,12 +491,11 @@ impl Viewer {
             }
             Route::RobotState => {
                 let state: RobotState = lfd_msg::decode(bytes).map_err(decode_err)?;
-                let mut n = 0;
-                if self.tf.has_sinks() {
-                    self.tf
-                        .log_with_meta(&convert::arm_transforms(&state), meta);
-                    n += 1;
-                }
+                let n = if self.tf.has_sinks() {
+                    log_encoded(&self.tf, &convert::arm_transforms(&state), meta)?
+                } else {
+                    0
+                };
                 n + self.log_json(
                     "/robot/state",
                     RobotState::NAME,
@@ -360,9 +507,7 @@ impl Viewer {
             Route::Truth => {
                 let truth: SceneTruth = lfd_msg::decode(bytes).map_err(decode_err)?;
                 if self.scene.has_sinks() {
-                    self.scene
-                        .log_with_meta(&convert::scene_update(&truth), meta);
-                    1
+                    log_encoded(&self.scene, &convert::scene_update(&truth), meta)?
                 } else {
                     0
                 }
@@ -411,34 +556,34 @@ fn annotate(
     camera: &str,
     state: &PixelState,
     meta: PartialMetadata,
-) -> usize {
+) -> Result<usize, ViewError> {
     let Some(i) = state.cameras.iter().position(|c| c == camera) else {
-        return 0;
+        return Ok(0);
     };
     let pixels = &state.pixels[i];
-    let Some(obs) = &cam.blobs else { return 0 };
+    let Some(obs) = &cam.blobs else { return Ok(0) };
     let stamp = obs.header.stamp_ns;
     if pixels.frame_ns != stamp || cam.annotated_ns == Some(stamp) {
-        return 0;
+        return Ok(0);
     }
     cam.annotated_ns = Some(stamp);
     if !cam.annotations.has_sinks() {
-        return 0;
+        return Ok(0);
     }
-    cam.annotations
-        .log_with_meta(&convert::annotations(obs, Some(pixels)), meta);
-    1
+    log_encoded(
+        &cam.annotations,
+        &convert::annotations(obs, Some(pixels)),
+        meta,
+    )
 }
 
 /// Annotates a detection of a camera no pixel state named so far (a tracker that publishes
 /// none, or the first frames before the first state): status `none`. It does not count as the
 /// frame's annotation: the state of the frame, if it comes, annotates it again with its status.
-fn annotate_alone(cam: &mut CameraChannels, meta: PartialMetadata) -> usize {
-    let Some(obs) = &cam.blobs else { return 0 };
+fn annotate_alone(cam: &mut CameraChannels, meta: PartialMetadata) -> Result<usize, ViewError> {
+    let Some(obs) = &cam.blobs else { return Ok(0) };
     if !cam.annotations.has_sinks() {
-        return 0;
+        return Ok(0);
     }
-    cam.annotations
-        .log_with_meta(&convert::annotations(obs, None), meta);
-    1
+    log_encoded(&cam.annotations, &convert::annotations(obs, None), meta)
 }

@@ -4,7 +4,6 @@
 
 use lfd_tests::temp_dir;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 /// The workspace's root.
@@ -30,22 +29,7 @@ pub fn driver_path() -> String {
 
 /// The interpreter of the interoperability venv (`deploy/python-env.sh`).
 pub fn python() -> String {
-    static PY: OnceLock<String> = OnceLock::new();
-    PY.get_or_init(|| {
-        let out = Command::new(repo().join("deploy/python-env.sh"))
-            .output()
-            .expect("running deploy/python-env.sh");
-        assert!(
-            out.status.success(),
-            "deploy/python-env.sh failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        String::from_utf8(out.stdout)
-            .expect("a UTF-8 path")
-            .trim()
-            .to_owned()
-    })
-    .clone()
+    lfd_tests::interop_python()
 }
 
 /// A stage cache with an obstacle dataset and model (robot_sim's scripted demonstrations),
