@@ -659,3 +659,70 @@ fn a_source_is_watched_only_while_a_sink_subscribes_to_its_channels() {
     );
     let _ = std::fs::remove_dir_all(dir);
 }
+
+fn truth(scene: &str) -> lfd_msg::sim::SceneTruth {
+    lfd_msg::sim::SceneTruth {
+        header: header("sim", 0, 77),
+        scene: scene.into(),
+        episode: 1,
+        tick: 0,
+        arm_collision: false,
+        rim_pos_metres: None,
+        rim_axis: None,
+        receptacle_pos_metres: None,
+        receptacle_quat_wxyz: None,
+        carrier_pos_metres: None,
+        peg_marker_metres: None,
+        tube_top_metres: None,
+        peg_touches_receptacle: None,
+        board_normal_force_newtons: None,
+    }
+}
+
+#[test]
+fn the_scene_shows_what_the_truth_gives() {
+    // Peg-in-hole: the receptacle at its pose, the peg in the hand.
+    let mut t = truth("peg_in_hole");
+    t.receptacle_pos_metres = Some([0.5, 0.1, 0.02]);
+    let half = std::f64::consts::FRAC_PI_4;
+    t.receptacle_quat_wxyz = Some([half.cos(), 0.0, 0.0, half.sin()]);
+    t.peg_marker_metres = Some([0.5, 0.1, 0.2]);
+    let u = convert::scene_update(&t);
+    let ids: Vec<&str> = u.entities.iter().map(|e| e.id.as_str()).collect();
+    assert_eq!(ids, ["receptacle", "peg"]);
+    let receptacle = &u.entities[0];
+    assert_eq!(receptacle.frame_id, "world");
+    let base = receptacle.cubes[0].pose.as_ref().unwrap();
+    let p = base.position.as_ref().unwrap();
+    assert_eq!((p.x, p.y, p.z), (0.5, 0.1, 0.02));
+    let q = base.orientation.as_ref().unwrap();
+    assert!((q.w - half.cos()).abs() < 1e-12 && (q.z - half.sin()).abs() < 1e-12);
+    // The tube stands on the plate, along the receptacle's z axis.
+    let tube = receptacle.cylinders[0].pose.as_ref().unwrap();
+    let tp = tube.position.as_ref().unwrap();
+    assert!((tp.x - 0.5).abs() < 1e-12 && (tp.y - 0.1).abs() < 1e-12 && tp.z > 0.02);
+    assert_eq!(u.entities[1].frame_id, "panda_ee");
+    assert_eq!(u.entities[0].timestamp.unwrap().total_nanos(), 77);
+    // Wiping: the board, pink while pressed harder than the threshold.
+    let mut w = truth("wiping");
+    w.board_normal_force_newtons = Some(0.0);
+    let idle = convert::scene_update(&w);
+    w.board_normal_force_newtons = Some(10.0);
+    let pressed = convert::scene_update(&w);
+    assert_eq!(idle.entities.len(), 1);
+    assert_eq!(idle.entities[0].id, "board");
+    let c = |u: &foxglove::messages::SceneUpdate| u.entities[0].cubes[0].color.unwrap();
+    assert!(c(&idle).g > c(&pressed).g, "pressed is redder");
+    let board = idle.entities[0].cubes[0].pose.as_ref().unwrap();
+    let z = board.position.as_ref().unwrap().z;
+    assert!(
+        z < lfd_tasks::outcome::BOARD_SURFACE_Z_METRES,
+        "the top face at the surface"
+    );
+    // Obstacle: nothing the truth gives.
+    assert!(
+        convert::scene_update(&truth("obstacle"))
+            .entities
+            .is_empty()
+    );
+}
