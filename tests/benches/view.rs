@@ -658,20 +658,8 @@ fn started_pid(log: &str, bin: &str) -> Option<u32> {
     rest.split_whitespace().next()?.parse().ok()
 }
 
-/// CPU time (user + system) of process `pid` so far, in seconds (Linux `/proc`; 0 once it is
-/// gone).
 fn cpu_secs(pid: u32) -> f64 {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
-    let rest = stat.rsplit(')').next().unwrap_or_default();
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    // After the command: state is field 3, utime 14 and stime 15 (1-based) of the whole line.
-    let ticks = |i: usize| {
-        f.get(i - 3)
-            .and_then(|v| v.parse::<f64>().ok())
-            .unwrap_or(0.0)
-    };
-    // The kernel's USER_HZ is 100 on Linux.
-    (ticks(14) + ticks(15)) / 100.0
+    lfd_tests::process_cpu_secs(pid)
 }
 
 fn poll_exit(c: &mut Client, timeout: Duration) -> bool {

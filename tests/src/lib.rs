@@ -103,6 +103,22 @@ pub fn interop_python() -> String {
     .clone()
 }
 
+/// CPU time (user + system) of process `pid` so far, in seconds (Linux `/proc`; 0 once it is
+/// gone).
+pub fn process_cpu_secs(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    let rest = stat.rsplit(')').next().unwrap_or_default();
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // After the command: state is field 3, utime 14 and stime 15 (1-based) of the whole line.
+    let ticks = |i: usize| {
+        f.get(i - 3)
+            .and_then(|v| v.parse::<f64>().ok())
+            .unwrap_or(0.0)
+    };
+    // The kernel's USER_HZ is 100 on Linux.
+    (ticks(14) + ticks(15)) / 100.0
+}
+
 /// A free TCP port on loopback (bound to 127.0.0.1:0, then released).
 pub fn free_tcp_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
